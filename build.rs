@@ -1,1 +1,22 @@
-fn main() {}
+//! Generates the C header with cbindgen into `target/<profile>/tfms3.h`.
+//! `make header` copies it to `include/tfms3.h` (committed); `make check-header` fails
+//! when the committed header is stale.
+
+use std::path::PathBuf;
+
+fn main() {
+    println!("cargo:rerun-if-changed=src");
+    println!("cargo:rerun-if-changed=cbindgen.toml");
+    let crate_dir = std::env::var("CARGO_MANIFEST_DIR").unwrap();
+    let out_dir = PathBuf::from(std::env::var("OUT_DIR").unwrap());
+    // OUT_DIR = target/<profile>/build/tfms3-<hash>/out
+    let profile_dir = out_dir.ancestors().nth(3).map(PathBuf::from).unwrap_or(out_dir.clone());
+    let config = cbindgen::Config::from_file(PathBuf::from(&crate_dir).join("cbindgen.toml"))
+        .expect("cbindgen.toml");
+    match cbindgen::Builder::new().with_crate(&crate_dir).with_config(config).generate() {
+        Ok(b) => {
+            b.write_to_file(profile_dir.join("tfms3.h"));
+        }
+        Err(e) => println!("cargo:warning=cbindgen failed: {e}"),
+    }
+}

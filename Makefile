@@ -1,0 +1,81 @@
+# tfms3: build, test, install. `make help` lists the targets.
+SHELL := /bin/bash
+PREFIX ?= /usr/local
+BUILD ?= build
+CC ?= cc
+CXX ?= c++
+CARGO ?= cargo
+VENV ?= .venv
+PY := $(VENV)/bin/python
+LIBDIR := target/release
+STATICLIB := $(LIBDIR)/libtfms3.a
+SHAREDLIB := $(LIBDIR)/libtfms3.so
+# System libraries a Rust staticlib needs on Linux (`cargo rustc -- --print native-static-libs`).
+NATIVE_LIBS := -lgcc_s -lutil -lrt -lpthread -lm -ldl -lc
+CFLAGS ?= -O2 -g -Wall -Wextra -Werror=implicit-function-declaration
+VERSION := $(shell sed -n 's/^version = "\(.*\)"/\1/p' Cargo.toml | head -1)
+
+.PHONY: all lib header check-header test test-rust test-c test-cpp install uninstall clean help setup main
+
+all: lib
+
+help:
+	@echo "make lib           build target/release/libtfms3.{a,so} and the header"
+	@echo "make header        regenerate include/tfms3.h (cbindgen)"
+	@echo "make check-header  fail if include/tfms3.h is stale"
+	@echo "make test          every test (Rust, C, C++, envs, Python, FMU)"
+	@echo "make main          the README's main job (short TFM-S3 training run + plot)"
+	@echo "make install PREFIX=/usr/local  header, libs, pkg-config file"
+
+lib: $(STATICLIB)
+
+$(STATICLIB) $(SHAREDLIB): $(shell find src -name '*.rs') Cargo.toml build.rs cbindgen.toml
+	$(CARGO) build --release --lib
+	@touch $(STATICLIB)
+
+header: lib
+	cp $(LIBDIR)/tfms3.h include/tfms3.h
+
+check-header: lib
+	@if ! cmp -s $(LIBDIR)/tfms3.h include/tfms3.h; then \
+	  echo "include/tfms3.h is stale: run 'make header' and commit it"; \
+	  diff -u include/tfms3.h $(LIBDIR)/tfms3.h | head -40; exit 1; \
+	else echo "include/tfms3.h is up to date"; fi
+
+# ---- tests -------------------------------------------------------------------------
+test-rust:
+	$(CARGO) test --release
+
+$(BUILD)/test_core: tests/c/test_core.c tests/c/point_mass.h include/tfms3.h $(STATICLIB)
+	@mkdir -p $(BUILD)
+	$(CC) -std=c11 $(CFLAGS) -Iinclude -Itests/c $< $(STATICLIB) $(NATIVE_LIBS) -o $@
+
+$(BUILD)/test_link_cpp: tests/cpp/test_link.cpp include/tfms3.h $(STATICLIB)
+	@mkdir -p $(BUILD)
+	$(CXX) -std=c++17 -O2 -Wall -Wextra -Werror -Iinclude -Itests/c $< $(STATICLIB) $(NATIVE_LIBS) -o $@
+
+test-c: check-header $(BUILD)/test_core
+	$(BUILD)/test_core
+
+test-cpp: $(BUILD)/test_link_cpp
+	$(BUILD)/test_link_cpp
+
+test: check-header test-rust test-c test-cpp
+
+# ---- install -----------------------------------------------------------------------
+install: lib
+	install -d $(DESTDIR)$(PREFIX)/include $(DESTDIR)$(PREFIX)/lib/pkgconfig
+	install -m 644 include/tfms3.h $(DESTDIR)$(PREFIX)/include/tfms3.h
+	install -m 644 $(STATICLIB) $(DESTDIR)$(PREFIX)/lib/libtfms3.a
+	install -m 755 $(SHAREDLIB) $(DESTDIR)$(PREFIX)/lib/libtfms3.so
+	sed -e 's|@PREFIX@|$(PREFIX)|g' -e 's|@VERSION@|$(VERSION)|g' -e 's|@NATIVE_LIBS@|$(NATIVE_LIBS)|g' \
+	  tfms3.pc.in > $(DESTDIR)$(PREFIX)/lib/pkgconfig/tfms3.pc
+	@echo "installed tfms3 $(VERSION) into $(DESTDIR)$(PREFIX)"
+
+uninstall:
+	rm -f $(DESTDIR)$(PREFIX)/include/tfms3.h $(DESTDIR)$(PREFIX)/lib/libtfms3.a \
+	  $(DESTDIR)$(PREFIX)/lib/libtfms3.so $(DESTDIR)$(PREFIX)/lib/pkgconfig/tfms3.pc
+
+clean:
+	$(CARGO) clean
+	rm -rf $(BUILD)

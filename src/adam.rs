@@ -1,0 +1,83 @@
+//! Adam with PyTorch semantics (`torch.optim.Adam`, no weight decay, no amsgrad):
+//! betas (0.9, 0.999), eps 1e-8, bias correction, eps added after the bias-corrected sqrt.
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct Adam {
+    pub lr: f64,
+    pub beta1: f64,
+    pub beta2: f64,
+    pub eps: f64,
+    /// Number of steps taken (PyTorch's `state["step"]`).
+    pub t: u64,
+    /// First moments, same layout as the parameters.
+    pub m: Vec<f32>,
+    /// Second moments.
+    pub v: Vec<f32>,
+}
+
+impl Adam {
+    pub fn new(n: usize, lr: f64) -> Adam {
+        Adam { lr, beta1: 0.9, beta2: 0.999, eps: 1e-8, t: 0, m: vec![0.0; n], v: vec![0.0; n] }
+    }
+
+    /// One step: `params -= lr/bc1 * m / (sqrt(v)/sqrt(bc2) + eps)`.
+    pub fn step(&mut self, params: &mut [f32], grad: &[f32]) {
+        assert_eq!(params.len(), self.m.len());
+        assert_eq!(grad.len(), self.m.len());
+        self.t += 1;
+        let b1 = self.beta1 as f32;
+        let b2 = self.beta2 as f32;
+        let bc1 = 1.0 - self.beta1.powi(self.t as i32);
+        let bc2 = 1.0 - self.beta2.powi(self.t as i32);
+        let step_size = (self.lr / bc1) as f32;
+        let bc2_sqrt = bc2.sqrt() as f32;
+        let eps = self.eps as f32;
+        for (((p, g), m), v) in params.iter_mut().zip(grad).zip(self.m.iter_mut()).zip(self.v.iter_mut()) {
+            *m = b1 * *m + (1.0 - b1) * g;
+            *v = b2 * *v + (1.0 - b2) * g * g;
+            let denom = v.sqrt() / bc2_sqrt + eps;
+            *p -= step_size * (*m / denom);
+        }
+    }
+
+    /// Forget the moments and the step count (a fresh optimizer state).
+    pub fn reset(&mut self) {
+        self.t = 0;
+        self.m.fill(0.0);
+        self.v.fill(0.0);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Reference in f64 written from PyTorch's documented algorithm.
+    #[test]
+    fn matches_reference_and_minimises_a_quadratic() {
+        let mut p = vec![1.0f32, -2.0, 0.5];
+        let mut a = Adam::new(3, 0.1);
+        let (mut pr, mut m, mut v) = ([1.0f64, -2.0, 0.5], [0.0f64; 3], [0.0f64; 3]);
+        for t in 1..=200 {
+            let g: Vec<f32> = p.iter().map(|x| 2.0 * x).collect();
+            a.step(&mut p, &g);
+            for i in 0..3 {
+                let gi = 2.0 * pr[i];
+                m[i] = 0.9 * m[i] + 0.1 * gi;
+                v[i] = 0.999 * v[i] + 0.001 * gi * gi;
+                let bc1 = 1.0 - 0.9f64.powi(t);
+                let bc2 = 1.0 - 0.999f64.powi(t);
+                pr[i] -= 0.1 / bc1 * m[i] / (v[i].sqrt() / bc2.sqrt() + 1e-8);
+            }
+        }
+        for i in 0..3 {
+            assert!((p[i] as f64 - pr[i]).abs() < 1e-4, "{} vs {}", p[i], pr[i]);
+            assert!(p[i].abs() < 0.05);
+        }
+        // First step moves every parameter by lr (sign of the gradient).
+        let mut q = vec![3.0f32];
+        let mut b = Adam::new(1, 0.01);
+        b.step(&mut q, &[123.0]);
+        assert!((q[0] - 2.99).abs() < 1e-6);
+    }
+}

@@ -1,0 +1,398 @@
+//! The agent: TD3 + replay buffer + the training loop (Algorithm 1 of the paper), in the
+//! two modes the C ABI offers.
+//!
+//! * Library-driven (`train`): the library calls the host's env callbacks.
+//! * Co-simulation (`step`): the host calls once per env transition.
+//!
+//! Both go through `observe`, so they train identically: the same seed and the same
+//! transitions give bit-identical networks.
+//!
+//! Training loop (Fujimoto's `main.py`): while `env_steps < start_steps` actions are
+//! uniform in the bounds, afterwards `pi(s) + N(0, expl_noise * scale)` clipped to the
+//! bounds; after storing transition number `m` (counted from 1) one TD3 iteration runs
+//! when `m > start_steps`.
+
+use crate::config::{Config, TFMS3_VARIANT_TD3};
+use crate::env::Env;
+use crate::error::{check_finite, Error, Result};
+use crate::nn::Tape;
+use crate::replay_buffer::{Batch, ReplayBuffer};
+use crate::rng::Rng;
+use crate::td3::Td3;
+
+/// Counters, reported everywhere progress is reported.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct tfms3_stats {
+    /// Training transitions taken (and stored).
+    pub env_steps: u64,
+    /// Environment steps spent in search rollouts (held-out checks included).
+    pub search_env_steps: u64,
+    /// Finished training episodes.
+    pub episodes: u64,
+    /// TD3 iterations (critic updates) done.
+    pub updates: u64,
+    /// Actor updates done.
+    pub actor_updates: u64,
+    /// Search rounds completed.
+    pub search_rounds: u64,
+    /// Return of the last finished training episode (0 before the first).
+    pub last_episode_return: f64,
+    /// Length of the last finished training episode.
+    pub last_episode_length: u64,
+}
+
+/// The episode in progress.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Episode {
+    /// The current observation (f32, as stored in the buffer).
+    pub obs: Vec<f32>,
+    /// The action returned for `obs` and not yet answered (co-simulation mode).
+    pub action: Vec<f32>,
+    pub ret: f64,
+    pub len: u64,
+}
+
+/// Information about one finished training episode.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct tfms3_episode_info {
+    /// Training env steps after the episode's last transition.
+    pub env_step: u64,
+    /// Index of the episode (1 = first).
+    pub episode: u64,
+    /// Undiscounted return.
+    pub episode_return: f64,
+    /// Number of transitions.
+    pub length: u64,
+    /// Whether it ended by termination (else by truncation or a search round).
+    pub terminated: bool,
+}
+
+#[derive(Clone, Debug)]
+pub struct Agent {
+    pub cfg: Config,
+    pub obs_dim: usize,
+    pub act_dim: usize,
+    pub act_low: Vec<f64>,
+    pub act_high: Vec<f64>,
+    pub td3: Td3,
+    pub buffer: ReplayBuffer,
+    /// Exploration noise and the initial random actions.
+    pub rng_act: Rng,
+    /// Mini-batch sampling and target policy noise.
+    pub rng_train: Rng,
+    /// Search candidates.
+    pub rng_search: Rng,
+    pub stats: tfms3_stats,
+    pub episode: Option<Episode>,
+    /// Episodes started in library-driven mode (their reset seeds are `seed + 1000003 * k`).
+    pub episodes_started: u64,
+    /// Set when a search round became due and has not run yet.
+    pub search_due: bool,
+    batch: Batch,
+    tape: Tape,
+}
+
+impl Agent {
+    pub fn new(cfg: &Config, obs_dim: usize, act_dim: usize, low: &[f64], high: &[f64]) -> Result<Agent> {
+        cfg.validate()?;
+        if obs_dim == 0 || act_dim == 0 || obs_dim > 1 << 20 || act_dim > 1 << 16 {
+            return Err(Error::dim(format!("obs_dim {obs_dim} / act_dim {act_dim} out of range")));
+        }
+        if low.len() != act_dim || high.len() != act_dim {
+            return Err(Error::dim("action bounds must have act_dim entries"));
+        }
+        check_finite(low, "act_low")?;
+        check_finite(high, "act_high")?;
+        if let Some(i) = (0..act_dim).find(|&i| !(low[i] < high[i])) {
+            return Err(Error::invalid(format!("act_low[{i}] = {} must be < act_high[{i}] = {}", low[i], high[i])));
+        }
+        let mut rng_init = Rng::stream(cfg.seed, 1);
+        let td3 = Td3::new(cfg, obs_dim, act_dim, low, high, &mut rng_init);
+        Ok(Agent {
+            cfg: *cfg,
+            obs_dim,
+            act_dim,
+            act_low: low.to_vec(),
+            act_high: high.to_vec(),
+            td3,
+            buffer: ReplayBuffer::new(cfg.buffer_size as usize, obs_dim, act_dim),
+            rng_act: Rng::stream(cfg.seed, 2),
+            rng_train: Rng::stream(cfg.seed, 3),
+            rng_search: Rng::stream(cfg.seed, 4),
+            stats: tfms3_stats::default(),
+            episode: None,
+            episodes_started: 0,
+            search_due: false,
+            batch: Batch::default(),
+            tape: Tape::default(),
+        })
+    }
+
+    /// Deterministic policy action (no noise, no learning).
+    pub fn act(&mut self, obs: &[f64], out: &mut [f64]) -> Result<()> {
+        self.check_obs(obs)?;
+        if out.len() != self.act_dim {
+            return Err(Error::dim(format!("action buffer has {} entries, act_dim is {}", out.len(), self.act_dim)));
+        }
+        let o: Vec<f32> = obs.iter().map(|&v| v as f32).collect();
+        let mut a = vec![0.0f32; self.act_dim];
+        self.td3.act_with(&self.td3.actor, &o, &mut self.tape, &mut a);
+        for (d, s) in out.iter_mut().zip(&a) {
+            *d = *s as f64;
+        }
+        Ok(())
+    }
+
+    /// Deterministic action of an arbitrary actor parameter vector (search candidates).
+    pub fn act_params(&mut self, params: &[f32], obs: &[f32], out: &mut [f32]) {
+        self.td3.act_with(params, obs, &mut self.tape, out);
+    }
+
+    fn check_obs(&self, obs: &[f64]) -> Result<()> {
+        if obs.len() != self.obs_dim {
+            return Err(Error::dim(format!("observation has {} entries, obs_dim is {}", obs.len(), self.obs_dim)));
+        }
+        check_finite(obs, "observation")
+    }
+
+    /// The exploration action for the current observation.
+    fn explore(&mut self, obs: &[f32]) -> Vec<f32> {
+        let mut a = vec![0.0f32; self.act_dim];
+        if self.stats.env_steps < self.cfg.start_steps {
+            for j in 0..self.act_dim {
+                a[j] = self.rng_act.uniform_range(self.act_low[j], self.act_high[j]) as f32;
+            }
+        } else {
+            self.td3.act_with(&self.td3.actor, obs, &mut self.tape, &mut a);
+            for j in 0..self.act_dim {
+                let h = 0.5 * (self.act_high[j] - self.act_low[j]);
+                let v = a[j] as f64 + self.rng_act.normal() * self.cfg.expl_noise * h;
+                a[j] = v.clamp(self.act_low[j], self.act_high[j]) as f32;
+            }
+        }
+        a
+    }
+
+    /// Store one transition of the episode in progress, update counters, run the TD3
+    /// iteration that is due and mark a search round due (Algorithm 1).
+    /// Returns the finished episode's info if this transition ended it.
+    fn observe(&mut self, next_obs: &[f32], reward: f64, terminated: bool, truncated: bool) -> Option<tfms3_episode_info> {
+        let ep = self.episode.as_mut().expect("observe without an episode");
+        self.buffer.push(&ep.obs, &ep.action, reward as f32, next_obs, terminated);
+        ep.ret += reward;
+        ep.len += 1;
+        ep.obs.clear();
+        ep.obs.extend_from_slice(next_obs);
+        self.stats.env_steps += 1;
+        let m = self.stats.env_steps;
+        if m > self.cfg.start_steps {
+            self.buffer.sample(self.cfg.batch_size as usize, &mut self.rng_train, &mut self.batch);
+            let actor_updated = self.td3.train_step(&self.batch, &mut self.rng_train);
+            self.stats.updates += 1;
+            if actor_updated {
+                self.stats.actor_updates += 1;
+                self.on_actor_gradient();
+            }
+        }
+        if self.cfg.variant != TFMS3_VARIANT_TD3
+            && m >= self.cfg.search_start
+            && (m - self.cfg.search_start) % self.cfg.search_period == 0
+        {
+            self.search_due = true;
+        }
+        if terminated || truncated {
+            Some(self.end_episode(terminated))
+        } else {
+            None
+        }
+    }
+
+    /// Hook called after every actor update with the gradient in `td3.actor_grad`.
+    fn on_actor_gradient(&mut self) {}
+
+    fn end_episode(&mut self, terminated: bool) -> tfms3_episode_info {
+        let ep = self.episode.take().expect("episode");
+        self.stats.episodes += 1;
+        self.stats.last_episode_return = ep.ret;
+        self.stats.last_episode_length = ep.len;
+        tfms3_episode_info {
+            env_step: self.stats.env_steps,
+            episode: self.stats.episodes,
+            episode_return: ep.ret,
+            length: ep.len,
+            terminated,
+        }
+    }
+
+    /// Co-simulation step. See `tfms3_step` in the header for the exact protocol.
+    /// Validates everything before changing anything.
+    pub fn step(
+        &mut self,
+        obs: &[f64],
+        reward: f64,
+        terminated: bool,
+        truncated: bool,
+        action_out: &mut [f64],
+    ) -> Result<Option<tfms3_episode_info>> {
+        self.check_obs(obs)?;
+        if action_out.len() != self.act_dim {
+            return Err(Error::dim(format!("action buffer has {} entries, act_dim is {}", action_out.len(), self.act_dim)));
+        }
+        if !reward.is_finite() {
+            return Err(Error::non_finite(format!("reward is {reward} (must be finite)")));
+        }
+        let o: Vec<f32> = obs.iter().map(|&v| v as f32).collect();
+        if self.episode.is_none() {
+            if terminated || truncated {
+                return Err(Error::invalid(
+                    "the first call of an episode passes the reset observation with terminated = truncated = false",
+                ));
+            }
+            let a = self.explore(&o);
+            for (d, s) in action_out.iter_mut().zip(&a) {
+                *d = *s as f64;
+            }
+            self.episode = Some(Episode { obs: o, action: a, ret: 0.0, len: 0 });
+            return Ok(None);
+        }
+        let done = self.observe(&o, reward, terminated, truncated);
+        if done.is_some() {
+            action_out.fill(0.0);
+        } else {
+            let a = self.explore(&o);
+            for (d, s) in action_out.iter_mut().zip(&a) {
+                *d = *s as f64;
+            }
+            self.episode.as_mut().unwrap().action = a;
+        }
+        Ok(done)
+    }
+
+    /// Abandon the episode in progress (nothing is stored).
+    pub fn reset_episode(&mut self) {
+        self.episode = None;
+    }
+
+    /// Library-driven training for `n_steps` transitions. `on_episode` is called after
+    /// each finished episode; returning false stops early (the stop is reported as
+    /// `TFMS3_INTERRUPTED`). `search` is called when a search round is due.
+    pub fn train(
+        &mut self,
+        env: &mut dyn Env,
+        n_steps: u64,
+        on_episode: &mut dyn FnMut(&tfms3_episode_info) -> bool,
+        search: &mut dyn FnMut(&mut Agent, &mut dyn Env) -> Result<()>,
+    ) -> Result<()> {
+        self.check_env(env)?;
+        let mut obs64 = vec![0.0f64; self.obs_dim];
+        let mut act64 = vec![0.0f64; self.act_dim];
+        for _ in 0..n_steps {
+            if self.episode.is_none() {
+                let seed = self.cfg.seed.wrapping_add(1_000_003u64.wrapping_mul(self.episodes_started));
+                env.reset(seed, &mut obs64)?;
+                self.episodes_started += 1;
+                let o: Vec<f32> = obs64.iter().map(|&v| v as f32).collect();
+                self.episode = Some(Episode { obs: o, action: vec![0.0; self.act_dim], ret: 0.0, len: 0 });
+            }
+            let obs = self.episode.as_ref().unwrap().obs.clone();
+            // Draw the action from a copy of the RNG so that a failing env step leaves the
+            // agent exactly as it was.
+            let saved_rng = self.rng_act.clone();
+            let a = self.explore(&obs);
+            for (d, s) in act64.iter_mut().zip(&a) {
+                *d = *s as f64;
+            }
+            let out = match env.step(&act64, &mut obs64) {
+                Ok(o) => o,
+                Err(e) => {
+                    self.rng_act = saved_rng;
+                    return Err(e);
+                }
+            };
+            self.episode.as_mut().unwrap().action = a;
+            let o: Vec<f32> = obs64.iter().map(|&v| v as f32).collect();
+            let done = self.observe(&o, out.reward, out.terminated, out.truncated);
+            let mut keep_going = true;
+            if let Some(info) = done {
+                keep_going = on_episode(&info);
+            }
+            if self.search_due {
+                // The search's rollouts reset the env: the training episode in progress ends
+                // here (its transitions stay stored) and a new one starts after the round.
+                if self.episode.is_some() {
+                    let info = self.end_episode(false);
+                    keep_going &= on_episode(&info);
+                }
+                search(self, env)?;
+            }
+            if !keep_going {
+                return Err(Error::new(crate::error::tfms3_status::TFMS3_INTERRUPTED, "stopped by the episode callback"));
+            }
+        }
+        Ok(())
+    }
+
+    fn check_env(&self, env: &dyn Env) -> Result<()> {
+        if env.obs_dim() != self.obs_dim || env.act_dim() != self.act_dim {
+            return Err(Error::dim(format!(
+                "env has obs_dim {} / act_dim {}, the agent {} / {}",
+                env.obs_dim(),
+                env.act_dim(),
+                self.obs_dim,
+                self.act_dim
+            )));
+        }
+        Ok(())
+    }
+
+    /// Return of one deterministic episode of the actor `params` from reset seed `seed`,
+    /// and the steps it took. Used by evaluation and by the search's J(theta).
+    pub fn rollout(&mut self, env: &mut dyn Env, params: &[f32], seed: u64) -> Result<(f64, u64)> {
+        self.check_env(env)?;
+        let mut obs64 = vec![0.0f64; self.obs_dim];
+        let mut o = vec![0.0f32; self.obs_dim];
+        let mut a = vec![0.0f32; self.act_dim];
+        let mut a64 = vec![0.0f64; self.act_dim];
+        env.reset(seed, &mut obs64)?;
+        let (mut ret, mut steps) = (0.0, 0u64);
+        loop {
+            for (d, s) in o.iter_mut().zip(&obs64) {
+                *d = *s as f32;
+            }
+            self.td3.act_with(params, &o, &mut self.tape, &mut a);
+            for (d, s) in a64.iter_mut().zip(&a) {
+                *d = *s as f64;
+            }
+            let out = env.step(&a64, &mut obs64)?;
+            ret += out.reward;
+            steps += 1;
+            if out.terminated || out.truncated {
+                return Ok((ret, steps));
+            }
+        }
+    }
+
+    /// Mean and (population) std of the deterministic policy's return over `episodes`
+    /// episodes with reset seeds `seed, seed + 1, ...`. Changes nothing in the agent.
+    pub fn evaluate(&mut self, env: &mut dyn Env, episodes: u32, seed: u64) -> Result<(f64, f64)> {
+        if episodes == 0 {
+            return Err(Error::invalid("episodes must be >= 1"));
+        }
+        let actor = self.td3.actor.clone();
+        let mut rets = Vec::with_capacity(episodes as usize);
+        for e in 0..episodes {
+            rets.push(self.rollout(env, &actor, seed.wrapping_add(e as u64))?.0);
+        }
+        Ok(mean_std(&rets))
+    }
+}
+
+/// Mean and population standard deviation.
+pub fn mean_std(v: &[f64]) -> (f64, f64) {
+    let n = v.len() as f64;
+    let m = v.iter().sum::<f64>() / n;
+    let var = v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / n;
+    (m, var.sqrt())
+}

@@ -1,0 +1,229 @@
+//! Save / load the full training state: config, networks, targets, optimizer moments,
+//! replay buffer, RNG states, counters and the episode in progress. Loading and
+//! continuing gives bit-identical results to never stopping.
+//!
+//! File layout (little-endian): magic `TFMS3CKP`, format version (u32), payload length
+//! (u64), payload, CRC32 of the payload (u32). Written atomically: a temp file in the
+//! same folder, fsync, rename.
+
+use crate::adam::Adam;
+use crate::agent::{tfms3_stats, Agent, Episode};
+use crate::config::{Config, KEYS};
+use crate::error::{Error, Result};
+use crate::rng::Rng;
+use crate::ser::{Reader, Writer};
+use std::io::Write;
+use std::path::Path;
+
+const MAGIC: &[u8; 8] = b"TFMS3CKP";
+pub(crate) const FORMAT_VERSION: u32 = 1;
+
+fn w_rng(w: &mut Writer, r: &Rng) {
+    let (s, c) = r.state();
+    for x in s {
+        w.u64(x);
+    }
+    w.opt_f64(c);
+}
+fn r_rng(r: &mut Reader) -> Result<Rng> {
+    let s = [r.u64()?, r.u64()?, r.u64()?, r.u64()?];
+    if s == [0; 4] {
+        return Err(Error::corrupt("checkpoint: RNG state is all zero"));
+    }
+    Ok(Rng::from_state(s, r.opt_f64()?))
+}
+fn w_adam(w: &mut Writer, a: &Adam) {
+    w.f64(a.lr);
+    w.u64(a.t);
+    w.f32s(&a.m);
+    w.f32s(&a.v);
+}
+fn r_adam(r: &mut Reader, n: usize, lr_expected: f64) -> Result<Adam> {
+    let lr = r.f64()?;
+    let mut a = Adam::new(0, lr_expected);
+    a.lr = lr;
+    a.t = r.u64()?;
+    a.m = r.f32s_exact(n, "Adam first moments")?;
+    a.v = r.f32s_exact(n, "Adam second moments")?;
+    Ok(a)
+}
+
+/// Serialize the agent (without the file framing).
+pub fn to_bytes(agent: &Agent) -> Vec<u8> {
+    let mut w = Writer::default();
+    // Config as key=value text: robust to field reordering, validated on load.
+    let cfg_text: String = KEYS.iter().map(|k| format!("{k}={}\n", agent.cfg.get(k).unwrap_or_default())).collect();
+    w.str(&cfg_text);
+    w.u64(agent.obs_dim as u64);
+    w.u64(agent.act_dim as u64);
+    w.f64s(&agent.act_low);
+    w.f64s(&agent.act_high);
+    let t = &agent.td3;
+    w.f32s(&t.actor);
+    w.f32s(&t.actor_target);
+    w.f32s(&t.critic);
+    w.f32s(&t.critic_target);
+    w_adam(&mut w, &t.actor_opt);
+    w_adam(&mut w, &t.critic_opt);
+    w.u64(t.total_it);
+    w.f32s(&t.actor_grad);
+    let b = &agent.buffer;
+    w.u64(b.capacity as u64);
+    w.u64(b.ptr as u64);
+    w.u64(b.size as u64);
+    w.f32s(&b.obs);
+    w.f32s(&b.act);
+    w.f32s(&b.reward);
+    w.f32s(&b.next_obs);
+    w.f32s(&b.not_done);
+    w_rng(&mut w, &agent.rng_act);
+    w_rng(&mut w, &agent.rng_train);
+    w_rng(&mut w, &agent.rng_search);
+    let s = &agent.stats;
+    for v in [s.env_steps, s.search_env_steps, s.episodes, s.updates, s.actor_updates, s.search_rounds, s.last_episode_length]
+    {
+        w.u64(v);
+    }
+    w.f64(s.last_episode_return);
+    match &agent.episode {
+        None => w.u8(0),
+        Some(e) => {
+            w.u8(1);
+            w.f32s(&e.obs);
+            w.f32s(&e.action);
+            w.f64(e.ret);
+            w.u64(e.len);
+        }
+    }
+    w.u64(agent.episodes_started);
+    w.u8(agent.search_due as u8);
+    crate::agent_search::write_state(agent, &mut w);
+    w.buf
+}
+
+/// Rebuild an agent from `to_bytes` output, validating every size.
+pub fn from_bytes(bytes: &[u8]) -> Result<Agent> {
+    let mut r = Reader::new(bytes);
+    let cfg_text = r.str()?;
+    let mut cfg = Config::default();
+    for line in cfg_text.lines() {
+        cfg.set_pair(line).map_err(|e| Error::corrupt(format!("checkpoint config: {}", e.message)))?;
+    }
+    let obs_dim = r.u64()? as usize;
+    let act_dim = r.u64()? as usize;
+    let low = r.f64s()?;
+    let high = r.f64s()?;
+    if obs_dim == 0 || act_dim == 0 || obs_dim > 1 << 20 || act_dim > 1 << 16 || low.len() != act_dim || high.len() != act_dim {
+        return Err(Error::corrupt("checkpoint: bad dimensions"));
+    }
+    let mut a = Agent::new(&cfg, obs_dim, act_dim, &low, &high).map_err(|e| Error::corrupt(format!("checkpoint: {}", e.message)))?;
+    let na = a.td3.actor.len();
+    let nc = a.td3.critic.len();
+    a.td3.actor = r.f32s_exact(na, "actor")?;
+    a.td3.actor_target = r.f32s_exact(na, "actor target")?;
+    a.td3.critic = r.f32s_exact(nc, "critic")?;
+    a.td3.critic_target = r.f32s_exact(nc, "critic target")?;
+    a.td3.actor_opt = r_adam(&mut r, na, cfg.lr_actor)?;
+    a.td3.critic_opt = r_adam(&mut r, nc, cfg.lr_critic)?;
+    a.td3.total_it = r.u64()?;
+    a.td3.actor_grad = r.f32s_exact(na, "actor gradient")?;
+    let cap = r.u64()? as usize;
+    let ptr = r.u64()? as usize;
+    let size = r.u64()? as usize;
+    if cap != cfg.buffer_size as usize || size > cap || ptr >= cap || (size < cap && ptr != size) {
+        return Err(Error::corrupt("checkpoint: inconsistent replay buffer counters"));
+    }
+    let b = &mut a.buffer;
+    b.ptr = ptr;
+    b.size = size;
+    b.obs = r.f32s_exact(size * obs_dim, "buffer observations")?;
+    b.act = r.f32s_exact(size * act_dim, "buffer actions")?;
+    b.reward = r.f32s_exact(size, "buffer rewards")?;
+    b.next_obs = r.f32s_exact(size * obs_dim, "buffer next observations")?;
+    b.not_done = r.f32s_exact(size, "buffer not_done")?;
+    a.rng_act = r_rng(&mut r)?;
+    a.rng_train = r_rng(&mut r)?;
+    a.rng_search = r_rng(&mut r)?;
+    let mut s = tfms3_stats::default();
+    s.env_steps = r.u64()?;
+    s.search_env_steps = r.u64()?;
+    s.episodes = r.u64()?;
+    s.updates = r.u64()?;
+    s.actor_updates = r.u64()?;
+    s.search_rounds = r.u64()?;
+    s.last_episode_length = r.u64()?;
+    s.last_episode_return = r.f64()?;
+    a.stats = s;
+    a.episode = if r.bool()? {
+        let obs = r.f32s_exact(obs_dim, "episode observation")?;
+        let action = r.f32s_exact(act_dim, "episode action")?;
+        Some(Episode { obs, action, ret: r.f64()?, len: r.u64()? })
+    } else {
+        None
+    };
+    a.episodes_started = r.u64()?;
+    a.search_due = r.bool()?;
+    crate::agent_search::read_state(&mut a, &mut r)?;
+    if r.remaining() != 0 {
+        return Err(Error::corrupt(format!("checkpoint: {} unexpected trailing bytes", r.remaining())));
+    }
+    Ok(a)
+}
+
+/// Write the checkpoint file atomically.
+pub fn save(agent: &Agent, path: &Path) -> Result<()> {
+    let payload = to_bytes(agent);
+    let mut file = Vec::with_capacity(payload.len() + 24);
+    file.extend_from_slice(MAGIC);
+    file.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+    file.extend_from_slice(&(payload.len() as u64).to_le_bytes());
+    file.extend_from_slice(&payload);
+    file.extend_from_slice(&crc32fast::hash(&payload).to_le_bytes());
+    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let name = path.file_name().ok_or_else(|| Error::io(format!("{}: not a file path", path.display())))?;
+    let tmp = dir.join(format!(".{}.tmp.{}", name.to_string_lossy(), std::process::id()));
+    let io = |e: std::io::Error| Error::io(format!("writing {}: {e}", path.display()));
+    {
+        let mut f = std::fs::File::create(&tmp).map_err(io)?;
+        f.write_all(&file).map_err(io)?;
+        f.sync_all().map_err(io)?;
+    }
+    std::fs::rename(&tmp, path).map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        io(e)
+    })?;
+    Ok(())
+}
+
+/// Read a checkpoint file into a new agent.
+pub fn load(path: &Path) -> Result<Agent> {
+    let data = std::fs::read(path).map_err(|e| {
+        if e.kind() == std::io::ErrorKind::NotFound {
+            Error::not_found(format!("checkpoint {} not found", path.display()))
+        } else {
+            Error::io(format!("reading {}: {e}", path.display()))
+        }
+    })?;
+    parse_file(&data)
+}
+
+/// Check the framing (magic, version, length, checksum) and decode.
+pub fn parse_file(data: &[u8]) -> Result<Agent> {
+    if data.len() < 24 || &data[..8] != MAGIC {
+        return Err(Error::corrupt("not a tfms3 checkpoint (bad magic)"));
+    }
+    let version = u32::from_le_bytes(data[8..12].try_into().unwrap());
+    if version != FORMAT_VERSION {
+        return Err(Error::corrupt(format!("checkpoint format version {version}, this library reads {FORMAT_VERSION}")));
+    }
+    let len = u64::from_le_bytes(data[12..20].try_into().unwrap());
+    if len != (data.len() - 24) as u64 {
+        return Err(Error::corrupt("checkpoint truncated or padded (length field does not match the file)"));
+    }
+    let payload = &data[20..data.len() - 4];
+    let crc = u32::from_le_bytes(data[data.len() - 4..].try_into().unwrap());
+    if crc32fast::hash(payload) != crc {
+        return Err(Error::corrupt("checkpoint checksum mismatch (file corrupt)"));
+    }
+    from_bytes(payload)
+}

@@ -1,0 +1,51 @@
+//! C ABI of the TFM-S3 search round.
+
+use super::*;
+
+/// Outcome of one search round.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default)]
+pub struct tfms3_search_result {
+    /// J(theta_base): return of the center candidate z = 0 (the pre-search policy).
+    pub base_return: f64,
+    /// y0: best return of the initial context.
+    pub y0: f64,
+    /// Best evaluated return of the round.
+    pub best_return: f64,
+    /// Whether the actor took theta* (always with `accept = best`).
+    pub accepted: bool,
+    /// Rollouts (candidates evaluated) in the round.
+    pub rollouts: u32,
+    /// Environment steps spent by the round (held-out checks included).
+    pub env_steps: u64,
+    /// Held-out mean return of theta_base (NaN when `holdout_episodes` = 0).
+    pub holdout_base: f64,
+    /// Held-out mean return of theta* (NaN when `holdout_episodes` = 0).
+    pub holdout_best: f64,
+    /// Effective subspace rank used (<= subspace_rank when the gradients are rank deficient).
+    pub rank: u32,
+}
+
+/// Append one JSON line per search round to the file at `path` (e.g. `RUN/search.jsonl`).
+/// NULL stops logging.
+///
+/// # Safety
+/// `agent` valid; `path` NUL-terminated or NULL.
+#[no_mangle]
+pub unsafe extern "C" fn tfms3_search_log_path(agent: *mut tfms3_agent, path: *const c_char) -> tfms3_status {
+    guard(|| {
+        let a = agent_mut(agent)?;
+        a.search.log_path = if path.is_null() { None } else { Some(cstr(path, "path")?.into()) };
+        Ok(())
+    })
+}
+
+/// Whether a search round is due (co-simulation mode; the same flag as
+/// `tfms3_step_info.search_due`).
+///
+/// # Safety
+/// `agent` valid or NULL (returns false).
+#[no_mangle]
+pub unsafe extern "C" fn tfms3_search_due(agent: *const tfms3_agent) -> bool {
+    catch_unwind(AssertUnwindSafe(|| agent.as_ref().map(|a| a.inner.search_due).unwrap_or(false))).unwrap_or(false)
+}

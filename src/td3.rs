@@ -1,0 +1,356 @@
+//! TD3 (Fujimoto, van Hoof, Meger 2018), following the reference implementation
+//! (`sfujim/TD3`, `TD3.py`, main branch):
+//!
+//! * actor `obs -> 256 -> 256 -> act`, ReLU, tanh scaled to the action bounds;
+//! * twin critics `concat(obs, act) -> 256 -> 256 -> 1`, kept in ONE flat vector
+//!   `[Q1 | Q2]` (Fujimoto's `Critic` module holds both), with one Adam;
+//! * critic target `y = r + not_done * gamma * min(Q1', Q2')(s', clip(pi'(s') + eps))`,
+//!   `eps = clip(N(0, policy_noise), -noise_clip, noise_clip)` in units of the action scale;
+//! * loss `mse(Q1, y) + mse(Q2, y)`; every `policy_delay` critic updates an actor update
+//!   (maximise `Q1(s, pi(s))`) and a Polyak update of both targets.
+//!
+//! `not_done` is `1 - terminated`: truncation bootstraps, termination does not.
+
+use crate::adam::Adam;
+use crate::config::Config;
+use crate::nn::{Mlp, OutAct, Tape};
+use crate::replay_buffer::Batch;
+use crate::rng::Rng;
+
+#[derive(Clone, Debug)]
+pub struct Td3 {
+    pub obs_dim: usize,
+    pub act_dim: usize,
+    /// Action bounds and their midpoint / half range (the "action scale").
+    pub act_low: Vec<f32>,
+    pub act_high: Vec<f32>,
+    pub act_mid: Vec<f32>,
+    pub act_half: Vec<f32>,
+    pub gamma: f32,
+    pub tau: f32,
+    pub policy_noise: f64,
+    pub noise_clip: f64,
+    pub policy_delay: u64,
+
+    pub actor_net: Mlp,
+    /// Shape of one critic; `critic` holds two of them back to back.
+    pub critic_net: Mlp,
+    /// The actor's flat parameter vector: the paper's theta (dimension D).
+    pub actor: Vec<f32>,
+    pub actor_target: Vec<f32>,
+    pub critic: Vec<f32>,
+    pub critic_target: Vec<f32>,
+    pub actor_opt: Adam,
+    pub critic_opt: Adam,
+    /// Critic updates done so far (Fujimoto's `total_it`).
+    pub total_it: u64,
+    /// Gradient of the actor loss at the last actor update (same layout as `actor`).
+    pub actor_grad: Vec<f32>,
+    critic_grad: Vec<f32>,
+    ws: Workspace,
+}
+
+#[derive(Clone, Debug, Default)]
+struct Workspace {
+    tape_a: Tape,
+    tape_q1: Tape,
+    tape_q2: Tape,
+    x: Vec<f32>,
+    a: Vec<f32>,
+    y: Vec<f32>,
+    dq: Vec<f32>,
+    dx: Vec<f32>,
+    da: Vec<f32>,
+}
+
+
+/// Write `[obs | act]` rows into `x`.
+fn concat_rows(x: &mut Vec<f32>, obs: &[f32], act: &[f32], n: usize, od: usize, ad: usize) {
+    x.clear();
+    for i in 0..n {
+        x.extend_from_slice(&obs[i * od..(i + 1) * od]);
+        x.extend_from_slice(&act[i * ad..(i + 1) * ad]);
+    }
+}
+
+impl Td3 {
+    pub fn new(cfg: &Config, obs_dim: usize, act_dim: usize, low: &[f64], high: &[f64], rng: &mut Rng) -> Td3 {
+        let hidden: Vec<usize> = cfg.hidden().iter().map(|&h| h as usize).collect();
+        let mut a_sizes = vec![obs_dim];
+        a_sizes.extend(&hidden);
+        a_sizes.push(act_dim);
+        let mut c_sizes = vec![obs_dim + act_dim];
+        c_sizes.extend(&hidden);
+        c_sizes.push(1);
+        let actor_net = Mlp::new(&a_sizes, OutAct::Tanh);
+        let critic_net = Mlp::new(&c_sizes, OutAct::Identity);
+        let mut actor = vec![0.0; actor_net.n_params];
+        actor_net.init(&mut actor, rng);
+        let nc = critic_net.n_params;
+        let mut critic = vec![0.0; 2 * nc];
+        critic_net.init(&mut critic[..nc], rng);
+        critic_net.init(&mut critic[nc..], rng);
+        let act_low: Vec<f32> = low.iter().map(|&v| v as f32).collect();
+        let act_high: Vec<f32> = high.iter().map(|&v| v as f32).collect();
+        let act_mid = low.iter().zip(high).map(|(l, h)| (0.5 * (l + h)) as f32).collect();
+        let act_half = low.iter().zip(high).map(|(l, h)| (0.5 * (h - l)) as f32).collect();
+        Td3 {
+            obs_dim,
+            act_dim,
+            act_low,
+            act_high,
+            act_mid,
+            act_half,
+            gamma: cfg.gamma as f32,
+            tau: cfg.tau as f32,
+            policy_noise: cfg.policy_noise,
+            noise_clip: cfg.noise_clip,
+            policy_delay: cfg.policy_delay as u64,
+            actor_target: actor.clone(),
+            critic_target: critic.clone(),
+            actor_opt: Adam::new(actor.len(), cfg.lr_actor),
+            critic_opt: Adam::new(critic.len(), cfg.lr_critic),
+            actor_grad: vec![0.0; actor.len()],
+            critic_grad: vec![0.0; critic.len()],
+            actor,
+            critic,
+            actor_net,
+            critic_net,
+            total_it: 0,
+            ws: Workspace::default(),
+        }
+    }
+
+    /// Dimension D of the actor's parameter vector theta.
+    pub fn actor_dim(&self) -> usize {
+        self.actor.len()
+    }
+
+    /// Map tanh outputs in [-1, 1] to the action bounds, in place.
+    fn scale_actions(&self, a: &mut [f32]) {
+        for row in a.chunks_exact_mut(self.act_dim) {
+            for ((v, m), h) in row.iter_mut().zip(&self.act_mid).zip(&self.act_half) {
+                *v = m + h * *v;
+            }
+        }
+    }
+
+    /// Deterministic action of the actor with parameters `params` (the current actor or a
+    /// search candidate) for a single observation.
+    pub fn act_with(&self, params: &[f32], obs: &[f32], tape: &mut Tape, out: &mut [f32]) {
+        self.actor_net.forward(params, obs, 1, tape);
+        out.copy_from_slice(tape.acts.last().unwrap());
+        self.scale_actions(out);
+    }
+
+    /// One TD3 training iteration on a sampled batch. Returns true when the actor (and the
+    /// targets) were updated; the actor's gradient is then in `self.actor_grad`.
+    pub fn train_step(&mut self, b: &Batch, rng: &mut Rng) -> bool {
+        self.total_it += 1;
+        let n = b.n;
+        let (od, ad) = (self.obs_dim, self.act_dim);
+        let nc = self.critic_net.n_params;
+        let mut ws = std::mem::take(&mut self.ws);
+
+        // ---- critic target (no gradients) ----
+        self.actor_net.forward(&self.actor_target, &b.next_obs, n, &mut ws.tape_a);
+        ws.a.clear();
+        ws.a.extend_from_slice(ws.tape_a.acts.last().unwrap());
+        self.scale_actions(&mut ws.a);
+        for row in ws.a.chunks_exact_mut(ad) {
+            for j in 0..ad {
+                let h = self.act_half[j] as f64;
+                let eps = (rng.normal() * self.policy_noise * h).clamp(-self.noise_clip * h, self.noise_clip * h);
+                row[j] = (row[j] + eps as f32).clamp(self.act_low[j], self.act_high[j]);
+            }
+        }
+        concat_rows(&mut ws.x, &b.next_obs, &ws.a, n, od, ad);
+        self.critic_net.forward(&self.critic_target[..nc], &ws.x, n, &mut ws.tape_q1);
+        self.critic_net.forward(&self.critic_target[nc..], &ws.x, n, &mut ws.tape_q2);
+        ws.y.clear();
+        {
+            let q1 = ws.tape_q1.acts.last().unwrap();
+            let q2 = ws.tape_q2.acts.last().unwrap();
+            for i in 0..n {
+                let tq = q1[i].min(q2[i]);
+                ws.y.push(b.reward[i] + b.not_done[i] * self.gamma * tq);
+            }
+        }
+
+        // ---- critic update: mse(Q1, y) + mse(Q2, y) ----
+        concat_rows(&mut ws.x, &b.obs, &b.act, n, od, ad);
+        let scale = 2.0 / n as f32;
+        for (k, tape) in [&mut ws.tape_q1, &mut ws.tape_q2].into_iter().enumerate() {
+            let params = &self.critic[k * nc..(k + 1) * nc];
+            self.critic_net.forward(params, &ws.x, n, tape);
+            ws.dq.clear();
+            let q = tape.acts.last().unwrap();
+            ws.dq.extend(q.iter().zip(&ws.y).map(|(q, y)| scale * (q - y)));
+            let g = &mut self.critic_grad[k * nc..(k + 1) * nc];
+            self.critic_net.backward(params, tape, &ws.dq, Some(g), None);
+        }
+        self.critic_opt.step(&mut self.critic, &self.critic_grad);
+
+        let actor_updated = self.total_it % self.policy_delay == 0;
+        if actor_updated {
+            // ---- actor update: maximise Q1(s, pi(s)) ----
+            self.actor_net.forward(&self.actor, &b.obs, n, &mut ws.tape_a);
+            ws.a.clear();
+            ws.a.extend_from_slice(ws.tape_a.acts.last().unwrap());
+            self.scale_actions(&mut ws.a);
+            concat_rows(&mut ws.x, &b.obs, &ws.a, n, od, ad);
+            self.critic_net.forward(&self.critic[..nc], &ws.x, n, &mut ws.tape_q1);
+            ws.dq.clear();
+            ws.dq.resize(n, -1.0 / n as f32);
+            ws.dx.resize(n * (od + ad), 0.0);
+            self.critic_net.backward(&self.critic[..nc], &mut ws.tape_q1, &ws.dq, None, Some(&mut ws.dx));
+            ws.da.clear();
+            for i in 0..n {
+                let row = &ws.dx[i * (od + ad) + od..(i + 1) * (od + ad)];
+                ws.da.extend(row.iter().zip(&self.act_half).map(|(d, h)| d * h));
+            }
+            self.actor_net.backward(&self.actor, &mut ws.tape_a, &ws.da, Some(&mut self.actor_grad), None);
+            self.actor_opt.step(&mut self.actor, &self.actor_grad);
+
+            soft_update(&mut self.critic_target, &self.critic, self.tau);
+            soft_update(&mut self.actor_target, &self.actor, self.tau);
+        }
+        self.ws = ws;
+        actor_updated
+    }
+}
+
+/// `target = tau * p + (1 - tau) * target`, as PyTorch's `copy_(tau*p + (1-tau)*t)`.
+pub fn soft_update(target: &mut [f32], params: &[f32], tau: f32) {
+    for (t, p) in target.iter_mut().zip(params) {
+        *t = tau * p + (1.0 - tau) * *t;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::replay_buffer::ReplayBuffer;
+
+    fn small_cfg() -> Config {
+        let mut c = Config::default();
+        c.set("hidden_sizes", "8,8").unwrap();
+        c
+    }
+
+    #[test]
+    fn critic_target_is_bellman_with_min_and_no_bootstrap_on_termination() {
+        let cfg = small_cfg();
+        let mut rng = Rng::new(0);
+        let mut td3 = Td3::new(&cfg, 2, 1, &[-2.0], &[2.0], &mut rng);
+        td3.policy_noise = 0.0;
+        let mut buf = ReplayBuffer::new(10, 2, 1);
+        buf.push(&[0.1, 0.2], &[0.5], 1.0, &[0.3, 0.4], true);
+        buf.push(&[0.1, 0.2], &[0.5], 1.0, &[0.3, 0.4], false);
+        let mut batch = Batch::default();
+        buf.sample(2, &mut rng, &mut batch);
+        // Compute the target independently.
+        let nc = td3.critic_net.n_params;
+        let mut tape = Tape::default();
+        let mut a = [0.0f32];
+        td3.act_with(&td3.actor_target.clone(), &[0.3, 0.4], &mut tape, &mut a);
+        let x = [0.3, 0.4, a[0]];
+        td3.critic_net.forward(&td3.critic_target[..nc], &x, 1, &mut tape);
+        let q1 = tape.acts.last().unwrap()[0];
+        td3.critic_net.forward(&td3.critic_target[nc..], &x, 1, &mut tape);
+        let q2 = tape.acts.last().unwrap()[0];
+        let before = td3.critic.clone();
+        td3.train_step(&batch, &mut rng);
+        for i in 0..2 {
+            let expect = if batch.not_done[i] == 0.0 { 1.0 } else { 1.0 + 0.99 * q1.min(q2) };
+            assert!((td3.ws.y[i] - expect).abs() < 1e-6, "{} vs {expect}", td3.ws.y[i]);
+        }
+        assert_ne!(before, td3.critic);
+    }
+
+    #[test]
+    fn actor_updates_every_policy_delay_and_targets_follow() {
+        let cfg = small_cfg();
+        let mut rng = Rng::new(1);
+        let mut td3 = Td3::new(&cfg, 3, 2, &[-1.0, 0.0], &[1.0, 4.0], &mut rng);
+        let mut buf = ReplayBuffer::new(100, 3, 2);
+        for i in 0..50 {
+            let f = i as f32 * 0.1;
+            buf.push(&[f, -f, 0.5], &[0.1, 2.0], f, &[f + 0.1, -f, 0.4], i % 7 == 0);
+        }
+        let mut batch = Batch::default();
+        let a0 = td3.actor.clone();
+        let t0 = td3.actor_target.clone();
+        buf.sample(16, &mut rng, &mut batch);
+        assert!(!td3.train_step(&batch, &mut rng));
+        assert_eq!(td3.actor, a0);
+        assert_eq!(td3.actor_target, t0);
+        assert!(td3.train_step(&batch, &mut rng));
+        assert_ne!(td3.actor, a0);
+        for ((t, old), p) in td3.actor_target.iter().zip(&t0).zip(&td3.actor) {
+            let e = 0.005 * p + 0.995 * old;
+            assert!((t - e).abs() < 1e-7);
+        }
+        assert!(td3.actor_grad.iter().any(|&g| g != 0.0));
+    }
+
+    #[test]
+    fn actions_respect_bounds() {
+        let cfg = small_cfg();
+        let mut rng = Rng::new(2);
+        let mut td3 = Td3::new(&cfg, 1, 2, &[-1.0, 2.0], &[1.0, 6.0], &mut rng);
+        for p in td3.actor.iter_mut() {
+            *p *= 50.0;
+        }
+        let mut tape = Tape::default();
+        let mut a = [0.0f32; 2];
+        for x in [-100.0f32, 0.0, 100.0] {
+            td3.act_with(&td3.actor.clone(), &[x], &mut tape, &mut a);
+            assert!((-1.0..=1.0).contains(&a[0]) && (2.0..=6.0).contains(&a[1]), "{a:?}");
+        }
+    }
+
+    /// The actor gradient equals a finite-difference of the actor loss in f64.
+    #[test]
+    fn actor_gradient_matches_finite_differences() {
+        let cfg = small_cfg();
+        let mut rng = Rng::new(3);
+        let mut td3 = Td3::new(&cfg, 2, 1, &[-1.0], &[3.0], &mut rng);
+        td3.actor_opt.lr = 0.0; // keep the actor fixed
+        td3.critic_opt.lr = 0.0;
+        let mut buf = ReplayBuffer::new(10, 2, 1);
+        buf.push(&[0.3, -0.7], &[0.0], 0.0, &[0.0, 0.0], false);
+        buf.push(&[-0.2, 0.5], &[0.0], 0.0, &[0.0, 0.0], false);
+        let mut batch = Batch::default();
+        buf.sample(4, &mut rng, &mut batch);
+        td3.train_step(&batch, &mut rng);
+        td3.train_step(&batch, &mut rng);
+        let g = td3.actor_grad.clone();
+        let nc = td3.critic_net.n_params;
+        let loss = |actor: &[f32]| -> f64 {
+            let mut tape = Tape::default();
+            let mut s = 0.0;
+            for i in 0..batch.n {
+                let mut a = [0.0f32];
+                td3.act_with(actor, &batch.obs[i * 2..i * 2 + 2], &mut tape, &mut a);
+                let x = [batch.obs[i * 2], batch.obs[i * 2 + 1], a[0]];
+                td3.critic_net.forward(&td3.critic[..nc], &x, 1, &mut tape);
+                s -= tape.acts.last().unwrap()[0] as f64;
+            }
+            s / batch.n as f64
+        };
+        let h = 1e-2f32;
+        let mut checked = 0;
+        for i in (0..td3.actor.len()).step_by(5) {
+            let mut p = td3.actor.clone();
+            p[i] += h;
+            let lp = loss(&p);
+            p[i] -= 2.0 * h;
+            let lm = loss(&p);
+            let fd = (lp - lm) / (2.0 * h as f64);
+            assert!((fd - g[i] as f64).abs() < 2e-3 * (1.0 + fd.abs()), "param {i}: {fd} vs {}", g[i]);
+            checked += 1;
+        }
+        assert!(checked > 5);
+    }
+}

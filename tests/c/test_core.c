@@ -1,0 +1,384 @@
+/* C test of the core library through include/tfms3.h and libtfms3.a:
+ * TD3 learns the point mass through tfms3_train and through tfms3_step; every bad input
+ * gives its status and leaves the agent unchanged; save/load and resume equivalence. */
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <unistd.h>
+
+#include "point_mass.h"
+#include "tfms3.h"
+
+static int passed = 0, failed = 0;
+#define CHECK(cond, ...)                                                   \
+    do {                                                                   \
+        if (cond) {                                                        \
+            passed++;                                                      \
+        } else {                                                           \
+            failed++;                                                      \
+            printf("FAIL %s:%d: %s: ", __FILE__, __LINE__, #cond);         \
+            printf(__VA_ARGS__);                                           \
+            printf("\n");                                                  \
+        }                                                                  \
+    } while (0)
+#define CHECK_STATUS(expr, want)                                                                  \
+    do {                                                                                          \
+        tfms3_status s_ = (expr);                                                                 \
+        CHECK(s_ == (want), "got %s (%s), want %s", tfms3_status_name(s_),                        \
+              s_ ? tfms3_last_error_message() : "", tfms3_status_name(want));                    \
+    } while (0)
+
+static tfms3_config small_config(uint64_t seed) {
+    tfms3_config c = tfms3_config_default();
+    tfms3_config_set(&c, "variant", "td3");
+    tfms3_config_set(&c, "hidden_sizes", "64,64");
+    tfms3_config_set(&c, "start_steps", "500");
+    tfms3_config_set(&c, "batch_size", "64");
+    tfms3_config_set(&c, "lr_actor", "1e-3");
+    tfms3_config_set(&c, "lr_critic", "1e-3");
+    tfms3_config_set(&c, "buffer_size", "100000");
+    c.seed = seed;
+    return c;
+}
+
+static tfms3_agent *new_agent(uint64_t seed) {
+    tfms3_config c = small_config(seed);
+    tfms3_agent *a = NULL;
+    tfms3_status s = tfms3_agent_new(&c, 1, 1, PM_LOW, PM_HIGH, &a);
+    if (s != TFMS3_OK) {
+        printf("agent_new failed: %s\n", tfms3_last_error_message());
+        exit(2);
+    }
+    return a;
+}
+
+static double optimal_mean(uint64_t seed, int n) {
+    double s = 0;
+    for (int i = 0; i < n; i++) s += pm_optimal_return(seed + i);
+    return s / n;
+}
+
+static double initial_mean(uint64_t seed, int n) {
+    tfms3_agent *a = new_agent(99);
+    point_mass p = {0};
+    tfms3_env e = pm_env(&p);
+    double m = 0;
+    tfms3_evaluate(a, &e, n, seed, &m, NULL);
+    tfms3_agent_free(a);
+    return m;
+}
+
+static void test_config(void) {
+    tfms3_config c = tfms3_config_default();
+    CHECK(c.start_steps == 25000 && c.batch_size == 256 && c.num_hidden == 2 && c.hidden_sizes[0] == 256,
+          "defaults");
+    CHECK(fabs(c.gamma - 0.99) < 1e-15 && fabs(c.tau - 0.005) < 1e-15 && c.policy_delay == 2, "defaults");
+    CHECK_STATUS(tfms3_config_set(&c, "gamma", "0.98"), TFMS3_OK);
+    CHECK(c.gamma == 0.98, "gamma set");
+    CHECK_STATUS(tfms3_config_set(&c, "gamma", "2"), TFMS3_INVALID_ARGUMENT);
+    CHECK(strstr(tfms3_last_error_message(), "gamma") != NULL, "message names the key: %s",
+          tfms3_last_error_message());
+    CHECK_STATUS(tfms3_config_set(&c, "bogus_key", "1"), TFMS3_INVALID_ARGUMENT);
+    CHECK(strstr(tfms3_last_error_message(), "bogus_key") != NULL, "message names the key");
+    CHECK_STATUS(tfms3_config_set(NULL, "gamma", "1"), TFMS3_NULL_POINTER);
+    CHECK_STATUS(tfms3_config_set(&c, NULL, "1"), TFMS3_NULL_POINTER);
+    CHECK_STATUS(tfms3_config_set(&c, "hidden_sizes", "32,16"), TFMS3_OK);
+    CHECK(c.num_hidden == 2 && c.hidden_sizes[1] == 16, "hidden sizes");
+    char buf[64];
+    CHECK_STATUS(tfms3_config_get(&c, "hidden_sizes", buf, sizeof buf), TFMS3_OK);
+    CHECK(strcmp(buf, "32,16") == 0, "get: %s", buf);
+    CHECK_STATUS(tfms3_config_get(&c, "hidden_sizes", buf, 3), TFMS3_INVALID_ARGUMENT);
+    size_t need = 0;
+    CHECK_STATUS(tfms3_config_to_json(&c, NULL, 0, &need), TFMS3_OK);
+    CHECK(need > 100, "json size %zu", need);
+    char *js = malloc(need);
+    CHECK_STATUS(tfms3_config_to_json(&c, js, need, NULL), TFMS3_OK);
+    CHECK(strstr(js, "\"lr_actor\": 0.0003") != NULL, "json: %s", js);
+    free(js);
+    c.batch_size = 0; /* filled in by hand: validated at agent_new */
+    tfms3_agent *a = NULL;
+    CHECK_STATUS(tfms3_agent_new(&c, 1, 1, PM_LOW, PM_HIGH, &a), TFMS3_INVALID_ARGUMENT);
+    CHECK(a == NULL, "no agent on error");
+    CHECK(strcmp(tfms3_version(), "0.1.0") == 0, "version %s", tfms3_version());
+}
+
+static void test_agent_new_bad_input(void) {
+    tfms3_config c = small_config(0);
+    tfms3_agent *a = NULL;
+    double lo[2] = {-1, -1}, hi[2] = {1, 1}, bad[2] = {1, NAN};
+    CHECK_STATUS(tfms3_agent_new(&c, 3, 2, lo, hi, NULL), TFMS3_NULL_POINTER);
+    CHECK_STATUS(tfms3_agent_new(&c, 3, 2, NULL, hi, &a), TFMS3_NULL_POINTER);
+    CHECK_STATUS(tfms3_agent_new(&c, 0, 2, lo, hi, &a), TFMS3_DIMENSION_MISMATCH);
+    CHECK_STATUS(tfms3_agent_new(&c, 3, 2, lo, bad, &a), TFMS3_NON_FINITE);
+    CHECK_STATUS(tfms3_agent_new(&c, 3, 2, hi, lo, &a), TFMS3_INVALID_ARGUMENT);
+    CHECK(a == NULL, "no agent");
+    CHECK_STATUS(tfms3_agent_new(NULL, 3, 2, lo, hi, &a), TFMS3_OK); /* NULL cfg = defaults */
+    CHECK(tfms3_actor_param_count(a) == 3 * 256 + 256 + 256 * 256 + 256 + 256 * 2 + 2, "D");
+    tfms3_agent_free(a);
+    tfms3_agent_free(NULL);
+}
+
+/* Learning through tfms3_train. */
+static void test_train_learns(void) {
+    tfms3_agent *a = new_agent(1);
+    point_mass p = {0}, pe = {0};
+    tfms3_env e = pm_env(&p), ee = pm_env(&pe);
+    double before = initial_mean(1000, 10), opt = optimal_mean(1000, 10), mean = 0, sd = 0;
+    CHECK_STATUS(tfms3_train(a, &e, 3000, NULL, NULL), TFMS3_OK);
+    CHECK_STATUS(tfms3_evaluate(a, &ee, 10, 1000, &mean, &sd), TFMS3_OK);
+    tfms3_stats st;
+    tfms3_agent_stats(a, &st);
+    printf("tfms3_train: eval return %.3f (optimal %.3f, untrained %.3f), %llu steps, %llu episodes\n", mean, opt,
+           before, (unsigned long long)st.env_steps, (unsigned long long)st.episodes);
+    CHECK(st.env_steps == 3000 && st.episodes == 60 && st.updates == 2500, "counters %llu %llu %llu",
+          (unsigned long long)st.env_steps, (unsigned long long)st.episodes, (unsigned long long)st.updates);
+    CHECK(mean > opt - 0.1 * fabs(opt) - 0.3, "learned: %.3f vs optimal %.3f", mean, opt);
+    CHECK(mean > before + 0.5 * (opt - before), "improved over untrained %.3f", before);
+    tfms3_agent_free(a);
+}
+
+/* Learning through tfms3_step (host drives the env). */
+static void test_step_learns(void) {
+    tfms3_agent *a = new_agent(2);
+    point_mass p = {0}, pe = {0};
+    tfms3_env ee = pm_env(&pe);
+    double obs[1], act[1], r = 0;
+    bool te = false, tr = false;
+    uint64_t ep = 0;
+    pm_reset(&p, 500 + ep, obs);
+    tfms3_step_info info;
+    int calls = 0;
+    long steps = 0;
+    CHECK_STATUS(tfms3_step(a, obs, 1, 0.0, false, false, act, 1, &info), TFMS3_OK);
+    while (steps < 3000) {
+        pm_step(&p, act, obs, &r, &te, &tr);
+        steps++;
+        tfms3_status s = tfms3_step(a, obs, 1, r, te, tr, act, 1, &info);
+        calls++;
+        if (s != TFMS3_OK) {
+            CHECK(0, "step failed: %s", tfms3_last_error_message());
+            break;
+        }
+        if (info.episode_done) {
+            CHECK(act[0] == 0.0, "action zeroed at episode end");
+            ep++;
+            pm_reset(&p, 500 + ep, obs);
+            tfms3_step(a, obs, 1, 0.0, false, false, act, 1, &info);
+        }
+    }
+    double mean = 0, opt = optimal_mean(1000, 10);
+    CHECK_STATUS(tfms3_evaluate(a, &ee, 10, 1000, &mean, NULL), TFMS3_OK);
+    tfms3_stats st;
+    tfms3_agent_stats(a, &st);
+    printf("tfms3_step: eval return %.3f (optimal %.3f), %llu steps, %llu episodes\n", mean, opt,
+           (unsigned long long)st.env_steps, (unsigned long long)st.episodes);
+    CHECK(st.env_steps == 3000 && st.episodes == 60, "counters");
+    CHECK(mean > opt - 0.1 * fabs(opt) - 0.3, "learned: %.3f vs optimal %.3f", mean, opt);
+    tfms3_agent_free(a);
+}
+
+/* Two agents with the same seed; one gets bad calls interleaved: both must stay identical. */
+static void test_step_bad_input_changes_nothing(void) {
+    tfms3_agent *a = new_agent(3), *b = new_agent(3);
+    double obs[1] = {0.5}, nan_obs[1] = {NAN}, inf_obs[1] = {INFINITY}, act_a[1], act_b[1], act2[2];
+    tfms3_step_info info;
+    CHECK_STATUS(tfms3_step(a, obs, 1, 0, true, false, act_a, 1, &info), TFMS3_INVALID_ARGUMENT);
+    tfms3_step(a, obs, 1, 0, false, false, act_a, 1, &info);
+    tfms3_step(b, obs, 1, 0, false, false, act_b, 1, &info);
+    for (int i = 0; i < 700; i++) {
+        obs[0] = 0.9 * sin(i * 0.1);
+        CHECK_STATUS(tfms3_step(a, NULL, 1, 0.1, false, false, act_a, 1, NULL), TFMS3_NULL_POINTER);
+        CHECK_STATUS(tfms3_step(a, obs, 2, 0.1, false, false, act_a, 1, NULL), TFMS3_DIMENSION_MISMATCH);
+        CHECK_STATUS(tfms3_step(a, obs, 1, 0.1, false, false, act2, 2, NULL), TFMS3_DIMENSION_MISMATCH);
+        CHECK_STATUS(tfms3_step(a, nan_obs, 1, 0.1, false, false, act_a, 1, NULL), TFMS3_NON_FINITE);
+        CHECK_STATUS(tfms3_step(a, inf_obs, 1, 0.1, false, false, act_a, 1, NULL), TFMS3_NON_FINITE);
+        CHECK_STATUS(tfms3_step(a, obs, 1, NAN, false, false, act_a, 1, NULL), TFMS3_NON_FINITE);
+        CHECK_STATUS(tfms3_step(a, obs, 1, -INFINITY, false, false, act_a, 1, NULL), TFMS3_NON_FINITE);
+        CHECK_STATUS(tfms3_step(a, obs, 1, 0.1, false, false, NULL, 1, NULL), TFMS3_NULL_POINTER);
+        CHECK_STATUS(tfms3_act(a, nan_obs, 1, act_a, 1), TFMS3_NON_FINITE);
+        CHECK_STATUS(tfms3_step(a, obs, 1, 0.1, false, i % 97 == 96, act_a, 1, &info), TFMS3_OK);
+        tfms3_step(b, obs, 1, 0.1, false, i % 97 == 96, act_b, 1, NULL);
+        if (info.episode_done) {
+            tfms3_step(a, obs, 1, 0, false, false, act_a, 1, NULL);
+            tfms3_step(b, obs, 1, 0, false, false, act_b, 1, NULL);
+        }
+        if (act_a[0] != act_b[0]) {
+            CHECK(0, "agents diverged at %d", i);
+            break;
+        }
+    }
+    uint64_t n = tfms3_actor_param_count(a);
+    float *pa = malloc(n * sizeof(float)), *pb = malloc(n * sizeof(float));
+    tfms3_get_actor_params(a, pa, n);
+    tfms3_get_actor_params(b, pb, n);
+    CHECK(memcmp(pa, pb, n * sizeof(float)) == 0, "bit-identical actors");
+    CHECK_STATUS(tfms3_get_actor_params(a, pa, n - 1), TFMS3_DIMENSION_MISMATCH);
+    pa[3] = NAN;
+    CHECK_STATUS(tfms3_set_actor_params(a, pa, n), TFMS3_NON_FINITE);
+    free(pa);
+    free(pb);
+    CHECK_STATUS(tfms3_step(NULL, obs, 1, 0, false, false, act_a, 1, NULL), TFMS3_NULL_POINTER);
+    tfms3_agent_free(a);
+    tfms3_agent_free(b);
+}
+
+static void test_callbacks_failing(void) {
+    tfms3_agent *a = new_agent(4);
+    point_mass p = {0};
+    tfms3_env e = pm_env(&p);
+    tfms3_stats st;
+    p.fail_step_at = 120;
+    CHECK_STATUS(tfms3_train(a, &e, 1000, NULL, NULL), TFMS3_CALLBACK_FAILED);
+    tfms3_agent_stats(a, &st);
+    CHECK(st.env_steps == 119, "steps kept before the failure: %llu", (unsigned long long)st.env_steps);
+    p.fail_step_at = 0;
+    p.nan_at = 200;
+    CHECK_STATUS(tfms3_train(a, &e, 1000, NULL, NULL), TFMS3_NON_FINITE);
+    tfms3_agent_stats(a, &st);
+    CHECK(st.env_steps == 198, "NaN transition not stored: %llu", (unsigned long long)st.env_steps);
+    p.nan_at = 0;
+    p.fail_reset = 1;
+    tfms3_episode_reset(a);
+    CHECK_STATUS(tfms3_train(a, &e, 10, NULL, NULL), TFMS3_CALLBACK_FAILED);
+    double m;
+    CHECK_STATUS(tfms3_evaluate(a, &e, 2, 0, &m, NULL), TFMS3_CALLBACK_FAILED);
+    p.fail_reset = 0;
+    tfms3_env bad = e;
+    bad.step = NULL;
+    CHECK_STATUS(tfms3_train(a, &bad, 10, NULL, NULL), TFMS3_NULL_POINTER);
+    bad = e;
+    bad.obs_dim = 2;
+    CHECK_STATUS(tfms3_train(a, &bad, 10, NULL, NULL), TFMS3_DIMENSION_MISMATCH);
+    CHECK_STATUS(tfms3_train(a, NULL, 10, NULL, NULL), TFMS3_NULL_POINTER);
+    CHECK_STATUS(tfms3_evaluate(a, &e, 0, 0, &m, NULL), TFMS3_INVALID_ARGUMENT);
+    tfms3_agent_stats(a, &st);
+    CHECK(st.env_steps == 198, "bad calls stored nothing");
+    tfms3_agent_free(a);
+}
+
+static int stop_after_two(void *user, const tfms3_episode_info *info) {
+    int *n = (int *)user;
+    (*n)++;
+    return info->episode >= 2 ? 1 : 0;
+}
+
+static void test_episode_callback(void) {
+    tfms3_agent *a = new_agent(5);
+    point_mass p = {0};
+    tfms3_env e = pm_env(&p);
+    int n = 0;
+    CHECK_STATUS(tfms3_train(a, &e, 1000, stop_after_two, &n), TFMS3_INTERRUPTED);
+    tfms3_stats st;
+    tfms3_agent_stats(a, &st);
+    CHECK(n == 2 && st.env_steps == 100, "stopped after 2 episodes: %d calls, %llu steps", n,
+          (unsigned long long)st.env_steps);
+    tfms3_agent_free(a);
+}
+
+static int files_equal_params(tfms3_agent *a, tfms3_agent *b) {
+    uint64_t n = tfms3_actor_param_count(a);
+    float *pa = malloc(n * sizeof(float)), *pb = malloc(n * sizeof(float));
+    tfms3_get_actor_params(a, pa, n);
+    tfms3_get_actor_params(b, pb, n);
+    int eq = memcmp(pa, pb, n * sizeof(float)) == 0;
+    free(pa);
+    free(pb);
+    return eq;
+}
+
+static void test_save_load_resume(void) {
+    char path[256], bad[256];
+    snprintf(path, sizeof path, "/tmp/tfms3_test_%d.ckpt", (int)getpid());
+    snprintf(bad, sizeof bad, "/tmp/tfms3_test_%d.bad", (int)getpid());
+    tfms3_agent *a = new_agent(6);
+    point_mass p = {0};
+    tfms3_env e = pm_env(&p);
+    CHECK_STATUS(tfms3_train(a, &e, 1525, NULL, NULL), TFMS3_OK); /* mid-episode */
+    CHECK_STATUS(tfms3_save(a, path), TFMS3_OK);
+    point_mass snapshot = p;
+    CHECK_STATUS(tfms3_train(a, &e, 1500, NULL, NULL), TFMS3_OK);
+
+    tfms3_agent *b = NULL;
+    CHECK_STATUS(tfms3_load(path, &b), TFMS3_OK);
+    point_mass q = snapshot;
+    tfms3_env eq = pm_env(&q);
+    CHECK_STATUS(tfms3_train(b, &eq, 1500, NULL, NULL), TFMS3_OK);
+    CHECK(b && files_equal_params(a, b), "resume is bit-identical");
+    tfms3_stats sa, sb;
+    tfms3_agent_stats(a, &sa);
+    tfms3_agent_stats(b, &sb);
+    CHECK(memcmp(&sa, &sb, sizeof sa) == 0, "same counters");
+    double oa[1] = {0.3}, xa[1], xb[1];
+    tfms3_act(a, oa, 1, xa, 1);
+    tfms3_act(b, oa, 1, xb, 1);
+    CHECK(xa[0] == xb[0], "same action");
+    tfms3_agent_free(b);
+
+    /* corrupt files */
+    FILE *f = fopen(path, "rb");
+    fseek(f, 0, SEEK_END);
+    long len = ftell(f);
+    fseek(f, 0, SEEK_SET);
+    unsigned char *data = malloc(len);
+    CHECK(fread(data, 1, len, f) == (size_t)len, "read");
+    fclose(f);
+    data[len / 2] ^= 0x40;
+    f = fopen(bad, "wb");
+    fwrite(data, 1, len, f);
+    fclose(f);
+    b = (tfms3_agent *)1;
+    CHECK_STATUS(tfms3_load(bad, &b), TFMS3_CORRUPT_FILE);
+    CHECK(b == NULL, "no agent from a corrupt file");
+    data[len / 2] ^= 0x40;
+    f = fopen(bad, "wb");
+    fwrite(data, 1, len / 3, f);
+    fclose(f);
+    CHECK_STATUS(tfms3_load(bad, &b), TFMS3_CORRUPT_FILE);
+    f = fopen(bad, "wb");
+    fwrite("hello", 1, 5, f);
+    fclose(f);
+    CHECK_STATUS(tfms3_load(bad, &b), TFMS3_CORRUPT_FILE);
+    free(data);
+    CHECK_STATUS(tfms3_load("/nonexistent/dir/x.ckpt", &b), TFMS3_NOT_FOUND);
+    CHECK_STATUS(tfms3_save(a, "/nonexistent/dir/x.ckpt"), TFMS3_IO_ERROR);
+    CHECK_STATUS(tfms3_load(NULL, &b), TFMS3_NULL_POINTER);
+    unlink(path);
+    unlink(bad);
+    tfms3_agent_free(a);
+}
+
+static void test_determinism(void) {
+    tfms3_agent *a = new_agent(7), *b = new_agent(7), *c = new_agent(8);
+    point_mass p = {0}, q = {0}, r = {0};
+    tfms3_env ea = pm_env(&p), eb = pm_env(&q), ec = pm_env(&r);
+    tfms3_train(a, &ea, 1200, NULL, NULL);
+    tfms3_train(b, &eb, 1200, NULL, NULL);
+    tfms3_train(c, &ec, 1200, NULL, NULL);
+    CHECK(files_equal_params(a, b), "same seed, same env: bit-identical");
+    CHECK(!files_equal_params(a, c), "another seed differs");
+    tfms3_agent_free(a);
+    tfms3_agent_free(b);
+    tfms3_agent_free(c);
+}
+
+static void test_search_api_guards(void) {
+    CHECK(!tfms3_search_due(NULL), "NULL agent: not due");
+    CHECK_STATUS(tfms3_search_log_path(NULL, "x"), TFMS3_NULL_POINTER);
+    CHECK(strcmp(tfms3_status_name(12345), "TFMS3_UNKNOWN_STATUS") == 0, "unknown status name");
+}
+
+int main(void) {
+    test_config();
+    test_agent_new_bad_input();
+    test_step_bad_input_changes_nothing();
+    test_callbacks_failing();
+    test_episode_callback();
+    test_determinism();
+    test_save_load_resume();
+    test_train_learns();
+    test_step_learns();
+    test_search_api_guards();
+    printf("test_core: %d passed, %d failed\n", passed, failed);
+    return failed ? 1 : 0;
+}
