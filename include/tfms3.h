@@ -725,6 +725,23 @@ enum tfms3_status tfms3_search_log_path(struct tfms3_agent *agent, const char *p
  */
 bool tfms3_search_due(const struct tfms3_agent *agent);
 
+/**
+ * Run one TFM-S3 search round (Algorithm 2) now, with rollouts through `env` (typically
+ * a separate env instance from the training one). The variant, budget and surrogate come
+ * from the agent's configuration. On success the actor takes theta* (subject to
+ * `accept`), `search_due` is cleared, and `result_out` (may be NULL) is filled.
+ *
+ * Errors: `TFMS3_INVALID_STATE` when fewer than `grad_window` actor-gradient snapshots
+ * exist yet or the variant is `td3`; a failing callback aborts the round with its
+ * status, the actor stays as before the round, and the counters show the env steps spent.
+ *
+ * # Safety
+ * `agent` and `env` valid; `result_out` writable or NULL.
+ */
+enum tfms3_status tfms3_search_round(struct tfms3_agent *agent,
+                                     const struct tfms3_env *env,
+                                     struct tfms3_search_result *result_out);
+
 #ifdef __cplusplus
 }  // extern "C"
 #endif  // __cplusplus

@@ -27,6 +27,16 @@ impl SearchState {
         SearchState::default()
     }
 
+    /// Run one round now (co-simulation mode, or on request).
+    pub fn run_round(
+        &mut self,
+        agent: &mut Agent,
+        _env: &mut dyn crate::env::Env,
+    ) -> Result<crate::ffi::search::tfms3_search_result> {
+        let _ = agent;
+        Err(crate::error::Error::state("the search round is not available in this build yet"))
+    }
+
     /// Run the round that is due (library-driven mode).
     pub fn run_due_round(&mut self, agent: &mut Agent, _env: &mut dyn crate::env::Env) -> Result<()> {
         agent.search_due = false;

@@ -49,3 +49,31 @@ pub unsafe extern "C" fn tfms3_search_log_path(agent: *mut tfms3_agent, path: *c
 pub unsafe extern "C" fn tfms3_search_due(agent: *const tfms3_agent) -> bool {
     catch_unwind(AssertUnwindSafe(|| agent.as_ref().map(|a| a.inner.search_due).unwrap_or(false))).unwrap_or(false)
 }
+
+/// Run one TFM-S3 search round (Algorithm 2) now, with rollouts through `env` (typically
+/// a separate env instance from the training one). The variant, budget and surrogate come
+/// from the agent's configuration. On success the actor takes theta* (subject to
+/// `accept`), `search_due` is cleared, and `result_out` (may be NULL) is filled.
+///
+/// Errors: `TFMS3_INVALID_STATE` when fewer than `grad_window` actor-gradient snapshots
+/// exist yet or the variant is `td3`; a failing callback aborts the round with its
+/// status, the actor stays as before the round, and the counters show the env steps spent.
+///
+/// # Safety
+/// `agent` and `env` valid; `result_out` writable or NULL.
+#[no_mangle]
+pub unsafe extern "C" fn tfms3_search_round(
+    agent: *mut tfms3_agent,
+    env: *const tfms3_env,
+    result_out: *mut tfms3_search_result,
+) -> tfms3_status {
+    guard(|| {
+        let a = agent_mut(agent)?;
+        let mut e = env_ref(env, &a.inner)?;
+        let r = a.search.run_round(&mut a.inner, &mut e)?;
+        if let Some(out) = result_out.as_mut() {
+            *out = r;
+        }
+        Ok(())
+    })
+}
