@@ -75,6 +75,34 @@ pub fn gemm(
     matmul(c, acc, a, b, 1.0f32, Par::Seq);
 }
 
+/// `out[j] = sum_i m[i, j]` for a row-major matrix with `cols` columns (8 rows at a time
+/// so the compiler keeps the partial sums in vector registers).
+fn col_sums(m: &[f32], cols: usize, out: &mut [f32]) {
+    out.fill(0.0);
+    let mut rows = m.chunks_exact(cols * 8);
+    for block in &mut rows {
+        for j in 0..cols {
+            let mut s = 0.0f32;
+            for r in 0..8 {
+                s += block[r * cols + j];
+            }
+            out[j] += s;
+        }
+    }
+    for row in rows.remainder().chunks_exact(cols) {
+        for (o, v) in out.iter_mut().zip(row) {
+            *o += v;
+        }
+    }
+}
+
+/// Zero the entries of `d` whose ReLU output `a` is not positive (branch-free).
+fn relu_mask(d: &mut [f32], a: &[f32]) {
+    for (p, x) in d.iter_mut().zip(a) {
+        *p = if *x > 0.0 { *p } else { 0.0 };
+    }
+}
+
 impl Mlp {
     /// An MLP `sizes[0] -> sizes[1] -> ... -> sizes[last]`, ReLU between layers.
     pub fn new(sizes: &[usize], out_act: OutAct) -> Mlp {
@@ -180,13 +208,7 @@ impl Mlp {
             if let Some(g) = grad.as_deref_mut() {
                 // dW = delta^T input  (n_out x n_in)
                 gemm(&mut g[l.w..l.b], l.n_out, l.n_in, &delta, batch, l.n_out, true, input, batch, l.n_in, false, false);
-                let gb = &mut g[l.b..l.b + l.n_out];
-                gb.fill(0.0);
-                for row in delta.chunks_exact(l.n_out) {
-                    for (a, d) in gb.iter_mut().zip(row) {
-                        *a += d;
-                    }
-                }
+                col_sums(&delta, l.n_out, &mut g[l.b..l.b + l.n_out]);
             }
             if i == 0 {
                 if let Some(dx) = d_in.take() {
@@ -197,11 +219,7 @@ impl Mlp {
             // prev = delta W, masked by ReLU of layer i-1's output.
             prev.resize(batch * l.n_in, 0.0);
             gemm(&mut prev, batch, l.n_in, &delta, batch, l.n_out, false, &params[l.w..l.b], l.n_out, l.n_in, false, false);
-            for (p, a) in prev.iter_mut().zip(input.iter()) {
-                if *a <= 0.0 {
-                    *p = 0.0;
-                }
-            }
+            relu_mask(&mut prev, input);
             std::mem::swap(&mut delta, &mut prev);
         }
         tape.d0 = delta;
