@@ -1,0 +1,86 @@
+# make/envs.mk - C hosts for Gymnasium HalfCheetah-v5 / Ant-v5 / Humanoid-v5 on the MuJoCo C API
+# (examples_c/envs/) and their tests (tests/c/test_gym_envs.c). Included from the top-level Makefile.
+#
+#   make envs             objects + $(BUILD)/envs/<variant>/libgym_envs.a
+#   make test-envs        tests against Debian's MuJoCo 2.2.2 (/usr/include/mujoco, -lmujoco)
+#   make test-envs-wheel  tests against the mujoco wheel's C library (MUJOCO_DIR, default: the .venv's)
+#   make test-envs-asan   tests under AddressSanitizer + UBSan (system MuJoCo)
+#   make test-envs-all    all three
+#
+# Variables: MUJOCO_DIR (empty = system MuJoCo; else a folder with include/mujoco/*.h and
+# libmujoco.so*, e.g. <site-packages>/mujoco), BUILD (default build). Needs $(BUILD)/assets
+# (gymnasium's XMLs) and the venv: run scripts/setup.sh first.
+
+BUILD ?= build
+MUJOCO_DIR ?=
+CC ?= cc
+ENVS_VARIANT ?= $(if $(MUJOCO_DIR),wheel,sys)
+ENVS_OUT = $(BUILD)/envs/$(ENVS_VARIANT)
+ENVS_SRCDIR := examples_c/envs
+ENVS_SRC := $(ENVS_SRCDIR)/gym_env.c $(ENVS_SRCDIR)/half_cheetah.c $(ENVS_SRCDIR)/ant.c $(ENVS_SRCDIR)/humanoid.c
+ENVS_HDR := $(ENVS_SRCDIR)/gym_env.h
+ENVS_OBJ = $(patsubst $(ENVS_SRCDIR)/%.c,$(ENVS_OUT)/%.o,$(ENVS_SRC))
+ENVS_LIB = $(ENVS_OUT)/libgym_envs.a
+ENVS_TEST = $(ENVS_OUT)/test_gym_envs
+ENVS_ASSETS ?= $(BUILD)/assets
+ENVS_GOLDEN ?= tests/golden/gym
+
+ENVS_CFLAGS ?= -std=c11 -D_POSIX_C_SOURCE=200809L -O2 -g -Wall -Wextra -Wshadow -Wstrict-prototypes
+ENVS_SAN_FLAGS := -fsanitize=address,undefined -fno-sanitize-recover=undefined -fno-omit-frame-pointer
+ifeq ($(ENVS_VARIANT),asan)
+ENVS_CFLAGS += -O1 $(ENVS_SAN_FLAGS)
+ENVS_LDFLAGS += $(ENVS_SAN_FLAGS)
+endif
+
+# MuJoCo: the system library, or the one in MUJOCO_DIR (linked by file name, found at run time via rpath).
+ifeq ($(strip $(MUJOCO_DIR)),)
+MUJOCO_CFLAGS ?=
+MUJOCO_LIBS ?= -lmujoco
+else
+MUJOCO_SO = $(firstword $(wildcard $(MUJOCO_DIR)/libmujoco.so.*) $(wildcard $(MUJOCO_DIR)/libmujoco.so))
+MUJOCO_CFLAGS ?= -I$(MUJOCO_DIR)/include
+MUJOCO_LIBS ?= $(MUJOCO_SO) -Wl,-rpath,$(abspath $(MUJOCO_DIR))
+endif
+
+# The venv's wheel, for test-envs-wheel when MUJOCO_DIR is not given.
+ENVS_WHEEL_DIR = $(firstword $(wildcard .venv/lib/python3*/site-packages/mujoco))
+
+.PHONY: envs test-envs test-envs-wheel test-envs-asan test-envs-all envs-check-assets envs-clean
+
+envs: $(ENVS_LIB)
+
+$(ENVS_OUT)/%.o: $(ENVS_SRCDIR)/%.c $(ENVS_HDR)
+	@mkdir -p $(@D)
+	$(CC) $(ENVS_CFLAGS) $(MUJOCO_CFLAGS) -I$(ENVS_SRCDIR) -c $< -o $@
+
+$(ENVS_LIB): $(ENVS_OBJ)
+	@rm -f $@
+	ar rcs $@ $^
+
+$(ENVS_OUT)/test_gym_envs.o: tests/c/test_gym_envs.c $(ENVS_HDR)
+	@mkdir -p $(@D)
+	$(CC) $(ENVS_CFLAGS) $(MUJOCO_CFLAGS) -I$(ENVS_SRCDIR) -c $< -o $@
+
+$(ENVS_TEST): $(ENVS_OUT)/test_gym_envs.o $(ENVS_LIB)
+	$(CC) $(ENVS_LDFLAGS) $^ $(MUJOCO_LIBS) -lm -o $@
+
+envs-check-assets:
+	@test -f $(ENVS_ASSETS)/half_cheetah.xml -a -f $(ENVS_ASSETS)/ant.xml -a -f $(ENVS_ASSETS)/humanoid.xml || \
+	  { echo "missing $(ENVS_ASSETS)/*.xml: run scripts/setup.sh"; exit 1; }
+
+test-envs: $(ENVS_TEST) envs-check-assets
+	$(ENVS_TEST) $(ENVS_ASSETS) $(ENVS_GOLDEN)
+
+test-envs-wheel:
+	@d="$(or $(MUJOCO_DIR),$(ENVS_WHEEL_DIR))"; \
+	  test -n "$$d" -a -f "$$d/include/mujoco/mujoco.h" || { echo "no mujoco wheel found (set MUJOCO_DIR or run scripts/setup.sh)"; exit 1; }; \
+	  $(MAKE) --no-print-directory test-envs MUJOCO_DIR="$$d" ENVS_VARIANT=wheel
+
+test-envs-asan:
+	ASAN_OPTIONS=detect_leaks=1 UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
+	  $(MAKE) --no-print-directory test-envs MUJOCO_DIR= ENVS_VARIANT=asan
+
+test-envs-all: test-envs test-envs-wheel test-envs-asan
+
+envs-clean:
+	rm -rf $(BUILD)/envs
