@@ -550,7 +550,11 @@ static void test_pairwise_sum(void) {
     CHECK(gym_sum_squares(x, 0, -1, 1) == 0.0, "empty sum");
 }
 
+/* MuJoCo warnings (e.g. 4.x's settotalmass deprecation) go to stdout instead of MUJOCO_LOG.TXT. */
+static void quiet_warning(const char *msg) { printf("mujoco warning: %s\n", msg); }
+
 int main(int argc, char **argv) {
+    mju_user_warning = quiet_warning;
     if (argc > 1) g_assets = argv[1];
     if (argc > 2) g_golden = argv[2];
     if (mj_version() != mjVERSION_HEADER) {
