@@ -205,6 +205,7 @@ static void test_conformance(const char *name) {
 
     printf("%s (MuJoCo %s, %d steps; err = |c-g|/max(1,|g|); strict for %d steps at %.0e):\n", name, mj_versionString(),
            g.steps, strict_steps, tol);
+    printf("  reset obs_err %.3g\n", e0);
     printf("  step  obs_err     rew_err     xvel_err    term c/g\n");
     double worst_obs = 0, worst_rew = 0;
     int flag_mismatch = 0, first_flag_mismatch = 0;
