@@ -84,3 +84,22 @@ test-envs-all: test-envs test-envs-wheel test-envs-asan
 
 envs-clean:
 	rm -rf $(BUILD)/envs
+
+# ---- training host (needs the tfms3 library: include/tfms3.h + target/release/libtfms3.a) ----
+#   make tfms3-mujoco            -> $(BUILD)/tfms3-mujoco
+#   make test-tfms3-mujoco       smoke test: short TD3 run + kill/resume equality (tests/c/test_tfms3_mujoco.sh)
+TFMS3_INCLUDE ?= include
+TFMS3_LIB ?= target/release/libtfms3.a
+TFMS3_NATIVE_LIBS ?= -lgcc_s -lutil -lrt -lpthread -lm -ldl -lc
+TFMS3_MUJOCO = $(BUILD)/tfms3-mujoco
+
+.PHONY: tfms3-mujoco test-tfms3-mujoco
+tfms3-mujoco: $(TFMS3_MUJOCO)
+
+$(TFMS3_MUJOCO): examples_c/tfms3_mujoco.c $(ENVS_HDR) $(ENVS_LIB) $(TFMS3_LIB) $(wildcard $(TFMS3_INCLUDE)/tfms3.h)
+	@mkdir -p $(@D)
+	$(CC) $(ENVS_CFLAGS) $(MUJOCO_CFLAGS) -I$(TFMS3_INCLUDE) -I$(ENVS_SRCDIR) $< $(ENVS_LIB) $(TFMS3_LIB) \
+	  $(MUJOCO_LIBS) $(TFMS3_NATIVE_LIBS) -o $@
+
+test-tfms3-mujoco: $(TFMS3_MUJOCO) envs-check-assets
+	bash tests/c/test_tfms3_mujoco.sh $(TFMS3_MUJOCO) $(ENVS_ASSETS)

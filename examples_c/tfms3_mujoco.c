@@ -1,0 +1,516 @@
+/*
+ * tfms3_mujoco.c - trains a tfms3 agent (TD3 or TFM-S3) on a Gymnasium v5 MuJoCo task through
+ * the tfms3 C ABI (include/tfms3.h) and the C hosts in examples_c/envs/.
+ *
+ * usage: tfms3-mujoco --env HalfCheetah-v5 --variant td3 --steps N --seed S --out DIR
+ *                     [--eval-every E] [--eval-episodes 10] [--set key=value]... [--resume]
+ *                     [--assets DIR] [--checkpoint-every C] [--quiet]
+ *
+ * DIR receives
+ *   config.json      run arguments + the agent configuration (tfms3_config_to_json)
+ *   progress.csv     env_step,episode,return,length,wall_s  (one row per finished training episode)
+ *   eval.csv         env_step,eval_mean,eval_std,total_env_steps  (total includes search rollouts)
+ *   checkpoint.tfms3 full training state (tfms3_save, atomic), written at the first episode end
+ *                    after every C training steps, on SIGINT/SIGTERM and at the end
+ *   search.jsonl     one line per search round (tfms3 variants)
+ * --resume loads DIR/checkpoint.tfms3 and continues to N steps; CSV rows written after that
+ * checkpoint (by a killed run) are dropped so that nothing is counted twice. Checkpoints are
+ * taken between episodes, so a resumed run starts a fresh episode with a fresh env.
+ * Evaluation runs the deterministic policy on a separate env instance, episodes seeded
+ * seed+100, seed+101, ... (tfms3_evaluate), at step 0 and every E training steps.
+ */
+#ifndef _POSIX_C_SOURCE
+#define _POSIX_C_SOURCE 200809L
+#endif
+#define GYM_ENV_WITH_TFMS3
+#include "gym_env.h"
+
+#include <errno.h>
+#include <inttypes.h>
+#include <math.h>
+#include <signal.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/stat.h>
+#include <time.h>
+#include <unistd.h>
+
+#define MAX_SETS 64
+
+typedef struct args {
+    const char *env_name, *variant, *out, *assets;
+    uint64_t steps, seed, eval_every, checkpoint_every;
+    uint32_t eval_episodes;
+    const char *sets[MAX_SETS];
+    int n_sets;
+    bool resume, quiet;
+} args;
+
+/* State shared with the episode callback. */
+typedef struct run {
+    FILE *progress;
+    double wall0;       /* monotonic time at start of this process */
+    double wall_offset; /* wall seconds already spent by earlier (resumed) processes */
+    uint64_t episodes;
+    double last_return;
+    double last_eval;
+    bool have_eval;
+    bool checkpoint_due;  /* stop at the next episode end to checkpoint */
+    uint64_t next_checkpoint;
+    uint64_t target_steps, start_steps;
+    double last_print;
+    bool tty, quiet;
+} run;
+
+static volatile sig_atomic_t g_stop;
+
+static void on_signal(int sig) {
+    (void)sig;
+    g_stop = 1;
+}
+
+static double now_s(void) {
+    struct timespec t;
+    clock_gettime(CLOCK_MONOTONIC, &t);
+    return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
+}
+
+static void usage(FILE *f) {
+    fprintf(f,
+            "usage: tfms3-mujoco --env {HalfCheetah-v5|Ant-v5|Humanoid-v5} --variant {td3|tfms3|oneshot|random}\n"
+            "                    --steps N --seed S --out DIR [--eval-every E] [--eval-episodes 10]\n"
+            "                    [--set key=value]... [--resume] [--assets DIR] [--checkpoint-every C] [--quiet]\n");
+}
+
+static int parse_u64(const char *s, uint64_t *out) {
+    if (!s || !*s || *s == '-') return -1;
+    char *end;
+    errno = 0;
+    unsigned long long v = strtoull(s, &end, 10);
+    if (errno || *end) return -1;
+    *out = (uint64_t)v;
+    return 0;
+}
+
+static int parse_args(int argc, char **argv, args *a) {
+    memset(a, 0, sizeof *a);
+    a->variant = "td3";
+    a->assets = getenv("TFMS3_ASSETS") ? getenv("TFMS3_ASSETS") : "build/assets";
+    a->eval_episodes = 10;
+    a->eval_every = 10000;
+    a->checkpoint_every = 50000;
+    bool have_steps = false, have_seed = false;
+    for (int i = 1; i < argc; i++) {
+        const char *k = argv[i];
+        const char *v = i + 1 < argc ? argv[i + 1] : NULL;
+        uint64_t u;
+#define NEED_VALUE()                                             \
+    do {                                                         \
+        if (!v) {                                                \
+            fprintf(stderr, "tfms3-mujoco: %s needs a value\n", k); \
+            return -1;                                           \
+        }                                                        \
+        i++;                                                     \
+    } while (0)
+#define NEED_U64(dst)                                                         \
+    do {                                                                      \
+        NEED_VALUE();                                                         \
+        if (parse_u64(v, &u)) {                                               \
+            fprintf(stderr, "tfms3-mujoco: %s: '%s' is not a non-negative integer\n", k, v); \
+            return -1;                                                        \
+        }                                                                     \
+        dst = u;                                                              \
+    } while (0)
+        if (!strcmp(k, "--env")) { NEED_VALUE(); a->env_name = v; }
+        else if (!strcmp(k, "--variant")) { NEED_VALUE(); a->variant = v; }
+        else if (!strcmp(k, "--out")) { NEED_VALUE(); a->out = v; }
+        else if (!strcmp(k, "--assets")) { NEED_VALUE(); a->assets = v; }
+        else if (!strcmp(k, "--steps")) { NEED_U64(a->steps); have_steps = true; }
+        else if (!strcmp(k, "--seed")) { NEED_U64(a->seed); have_seed = true; }
+        else if (!strcmp(k, "--eval-every")) NEED_U64(a->eval_every);
+        else if (!strcmp(k, "--checkpoint-every")) NEED_U64(a->checkpoint_every);
+        else if (!strcmp(k, "--eval-episodes")) {
+            NEED_U64(u);
+            if (u == 0 || u > 100000) {
+                fprintf(stderr, "tfms3-mujoco: --eval-episodes must be in 1..100000\n");
+                return -1;
+            }
+            a->eval_episodes = (uint32_t)u;
+        } else if (!strcmp(k, "--set")) {
+            NEED_VALUE();
+            if (!strchr(v, '=') || v[0] == '=') {
+                fprintf(stderr, "tfms3-mujoco: --set expects key=value, got '%s'\n", v);
+                return -1;
+            }
+            if (a->n_sets == MAX_SETS) {
+                fprintf(stderr, "tfms3-mujoco: at most %d --set options\n", MAX_SETS);
+                return -1;
+            }
+            a->sets[a->n_sets++] = v;
+        } else if (!strcmp(k, "--resume")) a->resume = true;
+        else if (!strcmp(k, "--quiet")) a->quiet = true;
+        else if (!strcmp(k, "--help") || !strcmp(k, "-h")) { usage(stdout); exit(0); }
+        else {
+            fprintf(stderr, "tfms3-mujoco: unknown option '%s'\n", k);
+            return -1;
+        }
+#undef NEED_U64
+#undef NEED_VALUE
+    }
+    if (!a->env_name || !a->out || !have_steps || !have_seed) {
+        fprintf(stderr, "tfms3-mujoco: --env, --steps, --seed and --out are required\n");
+        return -1;
+    }
+    if (a->seed > UINT64_MAX - 100000) {
+        fprintf(stderr, "tfms3-mujoco: --seed too large\n");
+        return -1;
+    }
+    return 0;
+}
+
+static int fail_tfms3(const char *what, tfms3_status st) {
+    fprintf(stderr, "tfms3-mujoco: %s failed (status %d): %s\n", what, (int)st, tfms3_last_error_message());
+    return 1;
+}
+
+static int path_join(char *buf, size_t len, const char *dir, const char *name) {
+    int n = snprintf(buf, len, "%s/%s", dir, name);
+    return (n < 0 || (size_t)n >= len) ? -1 : 0;
+}
+
+/* Keeps the header and the rows whose first field (env_step) is <= max_step; atomic rewrite. */
+static int truncate_csv(const char *path, uint64_t max_step, double *last_wall, uint64_t *rows_kept) {
+    FILE *in = fopen(path, "r");
+    if (!in) return 0; /* nothing to truncate */
+    char tmp[4200];
+    if (snprintf(tmp, sizeof tmp, "%s.tmp", path) >= (int)sizeof tmp) {
+        fclose(in);
+        return -1;
+    }
+    FILE *out = fopen(tmp, "w");
+    if (!out) {
+        fclose(in);
+        return -1;
+    }
+    char *line = NULL;
+    size_t cap = 0;
+    bool header = true;
+    uint64_t kept = 0;
+    while (getline(&line, &cap, in) > 0) {
+        if (header) {
+            fputs(line, out);
+            header = false;
+            continue;
+        }
+        char *end;
+        unsigned long long step = strtoull(line, &end, 10);
+        if (end == line || *end != ',' || step > max_step) continue;
+        fputs(line, out);
+        kept++;
+        if (last_wall) {
+            /* wall_s is the last field of progress.csv */
+            const char *c = strrchr(line, ',');
+            if (c) *last_wall = strtod(c + 1, NULL);
+        }
+    }
+    free(line);
+    fclose(in);
+    int bad = ferror(out);
+    bad |= fclose(out);
+    if (bad || rename(tmp, path) != 0) return -1;
+    if (rows_kept) *rows_kept = kept;
+    return 0;
+}
+
+static FILE *open_csv(const char *path, const char *header, bool append) {
+    bool exists = access(path, F_OK) == 0;
+    FILE *f = fopen(path, append ? "a" : "w");
+    if (f && (!append || !exists)) fprintf(f, "%s\n", header);
+    if (f) fflush(f);
+    return f;
+}
+
+static void print_progress(run *r, const tfms3_stats *s, bool force) {
+    if (r->quiet) return;
+    double t = now_s();
+    if (!force && t - r->last_print < (r->tty ? 0.5 : 10.0)) return;
+    r->last_print = t;
+    double el = t - r->wall0;
+    uint64_t done = s->env_steps > r->start_steps ? s->env_steps - r->start_steps : 0;
+    double rate = el > 0 ? (double)done / el : 0.0;
+    double eta = rate > 0 && r->target_steps > s->env_steps ? (double)(r->target_steps - s->env_steps) / rate : 0.0;
+    char evals[32] = "-";
+    if (r->have_eval) snprintf(evals, sizeof evals, "%.1f", r->last_eval);
+    fprintf(stderr,
+            "%ssteps %" PRIu64 "/%" PRIu64 "  episodes %" PRIu64 "  last return %.1f  eval %s  %.0f steps/s  ETA "
+            "%02d:%02d:%02d%s",
+            r->tty ? "\r" : "", s->env_steps, r->target_steps, s->episodes, s->last_episode_return, evals, rate,
+            (int)(eta / 3600), (int)fmod(eta / 60, 60), (int)fmod(eta, 60), r->tty ? "   " : "\n");
+    fflush(stderr);
+}
+
+static int on_episode(void *user, const tfms3_episode_info *info) {
+    run *r = user;
+    r->episodes = info->episode;
+    r->last_return = info->ret;
+    double wall = r->wall_offset + (now_s() - r->wall0);
+    if (r->progress) {
+        fprintf(r->progress, "%" PRIu64 ",%" PRIu64 ",%.17g,%" PRIu64 ",%.3f\n", info->env_step, info->episode,
+                info->ret, info->length, wall);
+        fflush(r->progress);
+    }
+    if (!r->quiet) {
+        tfms3_stats s;
+        memset(&s, 0, sizeof s);
+        s.env_steps = info->env_step;
+        s.episodes = info->episode;
+        s.last_episode_return = info->ret;
+        print_progress(r, &s, false);
+    }
+    /* Stop between episodes for a checkpoint or a signal. */
+    if (g_stop) return 1;
+    if (info->env_step >= r->next_checkpoint) {
+        r->checkpoint_due = true;
+        return 1;
+    }
+    return 0;
+}
+
+static int write_config_json(const char *path, const args *a, const tfms3_config *cfg) {
+    size_t need = 0, cap = 1 << 16;
+    char *buf = malloc(cap);
+    if (!buf) return -1;
+    tfms3_status st = tfms3_config_to_json(cfg, buf, cap, &need);
+    if (st != TFMS3_OK && need >= cap) {
+        free(buf);
+        cap = need + 1;
+        buf = malloc(cap);
+        if (!buf) return -1;
+        st = tfms3_config_to_json(cfg, buf, cap, &need);
+    }
+    if (st != TFMS3_OK) {
+        free(buf);
+        return fail_tfms3("tfms3_config_to_json", st);
+    }
+    char tmp[4200];
+    snprintf(tmp, sizeof tmp, "%s.tmp", path);
+    FILE *f = fopen(tmp, "w");
+    if (!f) {
+        free(buf);
+        return -1;
+    }
+    fprintf(f,
+            "{\n  \"env\": \"%s\",\n  \"variant\": \"%s\",\n  \"steps\": %" PRIu64 ",\n  \"seed\": %" PRIu64
+            ",\n  \"eval_every\": %" PRIu64 ",\n  \"eval_episodes\": %u,\n  \"eval_seed\": %" PRIu64
+            ",\n  \"checkpoint_every\": %" PRIu64 ",\n  \"tfms3_version\": \"%s\",\n  \"mujoco_version\": \"%s\",\n"
+            "  \"config\": %s\n}\n",
+            a->env_name, a->variant, a->steps, a->seed, a->eval_every, a->eval_episodes, a->seed + 100,
+            a->checkpoint_every, tfms3_version(), mj_versionString(), buf);
+    free(buf);
+    int bad = ferror(f);
+    bad |= fclose(f);
+    if (bad || rename(tmp, path) != 0) return -1;
+    return 0;
+}
+
+static int do_eval(tfms3_agent *agent, const tfms3_env *eval_env, const args *a, run *r, FILE *evalf) {
+    double mean = 0, sd = 0;
+    tfms3_status st = tfms3_evaluate(agent, eval_env, a->eval_episodes, a->seed + 100, &mean, &sd);
+    if (st != TFMS3_OK) return fail_tfms3("tfms3_evaluate", st);
+    tfms3_stats s;
+    st = tfms3_agent_stats(agent, &s);
+    if (st != TFMS3_OK) return fail_tfms3("tfms3_agent_stats", st);
+    fprintf(evalf, "%" PRIu64 ",%.17g,%.17g,%" PRIu64 "\n", s.env_steps, mean, sd, s.env_steps + s.search_env_steps);
+    fflush(evalf);
+    r->last_eval = mean;
+    r->have_eval = true;
+    if (!r->quiet) {
+        if (r->tty) fprintf(stderr, "\n");
+        fprintf(stderr, "eval at %" PRIu64 " steps: %.2f +- %.2f over %u episodes\n", s.env_steps, mean, sd,
+                a->eval_episodes);
+    }
+    return 0;
+}
+
+static void mujoco_warning(const char *msg) { fprintf(stderr, "mujoco warning: %s\n", msg); }
+
+int main(int argc, char **argv) {
+    args a;
+    if (parse_args(argc, argv, &a)) {
+        usage(stderr);
+        return 2;
+    }
+    mju_user_warning = mujoco_warning;
+    if (mkdir(a.out, 0777) != 0 && errno != EEXIST) {
+        fprintf(stderr, "tfms3-mujoco: cannot create %s: %s\n", a.out, strerror(errno));
+        return 1;
+    }
+    char p_ckpt[4096], p_cfg[4096], p_prog[4096], p_eval[4096], p_search[4096];
+    if (path_join(p_ckpt, sizeof p_ckpt, a.out, "checkpoint.tfms3") ||
+        path_join(p_cfg, sizeof p_cfg, a.out, "config.json") ||
+        path_join(p_prog, sizeof p_prog, a.out, "progress.csv") ||
+        path_join(p_eval, sizeof p_eval, a.out, "eval.csv") ||
+        path_join(p_search, sizeof p_search, a.out, "search.jsonl")) {
+        fprintf(stderr, "tfms3-mujoco: --out path too long\n");
+        return 2;
+    }
+
+    char err[1024];
+    gym_env *train_env = gym_env_new_by_name(a.env_name, a.assets, a.seed, err, sizeof err);
+    if (!train_env) {
+        fprintf(stderr, "tfms3-mujoco: %s\n", err);
+        return 1;
+    }
+    gym_env *eval_gym = gym_env_new_by_name(a.env_name, a.assets, a.seed + 100, err, sizeof err);
+    if (!eval_gym) {
+        fprintf(stderr, "tfms3-mujoco: %s\n", err);
+        gym_env_free(train_env);
+        return 1;
+    }
+    tfms3_env env = gym_env_as_tfms3(train_env);
+    tfms3_env eval_env = gym_env_as_tfms3(eval_gym);
+
+    run r;
+    memset(&r, 0, sizeof r);
+    r.wall0 = now_s();
+    r.tty = isatty(STDERR_FILENO);
+    r.quiet = a.quiet;
+    r.target_steps = a.steps;
+
+    int rc = 1;
+    tfms3_status st;
+    tfms3_agent *agent = NULL;
+    FILE *evalf = NULL;
+    bool resumed = false;
+    if (a.resume && access(p_ckpt, F_OK) == 0) {
+        st = tfms3_load(p_ckpt, &agent);
+        if (st != TFMS3_OK) {
+            fail_tfms3("tfms3_load", st);
+            goto out;
+        }
+        /* The checkpoint may hold an episode in progress (e.g. the final save); its env state is
+         * gone, so abandon it: training resumes with a fresh, library-seeded episode. */
+        if ((st = tfms3_episode_reset(agent)) != TFMS3_OK) {
+            fail_tfms3("tfms3_episode_reset", st);
+            goto out;
+        }
+        resumed = true;
+        if (a.n_sets)
+            fprintf(stderr, "tfms3-mujoco: --resume: the checkpoint's configuration is used; --set ignored\n");
+    } else {
+        if (a.resume) fprintf(stderr, "tfms3-mujoco: --resume: no checkpoint in %s, starting fresh\n", a.out);
+        tfms3_config cfg = tfms3_config_default();
+        char seed_s[32];
+        snprintf(seed_s, sizeof seed_s, "%" PRIu64, a.seed);
+        if ((st = tfms3_config_set(&cfg, "variant", a.variant)) != TFMS3_OK ||
+            (st = tfms3_config_set(&cfg, "seed", seed_s)) != TFMS3_OK) {
+            fail_tfms3("tfms3_config_set", st);
+            goto out;
+        }
+        for (int i = 0; i < a.n_sets; i++) {
+            char kv[512];
+            snprintf(kv, sizeof kv, "%s", a.sets[i]);
+            char *eq = strchr(kv, '=');
+            *eq = '\0';
+            if ((st = tfms3_config_set(&cfg, kv, eq + 1)) != TFMS3_OK) {
+                fprintf(stderr, "tfms3-mujoco: --set %s: ", a.sets[i]);
+                fail_tfms3("tfms3_config_set", st);
+                goto out;
+            }
+        }
+        st = tfms3_agent_new(&cfg, env.obs_dim, env.act_dim, env.act_low, env.act_high, &agent);
+        if (st != TFMS3_OK) {
+            fail_tfms3("tfms3_agent_new", st);
+            goto out;
+        }
+        if (write_config_json(p_cfg, &a, &cfg) != 0) {
+            fprintf(stderr, "tfms3-mujoco: cannot write %s\n", p_cfg);
+            goto out;
+        }
+    }
+    if ((st = tfms3_search_log_path(agent, p_search)) != TFMS3_OK) {
+        fail_tfms3("tfms3_search_log_path", st);
+        goto out;
+    }
+
+    tfms3_stats s;
+    if ((st = tfms3_agent_stats(agent, &s)) != TFMS3_OK) {
+        fail_tfms3("tfms3_agent_stats", st);
+        goto out;
+    }
+    r.start_steps = s.env_steps;
+    if (resumed) {
+        if (truncate_csv(p_prog, s.env_steps, &r.wall_offset, NULL) || truncate_csv(p_eval, s.env_steps, NULL, NULL)) {
+            fprintf(stderr, "tfms3-mujoco: cannot rewrite the CSV files in %s\n", a.out);
+            goto out;
+        }
+        fprintf(stderr, "tfms3-mujoco: resumed from %s at %" PRIu64 " steps, %" PRIu64 " episodes\n", p_ckpt,
+                s.env_steps, s.episodes);
+    }
+    r.progress = open_csv(p_prog, "env_step,episode,return,length,wall_s", resumed);
+    evalf = open_csv(p_eval, "env_step,eval_mean,eval_std,total_env_steps", resumed);
+    if (!r.progress || !evalf) {
+        fprintf(stderr, "tfms3-mujoco: cannot open the CSV files in %s\n", a.out);
+        goto out;
+    }
+
+    struct sigaction sa;
+    memset(&sa, 0, sizeof sa);
+    sa.sa_handler = on_signal;
+    sa.sa_flags = SA_RESETHAND; /* a second signal kills at once */
+    sigaction(SIGINT, &sa, NULL);
+    sigaction(SIGTERM, &sa, NULL);
+
+    const uint64_t ce = a.checkpoint_every ? a.checkpoint_every : UINT64_MAX;
+    r.next_checkpoint = s.env_steps + ce;
+    uint64_t next_eval = UINT64_MAX;
+    if (a.eval_every) {
+        next_eval = (s.env_steps / a.eval_every + 1) * a.eval_every;
+        if (!resumed && do_eval(agent, &eval_env, &a, &r, evalf)) goto out;
+    }
+    while (s.env_steps < a.steps && !g_stop) {
+        uint64_t until = a.steps < next_eval ? a.steps : next_eval;
+        st = tfms3_train(agent, &env, until - s.env_steps, on_episode, &r);
+        if (st != TFMS3_OK && st != TFMS3_INTERRUPTED) {
+            fail_tfms3("tfms3_train", st);
+            goto out;
+        }
+        if ((st = tfms3_agent_stats(agent, &s)) != TFMS3_OK) {
+            fail_tfms3("tfms3_agent_stats", st);
+            goto out;
+        }
+        if (r.checkpoint_due) {
+            r.checkpoint_due = false;
+            if ((st = tfms3_save(agent, p_ckpt)) != TFMS3_OK) {
+                fail_tfms3("tfms3_save", st);
+                goto out;
+            }
+            r.next_checkpoint = s.env_steps + ce;
+        }
+        if (s.env_steps >= next_eval) {
+            if (do_eval(agent, &eval_env, &a, &r, evalf)) goto out;
+            next_eval += a.eval_every;
+        }
+        print_progress(&r, &s, false);
+    }
+    if (g_stop) fprintf(stderr, "\ntfms3-mujoco: interrupted at %" PRIu64 " steps\n", s.env_steps);
+    else if (a.eval_every && a.steps % a.eval_every != 0 && do_eval(agent, &eval_env, &a, &r, evalf))
+        goto out;
+    /* A final checkpoint. After an interruption inside an episode this state is mid-episode;
+     * a resumed run still starts a fresh episode with a fresh env. */
+    if ((st = tfms3_save(agent, p_ckpt)) != TFMS3_OK) {
+        fail_tfms3("tfms3_save", st);
+        goto out;
+    }
+    print_progress(&r, &s, true);
+    if (!a.quiet) fprintf(stderr, "\n");
+    rc = g_stop ? 130 : 0;
+out:
+    if (r.progress) fclose(r.progress);
+    if (evalf) fclose(evalf);
+    tfms3_agent_free(agent);
+    gym_env_free(eval_gym);
+    gym_env_free(train_env);
+    return rc;
+}
