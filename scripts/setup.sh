@@ -12,11 +12,15 @@ BUILD="${BUILD:-build}"
 log() { echo "setup: $*"; }
 
 # 1. libmujoco-dev (MuJoCo 2.2.2 on Debian bookworm)
-if [ ! -f /usr/include/mujoco/mujoco.h ]; then
-    SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo -n"
+SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo -n"
+APT_UPDATED=""
+apt_install() {
+    [ -n "$APT_UPDATED" ] || { $SUDO apt-get update -qq >/dev/null; APT_UPDATED=1; }
+    $SUDO apt-get install -y -qq --no-install-recommends "$@" >/dev/null
+}
+if ! dpkg -s libmujoco-dev >/dev/null 2>&1 || [ ! -f /usr/include/mujoco/mujoco.h ]; then
     log "installing libmujoco-dev"
-    $SUDO apt-get update -qq >/dev/null
-    $SUDO apt-get install -y -qq --no-install-recommends libmujoco-dev >/dev/null
+    apt_install libmujoco-dev
 fi
 
 # 2. .venv
@@ -25,7 +29,12 @@ STAMP=.venv/.tfms3-requirements.sha256
 want="$(sha256sum "$REQ" | cut -d' ' -f1)"
 if [ ! -x .venv/bin/python ]; then
     log "creating .venv"
-    python3 -m venv .venv
+    if ! python3 -m venv .venv >/dev/null 2>&1; then
+        # Debian's python3 needs python3-venv for ensurepip
+        rm -rf .venv
+        apt_install python3-venv
+        python3 -m venv .venv
+    fi
 fi
 if [ "$(cat "$STAMP" 2>/dev/null || true)" != "$want" ]; then
     log "pip install -r $REQ"

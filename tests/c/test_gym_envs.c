@@ -537,6 +537,26 @@ static void test_independence(void) {
     gym_env_free(y);
 }
 
+/* get_state/set_state round trip (gymnasium's set_state: no data reset, step count kept). */
+static void test_state_roundtrip(void) {
+    gym_env *env = make_env("HalfCheetah-v5", 8);
+    double q[9], v[9], o0[17], o1[17], act[6] = {0.5, -0.5, 0.25, -0.25, 0.1, -0.1};
+    gym_env_reset(env, o0);
+    gym_env_get_state(env, q, v);
+    for (int k = 0; k < 7; k++) gym_env_step(env, act, o1, NULL, NULL, NULL, NULL);
+    CHECK(memcmp(o0, o1, sizeof o0), "stepping changes the observation");
+    CHECK(gym_env_set_state(env, q, v, o1) == GYM_OK && !memcmp(o0, o1, sizeof o0),
+          "set_state restores the observation");
+    gym_info info;
+    gym_env_info(env, &info);
+    CHECK(info.episode_step == 7, "set_state keeps the step count (%llu)", (unsigned long long)info.episode_step);
+    double q2[9];
+    gym_env_get_state(env, q2, NULL);
+    CHECK(!memcmp(q, q2, sizeof q), "get_state returns what set_state set");
+    CHECK(gym_env_set_state(env, NULL, v, NULL) == GYM_ERR_NULL, "set_state NULL qpos");
+    gym_env_free(env);
+}
+
 static void test_pairwise_sum(void) {
     double x[300];
     for (int i = 0; i < 300; i++) x[i] = (i % 7 - 3) * 0.25;
@@ -574,6 +594,7 @@ int main(int argc, char **argv) {
     test_reset_noise();
     test_quaternion_kept();
     test_independence();
+    test_state_roundtrip();
     test_pairwise_sum();
     printf("%d passed, %d failed\n", g_pass, g_fail);
     return g_fail ? 1 : 0;
