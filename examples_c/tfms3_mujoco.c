@@ -253,11 +253,11 @@ static void print_progress(run *r, const tfms3_stats *s, bool force) {
 static int on_episode(void *user, const tfms3_episode_info *info) {
     run *r = user;
     r->episodes = info->episode;
-    r->last_return = info->ret;
+    r->last_return = info->episode_return;
     double wall = r->wall_offset + (now_s() - r->wall0);
     if (r->progress) {
         fprintf(r->progress, "%" PRIu64 ",%" PRIu64 ",%.17g,%" PRIu64 ",%.3f\n", info->env_step, info->episode,
-                info->ret, info->length, wall);
+                info->episode_return, info->length, wall);
         fflush(r->progress);
     }
     if (!r->quiet) {
@@ -265,7 +265,7 @@ static int on_episode(void *user, const tfms3_episode_info *info) {
         memset(&s, 0, sizeof s);
         s.env_steps = info->env_step;
         s.episodes = info->episode;
-        s.last_episode_return = info->ret;
+        s.last_episode_return = info->episode_return;
         print_progress(r, &s, false);
     }
     /* Stop between episodes for a checkpoint or a signal. */
@@ -492,7 +492,7 @@ int main(int argc, char **argv) {
             if (do_eval(agent, &eval_env, &a, &r, evalf)) goto out;
             next_eval += a.eval_every;
         }
-        print_progress(&r, &s, false);
+        if (s.env_steps < a.steps) print_progress(&r, &s, false);
     }
     if (g_stop) fprintf(stderr, "\ntfms3-mujoco: interrupted at %" PRIu64 " steps\n", s.env_steps);
     else if (a.eval_every && a.steps % a.eval_every != 0 && do_eval(agent, &eval_env, &a, &r, evalf))
