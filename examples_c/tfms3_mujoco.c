@@ -16,6 +16,8 @@
  * --resume loads DIR/checkpoint.tfms3 and continues to N steps; CSV rows written after that
  * checkpoint (by a killed run) are dropped so that nothing is counted twice. Checkpoints are
  * taken between episodes, so a resumed run starts a fresh episode with a fresh env.
+ * --margin-compat on (default) doubles the geom margins when linked against MuJoCo < 2.3, so
+ * that contacts behave as in the MuJoCo >= 2.3 that gymnasium v5 uses (gym_env.h).
  * Evaluation runs the deterministic policy on a separate env instance, episodes seeded
  * seed+100, seed+101, ... (tfms3_evaluate), at step 0 and every E training steps.
  */
@@ -45,6 +47,7 @@ typedef struct args {
     const char *sets[MAX_SETS];
     int n_sets;
     bool resume, quiet;
+    bool margin_compat; /* gym_env_set_margin_compat (only acts on MuJoCo < 2.3) */
 } args;
 
 /* State shared with the episode callback. */
@@ -80,7 +83,8 @@ static void usage(FILE *f) {
     fprintf(f,
             "usage: tfms3-mujoco --env {HalfCheetah-v5|Ant-v5|Humanoid-v5} --variant {td3|tfms3|oneshot|random}\n"
             "                    --steps N --seed S --out DIR [--eval-every E] [--eval-episodes 10]\n"
-            "                    [--set key=value]... [--resume] [--assets DIR] [--checkpoint-every C] [--quiet]\n");
+            "                    [--set key=value]... [--resume] [--assets DIR] [--checkpoint-every C]\n"
+            "                    [--margin-compat on|off] [--quiet]\n");
 }
 
 static int parse_u64(const char *s, uint64_t *out) {
@@ -100,6 +104,7 @@ static int parse_args(int argc, char **argv, args *a) {
     a->eval_episodes = 10;
     a->eval_every = 10000;
     a->checkpoint_every = 50000;
+    a->margin_compat = true;
     bool have_steps = false, have_seed = false;
     for (int i = 1; i < argc; i++) {
         const char *k = argv[i];
@@ -148,6 +153,14 @@ static int parse_args(int argc, char **argv, args *a) {
                 return -1;
             }
             a->sets[a->n_sets++] = v;
+        } else if (!strcmp(k, "--margin-compat")) {
+            NEED_VALUE();
+            if (!strcmp(v, "on")) a->margin_compat = true;
+            else if (!strcmp(v, "off")) a->margin_compat = false;
+            else {
+                fprintf(stderr, "tfms3-mujoco: --margin-compat expects on or off\n");
+                return -1;
+            }
         } else if (!strcmp(k, "--resume")) a->resume = true;
         else if (!strcmp(k, "--quiet")) a->quiet = true;
         else if (!strcmp(k, "--help") || !strcmp(k, "-h")) { usage(stdout); exit(0); }
@@ -303,10 +316,10 @@ static int write_config_json(const char *path, const args *a, const tfms3_config
     fprintf(f,
             "{\n  \"env\": \"%s\",\n  \"variant\": \"%s\",\n  \"steps\": %" PRIu64 ",\n  \"seed\": %" PRIu64
             ",\n  \"eval_every\": %" PRIu64 ",\n  \"eval_episodes\": %u,\n  \"eval_seed\": %" PRIu64
-            ",\n  \"checkpoint_every\": %" PRIu64 ",\n  \"tfms3_version\": \"%s\",\n  \"mujoco_version\": \"%s\",\n"
-            "  \"config\": %s\n}\n",
+            ",\n  \"checkpoint_every\": %" PRIu64 ",\n  \"margin_compat\": %s,\n  \"tfms3_version\": \"%s\",\n"
+            "  \"mujoco_version\": \"%s\",\n  \"config\": %s\n}\n",
             a->env_name, a->variant, a->steps, a->seed, a->eval_every, a->eval_episodes, a->seed + 100,
-            a->checkpoint_every, tfms3_version(), mj_versionString(), buf);
+            a->checkpoint_every, a->margin_compat ? "true" : "false", tfms3_version(), mj_versionString(), buf);
     free(buf);
     int bad = ferror(f);
     bad |= fclose(f);
@@ -368,6 +381,8 @@ int main(int argc, char **argv) {
         gym_env_free(train_env);
         return 1;
     }
+    gym_env_set_margin_compat(train_env, a.margin_compat);
+    gym_env_set_margin_compat(eval_gym, a.margin_compat);
     tfms3_env env = gym_env_as_tfms3(train_env);
     tfms3_env eval_env = gym_env_as_tfms3(eval_gym);
 

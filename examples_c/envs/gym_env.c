@@ -24,6 +24,7 @@ struct gym_env {
     double *act_high;     /* act_dim */
     double *scratch_qpos; /* nq: copy kept across mj_forward (quaternion pitfall) */
     double *scratch_qvel; /* nv */
+    double *geom_margin0; /* ngeom: margins as loaded from the XML */
     gym_rng rng;
     uint64_t episode_step;
     uint64_t max_episode_steps;
@@ -162,7 +163,7 @@ gym_env *gym_env_new(const gym_task *task, const char *xml_path, uint64_t seed, 
     }
     gym_env *env = calloc(1, sizeof *env);
     mjData *d = mj_makeData(m);
-    double *buf = calloc((size_t)(2 * m->nu + m->nq + m->nv), sizeof(double));
+    double *buf = calloc((size_t)(2 * m->nu + m->nq + m->nv + m->ngeom), sizeof(double));
     if (!env || !d || !buf) {
         write_err(err, err_len, "%s: out of memory", task->name);
         free(env);
@@ -178,6 +179,8 @@ gym_env *gym_env_new(const gym_task *task, const char *xml_path, uint64_t seed, 
     env->act_high = buf + m->nu;
     env->scratch_qpos = buf + 2 * m->nu;
     env->scratch_qvel = env->scratch_qpos + m->nq;
+    env->geom_margin0 = env->scratch_qvel + m->nv;
+    memcpy(env->geom_margin0, m->geom_margin, sizeof(double) * (size_t)m->ngeom);
     for (int i = 0; i < m->nu; i++) {
         if (m->actuator_ctrllimited[i]) {
             env->act_low[i] = m->actuator_ctrlrange[2 * i];
@@ -233,6 +236,13 @@ mjData *gym_env_data(gym_env *env) { return env ? env->d : NULL; }
 int gym_env_set_max_episode_steps(gym_env *env, uint64_t max_steps) {
     if (!env) return GYM_ERR_NULL;
     env->max_episode_steps = max_steps;
+    return GYM_OK;
+}
+
+int gym_env_set_margin_compat(gym_env *env, bool on) {
+    if (!env) return GYM_ERR_NULL;
+    const double f = (on && mj_version() < 230) ? 2.0 : 1.0;
+    for (int i = 0; i < env->m->ngeom; i++) env->m->geom_margin[i] = f * env->geom_margin0[i];
     return GYM_OK;
 }
 

@@ -134,6 +134,17 @@ double gym_env_dt(const gym_env *env);
 /** Sets the TimeLimit (default 1000); 0 disables truncation. */
 int gym_env_set_max_episode_steps(gym_env *env, uint64_t max_steps);
 
+/**
+ * Contact-margin compatibility for MuJoCo 2.2 (off by default: the XML's margins as loaded).
+ * MuJoCo 2.2 combines the margins of a colliding geom pair as max(m1, m2); MuJoCo >= 2.3, which
+ * gymnasium v5 requires, uses m1 + m2. With `on`, every geom margin is set to twice the XML
+ * value when the linked library is older than 2.3, which reproduces the newer pair margin
+ * whenever both geoms have the same margin (true for ant.xml and humanoid.xml). It is a no-op
+ * on MuJoCo >= 2.3 and for HalfCheetah (no margins). Takes effect from the next mj_step.
+ * Returns GYM_OK.
+ */
+int gym_env_set_margin_compat(gym_env *env, bool on);
+
 /** Re-seeds the reset RNG (like gymnasium's reset(seed=...)); the next reset uses the new stream. */
 void gym_env_seed(gym_env *env, uint64_t seed);
 

@@ -173,7 +173,7 @@ static double max_rel_err(const double *c, const double *g, int n) {
 
 /* ------------------------------------------------------------------ conformance */
 
-static void test_conformance(const char *name) {
+static void test_conformance(const char *name, bool margin_compat) {
     char path[1024];
     snprintf(path, sizeof path, "%s/%s.txt", g_golden, name);
     golden g;
@@ -182,6 +182,7 @@ static void test_conformance(const char *name) {
         return;
     }
     gym_env *env = make_env(name, 0);
+    gym_env_set_margin_compat(env, margin_compat);
     const int fails_before = g_fail;
     CHECK(!strcmp(g.env, name), "golden env id '%s' != '%s'", g.env, name);
     CHECK(g.nq == gym_env_nq(env) && g.nv == gym_env_nv(env) && g.nu == (int)gym_env_act_dim(env) &&
@@ -203,8 +204,8 @@ static void test_conformance(const char *name) {
     double e0 = max_rel_err(obs, g.obs0, g.obs_dim);
     CHECK(e0 <= tol, "%s: reset observation err %.3g > %.1g", name, e0, tol);
 
-    printf("%s (MuJoCo %s, %d steps; err = |c-g|/max(1,|g|); strict for %d steps at %.0e):\n", name, mj_versionString(),
-           g.steps, strict_steps, tol);
+    printf("%s%s (MuJoCo %s, %d steps; err = |c-g|/max(1,|g|); strict for %d steps at %.0e):\n", name,
+           margin_compat ? " with margin compat" : "", mj_versionString(), g.steps, strict_steps, tol);
     printf("  reset obs_err %.3g\n", e0);
     printf("  step  obs_err     rew_err     xvel_err    term c/g\n");
     double worst_obs = 0, worst_rew = 0;
@@ -537,6 +538,22 @@ static void test_independence(void) {
     gym_env_free(y);
 }
 
+static void test_margin_compat(void) {
+    gym_env *env = make_env("Ant-v5", 0);
+    const mjModel *m = gym_env_model(env);
+    const double want = mj_version() < 230 ? 0.02 : 0.01;
+    gym_env_set_margin_compat(env, true);
+    int ok = 1;
+    for (int i = 0; i < m->ngeom; i++) ok &= fabs(m->geom_margin[i] - want) < 1e-15;
+    CHECK(ok, "margin compat on: every Ant geom margin %g", want);
+    gym_env_set_margin_compat(env, false);
+    ok = 1;
+    for (int i = 0; i < m->ngeom; i++) ok &= m->geom_margin[i] == 0.01;
+    CHECK(ok, "margin compat off restores the XML margins");
+    CHECK(gym_env_set_margin_compat(NULL, true) == GYM_ERR_NULL, "margin compat NULL env");
+    gym_env_free(env);
+}
+
 /* get_state/set_state round trip (gymnasium's set_state: no data reset, step count kept). */
 static void test_state_roundtrip(void) {
     gym_env *env = make_env("HalfCheetah-v5", 8);
@@ -583,9 +600,13 @@ int main(int argc, char **argv) {
         return 2;
     }
     printf("test_gym_envs: MuJoCo %s, assets %s, golden %s\n", mj_versionString(), g_assets, g_golden);
-    test_conformance("HalfCheetah-v5");
-    test_conformance("Ant-v5");
-    test_conformance("Humanoid-v5");
+    test_conformance("HalfCheetah-v5", false);
+    test_conformance("Ant-v5", false);
+    test_conformance("Humanoid-v5", false);
+    /* Same checks with gym_env_set_margin_compat (a no-op on MuJoCo >= 2.3; on 2.2 the drift is
+     * printed for comparison). */
+    test_conformance("Ant-v5", true);
+    test_conformance("Humanoid-v5", true);
     test_health_rules();
     test_termination_flags();
     test_truncation();
@@ -595,6 +616,7 @@ int main(int argc, char **argv) {
     test_quaternion_kept();
     test_independence();
     test_state_roundtrip();
+    test_margin_compat();
     test_pairwise_sum();
     printf("%d passed, %d failed\n", g_pass, g_fail);
     return g_fail ? 1 : 0;
