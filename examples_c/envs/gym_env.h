@@ -18,7 +18,10 @@
  * conformance tests set the post-reset state explicitly with gym_env_reset_to_state().
  *
  * Several instances may live in one process; each owns its mjModel and mjData. An instance
- * must not be used from two threads at once. All functions return GYM_OK (0) on success and
+ * must not be used from two threads at once; create instances from one thread at a time
+ * (MuJoCo's XML parser is not documented as thread-safe). MuJoCo reports internal errors
+ * through mju_user_error, whose default ends the process; warnings go through
+ * mju_user_warning (default: MUJOCO_LOG.TXT and stdout). All functions return GYM_OK (0) on success and
  * a negative gym_status otherwise; gym_env_last_error() describes the last failure of that
  * instance.
  */

@@ -538,6 +538,31 @@ static void test_independence(void) {
     gym_env_free(y);
 }
 
+/* The reset observation's cfrc_ext part is 0, also after a previous episode (mj_resetData clears it,
+ * mj_forward does not compute it). */
+static void test_reset_clears_contact_forces(void) {
+    gym_env *h = make_env("Humanoid-v5", 6), *a = make_env("Ant-v5", 6);
+    double oh[348], oa[105], ah[17] = {0}, aa[8] = {0};
+    gym_env_reset(h, oh);
+    gym_env_reset(a, oa);
+    for (int k = 0; k < 30; k++) {
+        gym_env_step(h, ah, oh, NULL, NULL, NULL, NULL);
+        gym_env_step(a, aa, oa, NULL, NULL, NULL, NULL);
+    }
+    double sh = 0, sa = 0;
+    for (int i = 270; i < 348; i++) sh += fabs(oh[i]);
+    for (int i = 27; i < 105; i++) sa += fabs(oa[i]);
+    CHECK(sh > 0 && sa > 0, "contact forces are non-zero while standing/lying on the floor (%g %g)", sh, sa);
+    gym_env_reset(h, oh);
+    gym_env_reset(a, oa);
+    sh = sa = 0;
+    for (int i = 270; i < 348; i++) sh += fabs(oh[i]);
+    for (int i = 27; i < 105; i++) sa += fabs(oa[i]);
+    CHECK(sh == 0 && sa == 0, "reset observation has zero cfrc_ext (%g %g)", sh, sa);
+    gym_env_free(h);
+    gym_env_free(a);
+}
+
 static void test_margin_compat(void) {
     gym_env *env = make_env("Ant-v5", 0);
     const mjModel *m = gym_env_model(env);
@@ -617,6 +642,7 @@ int main(int argc, char **argv) {
     test_independence();
     test_state_roundtrip();
     test_margin_compat();
+    test_reset_clears_contact_forces();
     test_pairwise_sum();
     printf("%d passed, %d failed\n", g_pass, g_fail);
     return g_fail ? 1 : 0;
