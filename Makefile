@@ -17,6 +17,9 @@ VERSION := $(shell sed -n 's/^version = "\(.*\)"/\1/p' Cargo.toml | head -1)
 
 .PHONY: all lib header check-header test test-rust test-c test-cpp install uninstall clean help setup main
 
+# Sections: MuJoCo C hosts + training CLI, Python bindings, FMUs.
+include make/envs.mk
+
 all: lib
 
 help:
@@ -60,7 +63,10 @@ test-c: check-header $(BUILD)/test_core
 test-cpp: $(BUILD)/test_link_cpp
 	$(BUILD)/test_link_cpp
 
-test: check-header test-rust test-c test-cpp
+setup:
+	bash scripts/setup.sh
+
+test: setup check-header test-rust test-c test-cpp test-envs-all test-tfms3-mujoco
 
 # ---- install -----------------------------------------------------------------------
 install: lib
