@@ -5,6 +5,8 @@
 pub mod config;
 pub mod env;
 pub mod error;
+pub mod rng;
+pub mod search;
 pub mod surrogate;
 
 pub use config::Config;

@@ -1,0 +1,22 @@
+//! The TFM-S3 search (Section III of the paper, Algorithms 1-2) as self-contained parts that
+//! need no agent:
+//!
+//! * [`gradient_history`]: ring buffer of the last Q actor-gradient snapshots (G);
+//! * [`subspace`]: the orthonormal basis A of G's top-r left singular vectors, theta_base + A z;
+//! * [`sampler`]: GaussianSample(z_s, P) and the initial context (z = 0 first);
+//! * [`gp`]: a Gaussian-process [`crate::surrogate::Surrogate`] (ARD Matérn-5/2);
+//! * [`search_round`]: one round of Algorithm 2 over a rollout closure, its variants and log;
+//! * [`schedule`]: when rounds happen (Algorithm 1).
+
+pub mod gp;
+pub mod gradient_history;
+pub mod sampler;
+pub mod schedule;
+pub mod search_round;
+pub mod subspace;
+
+pub use gp::GpSurrogate;
+pub use gradient_history::GradientHistory;
+pub use sampler::GaussianSampler;
+pub use search_round::{run_round, IterationRecord, RoundOutcome, RoundTimes, SearchParams};
+pub use subspace::{Subspace, SubspaceMethod};

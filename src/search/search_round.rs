@@ -1,0 +1,617 @@
+//! One search round: Algorithm 2 of the paper, generic over the rollout so that it needs no
+//! agent and no environment.
+//!
+//! ```text
+//! context  <- GaussianSample-based initial points (point 0 is z = 0)     [n_init rollouts]
+//! for n = 1..n_guided:
+//!     fit the surrogate on the context
+//!     z_c   <- argmax_{(z, y) in context} y            (first on ties)
+//!     Z_e   <- GaussianSample(z_c, N)
+//!     z*    <- argmax_{z in Z_e} predicted mean        (first on ties)
+//!     y*    <- J(theta_base + A z*)                                         [1 rollout]
+//!     context <- context U {(z*, y*)}
+//! z_best <- argmax over the whole context; theta* = theta_base + A z_best
+//! ```
+//!
+//! Variants, all with the same rollout budget K + T (32 with the paper's K = T = 16):
+//!
+//! | variant  | initial context (z = 0 included)  | guided rollouts |
+//! |----------|-----------------------------------|-----------------|
+//! | tfms3    | K                                 | T               |
+//! | oneshot  | K + T - 1                         | 1               |
+//! | random   | K + T (no surrogate)              | 0               |
+//! | td3      | no search: returns theta_base, 0 rollouts            |
+//!
+//! `oneshot` is the paper's one-shot ablation (screen once with the surrogate, roll out its
+//! single best prediction). To keep the budget identical to tfms3 its initial context has
+//! K + T - 1 points (not K), then one guided rollout. (If K + T = 1 it is just z = 0.)
+//! `random` is random search: K + T points from the initial-context sampler (z = 0 and
+//! GaussianSample(0, K + T - 1)), best kept.
+//!
+//! Returns: a rollout's non-finite return is an error (`TFMS3_NON_FINITE`), never a
+//! candidate; a rollout that fails aborts the round with its error unchanged (the caller's
+//! parameters are untouched: the round only returns theta*, it never writes the actor).
+//!
+//! Common random numbers: `rollout` receives only the parameters. Evaluating every
+//! candidate of a round on the same reset seed(s) (`common_seed`), averaging over
+//! `episodes_per_candidate` episodes, and the held-out re-evaluation (`holdout_episodes`)
+//! are the caller's: it builds the closure for the round with the seeds it wants, and fills
+//! the `holdout_*` / `accepted` fields of the outcome afterwards.
+
+use crate::config::{
+    json_string, Config, TFMS3_VARIANT_ONESHOT, TFMS3_VARIANT_RANDOM, TFMS3_VARIANT_TD3, TFMS3_VARIANT_TFMS3,
+};
+use crate::error::{Error, Result};
+use crate::rng::Rng;
+use crate::search::sampler::{initial_context, GaussianSampler};
+use crate::search::subspace::Subspace;
+use crate::surrogate::Surrogate;
+use std::fmt::Write as _;
+use std::time::Instant;
+
+/// The search hyperparameters of one round.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SearchParams {
+    /// One of `TFMS3_VARIANT_*`.
+    pub variant: u32,
+    /// K: initial context size, z = 0 included.
+    pub context_size: usize,
+    /// T: surrogate-guided iterations.
+    pub inner_iters: usize,
+    /// N: candidates screened per iteration.
+    pub candidates: usize,
+    /// r_local.
+    pub trust_radius: f64,
+    /// sigma.
+    pub sample_sigma: f64,
+}
+
+impl Default for SearchParams {
+    fn default() -> Self {
+        SearchParams::from_config(&Config::default())
+    }
+}
+
+impl SearchParams {
+    /// The search keys of a config (`variant`, `context_size`, `inner_iters`, `candidates`,
+    /// `trust_radius`, `sample_sigma`).
+    pub fn from_config(c: &Config) -> Self {
+        SearchParams {
+            variant: c.variant,
+            context_size: c.context_size as usize,
+            inner_iters: c.inner_iters as usize,
+            candidates: c.candidates as usize,
+            trust_radius: c.trust_radius,
+            sample_sigma: c.sample_sigma,
+        }
+    }
+
+    /// Check the values (the same rules as the config's).
+    pub fn validate(&self) -> Result<()> {
+        if ![TFMS3_VARIANT_TD3, TFMS3_VARIANT_TFMS3, TFMS3_VARIANT_ONESHOT, TFMS3_VARIANT_RANDOM].contains(&self.variant) {
+            return Err(Error::invalid(format!("variant: {} is not a TFMS3_VARIANT_* value", self.variant)));
+        }
+        if self.context_size == 0 {
+            return Err(Error::invalid("context_size must be >= 1 (it includes the center z = 0)"));
+        }
+        if self.candidates == 0 {
+            return Err(Error::invalid("candidates must be >= 1"));
+        }
+        if self.context_size.checked_add(self.inner_iters).is_none() {
+            return Err(Error::invalid("context_size + inner_iters overflows"));
+        }
+        GaussianSampler::new(self.sample_sigma, self.trust_radius)?;
+        Ok(())
+    }
+
+    /// Rollouts per round: K + T for every searching variant, 0 for td3.
+    pub fn budget(&self) -> usize {
+        if self.variant == TFMS3_VARIANT_TD3 {
+            0
+        } else {
+            self.context_size + self.inner_iters
+        }
+    }
+
+    /// (initial context rollouts, surrogate-guided rollouts) of the variant.
+    pub fn split(&self) -> (usize, usize) {
+        let b = self.context_size + self.inner_iters;
+        match self.variant {
+            TFMS3_VARIANT_TFMS3 => (self.context_size, self.inner_iters),
+            TFMS3_VARIANT_ONESHOT => {
+                if b <= 1 {
+                    (b, 0)
+                } else {
+                    (b - 1, 1)
+                }
+            }
+            TFMS3_VARIANT_RANDOM => (b, 0),
+            _ => (0, 0),
+        }
+    }
+
+    /// Whether the variant needs a surrogate.
+    pub fn needs_surrogate(&self) -> bool {
+        self.split().1 > 0
+    }
+}
+
+/// Name of a variant for logs.
+pub fn variant_name(v: u32) -> &'static str {
+    match v {
+        TFMS3_VARIANT_TD3 => "td3",
+        TFMS3_VARIANT_TFMS3 => "tfms3",
+        TFMS3_VARIANT_ONESHOT => "oneshot",
+        TFMS3_VARIANT_RANDOM => "random",
+        _ => "?",
+    }
+}
+
+/// One surrogate-guided iteration.
+#[derive(Clone, Debug, PartialEq)]
+pub struct IterationRecord {
+    /// Center z_c (best context point when the candidates were drawn).
+    pub center: Vec<f64>,
+    /// The chosen candidate z*.
+    pub z: Vec<f64>,
+    /// Its predicted return (surrogate mean).
+    pub predicted: f64,
+    /// Its predictive std, if the surrogate gives one.
+    pub predicted_std: Option<f64>,
+    /// Its actual return y*.
+    pub actual: f64,
+    /// y* - y0 (y0 = best return of the initial context).
+    pub delta_y: f64,
+}
+
+/// Wall time of a round, in seconds.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct RoundTimes {
+    /// In the rollout closure (and forming theta_base + A z).
+    pub rollouts_s: f64,
+    /// Fitting the surrogate and predicting the candidates (and sampling them).
+    pub surrogate_s: f64,
+    /// Computing the basis (copied from `Subspace::seconds()`).
+    pub svd_s: f64,
+    /// The whole `run_round` call plus `svd_s`.
+    pub total_s: f64,
+}
+
+/// Everything a round produced (for the agent and the log).
+#[derive(Clone, Debug, PartialEq)]
+pub struct RoundOutcome {
+    /// `TFMS3_VARIANT_*` of the round.
+    pub variant: u32,
+    /// Surrogate name, when one was used.
+    pub surrogate: Option<&'static str>,
+    /// Dimension of z (the basis' r_eff).
+    pub rank: usize,
+    /// Requested r.
+    pub requested_rank: usize,
+    /// Fraction of ||G||_F^2 the basis captures.
+    pub energy_fraction: f64,
+    /// Rollouts performed (== `SearchParams::budget()` on success).
+    pub rollouts: usize,
+    /// Return of the base policy (the z = 0 rollout); None for td3.
+    pub base_return: Option<f64>,
+    /// Best return of the initial context, y0; None for td3.
+    pub y0: Option<f64>,
+    /// Best return of the whole context; None for td3.
+    pub y_best: Option<f64>,
+    /// Index of the best point in the context (0 = z = 0 = the base policy).
+    pub best_index: Option<usize>,
+    /// z_best (all zeros for td3).
+    pub z_best: Vec<f64>,
+    /// theta* = theta_base + A z_best.
+    pub theta_star: Vec<f32>,
+    /// Every evaluated z, row-major (rollouts x rank), in rollout order.
+    pub context_z: Vec<f64>,
+    /// Their returns, in rollout order (the first `initial` are the initial context).
+    pub context_y: Vec<f64>,
+    /// Size of the initial context.
+    pub initial: usize,
+    /// The guided iterations.
+    pub iterations: Vec<IterationRecord>,
+    /// Wall time split.
+    pub times: RoundTimes,
+    /// Held-out mean return of theta_base on fresh seeds (the agent fills it when measured).
+    pub holdout_base: Option<f64>,
+    /// Held-out mean return of theta* on the same fresh seeds (filled by the agent).
+    pub holdout_best: Option<f64>,
+    /// Whether the agent took theta* (filled by the agent, e.g. by the `accept` rule).
+    pub accepted: Option<bool>,
+}
+
+fn argmax(v: &[f64]) -> Option<usize> {
+    let mut best: Option<usize> = None;
+    for (i, &x) in v.iter().enumerate() {
+        if best.map_or(true, |b| x > v[b]) {
+            best = Some(i);
+        }
+    }
+    best
+}
+
+/// Run one round (see the module docs). `rollout(theta)` returns J(theta).
+pub fn run_round(
+    params: &SearchParams,
+    basis: &Subspace,
+    theta_base: &[f32],
+    mut surrogate: Option<&mut dyn Surrogate>,
+    rng: &mut Rng,
+    rollout: &mut dyn FnMut(&[f32]) -> Result<f64>,
+) -> Result<RoundOutcome> {
+    let t_start = Instant::now();
+    params.validate()?;
+    let d = basis.dim();
+    let r = basis.rank();
+    if theta_base.len() != d {
+        return Err(Error::dim(format!("search round: theta_base has {} values, the basis has dim {d}", theta_base.len())));
+    }
+    let (n_init, n_guided) = params.split();
+    let mut out = RoundOutcome {
+        variant: params.variant,
+        surrogate: None,
+        rank: r,
+        requested_rank: basis.requested_rank(),
+        energy_fraction: basis.energy_fraction(),
+        rollouts: 0,
+        base_return: None,
+        y0: None,
+        y_best: None,
+        best_index: None,
+        z_best: vec![0.0; r],
+        theta_star: theta_base.to_vec(),
+        context_z: Vec::new(),
+        context_y: Vec::new(),
+        initial: n_init,
+        iterations: Vec::new(),
+        times: RoundTimes { svd_s: basis.seconds(), ..Default::default() },
+        holdout_base: None,
+        holdout_best: None,
+        accepted: None,
+    };
+    if params.variant == TFMS3_VARIANT_TD3 {
+        out.times.total_s = t_start.elapsed().as_secs_f64() + out.times.svd_s;
+        return Ok(out);
+    }
+    if n_guided > 0 {
+        match surrogate.as_deref() {
+            Some(s) => out.surrogate = Some(s.name()),
+            None => {
+                return Err(Error::invalid(format!(
+                    "search round: variant {} needs a surrogate",
+                    variant_name(params.variant)
+                )))
+            }
+        }
+    }
+    let sampler = GaussianSampler::new(params.sample_sigma, params.trust_radius)?;
+    let mut theta = vec![0.0f32; d];
+    let mut evaluate = |z: &[f64], times: &mut RoundTimes, count: &mut usize| -> Result<f64> {
+        let t = Instant::now();
+        basis.apply(theta_base, z, &mut theta)?;
+        let y = rollout(&theta);
+        times.rollouts_s += t.elapsed().as_secs_f64();
+        *count += 1;
+        let y = y?;
+        if !y.is_finite() {
+            return Err(Error::non_finite(format!("search round: rollout {} returned {y} (must be finite)", *count - 1)));
+        }
+        Ok(y)
+    };
+
+    // Initial context (point 0 is z = 0).
+    let t = Instant::now();
+    let ctx = initial_context(&sampler, r, n_init, rng)?;
+    out.times.surrogate_s += t.elapsed().as_secs_f64();
+    for z in ctx.chunks_exact(r.max(1)).take(n_init) {
+        let y = evaluate(z, &mut out.times, &mut out.rollouts)?;
+        out.context_z.extend_from_slice(z);
+        out.context_y.push(y);
+    }
+    out.base_return = out.context_y.first().copied();
+    let y0 = out.context_y.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+    out.y0 = Some(y0);
+
+    // Surrogate-guided refinement.
+    if n_guided > 0 {
+        let sur = surrogate.as_deref_mut().expect("checked above");
+        let mut cand = Vec::with_capacity(params.candidates * r);
+        for _ in 0..n_guided {
+            let t = Instant::now();
+            sur.fit(&out.context_z, &out.context_y, r)?;
+            let c = argmax(&out.context_y).expect("context is not empty");
+            let center = out.context_z[c * r..(c + 1) * r].to_vec();
+            cand.clear();
+            sampler.sample_into(&center, params.candidates, rng, &mut cand)?;
+            let pred = sur.predict(&cand)?;
+            out.times.surrogate_s += t.elapsed().as_secs_f64();
+            if pred.mean.len() != params.candidates {
+                return Err(Error::dim(format!(
+                    "search round: surrogate '{}' returned {} predictions for {} candidates",
+                    sur.name(),
+                    pred.mean.len(),
+                    params.candidates
+                )));
+            }
+            crate::error::check_finite(&pred.mean, "surrogate prediction")?;
+            let i = argmax(&pred.mean).expect("candidates >= 1");
+            let z = cand[i * r..(i + 1) * r].to_vec();
+            let y = evaluate(&z, &mut out.times, &mut out.rollouts)?;
+            out.context_z.extend_from_slice(&z);
+            out.context_y.push(y);
+            out.iterations.push(IterationRecord {
+                center,
+                z,
+                predicted: pred.mean[i],
+                predicted_std: pred.std.as_ref().and_then(|s| s.get(i).copied()),
+                actual: y,
+                delta_y: y - y0,
+            });
+        }
+    }
+
+    // Best of the whole context.
+    let b = argmax(&out.context_y).expect("context is not empty");
+    out.best_index = Some(b);
+    out.y_best = Some(out.context_y[b]);
+    out.z_best = out.context_z[b * r..(b + 1) * r].to_vec();
+    basis.apply(theta_base, &out.z_best, &mut out.theta_star)?;
+    out.times.total_s = t_start.elapsed().as_secs_f64() + out.times.svd_s;
+    Ok(out)
+}
+
+fn num(x: f64) -> String {
+    if x.is_finite() {
+        format!("{x:?}")
+    } else {
+        "null".into()
+    }
+}
+
+fn opt(x: Option<f64>) -> String {
+    x.map_or_else(|| "null".into(), num)
+}
+
+fn arr(v: &[f64]) -> String {
+    let mut s = String::from("[");
+    for (i, x) in v.iter().enumerate() {
+        if i > 0 {
+            s.push(',');
+        }
+        s.push_str(&num(*x));
+    }
+    s.push(']');
+    s
+}
+
+impl RoundOutcome {
+    /// ||z_best||_2.
+    pub fn z_best_norm(&self) -> f64 {
+        self.z_best.iter().map(|v| v * v).sum::<f64>().sqrt()
+    }
+
+    /// One JSON object on one line (no trailing newline) for the round log:
+    /// `env_step`, `variant`, `surrogate`, `rank`, `requested_rank`, `energy_fraction`,
+    /// `rollouts`, `base_return` (pre-search, z = 0), `y0`, `y_best`, `best_index`,
+    /// `z_best_norm`, `z_best`, `initial_returns` (the initial context's returns),
+    /// `iterations` (per guided rollout: `z`, `predicted`, `predicted_std`, `actual`,
+    /// `delta_y`), `time_s` {`rollouts`, `surrogate`, `svd`, `total`}, `holdout_base`,
+    /// `holdout_best`, `accepted`. Unknown / not measured values are `null`.
+    pub fn to_json_line(&self, env_step: u64) -> String {
+        let mut s = String::with_capacity(1024 + 400 * self.iterations.len());
+        let _ = write!(
+            s,
+            "{{\"env_step\":{env_step},\"variant\":{},\"surrogate\":{},\"rank\":{},\"requested_rank\":{},\
+             \"energy_fraction\":{},\"rollouts\":{},\"base_return\":{},\"y0\":{},\"y_best\":{},\"best_index\":{},\
+             \"z_best_norm\":{},\"z_best\":{},\"initial_returns\":{},\"iterations\":[",
+            json_string(variant_name(self.variant)),
+            self.surrogate.map_or_else(|| "null".into(), json_string),
+            self.rank,
+            self.requested_rank,
+            num(self.energy_fraction),
+            self.rollouts,
+            opt(self.base_return),
+            opt(self.y0),
+            opt(self.y_best),
+            self.best_index.map_or_else(|| "null".into(), |b| b.to_string()),
+            num(self.z_best_norm()),
+            arr(&self.z_best),
+            arr(&self.context_y[..self.initial.min(self.context_y.len())]),
+        );
+        for (i, it) in self.iterations.iter().enumerate() {
+            if i > 0 {
+                s.push(',');
+            }
+            let _ = write!(
+                s,
+                "{{\"z\":{},\"predicted\":{},\"predicted_std\":{},\"actual\":{},\"delta_y\":{}}}",
+                arr(&it.z),
+                num(it.predicted),
+                opt(it.predicted_std),
+                num(it.actual),
+                num(it.delta_y)
+            );
+        }
+        let _ = write!(
+            s,
+            "],\"time_s\":{{\"rollouts\":{},\"surrogate\":{},\"svd\":{},\"total\":{}}},\
+             \"holdout_base\":{},\"holdout_best\":{},\"accepted\":{}}}",
+            num(self.times.rollouts_s),
+            num(self.times.surrogate_s),
+            num(self.times.svd_s),
+            num(self.times.total_s),
+            opt(self.holdout_base),
+            opt(self.holdout_best),
+            self.accepted.map_or_else(|| "null".into(), |a| a.to_string()),
+        );
+        s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::search::gp::GpSurrogate;
+    use crate::search::subspace::SubspaceMethod;
+
+    fn basis(d: usize, q: usize, r: usize, seed: u64) -> Subspace {
+        let mut rng = Rng::new(seed);
+        let g: Vec<f32> = (0..d * q).map(|_| rng.normal() as f32).collect();
+        Subspace::from_matrix(&g, d, q, r, SubspaceMethod::Gram).unwrap()
+    }
+
+    fn params(variant: u32) -> SearchParams {
+        SearchParams { variant, context_size: 6, inner_iters: 4, candidates: 32, ..Default::default() }
+    }
+
+    #[test]
+    fn budgets_and_splits() {
+        let p = SearchParams::default();
+        assert_eq!((p.context_size, p.inner_iters, p.candidates), (16, 16, 256));
+        for (v, split) in [
+            (TFMS3_VARIANT_TFMS3, (16, 16)),
+            (TFMS3_VARIANT_ONESHOT, (31, 1)),
+            (TFMS3_VARIANT_RANDOM, (32, 0)),
+            (TFMS3_VARIANT_TD3, (0, 0)),
+        ] {
+            let q = SearchParams { variant: v, ..p };
+            assert_eq!(q.split(), split, "{}", variant_name(v));
+            assert_eq!(q.budget(), if v == TFMS3_VARIANT_TD3 { 0 } else { 32 });
+        }
+        let tiny = SearchParams { variant: TFMS3_VARIANT_ONESHOT, context_size: 1, inner_iters: 0, ..p };
+        assert_eq!(tiny.split(), (1, 0));
+        assert!(SearchParams { context_size: 0, ..p }.validate().is_err());
+        assert!(SearchParams { candidates: 0, ..p }.validate().is_err());
+        assert!(SearchParams { variant: 9, ..p }.validate().is_err());
+        assert!(SearchParams { trust_radius: 0.0, ..p }.validate().is_err());
+        assert!(SearchParams { sample_sigma: f64::NAN, ..p }.validate().is_err());
+    }
+
+    #[test]
+    fn td3_is_a_no_op() {
+        let b = basis(50, 8, 3, 1);
+        let theta: Vec<f32> = (0..50).map(|i| i as f32).collect();
+        let mut calls = 0;
+        let o = run_round(&params(TFMS3_VARIANT_TD3), &b, &theta, None, &mut Rng::new(1), &mut |_| {
+            calls += 1;
+            Ok(0.0)
+        })
+        .unwrap();
+        assert_eq!(calls, 0);
+        assert_eq!(o.rollouts, 0);
+        assert_eq!(o.theta_star, theta);
+        assert_eq!(o.y_best, None);
+        let line = o.to_json_line(5);
+        assert!(line.contains("\"variant\":\"td3\"") && line.contains("\"y_best\":null"), "{line}");
+    }
+
+    #[test]
+    fn round_records_are_consistent() {
+        let (d, r) = (40, 4);
+        let b = basis(d, 10, r, 2);
+        let theta = vec![0.5f32; d];
+        let mut seen: Vec<Vec<f32>> = vec![];
+        let mut gp = GpSurrogate::new();
+        let o = run_round(&params(TFMS3_VARIANT_TFMS3), &b, &theta, Some(&mut gp), &mut Rng::new(3), &mut |t| {
+            seen.push(t.to_vec());
+            Ok(-t.iter().map(|&x| (x as f64 - 0.51).powi(2)).sum::<f64>())
+        })
+        .unwrap();
+        assert_eq!(o.rollouts, 10);
+        assert_eq!(seen.len(), 10);
+        assert_eq!(seen[0], theta, "the first rollout is the base policy");
+        assert_eq!(o.initial, 6);
+        assert_eq!(o.context_y.len(), 10);
+        assert_eq!(o.context_z.len(), 10 * r);
+        assert_eq!(o.iterations.len(), 4);
+        assert_eq!(o.base_return, Some(o.context_y[0]));
+        let y0 = o.context_y[..6].iter().cloned().fold(f64::MIN, f64::max);
+        assert_eq!(o.y0, Some(y0));
+        let best = o.context_y.iter().cloned().fold(f64::MIN, f64::max);
+        assert_eq!(o.y_best, Some(best));
+        assert_eq!(o.context_y[o.best_index.unwrap()], best);
+        for (k, it) in o.iterations.iter().enumerate() {
+            assert_eq!(it.actual, o.context_y[6 + k]);
+            assert_eq!(it.delta_y, it.actual - y0);
+            assert_eq!(&o.context_z[(6 + k) * r..(7 + k) * r], &it.z[..]);
+            let dist = it.z.iter().zip(&it.center).map(|(a, b)| (a - b).powi(2)).sum::<f64>().sqrt();
+            assert!(dist <= 0.01 + 1e-12);
+            assert!(it.predicted_std.is_some());
+        }
+        // theta* is theta_base + A z_best, and it was one of the evaluated parameters.
+        let mut expect = vec![0.0f32; d];
+        b.apply(&theta, &o.z_best, &mut expect).unwrap();
+        assert_eq!(o.theta_star, expect);
+        assert_eq!(seen[o.best_index.unwrap()], o.theta_star);
+        assert_eq!(o.surrogate, Some("gp"));
+        // The log line is one line of JSON-ish text with the fields.
+        let line = o.to_json_line(150_000);
+        assert!(!line.contains('\n'));
+        for key in ["\"env_step\":150000", "\"base_return\":", "\"y0\":", "\"iterations\":[{\"z\":[", "\"delta_y\":", "\"time_s\":{\"rollouts\":", "\"svd\":", "\"holdout_best\":null", "\"surrogate\":\"gp\""] {
+            assert!(line.contains(key), "{key} missing in {line}");
+        }
+        assert_eq!(line.matches("\"predicted\":").count(), 4);
+    }
+
+    #[test]
+    fn same_seed_same_round() {
+        let b = basis(30, 6, 3, 4);
+        let theta = vec![0.0f32; 30];
+        let run = |seed| {
+            let mut gp = GpSurrogate::new();
+            run_round(&params(TFMS3_VARIANT_TFMS3), &b, &theta, Some(&mut gp), &mut Rng::new(seed), &mut |t| {
+                Ok(t.iter().map(|&x| (x as f64).sin()).sum())
+            })
+            .unwrap()
+        };
+        let (a, c) = (run(7), run(7));
+        assert_eq!(a.context_z, c.context_z);
+        assert_eq!(a.context_y, c.context_y);
+        assert_ne!(run(8).context_z, a.context_z);
+    }
+
+    #[test]
+    fn errors() {
+        use crate::error::tfms3_status::*;
+        let b = basis(20, 5, 2, 5);
+        let theta = vec![0.0f32; 20];
+        let mut rng = Rng::new(1);
+        let e = run_round(&params(TFMS3_VARIANT_TFMS3), &b, &theta, None, &mut rng, &mut |_| Ok(1.0)).unwrap_err();
+        assert_eq!(e.status, TFMS3_INVALID_ARGUMENT);
+        let e = run_round(&params(TFMS3_VARIANT_RANDOM), &b, &theta[..3], None, &mut rng, &mut |_| Ok(1.0)).unwrap_err();
+        assert_eq!(e.status, TFMS3_DIMENSION_MISMATCH);
+        // A surrogate that returns the wrong number of predictions.
+        struct Bad;
+        impl Surrogate for Bad {
+            fn name(&self) -> &'static str {
+                "bad"
+            }
+            fn fit(&mut self, _: &[f64], _: &[f64], _: usize) -> Result<()> {
+                Ok(())
+            }
+            fn predict(&mut self, _: &[f64]) -> Result<crate::surrogate::Prediction> {
+                Ok(crate::surrogate::Prediction { mean: vec![1.0], std: None })
+            }
+        }
+        let mut bad = Bad;
+        let e = run_round(&params(TFMS3_VARIANT_TFMS3), &b, &theta, Some(&mut bad), &mut rng, &mut |_| Ok(1.0)).unwrap_err();
+        assert_eq!(e.status, TFMS3_DIMENSION_MISMATCH);
+        // A surrogate error propagates.
+        struct Failing;
+        impl Surrogate for Failing {
+            fn name(&self) -> &'static str {
+                "failing"
+            }
+            fn fit(&mut self, _: &[f64], _: &[f64], _: usize) -> Result<()> {
+                Err(Error::not_found("model missing"))
+            }
+            fn predict(&mut self, _: &[f64]) -> Result<crate::surrogate::Prediction> {
+                unreachable!()
+            }
+        }
+        let e = run_round(&params(TFMS3_VARIANT_ONESHOT), &b, &theta, Some(&mut Failing), &mut rng, &mut |_| Ok(1.0)).unwrap_err();
+        assert_eq!(e.status, TFMS3_NOT_FOUND);
+    }
+}
