@@ -41,7 +41,7 @@
 #define MAX_SETS 64
 
 typedef struct args {
-    const char *env_name, *variant, *out, *assets;
+    const char *env_name, *variant, *surrogate, *out, *assets;
     uint64_t steps, seed, eval_every, checkpoint_every;
     uint32_t eval_episodes;
     const char *sets[MAX_SETS];
@@ -82,6 +82,7 @@ static double now_s(void) {
 static void usage(FILE *f) {
     fprintf(f,
             "usage: tfms3-mujoco --env {HalfCheetah-v5|Ant-v5|Humanoid-v5} --variant {td3|tfms3|oneshot|random}\n"
+            "                    [--surrogate {tabpfn|gp}]\n"
             "                    --steps N --seed S --out DIR [--eval-every E] [--eval-episodes 10]\n"
             "                    [--set key=value]... [--resume] [--assets DIR] [--checkpoint-every C]\n"
             "                    [--margin-compat on|off] [--quiet]\n");
@@ -129,6 +130,7 @@ static int parse_args(int argc, char **argv, args *a) {
     } while (0)
         if (!strcmp(k, "--env")) { NEED_VALUE(); a->env_name = v; }
         else if (!strcmp(k, "--variant")) { NEED_VALUE(); a->variant = v; }
+        else if (!strcmp(k, "--surrogate")) { NEED_VALUE(); a->surrogate = v; }
         else if (!strcmp(k, "--out")) { NEED_VALUE(); a->out = v; }
         else if (!strcmp(k, "--assets")) { NEED_VALUE(); a->assets = v; }
         else if (!strcmp(k, "--steps")) { NEED_U64(a->steps); have_steps = true; }
@@ -256,9 +258,10 @@ static void print_progress(run *r, const tfms3_stats *s, bool force) {
     char evals[32] = "-";
     if (r->have_eval) snprintf(evals, sizeof evals, "%.1f", r->last_eval);
     fprintf(stderr,
-            "%ssteps %" PRIu64 "/%" PRIu64 "  episodes %" PRIu64 "  last return %.1f  eval %s  %.0f steps/s  ETA "
-            "%02d:%02d:%02d%s",
-            r->tty ? "\r" : "", s->env_steps, r->target_steps, s->episodes, s->last_episode_return, evals, rate,
+            "%ssteps %" PRIu64 "/%" PRIu64 "  search steps %" PRIu64 " (%" PRIu64 " rounds)  episodes %" PRIu64
+            "  last return %.1f  eval %s  %.0f steps/s  ETA %02d:%02d:%02d%s",
+            r->tty ? "\r" : "", s->env_steps, r->target_steps, s->search_env_steps, s->search_rounds, s->episodes,
+            s->last_episode_return, evals, rate,
             (int)(eta / 3600), (int)fmod(eta / 60, 60), (int)fmod(eta, 60), r->tty ? "   " : "\n");
     fflush(stderr);
 }
@@ -419,7 +422,8 @@ int main(int argc, char **argv) {
         char seed_s[32];
         snprintf(seed_s, sizeof seed_s, "%" PRIu64, a.seed);
         if ((st = tfms3_config_set(&cfg, "variant", a.variant)) != TFMS3_OK ||
-            (st = tfms3_config_set(&cfg, "seed", seed_s)) != TFMS3_OK) {
+            (st = tfms3_config_set(&cfg, "seed", seed_s)) != TFMS3_OK ||
+            (a.surrogate && (st = tfms3_config_set(&cfg, "surrogate", a.surrogate)) != TFMS3_OK)) {
             fail_tfms3("tfms3_config_set", st);
             goto out;
         }

@@ -90,6 +90,8 @@ pub struct Agent {
     pub episodes_started: u64,
     /// Set when a search round became due and has not run yet.
     pub search_due: bool,
+    /// The last Q actor gradients (None for variant td3: recording costs nothing then).
+    pub grad_history: Option<crate::search::GradientHistory>,
     batch: Batch,
     tape: Tape,
 }
@@ -110,6 +112,7 @@ impl Agent {
         }
         let mut rng_init = Rng::stream(cfg.seed, 1);
         let td3 = Td3::new(cfg, obs_dim, act_dim, low, high, &mut rng_init);
+        let td3_dim = td3.actor_dim();
         Ok(Agent {
             cfg: *cfg,
             obs_dim,
@@ -125,6 +128,7 @@ impl Agent {
             episode: None,
             episodes_started: 0,
             search_due: false,
+            grad_history: crate::agent_search::new_history(td3_dim, cfg),
             batch: Batch::default(),
             tape: Tape::default(),
         })
@@ -197,8 +201,7 @@ impl Agent {
             }
         }
         if self.cfg.variant != TFMS3_VARIANT_TD3
-            && m >= self.cfg.search_start
-            && (m - self.cfg.search_start) % self.cfg.search_period == 0
+            && crate::search::schedule::is_due(m, self.cfg.search_start, self.cfg.search_period)
         {
             self.search_due = true;
         }
@@ -210,7 +213,12 @@ impl Agent {
     }
 
     /// Hook called after every actor update with the gradient in `td3.actor_grad`.
-    fn on_actor_gradient(&mut self) {}
+    fn on_actor_gradient(&mut self) {
+        if let Some(h) = self.grad_history.as_mut() {
+            // Same dimension by construction: push cannot fail.
+            let _ = h.push(&self.td3.actor_grad);
+        }
+    }
 
     fn end_episode(&mut self, terminated: bool) -> tfms3_episode_info {
         let ep = self.episode.take().expect("episode");

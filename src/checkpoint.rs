@@ -19,18 +19,13 @@ const MAGIC: &[u8; 8] = b"TFMS3CKP";
 pub(crate) const FORMAT_VERSION: u32 = 1;
 
 fn w_rng(w: &mut Writer, r: &Rng) {
-    let (s, c) = r.state();
-    for x in s {
-        w.u64(x);
-    }
-    w.opt_f64(c);
+    let mut b = Vec::new();
+    r.write_to(&mut b);
+    w.bytes(&b);
 }
 fn r_rng(r: &mut Reader) -> Result<Rng> {
-    let s = [r.u64()?, r.u64()?, r.u64()?, r.u64()?];
-    if s == [0; 4] {
-        return Err(Error::corrupt("checkpoint: RNG state is all zero"));
-    }
-    Ok(Rng::from_state(s, r.opt_f64()?))
+    let mut b = r.bytes()?;
+    Rng::read_from(&mut b)
 }
 fn w_adam(w: &mut Writer, a: &Adam) {
     w.f64(a.lr);

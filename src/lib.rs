@@ -14,6 +14,7 @@ pub mod ffi;
 pub mod nn;
 pub mod replay_buffer;
 pub mod rng;
+pub mod search;
 pub mod ser;
 pub mod surrogate;
 pub mod td3;
