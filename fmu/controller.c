@@ -1,0 +1,398 @@
+/*
+ * controller.c: the tfms3 agent as an FMI 2.0 Co-Simulation FMU (TFMS3Controller).
+ *
+ * Each new observation (see fmu/README.md for the obs_seq / act_seq handshake) is one call:
+ *  - training (mode = 0, until train_steps transitions): tfms3_step() with the protocol of
+ *    tfms3.h: an episode's first observation is passed with reward 0 and no flags, each later
+ *    one with the reward and the terminated/truncated flags of the transition that led to it;
+ *    a flagged observation ends the episode (action output 0) and the next one starts a new
+ *    episode (the plant's reset observation).
+ *  - acting (mode = 1, or after the training budget): tfms3_act() (deterministic policy).
+ * The agent is created (or loaded from `checkpoint`) in fmi2ExitInitializationMode, saved to
+ * `save_path` in fmi2Terminate. FMU states snapshot the agent with tfms3_save/tfms3_load.
+ */
+#define _POSIX_C_SOURCE 200809L
+#include <math.h>
+#include <stdbool.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
+#include "fmu_common.h"
+#include "tfms3.h"
+
+#define CKPT_RESOURCE "agent.tfms3"
+
+typedef struct ctrl_state {
+    /* Plain data: copied as is into FMU states. */
+    int mode;           /* 0 train, 1 act */
+    int sync;           /* 1 = handshake */
+    int training;       /* currently calling tfms3_step */
+    int episode_active; /* an episode is in progress */
+    int warned_search;
+    int64_t train_steps;
+    double last_seq;
+    double ep_return;
+    double last_return;
+    double episodes;
+    double seq_out; /* act_seq when sync = 0 */
+} ctrl_state;
+
+typedef struct ctrl {
+    ctrl_state st;
+    tfms3_agent *agent;
+    char save_path[TFMS3_PATH_MAX];
+} ctrl;
+
+static const char *str_param(fmu_instance *c, int vr) { return c->s[vr] ? c->s[vr] : ""; }
+
+static fmi2Status lib_error(fmu_instance *c, const char *what, tfms3_status s) {
+    fmu_log(c, fmi2Error, "%s failed: %s: %s", what, tfms3_status_name(s), tfms3_last_error_message());
+    return fmi2Error;
+}
+
+static int file_exists(const char *path) {
+    struct stat sb;
+    return stat(path, &sb) == 0 && S_ISREG(sb.st_mode);
+}
+
+/* Applies one hyperparameter by name; logs the library's message on failure. */
+static int set_key(fmu_instance *c, tfms3_config *cfg, const char *key, const char *value) {
+    tfms3_status s = tfms3_config_set(cfg, key, value);
+    if (s != TFMS3_OK) {
+        fmu_log(c, fmi2Error, "parameter '%s' = '%s' rejected: %s", key, value, tfms3_last_error_message());
+        return 0;
+    }
+    return 1;
+}
+
+static int build_config(fmu_instance *c, tfms3_config *cfg) {
+    char buf[64];
+    *cfg = tfms3_config_default();
+    if (!set_key(c, cfg, "variant", "td3")) return 0;
+    static const struct { const char *key; int vr; } ints[] = {
+        {"seed", FMU_VR_SEED}, {"start_steps", FMU_VR_START_STEPS}, {"batch_size", FMU_VR_BATCH_SIZE},
+        {"policy_delay", FMU_VR_POLICY_DELAY}, {"buffer_size", FMU_VR_BUFFER_SIZE}};
+    for (size_t k = 0; k < sizeof ints / sizeof ints[0]; k++) {
+        snprintf(buf, sizeof buf, "%d", c->i[ints[k].vr]);
+        if (!set_key(c, cfg, ints[k].key, buf)) return 0;
+    }
+    static const struct { const char *key; int vr; } reals[] = {
+        {"gamma", FMU_VR_GAMMA}, {"tau", FMU_VR_TAU}, {"lr_actor", FMU_VR_LR_ACTOR},
+        {"lr_critic", FMU_VR_LR_CRITIC}, {"policy_noise", FMU_VR_POLICY_NOISE},
+        {"noise_clip", FMU_VR_NOISE_CLIP}, {"expl_noise", FMU_VR_EXPL_NOISE}};
+    for (size_t k = 0; k < sizeof reals / sizeof reals[0]; k++) {
+        snprintf(buf, sizeof buf, "%.17g", c->r[reals[k].vr]);
+        if (!set_key(c, cfg, reals[k].key, buf)) return 0;
+    }
+    if (!set_key(c, cfg, "hidden_sizes", str_param(c, FMU_VR_HIDDEN_SIZES))) return 0;
+    /* config = "key=value;key=value" */
+    const char *extra = str_param(c, FMU_VR_CONFIG);
+    char *copy = strdup(extra), *save = NULL;
+    if (!copy) return 0;
+    int ok = 1;
+    for (char *tok = strtok_r(copy, ";", &save); tok && ok; tok = strtok_r(NULL, ";", &save)) {
+        while (*tok == ' ') tok++;
+        if (!*tok) continue;
+        char *eq = strchr(tok, '=');
+        if (!eq) {
+            fmu_log(c, fmi2Error, "parameter 'config': entry '%s' is not key=value", tok);
+            ok = 0;
+            break;
+        }
+        *eq = 0;
+        ok = set_key(c, cfg, tok, eq + 1);
+    }
+    free(copy);
+    return ok;
+}
+
+/* Whether the agent takes FMU_OBS_DIM observations and gives FMU_ACT_DIM actions. */
+static int check_dims(fmu_instance *c, tfms3_agent *a, const char *path) {
+    double obs[FMU_OBS_DIM] = {0}, act[FMU_ACT_DIM];
+    tfms3_status s = tfms3_act(a, obs, FMU_OBS_DIM, act, FMU_ACT_DIM);
+    if (s != TFMS3_OK) {
+        fmu_log(c, fmi2Error, "checkpoint '%s' does not fit this FMU (%d observations, %d actions): %s", path,
+                FMU_OBS_DIM, FMU_ACT_DIM, tfms3_last_error_message());
+        return 0;
+    }
+    return 1;
+}
+
+static void write_outputs(fmu_instance *c, ctrl *m, const double *act, double seq) {
+    for (int j = 0; j < FMU_ACT_DIM; j++) c->r[FMU_VR_ACTION + j] = act[j];
+    c->r[FMU_VR_ACT_SEQ] = seq;
+    c->r[FMU_VR_TRAINING] = m->st.training ? 1.0 : 0.0;
+    tfms3_stats stats;
+    if (m->agent && tfms3_agent_stats(m->agent, &stats) == TFMS3_OK) c->r[FMU_VR_ENV_STEPS] = (double)stats.env_steps;
+    c->r[FMU_VR_EPISODES] = m->st.episodes;
+    c->r[FMU_VR_LAST_EPISODE_RETURN] = m->st.last_return;
+}
+
+fmi2Status model_init(fmu_instance *c) {
+    model_free(c);
+    ctrl *m = calloc(1, sizeof *m);
+    if (!m) {
+        fmu_log(c, fmi2Error, "out of memory");
+        return fmi2Error;
+    }
+    c->model = m;
+    m->st.mode = c->i[FMU_VR_MODE];
+    m->st.sync = c->i[FMU_VR_SYNC];
+    m->st.train_steps = c->i[FMU_VR_TRAIN_STEPS];
+    if (m->st.mode != 0 && m->st.mode != 1) {
+        fmu_log(c, fmi2Error, "parameter 'mode' = %d: must be 0 (train) or 1 (act)", m->st.mode);
+        return fmi2Error;
+    }
+    if (m->st.sync != 0 && m->st.sync != 1) {
+        fmu_log(c, fmi2Error, "parameter 'sync' = %d: must be 0 or 1", m->st.sync);
+        return fmi2Error;
+    }
+    if (m->st.train_steps < 0) {
+        fmu_log(c, fmi2Error, "parameter 'train_steps' = %lld: must be >= 0", (long long)m->st.train_steps);
+        return fmi2Error;
+    }
+    if (c->i[FMU_VR_SEED] < 0) {
+        fmu_log(c, fmi2Error, "parameter 'seed' = %d: must be >= 0", c->i[FMU_VR_SEED]);
+        return fmi2Error;
+    }
+    const char *save = str_param(c, FMU_VR_SAVE_PATH);
+    if (save[0] && save[0] != '/') {
+        fmu_log(c, fmi2Error, "parameter 'save_path' = '%s': must be an absolute path (FMPy runs the FMU "
+                "in a temporary folder)", save);
+        return fmi2Error;
+    }
+    if (strlen(save) >= sizeof m->save_path) {
+        fmu_log(c, fmi2Error, "parameter 'save_path' is too long");
+        return fmi2Error;
+    }
+    strcpy(m->save_path, save);
+
+    /* Checkpoint: absolute, relative to resources/, or the packaged resources/agent.tfms3. */
+    const char *ck = str_param(c, FMU_VR_CHECKPOINT);
+    char path[TFMS3_PATH_MAX] = "";
+    if (ck[0] == '/') {
+        snprintf(path, sizeof path, "%s", ck);
+    } else if (ck[0]) {
+        if (fmu_resource_path(c, ck, path, sizeof path) != 0) {
+            fmu_log(c, fmi2Error, "parameter 'checkpoint' = '%s' is relative but the resource location is unknown", ck);
+            return fmi2Error;
+        }
+    } else if (fmu_resource_path(c, CKPT_RESOURCE, path, sizeof path) != 0 || !file_exists(path)) {
+        path[0] = 0;
+    }
+    if (path[0]) {
+        if (!file_exists(path)) {
+            fmu_log(c, fmi2Error, "checkpoint file not found: '%s'", path);
+            return fmi2Error;
+        }
+        tfms3_status s = tfms3_load(path, &m->agent);
+        if (s != TFMS3_OK) {
+            m->agent = NULL;
+            return lib_error(c, "loading the checkpoint", s);
+        }
+        if (!check_dims(c, m->agent, path)) return fmi2Error;
+        fmu_log(c, fmi2OK, "loaded agent from '%s' (its hyperparameters are used; the FMU's are ignored)", path);
+    } else {
+        tfms3_config cfg;
+        if (!build_config(c, &cfg)) return fmi2Error;
+        tfms3_status s = tfms3_agent_new(&cfg, FMU_OBS_DIM, FMU_ACT_DIM, FMU_ACT_LOW, FMU_ACT_HIGH, &m->agent);
+        if (s != TFMS3_OK) {
+            m->agent = NULL;
+            return lib_error(c, "creating the agent", s);
+        }
+        if (m->st.mode == 1)
+            fmu_log(c, fmi2Warning, "mode = act without a checkpoint: acting with an untrained policy");
+    }
+    m->st.training = m->st.mode == 0;
+    double zero[FMU_ACT_DIM] = {0};
+    write_outputs(c, m, zero, 0.0);
+    return fmi2OK;
+}
+
+fmi2Status model_step(fmu_instance *c, double t, double h) {
+    (void)t;
+    (void)h;
+    ctrl *m = (ctrl *)c->model;
+    double seq = c->r[FMU_VR_OBS_SEQ];
+    if (m->st.sync) {
+        if (seq == 0.0 || seq == m->st.last_seq) return fmi2OK; /* no new observation: hold */
+        m->st.last_seq = seq;
+    } else {
+        seq = ++m->st.seq_out;
+    }
+    double obs[FMU_OBS_DIM], act[FMU_ACT_DIM] = {0};
+    for (int i = 0; i < FMU_OBS_DIM; i++) obs[i] = c->r[FMU_VR_OBS + i];
+    double reward = c->r[FMU_VR_REWARD];
+    bool term = c->r[FMU_VR_TERMINATED] > 0.5, trunc = c->r[FMU_VR_TRUNCATED] > 0.5;
+    if (m->st.training) {
+        tfms3_step_info info;
+        tfms3_status s;
+        if (!m->st.episode_active) {
+            s = tfms3_step(m->agent, obs, FMU_OBS_DIM, 0.0, false, false, act, FMU_ACT_DIM, &info);
+            if (s != TFMS3_OK) return lib_error(c, "tfms3_step (episode start)", s);
+            m->st.episode_active = 1;
+            m->st.ep_return = 0;
+        } else {
+            s = tfms3_step(m->agent, obs, FMU_OBS_DIM, reward, term, trunc, act, FMU_ACT_DIM, &info);
+            if (s != TFMS3_OK) return lib_error(c, "tfms3_step", s);
+            m->st.ep_return += reward;
+            if (info.episode_done) {
+                m->st.episode_active = 0;
+                m->st.episodes += 1;
+                m->st.last_return = m->st.ep_return;
+                fmu_log(c, fmi2OK, "training episode %.0f: return %g, %llu transitions so far", m->st.episodes,
+                        m->st.ep_return, (unsigned long long)info.env_steps);
+                if (m->st.train_steps > 0 && info.env_steps >= (uint64_t)m->st.train_steps) {
+                    m->st.training = 0;
+                    fmu_log(c, fmi2OK, "training budget of %lld steps reached: acting from now on",
+                            (long long)m->st.train_steps);
+                }
+            }
+        }
+        if (info.search_due && !m->st.warned_search) {
+            m->st.warned_search = 1;
+            fmu_log(c, fmi2Warning, "a TFM-S3 search round is due, but search rollouts need an environment the "
+                    "FMU does not own: it is skipped (train with tfms3_train for TFM-S3, export here)");
+        }
+    } else {
+        if (!m->st.episode_active) {
+            m->st.episode_active = 1;
+            m->st.ep_return = 0;
+        } else {
+            m->st.ep_return += reward;
+            if (term || trunc) {
+                m->st.episode_active = 0;
+                m->st.episodes += 1;
+                m->st.last_return = m->st.ep_return;
+                fmu_log(c, fmi2OK, "episode %.0f (acting): return %g", m->st.episodes, m->st.ep_return);
+            }
+        }
+        if (m->st.episode_active) {
+            tfms3_status s = tfms3_act(m->agent, obs, FMU_OBS_DIM, act, FMU_ACT_DIM);
+            if (s != TFMS3_OK) return lib_error(c, "tfms3_act", s);
+        }
+    }
+    write_outputs(c, m, act, seq);
+    return fmi2OK;
+}
+
+fmi2Status model_terminate(fmu_instance *c) {
+    ctrl *m = (ctrl *)c->model;
+    if (!m || !m->agent || !m->save_path[0]) return fmi2OK;
+    tfms3_status s = tfms3_save(m->agent, m->save_path);
+    if (s != TFMS3_OK) return lib_error(c, "saving the agent", s);
+    fmu_log(c, fmi2OK, "saved the agent to '%s'", m->save_path);
+    return fmi2OK;
+}
+
+void model_free(fmu_instance *c) {
+    ctrl *m = (ctrl *)c->model;
+    if (!m) return;
+    tfms3_agent_free(m->agent);
+    free(m);
+    c->model = NULL;
+}
+
+/* ---- FMU state: [ctrl_state][agent checkpoint bytes] ----------------------------------- */
+
+static int make_tmp(char *dir, size_t dlen, char *file, size_t flen) {
+    const char *base = getenv("TMPDIR");
+    snprintf(dir, dlen, "%s/tfms3fmu.XXXXXX", base && base[0] ? base : "/tmp");
+    if (!mkdtemp(dir)) return -1;
+    snprintf(file, flen, "%s/state.tfms3", dir);
+    return 0;
+}
+
+fmi2Status model_get_state(fmu_instance *c, unsigned char **buf, size_t *len) {
+    ctrl *m = (ctrl *)c->model;
+    size_t hdr = sizeof(uint8_t) + sizeof(ctrl_state);
+    if (!m || !m->agent) { /* before initialization: no agent yet */
+        *buf = calloc(1, hdr);
+        if (!*buf) return fmi2Error;
+        *len = hdr;
+        return fmi2OK;
+    }
+    char dir[512], file[600];
+    if (make_tmp(dir, sizeof dir, file, sizeof file) != 0) {
+        fmu_log(c, fmi2Error, "fmi2GetFMUstate: cannot create a temporary folder");
+        return fmi2Error;
+    }
+    fmi2Status ret = fmi2Error;
+    tfms3_status s = tfms3_save(m->agent, file);
+    if (s != TFMS3_OK) {
+        lib_error(c, "fmi2GetFMUstate: tfms3_save", s);
+    } else {
+        FILE *f = fopen(file, "rb");
+        long n = -1;
+        if (f && fseek(f, 0, SEEK_END) == 0) n = ftell(f);
+        unsigned char *b = n >= 0 ? malloc(hdr + (size_t)n) : NULL;
+        if (f && b && fseek(f, 0, SEEK_SET) == 0 && fread(b + hdr, 1, (size_t)n, f) == (size_t)n) {
+            b[0] = 1;
+            memcpy(b + 1, &m->st, sizeof m->st);
+            *buf = b;
+            *len = hdr + (size_t)n;
+            ret = fmi2OK;
+        } else {
+            free(b);
+            fmu_log(c, fmi2Error, "fmi2GetFMUstate: cannot read back the agent snapshot");
+        }
+        if (f) fclose(f);
+    }
+    unlink(file);
+    rmdir(dir);
+    return ret;
+}
+
+fmi2Status model_set_state(fmu_instance *c, const unsigned char *buf, size_t len) {
+    size_t hdr = sizeof(uint8_t) + sizeof(ctrl_state);
+    if (!buf || len < hdr || buf[0] > 1) {
+        fmu_log(c, fmi2Error, "fmi2SetFMUstate: corrupt controller state");
+        return fmi2Error;
+    }
+    if (buf[0] == 0) { /* a state taken before initialization */
+        model_free(c);
+        return fmi2OK;
+    }
+    char dir[512], file[600];
+    if (make_tmp(dir, sizeof dir, file, sizeof file) != 0) {
+        fmu_log(c, fmi2Error, "fmi2SetFMUstate: cannot create a temporary folder");
+        return fmi2Error;
+    }
+    fmi2Status ret = fmi2Error;
+    FILE *f = fopen(file, "wb");
+    int ok = f && fwrite(buf + hdr, 1, len - hdr, f) == len - hdr;
+    if (f && fclose(f) != 0) ok = 0;
+    tfms3_agent *a = NULL;
+    if (!ok) {
+        fmu_log(c, fmi2Error, "fmi2SetFMUstate: cannot write the agent snapshot");
+    } else {
+        tfms3_status s = tfms3_load(file, &a);
+        if (s != TFMS3_OK) {
+            lib_error(c, "fmi2SetFMUstate: tfms3_load", s);
+        } else {
+            ctrl *m = (ctrl *)c->model;
+            if (!m) {
+                m = calloc(1, sizeof *m);
+                if (!m) {
+                    tfms3_agent_free(a);
+                    a = NULL;
+                }
+                c->model = m;
+            }
+            if (m) {
+                tfms3_agent_free(m->agent);
+                m->agent = a;
+                memcpy(&m->st, buf + 1, sizeof m->st);
+                snprintf(m->save_path, sizeof m->save_path, "%s", str_param(c, FMU_VR_SAVE_PATH));
+                ret = fmi2OK;
+            }
+        }
+    }
+    unlink(file);
+    rmdir(dir);
+    return ret;
+}

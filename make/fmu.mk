@@ -1,0 +1,101 @@
+# make/fmu.mk - FMI 2.0 Co-Simulation FMUs (fmu/) and their FMPy tests (tests/fmu/).
+# Included from the top-level Makefile (which defines BUILD, CC, VENV, PY, STATICLIB, SHAREDLIB,
+# NATIVE_LIBS).
+#
+#   make fmu        $(BUILD)/fmu/TFMS3Controller.fmu (OBS_DIM x ACT_DIM, bounds ACT_LOW/ACT_HIGH),
+#                   $(BUILD)/fmu/HalfCheetah.fmu (MuJoCo plant), $(BUILD)/fmu/PointMass.fmu
+#   make test-fmu   pytest tests/fmu (FMPy: validate, act-mode reproduction, bad parameters,
+#                   FMU states, SSP closed loops)
+#
+# Variables:
+#   OBS_DIM, ACT_DIM       controller sizes (default 17, 6: HalfCheetah-v5)
+#   ACT_LOW, ACT_HIGH      action bounds, one value or ACT_DIM comma-separated (default -1, 1)
+#   CHECKPOINT             a tfms3 checkpoint (tfms3_save) packaged as resources/agent.tfms3;
+#                          the FMU loads it when its `checkpoint` parameter is empty
+#   FMU_STARTS             start-value overrides, e.g. "hidden_sizes=64,64 mode=1"
+#   FMI_INCLUDE            folder with fmi2Functions.h (default: the venv's fmpy/c-code)
+#   ENVS_DIR               the MuJoCo env sources (default examples_c/envs)
+#   FMU_ASSETS             folder with half_cheetah.xml (default $(BUILD)/assets, else the
+#                          venv's gymnasium assets)
+
+OBS_DIM ?= 17
+ACT_DIM ?= 6
+ACT_LOW ?= -1
+ACT_HIGH ?= 1
+CHECKPOINT ?=
+FMU_STARTS ?=
+ENVS_DIR ?= examples_c/envs
+FMU_BUILD := $(BUILD)/fmu
+FMU_STAGE := $(FMU_BUILD)/stage
+FMU_SRC := fmu
+FMU_PY = $(PY)
+FMI_INCLUDE ?= $(firstword $(wildcard $(VENV)/lib/python3*/site-packages/fmpy/c-code))
+FMU_ASSETS ?= $(firstword $(wildcard $(BUILD)/assets/half_cheetah.xml $(VENV)/lib/python3*/site-packages/gymnasium/envs/mujoco/assets/half_cheetah.xml))
+FMU_ASSET_DIR = $(patsubst %/,%,$(dir $(FMU_ASSETS)))
+FMU_CFLAGS ?= -std=c11 -O2 -g -fPIC -Wall -Wextra -Wshadow
+FMU_LDFLAGS := -shared -Wl,--version-script=$(FMU_SRC)/exports.map -Wl,--gc-sections -Wl,-z,defs
+FMU_COMMON := $(FMU_SRC)/fmu_common.c $(FMU_SRC)/fmu_common.h $(FMU_SRC)/exports.map
+ENVS_C := $(ENVS_DIR)/gym_env.c $(ENVS_DIR)/half_cheetah.c $(ENVS_DIR)/ant.c $(ENVS_DIR)/humanoid.c
+, := ,
+CTRL_ARGS = --obs-dim $(OBS_DIM) --act-dim $(ACT_DIM) --low=$(ACT_LOW) --high=$(ACT_HIGH) $(foreach s,$(FMU_STARTS),--start $(s))
+# Test variant for the point mass (1 x 1, small networks; strings cannot be set through SSP).
+CTRL_PM_ARGS = --obs-dim 1 --act-dim 1 --start hidden_sizes=64$(,)64
+
+.PHONY: fmu test-fmu fmu-check-deps fmu-clean
+
+fmu: $(FMU_BUILD)/TFMS3Controller.fmu $(FMU_BUILD)/HalfCheetah.fmu $(FMU_BUILD)/PointMass.fmu
+
+fmu-check-deps:
+	@test -n "$(FMI_INCLUDE)" -a -f "$(FMI_INCLUDE)/fmi2Functions.h" || \
+	  { echo "fmi2Functions.h not found: install fmpy in $(VENV) (scripts/setup.sh) or set FMI_INCLUDE"; exit 1; }
+
+# --- controller ----------------------------------------------------------------------------
+# The description depends on the make variables: the .args file changes when they do.
+$(FMU_BUILD)/.controller.args: FORCE_FMU_ARGS
+	@mkdir -p $(@D)
+	@echo "$(CTRL_ARGS) CK=$(CHECKPOINT)" > $@.new
+	@cmp -s $@.new $@ || mv $@.new $@; rm -f $@.new
+.PHONY: FORCE_FMU_ARGS
+
+# $(call fmu_controller,stage-name,out.fmu,NAME-OF-ARGS-VARIABLE,checkpoint,args-file)
+define fmu_controller
+$(FMU_STAGE)/$(1)/modelDescription.xml: $(FMU_SRC)/gen_fmu.py $(5) | fmu-check-deps
+	$(FMU_PY) $(FMU_SRC)/gen_fmu.py describe --kind controller $$($(3)) --out-dir $(FMU_STAGE)/$(1)
+$(FMU_STAGE)/$(1)/binaries/linux64/TFMS3Controller.so: $(FMU_STAGE)/$(1)/modelDescription.xml $(FMU_SRC)/controller.c $(FMU_COMMON) include/tfms3.h $(STATICLIB)
+	@mkdir -p $$(@D)
+	$(CC) $(FMU_CFLAGS) -I$(FMU_STAGE)/$(1) -I$(FMU_SRC) -I$(FMI_INCLUDE) -Iinclude $(FMU_SRC)/controller.c $(FMU_SRC)/fmu_common.c \
+	  $(FMU_LDFLAGS) $(STATICLIB) $(NATIVE_LIBS) -o $$@
+$(2): $(FMU_STAGE)/$(1)/binaries/linux64/TFMS3Controller.so $(4)
+	$(FMU_PY) $(FMU_SRC)/gen_fmu.py pack --dir $(FMU_STAGE)/$(1) --out $$@ $(if $(4),--checkpoint $(4))
+endef
+
+$(eval $(call fmu_controller,TFMS3Controller,$(FMU_BUILD)/TFMS3Controller.fmu,CTRL_ARGS,$(CHECKPOINT),$(FMU_BUILD)/.controller.args))
+$(eval $(call fmu_controller,TFMS3Controller_pm,$(FMU_BUILD)/pm/TFMS3Controller.fmu,CTRL_PM_ARGS,,))
+
+# --- plants ----------------------------------------------------------------------------------
+$(FMU_STAGE)/HalfCheetah/modelDescription.xml: $(FMU_SRC)/gen_fmu.py | fmu-check-deps
+	$(FMU_PY) $(FMU_SRC)/gen_fmu.py describe --kind mujoco --task HalfCheetah-v5 --out-dir $(@D)
+$(FMU_STAGE)/HalfCheetah/binaries/linux64/HalfCheetah.so: $(FMU_STAGE)/HalfCheetah/modelDescription.xml $(FMU_SRC)/plant.c $(FMU_SRC)/plant_mujoco.c $(FMU_SRC)/plant_env.h $(FMU_COMMON) $(ENVS_C) $(ENVS_DIR)/gym_env.h
+	@mkdir -p $(@D)
+	$(CC) $(FMU_CFLAGS) -D_POSIX_C_SOURCE=200809L -I$(FMU_STAGE)/HalfCheetah -I$(FMU_SRC) -I$(FMI_INCLUDE) -I$(ENVS_DIR) \
+	  $(FMU_SRC)/plant.c $(FMU_SRC)/plant_mujoco.c $(FMU_SRC)/fmu_common.c $(ENVS_C) $(FMU_LDFLAGS) -lmujoco -lm -o $@
+$(FMU_BUILD)/HalfCheetah.fmu: $(FMU_STAGE)/HalfCheetah/binaries/linux64/HalfCheetah.so $(FMU_ASSETS)
+	@test -f "$(FMU_ASSETS)" || { echo "half_cheetah.xml not found: run scripts/setup.sh or set FMU_ASSETS"; exit 1; }
+	$(FMU_PY) $(FMU_SRC)/gen_fmu.py pack --dir $(FMU_STAGE)/HalfCheetah --out $@ --resource $(FMU_ASSETS)=half_cheetah.xml
+
+$(FMU_STAGE)/PointMass/modelDescription.xml: $(FMU_SRC)/gen_fmu.py | fmu-check-deps
+	$(FMU_PY) $(FMU_SRC)/gen_fmu.py describe --kind point_mass --out-dir $(@D)
+$(FMU_STAGE)/PointMass/binaries/linux64/PointMass.so: $(FMU_STAGE)/PointMass/modelDescription.xml $(FMU_SRC)/plant.c $(FMU_SRC)/plant_point_mass.c $(FMU_SRC)/plant_env.h $(FMU_COMMON) tests/c/point_mass.h
+	@mkdir -p $(@D)
+	$(CC) $(FMU_CFLAGS) -I$(FMU_STAGE)/PointMass -I$(FMU_SRC) -I$(FMI_INCLUDE) -Iinclude -Itests/c \
+	  $(FMU_SRC)/plant.c $(FMU_SRC)/plant_point_mass.c $(FMU_SRC)/fmu_common.c $(FMU_LDFLAGS) -lm -o $@
+$(FMU_BUILD)/PointMass.fmu: $(FMU_STAGE)/PointMass/binaries/linux64/PointMass.so
+	$(FMU_PY) $(FMU_SRC)/gen_fmu.py pack --dir $(FMU_STAGE)/PointMass --out $@
+
+# --- tests -----------------------------------------------------------------------------------
+test-fmu: fmu $(FMU_BUILD)/pm/TFMS3Controller.fmu $(SHAREDLIB)
+	TFMS3_FMU_DIR=$(abspath $(FMU_BUILD)) TFMS3_LIB=$(abspath $(SHAREDLIB)) TFMS3_FMU_STAGE=$(abspath $(FMU_STAGE)) \
+	  $(PY) -m pytest -q -p no:cacheprovider tests/fmu
+
+fmu-clean:
+	rm -rf $(FMU_BUILD)
