@@ -33,7 +33,7 @@ FMI_INCLUDE ?= $(firstword $(wildcard $(VENV)/lib/python3*/site-packages/fmpy/c-
 FMU_ASSETS ?= $(firstword $(wildcard $(BUILD)/assets/half_cheetah.xml $(VENV)/lib/python3*/site-packages/gymnasium/envs/mujoco/assets/half_cheetah.xml))
 FMU_ASSET_DIR = $(patsubst %/,%,$(dir $(FMU_ASSETS)))
 FMU_CFLAGS ?= -std=c11 -O2 -g -fPIC -Wall -Wextra -Wshadow
-FMU_LDFLAGS := -shared -Wl,--version-script=$(FMU_SRC)/exports.map -Wl,--gc-sections -Wl,-z,defs
+FMU_LDFLAGS := -shared -Wl,-S -Wl,--version-script=$(FMU_SRC)/exports.map -Wl,--gc-sections -Wl,-z,defs
 FMU_COMMON := $(FMU_SRC)/fmu_common.c $(FMU_SRC)/fmu_common.h $(FMU_SRC)/exports.map
 ENVS_C := $(ENVS_DIR)/gym_env.c $(ENVS_DIR)/half_cheetah.c $(ENVS_DIR)/ant.c $(ENVS_DIR)/humanoid.c
 , := ,
