@@ -6,6 +6,8 @@
 #                   $(BUILD)/fmu/HalfCheetah.fmu (MuJoCo plant), $(BUILD)/fmu/PointMass.fmu
 #   make test-fmu   pytest tests/fmu (FMPy: validate, act-mode reproduction, bad parameters,
 #                   FMU states, SSP closed loops)
+#   make test-fmu-asan  the same with the FMUs' C code under AddressSanitizer + UBSan
+#                   (built in $(BUILD)/asan/fmu; the sanitizer runtimes are preloaded into Python)
 #
 # Variables:
 #   OBS_DIM, ACT_DIM       controller sizes (default 17, 6: HalfCheetah-v5)
@@ -41,7 +43,7 @@ CTRL_ARGS = --obs-dim $(OBS_DIM) --act-dim $(ACT_DIM) --low=$(ACT_LOW) --high=$(
 # Test variant for the point mass (1 x 1, small networks; strings cannot be set through SSP).
 CTRL_PM_ARGS = --obs-dim 1 --act-dim 1 --start hidden_sizes=64$(,)64
 
-.PHONY: fmu test-fmu fmu-check-deps fmu-clean
+.PHONY: fmu test-fmu test-fmu-asan fmu-check-deps fmu-clean
 
 fmu: $(FMU_BUILD)/TFMS3Controller.fmu $(FMU_BUILD)/HalfCheetah.fmu $(FMU_BUILD)/PointMass.fmu
 
@@ -95,6 +97,16 @@ $(FMU_BUILD)/PointMass.fmu: $(FMU_STAGE)/PointMass/binaries/linux64/PointMass.so
 # --- tests -----------------------------------------------------------------------------------
 test-fmu: fmu $(FMU_BUILD)/pm/TFMS3Controller.fmu $(SHAREDLIB)
 	TFMS3_FMU_DIR=$(abspath $(FMU_BUILD)) TFMS3_LIB=$(abspath $(SHAREDLIB)) TFMS3_FMU_STAGE=$(abspath $(FMU_STAGE)) \
+	  $(PY) -m pytest -q -p no:cacheprovider tests/fmu
+
+# Extra flags of the recursive make (e.g. "-f Makefile -f make/fmu.mk" when fmu.mk is not included).
+FMU_SUBMAKE_FLAGS ?=
+FMU_SAN_CFLAGS := -std=c11 -O1 -g -fPIC -fsanitize=address,undefined -fno-sanitize-recover=undefined -fno-omit-frame-pointer
+test-fmu-asan: $(SHAREDLIB)
+	$(MAKE) $(FMU_SUBMAKE_FLAGS) fmu $(BUILD)/asan/fmu/pm/TFMS3Controller.fmu \
+	  BUILD=$(BUILD)/asan FMU_CFLAGS="$(FMU_SAN_CFLAGS)"
+	LD_PRELOAD="$$($(CC) -print-file-name=libasan.so) $$($(CC) -print-file-name=libubsan.so)" ASAN_OPTIONS=detect_leaks=0 \
+	  TFMS3_FMU_DIR=$(abspath $(BUILD)/asan/fmu) TFMS3_LIB=$(abspath $(SHAREDLIB)) TFMS3_FMU_STAGE=$(abspath $(BUILD)/asan/fmu/stage) \
 	  $(PY) -m pytest -q -p no:cacheprovider tests/fmu
 
 fmu-clean:

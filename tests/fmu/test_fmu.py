@@ -295,3 +295,39 @@ def test_save_path_writes_a_loadable_checkpoint(tfms3, tmp_path):
     finally:
         tfms3.free(agent)
     np.testing.assert_array_equal(acts[1:], ref[:-1])
+
+
+def test_fmi_api_misuse_is_refused_with_a_reason(log):
+    """Calls outside the FMI state machine or on wrong variables return an error, no crash."""
+    fmu, vr, unzipdir = open_slave(require(POINT_MASS), "plant", log)
+    try:
+        with pytest.raises(Exception):
+            fmu.doStep(currentCommunicationPoint=0, communicationStepSize=0.1)  # before initialization
+        with pytest.raises(Exception):
+            fmu.setReal([vr["obs[0]"]], [1.0])  # an output
+        with pytest.raises(Exception):
+            fmu.setReal([10_000], [1.0])  # unknown value reference
+        with pytest.raises(Exception):
+            fmu.setInteger([vr["action[0]"]], [1])  # a Real set as Integer
+        fmu.setupExperiment(startTime=0)
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+        with pytest.raises(Exception):
+            fmu.setInteger([vr["seed"]], [3])  # fixed parameter after initialization
+        with pytest.raises(Exception):
+            fmu.doStep(currentCommunicationPoint=0, communicationStepSize=0.0)
+        with pytest.raises(Exception):
+            fmu.getFMUstate()  # the plants do not support FMU states
+        fmu.setReal([vr["action[0]"], vr["act_seq"]], [1.0, 1.0])
+        fmu.doStep(currentCommunicationPoint=0, communicationStepSize=0.1)  # the handshake matches: one step
+        assert fmu.getReal([vr["obs_seq"]]) == [2.0]
+        fmu.terminate()
+    finally:
+        fmu.freeInstance()
+        shutil.rmtree(unzipdir, ignore_errors=True)
+    text = log.text()
+    for reason in ["fmi2DoStep is not allowed in state 'instantiated'", "is an output and cannot be set",
+                   "unknown value reference 10000", "has another type",
+                   "fixed parameter 'seed' can only be set before initialization ends",
+                   "communication step size 0 must be > 0", "do not support FMU states"]:
+        assert reason in text, (reason, text)
