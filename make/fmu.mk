@@ -4,6 +4,7 @@
 #
 #   make fmu        $(BUILD)/fmu/TFMS3Controller.fmu (OBS_DIM x ACT_DIM, bounds ACT_LOW/ACT_HIGH),
 #                   $(BUILD)/fmu/HalfCheetah.fmu (MuJoCo plant), $(BUILD)/fmu/PointMass.fmu
+#                   (make fmu FMU_MUJOCO_PLANTS="HalfCheetah Ant Humanoid" for more plants)
 #   make test-fmu   pytest tests/fmu (FMPy: validate, act-mode reproduction, bad parameters,
 #                   FMU states, SSP closed loops)
 #   make test-fmu-asan  the same with the FMUs' C code under AddressSanitizer + UBSan
@@ -17,8 +18,9 @@
 #   FMU_STARTS             start-value overrides, e.g. "hidden_sizes=64,64 mode=1"
 #   FMI_INCLUDE            folder with fmi2Functions.h (default: the venv's fmpy/c-code)
 #   ENVS_DIR               the MuJoCo env sources (default examples_c/envs)
-#   FMU_ASSETS             folder with half_cheetah.xml (default $(BUILD)/assets, else the
-#                          venv's gymnasium assets)
+#   FMU_ASSET_DIR          folder with the MJCF files (default $(BUILD)/assets, else the venv's
+#                          gymnasium assets), copied into the plants' resources/
+#   FMU_MUJOCO_PLANTS      MuJoCo plant FMUs to build: HalfCheetah (default), Ant, Humanoid
 
 OBS_DIM ?= 17
 ACT_DIM ?= 6
@@ -32,8 +34,12 @@ FMU_STAGE := $(FMU_BUILD)/stage
 FMU_SRC := fmu
 FMU_PY = $(PY)
 FMI_INCLUDE ?= $(firstword $(wildcard $(VENV)/lib/python3*/site-packages/fmpy/c-code))
-FMU_ASSETS ?= $(firstword $(wildcard $(BUILD)/assets/half_cheetah.xml $(VENV)/lib/python3*/site-packages/gymnasium/envs/mujoco/assets/half_cheetah.xml))
-FMU_ASSET_DIR = $(patsubst %/,%,$(dir $(FMU_ASSETS)))
+FMU_ASSET_DIR ?= $(patsubst %/half_cheetah.xml,%,$(firstword $(wildcard $(BUILD)/assets/half_cheetah.xml \
+  $(VENV)/lib/python3*/site-packages/gymnasium/envs/mujoco/assets/half_cheetah.xml)))
+# MuJoCo plants to build (any of HalfCheetah Ant Humanoid) and how to link MuJoCo (system 2.2.2).
+FMU_MUJOCO_PLANTS ?= HalfCheetah
+FMU_MUJOCO_CFLAGS ?=
+FMU_MUJOCO_LIBS ?= -lmujoco
 FMU_CFLAGS ?= -std=c11 -O2 -g -fPIC -Wall -Wextra -Wshadow
 FMU_LDFLAGS := -shared -Wl,-S -Wl,--version-script=$(FMU_SRC)/exports.map -Wl,--gc-sections -Wl,-z,defs
 FMU_COMMON := $(FMU_SRC)/fmu_common.c $(FMU_SRC)/fmu_common.h $(FMU_SRC)/exports.map
@@ -45,7 +51,7 @@ CTRL_PM_ARGS = --obs-dim 1 --act-dim 1 --start hidden_sizes=64$(,)64
 
 .PHONY: fmu test-fmu test-fmu-asan fmu-check-deps fmu-clean
 
-fmu: $(FMU_BUILD)/TFMS3Controller.fmu $(FMU_BUILD)/HalfCheetah.fmu $(FMU_BUILD)/PointMass.fmu
+fmu: $(FMU_BUILD)/TFMS3Controller.fmu $(foreach p,$(FMU_MUJOCO_PLANTS),$(FMU_BUILD)/$(p).fmu) $(FMU_BUILD)/PointMass.fmu
 
 fmu-check-deps:
 	@test -n "$(FMI_INCLUDE)" -a -f "$(FMI_INCLUDE)/fmi2Functions.h" || \
@@ -75,15 +81,21 @@ $(eval $(call fmu_controller,TFMS3Controller,$(FMU_BUILD)/TFMS3Controller.fmu,CT
 $(eval $(call fmu_controller,TFMS3Controller_pm,$(FMU_BUILD)/pm/TFMS3Controller.fmu,CTRL_PM_ARGS,,))
 
 # --- plants ----------------------------------------------------------------------------------
-$(FMU_STAGE)/HalfCheetah/modelDescription.xml: $(FMU_SRC)/gen_fmu.py | fmu-check-deps
-	$(FMU_PY) $(FMU_SRC)/gen_fmu.py describe --kind mujoco --task HalfCheetah-v5 --out-dir $(@D)
-$(FMU_STAGE)/HalfCheetah/binaries/linux64/HalfCheetah.so: $(FMU_STAGE)/HalfCheetah/modelDescription.xml $(FMU_SRC)/plant.c $(FMU_SRC)/plant_mujoco.c $(FMU_SRC)/plant_env.h $(FMU_COMMON) $(ENVS_C) $(ENVS_DIR)/gym_env.h
-	@mkdir -p $(@D)
-	$(CC) $(FMU_CFLAGS) -D_POSIX_C_SOURCE=200809L -I$(FMU_STAGE)/HalfCheetah -I$(FMU_SRC) -I$(FMI_INCLUDE) -I$(ENVS_DIR) \
-	  $(FMU_SRC)/plant.c $(FMU_SRC)/plant_mujoco.c $(FMU_SRC)/fmu_common.c $(ENVS_C) $(FMU_LDFLAGS) -lmujoco -lm -o $@
-$(FMU_BUILD)/HalfCheetah.fmu: $(FMU_STAGE)/HalfCheetah/binaries/linux64/HalfCheetah.so $(FMU_ASSETS)
-	@test -f "$(FMU_ASSETS)" || { echo "half_cheetah.xml not found: run scripts/setup.sh or set FMU_ASSETS"; exit 1; }
-	$(FMU_PY) $(FMU_SRC)/gen_fmu.py pack --dir $(FMU_STAGE)/HalfCheetah --out $@ --resource $(FMU_ASSETS)=half_cheetah.xml
+# $(call fmu_mujoco_plant,ModelId,Gymnasium-id,asset.xml)
+define fmu_mujoco_plant
+$(FMU_STAGE)/$(1)/modelDescription.xml: $(FMU_SRC)/gen_fmu.py | fmu-check-deps
+	$(FMU_PY) $(FMU_SRC)/gen_fmu.py describe --kind mujoco --task $(2) --out-dir $$(@D)
+$(FMU_STAGE)/$(1)/binaries/linux64/$(1).so: $(FMU_STAGE)/$(1)/modelDescription.xml $(FMU_SRC)/plant.c $(FMU_SRC)/plant_mujoco.c $(FMU_SRC)/plant_env.h $(FMU_COMMON) $(ENVS_C) $(ENVS_DIR)/gym_env.h
+	@mkdir -p $$(@D)
+	$(CC) $(FMU_CFLAGS) -D_POSIX_C_SOURCE=200809L $(FMU_MUJOCO_CFLAGS) -I$(FMU_STAGE)/$(1) -I$(FMU_SRC) -I$(FMI_INCLUDE) -I$(ENVS_DIR) \
+	  $(FMU_SRC)/plant.c $(FMU_SRC)/plant_mujoco.c $(FMU_SRC)/fmu_common.c $(ENVS_C) $(FMU_LDFLAGS) $(FMU_MUJOCO_LIBS) -lm -o $$@
+$(FMU_BUILD)/$(1).fmu: $(FMU_STAGE)/$(1)/binaries/linux64/$(1).so
+	@test -f "$(FMU_ASSET_DIR)/$(3)" || { echo "$(3) not found in '$(FMU_ASSET_DIR)': run scripts/setup.sh or set FMU_ASSET_DIR"; exit 1; }
+	$(FMU_PY) $(FMU_SRC)/gen_fmu.py pack --dir $(FMU_STAGE)/$(1) --out $$@ --resource $(FMU_ASSET_DIR)/$(3)=$(3)
+endef
+$(eval $(call fmu_mujoco_plant,HalfCheetah,HalfCheetah-v5,half_cheetah.xml))
+$(eval $(call fmu_mujoco_plant,Ant,Ant-v5,ant.xml))
+$(eval $(call fmu_mujoco_plant,Humanoid,Humanoid-v5,humanoid.xml))
 
 $(FMU_STAGE)/PointMass/modelDescription.xml: $(FMU_SRC)/gen_fmu.py | fmu-check-deps
 	$(FMU_PY) $(FMU_SRC)/gen_fmu.py describe --kind point_mass --out-dir $(@D)
