@@ -46,8 +46,10 @@ FMU_COMMON := $(FMU_SRC)/fmu_common.c $(FMU_SRC)/fmu_common.h $(FMU_SRC)/exports
 ENVS_C := $(ENVS_DIR)/gym_env.c $(ENVS_DIR)/half_cheetah.c $(ENVS_DIR)/ant.c $(ENVS_DIR)/humanoid.c
 , := ,
 CTRL_ARGS = --obs-dim $(OBS_DIM) --act-dim $(ACT_DIM) --low=$(ACT_LOW) --high=$(ACT_HIGH) $(foreach s,$(FMU_STARTS),--start $(s))
-# Test variant for the point mass (1 x 1, small networks; strings cannot be set through SSP).
+# Test variants (independent of OBS_DIM/ACT_DIM/CHECKPOINT/FMU_STARTS): HalfCheetah sizes with
+# the library defaults, and the point mass (1 x 1, small networks; strings cannot be set through SSP).
 CTRL_PM_ARGS = --obs-dim 1 --act-dim 1 --start hidden_sizes=64$(,)64
+CTRL_TEST_ARGS = --obs-dim 17 --act-dim 6
 
 .PHONY: fmu test-fmu test-fmu-asan fmu-check-deps fmu-clean
 
@@ -79,6 +81,7 @@ endef
 
 $(eval $(call fmu_controller,TFMS3Controller,$(FMU_BUILD)/TFMS3Controller.fmu,CTRL_ARGS,$(CHECKPOINT),$(FMU_BUILD)/.controller.args))
 $(eval $(call fmu_controller,TFMS3Controller_pm,$(FMU_BUILD)/pm/TFMS3Controller.fmu,CTRL_PM_ARGS,,))
+$(eval $(call fmu_controller,TFMS3Controller_test,$(FMU_BUILD)/test/TFMS3Controller.fmu,CTRL_TEST_ARGS,,))
 
 # --- plants ----------------------------------------------------------------------------------
 # $(call fmu_mujoco_plant,ModelId,Gymnasium-id,asset.xml)
@@ -107,7 +110,8 @@ $(FMU_BUILD)/PointMass.fmu: $(FMU_STAGE)/PointMass/binaries/linux64/PointMass.so
 	$(FMU_PY) $(FMU_SRC)/gen_fmu.py pack --dir $(FMU_STAGE)/PointMass --out $@
 
 # --- tests -----------------------------------------------------------------------------------
-test-fmu: fmu $(FMU_BUILD)/pm/TFMS3Controller.fmu $(SHAREDLIB)
+FMU_TEST_FMUS = $(FMU_BUILD)/test/TFMS3Controller.fmu $(FMU_BUILD)/pm/TFMS3Controller.fmu $(FMU_BUILD)/HalfCheetah.fmu $(FMU_BUILD)/PointMass.fmu
+test-fmu: $(FMU_TEST_FMUS) $(SHAREDLIB)
 	TFMS3_FMU_DIR=$(abspath $(FMU_BUILD)) TFMS3_LIB=$(abspath $(SHAREDLIB)) TFMS3_FMU_STAGE=$(abspath $(FMU_STAGE)) \
 	  $(PY) -m pytest -q -p no:cacheprovider tests/fmu
 
@@ -115,7 +119,7 @@ test-fmu: fmu $(FMU_BUILD)/pm/TFMS3Controller.fmu $(SHAREDLIB)
 FMU_SUBMAKE_FLAGS ?=
 FMU_SAN_CFLAGS := -std=c11 -O1 -g -fPIC -fsanitize=address,undefined -fno-sanitize-recover=undefined -fno-omit-frame-pointer
 test-fmu-asan: $(SHAREDLIB)
-	$(MAKE) $(FMU_SUBMAKE_FLAGS) fmu $(BUILD)/asan/fmu/pm/TFMS3Controller.fmu \
+	$(MAKE) $(FMU_SUBMAKE_FLAGS) $(patsubst $(FMU_BUILD)/%,$(BUILD)/asan/fmu/%,$(FMU_TEST_FMUS)) \
 	  BUILD=$(BUILD)/asan FMU_CFLAGS="$(FMU_SAN_CFLAGS)"
 	LD_PRELOAD="$$($(CC) -print-file-name=libasan.so) $$($(CC) -print-file-name=libubsan.so)" ASAN_OPTIONS=detect_leaks=0 \
 	  TFMS3_FMU_DIR=$(abspath $(BUILD)/asan/fmu) TFMS3_LIB=$(abspath $(SHAREDLIB)) TFMS3_FMU_STAGE=$(abspath $(BUILD)/asan/fmu/stage) \

@@ -15,7 +15,7 @@ FMU_DIR = pathlib.Path(os.environ.get("TFMS3_FMU_DIR", ROOT / "build" / "fmu"))
 STAGE_DIR = pathlib.Path(os.environ.get("TFMS3_FMU_STAGE", FMU_DIR / "stage"))
 LIB = pathlib.Path(os.environ.get("TFMS3_LIB", ROOT / "target" / "release" / "libtfms3.so"))
 
-CONTROLLER = FMU_DIR / "TFMS3Controller.fmu"
+CONTROLLER = FMU_DIR / "test" / "TFMS3Controller.fmu"  # 17 x 6, library defaults
 CONTROLLER_PM = FMU_DIR / "pm" / "TFMS3Controller.fmu"
 HALF_CHEETAH = FMU_DIR / "HalfCheetah.fmu"
 POINT_MASS = FMU_DIR / "PointMass.fmu"

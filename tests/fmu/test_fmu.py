@@ -33,7 +33,7 @@ Terminate""".split()
 
 
 def fmu_ids():
-    return [p.parent.name + "/" + p.name if p.parent.name == "pm" else p.name for p in ALL_FMUS]
+    return [p.parent.name + "/" + p.name if p.parent.name in ("pm", "test") else p.name for p in ALL_FMUS]
 
 
 @pytest.mark.parametrize("fmu", ALL_FMUS, ids=fmu_ids())
@@ -145,7 +145,7 @@ def test_packaged_checkpoint_is_loaded_from_resources(tfms3, tmp_path):
     agent = make_checkpoint(tfms3, ck, 17, 6, seed=11)
     out = tmp_path / "TFMS3Controller.fmu"
     subprocess.run([sys.executable, str(ROOT / "fmu" / "gen_fmu.py"), "pack", "--dir",
-                    str(STAGE_DIR / "TFMS3Controller"), "--out", str(out), "--checkpoint", str(ck)], check=True)
+                    str(STAGE_DIR / "TFMS3Controller_test"), "--out", str(out), "--checkpoint", str(ck)], check=True)
     with zipfile.ZipFile(out) as z:
         assert "resources/agent.tfms3" in z.namelist()
     assert validate_fmu(str(out)) == []
@@ -331,3 +331,30 @@ def test_fmi_api_misuse_is_refused_with_a_reason(log):
                    "fixed parameter 'seed' can only be set before initialization ends",
                    "communication step size 0 must be > 0", "do not support FMU states"]:
         assert reason in text, (reason, text)
+
+
+@pytest.mark.parametrize("args,message", [
+    (["--obs-dim", "0"], "must be >= 1"),
+    (["--act-dim", "2", "--low=-1,-1,-1"], "expected 1 or 2 values, got 3"),
+    (["--low=1", "--high=1"], "low < high"),
+    (["--start", "no_such_param=3"], "unknown variable(s) no_such_param"),
+    (["--start", "seed"], "expects name=value"),
+])
+def test_generator_rejects_bad_sizes_and_starts(args, message, tmp_path):
+    r = subprocess.run([sys.executable, str(ROOT / "fmu" / "gen_fmu.py"), "describe", "--kind", "controller",
+                        "--out-dir", str(tmp_path)] + args, capture_output=True, text=True)
+    assert r.returncode != 0 and message in r.stderr, r.stderr
+    assert not (tmp_path / "modelDescription.xml").exists()
+
+
+def test_generator_output_is_deterministic(tmp_path):
+    """Same arguments, same XML and GUID (reproducible builds); other sizes, another GUID."""
+    def describe(out, *extra):
+        subprocess.run([sys.executable, str(ROOT / "fmu" / "gen_fmu.py"), "describe", "--kind", "controller",
+                        "--out-dir", str(out), *extra], check=True, capture_output=True)
+        return (out / "modelDescription.xml").read_text()
+    a, b, c = describe(tmp_path / "a"), describe(tmp_path / "b"), describe(tmp_path / "c", "--obs-dim", "5")
+    assert a == b
+    guid = lambda xml: re.search(r'guid="([^"]+)"', xml).group(1)
+    assert guid(a) != guid(c)
+    assert guid(a) == read_model_description(require(CONTROLLER)).guid  # the built FMU: default sizes

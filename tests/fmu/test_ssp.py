@@ -153,7 +153,7 @@ def test_half_cheetah_loop_pairs_each_action_with_its_observation(tfms3, tmp_pat
         tfms3.save(agent, ck)
         packed = tmp_path / "TFMS3Controller.fmu"
         subprocess.run([sys.executable, str(ROOT / "fmu" / "gen_fmu.py"), "pack", "--dir",
-                        str(STAGE_DIR / "TFMS3Controller"), "--out", str(packed), "--checkpoint", str(ck)],
+                        str(STAGE_DIR / "TFMS3Controller_test"), "--out", str(packed), "--checkpoint", str(ck)],
                        check=True, capture_output=True)
         ssp = make_ssp(tmp_path, HALF_CHEETAH, packed, "hc_act.ssp")
         res = run(ssp, 60, {"plant.max_episode_steps": 40, "controller.mode": 1})
