@@ -1,0 +1,457 @@
+"""The :class:`Agent`: a TD3 / TFM-S3 agent living in libtfms3, driven from Python."""
+
+from __future__ import annotations
+
+import ctypes
+import json
+import os
+import re
+from ctypes import byref, c_double, c_float, c_size_t
+from dataclasses import dataclass
+from typing import Any, Callable, Dict, Optional, Tuple, Union
+
+import numpy as np
+
+from . import _lib
+from .env import ArrayLike, CallbackEnv, as_float64_vector
+from .errors import (
+    CallbackFailedError,
+    DimensionMismatchError,
+    Error,
+    InvalidArgumentError,
+    NonFiniteError,
+    StoppedError,
+    error_for_status,
+)
+
+__all__ = ["Agent", "Stats", "StepInfo", "EpisodeInfo", "SearchResult", "config_text", "default_config"]
+
+PathLike = Union[str, "os.PathLike[str]"]
+
+
+@dataclass(frozen=True)
+class Stats:
+    """The agent's counters (``struct tfms3_stats``)."""
+
+    env_steps: int
+    search_env_steps: int
+    episodes: int
+    updates: int
+    actor_updates: int
+    search_rounds: int
+    last_episode_return: float
+    last_episode_length: int
+
+    @property
+    def total_env_steps(self) -> int:
+        """Training plus search environment steps (the fair x axis for comparisons)."""
+        return self.env_steps + self.search_env_steps
+
+
+@dataclass(frozen=True)
+class StepInfo:
+    """What :meth:`Agent.step` reports besides the action (``struct tfms3_step_info``)."""
+
+    episode_done: bool
+    search_due: bool
+    env_steps: int
+    episode_return: float
+    episode_length: int
+
+
+@dataclass(frozen=True)
+class EpisodeInfo:
+    """One finished training episode of :meth:`Agent.train` (``struct tfms3_episode_info``)."""
+
+    env_step: int
+    episode: int
+    episode_return: float
+    length: int
+    terminated: bool
+
+
+@dataclass(frozen=True)
+class SearchResult:
+    """Outcome of one search round (``struct tfms3_search_result``)."""
+
+    base_return: float
+    y0: float
+    best_return: float
+    accepted: bool
+    rollouts: int
+    env_steps: int
+    holdout_base: float
+    holdout_best: float
+    rank: int
+
+
+def config_text(key: str, value: Any) -> str:
+    """The text form ``tfms3_config_set`` accepts for a Python value.
+
+    ``True``/``False`` -> ``"true"``/``"false"``; sequences -> comma-separated
+    (``(256, 256)`` -> ``"256,256"``); integers and floats (numpy scalars included) ->
+    their shortest round-tripping decimal; strings and paths as they are; ``None`` -> ``""``.
+    """
+    if value is None:
+        return ""
+    if isinstance(value, (bool, np.bool_)):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return value
+    if isinstance(value, os.PathLike):
+        return os.fspath(value)
+    if isinstance(value, (int, np.integer)):
+        return str(int(value))
+    if isinstance(value, (float, np.floating)):
+        return repr(float(value))
+    if isinstance(value, (list, tuple, np.ndarray)):
+        items = np.asarray(value).reshape(-1).tolist() if isinstance(value, np.ndarray) else list(value)
+        return ",".join(config_text(key, v) for v in items)
+    raise InvalidArgumentError(f"config key '{key}': cannot convert a {type(value).__name__} to text")
+
+
+def _make_config(seed: int, config: Dict[str, Any]) -> _lib.Config:
+    L = _lib.lib()
+    cfg = L.tfms3_config_default()
+    for key, value in [("seed", seed), *config.items()]:
+        _lib.check(L.tfms3_config_set(byref(cfg), key.encode(), config_text(key, value).encode()))
+    return cfg
+
+
+def _config_json(cfg: _lib.Config) -> Dict[str, Any]:
+    L = _lib.lib()
+    needed = c_size_t(0)
+    _lib.check(L.tfms3_config_to_json(byref(cfg), None, 0, byref(needed)))
+    buf = ctypes.create_string_buffer(needed.value)
+    _lib.check(L.tfms3_config_to_json(byref(cfg), buf, len(buf), byref(needed)))
+    return json.loads(buf.value.decode())
+
+
+def default_config() -> Dict[str, Any]:
+    """Every hyperparameter with its default value (``tfms3_config_default``)."""
+    return _config_json(_lib.lib().tfms3_config_default())
+
+
+def _dp(a: np.ndarray) -> Any:
+    return a.ctypes.data_as(ctypes.POINTER(c_double))
+
+
+class Agent:
+    """A TD3 / TFM-S3 agent (a ``tfms3_agent`` handle).
+
+    Args:
+        obs_dim: observation size.
+        act_dim: action size.
+        act_low, act_high: action bounds (arrays of ``act_dim`` or scalars), finite, low < high.
+        seed: seed of every random number the agent draws.
+        **config: hyperparameters by the names of ``tfms3_config_set`` (``hidden_sizes=(64, 64)``,
+            ``variant="td3"``, ``lr_actor=1e-3``, ``common_seed=True``, ...). Unknown keys and
+            out-of-range values raise :class:`InvalidArgumentError` naming the key.
+
+    Use it as a context manager (``with Agent(...) as agent:``) or call :meth:`close`; the
+    handle is also freed when the object is garbage collected.
+    """
+
+    _handle: Any = None
+
+    def __init__(self, obs_dim: int, act_dim: int, act_low: ArrayLike, act_high: ArrayLike,
+                 seed: int = 0, **config: Any) -> None:
+        L = _lib.lib()
+        self._free = L.tfms3_agent_free
+        if not isinstance(obs_dim, (int, np.integer)) or not isinstance(act_dim, (int, np.integer)):
+            raise InvalidArgumentError("obs_dim and act_dim must be integers")
+        if not (0 < int(obs_dim) < 2**32 and 0 < int(act_dim) < 2**32):
+            raise InvalidArgumentError(f"obs_dim and act_dim must be positive, got {obs_dim}, {act_dim}")
+        n = int(act_dim)
+        low = as_float64_vector(np.broadcast_to(np.asarray(act_low), (n,)) if np.ndim(act_low) == 0 else act_low,
+                                n, "act_low")
+        high = as_float64_vector(np.broadcast_to(np.asarray(act_high), (n,)) if np.ndim(act_high) == 0 else act_high,
+                                 n, "act_high")
+        if not (np.isfinite(low).all() and np.isfinite(high).all()):
+            raise NonFiniteError("action bounds must be finite")
+        cfg = _make_config(int(seed), config)
+        h = _lib.AGENT_P()
+        _lib.check(L.tfms3_agent_new(byref(cfg), int(obs_dim), n, _dp(low), _dp(high), byref(h)))
+        self._init(h, int(obs_dim), n, low.copy(), high.copy())
+
+    def _init(self, h: Any, obs_dim: int, act_dim: int,
+              low: Optional[np.ndarray], high: Optional[np.ndarray]) -> None:
+        self._L = _lib.lib()
+        self._free = self._L.tfms3_agent_free
+        self._handle = h
+        #: Observation size.
+        self.obs_dim = obs_dim
+        #: Action size.
+        self.act_dim = act_dim
+        #: Action bounds (``None`` for an agent from :meth:`load`: the C API has no getter).
+        self.act_low = low
+        self.act_high = high
+        self._search_log: Optional[str] = None
+        self._wrapped: Dict[int, CallbackEnv] = {}
+
+    # -- lifetime ------------------------------------------------------------------------
+
+    @classmethod
+    def load(cls, path: PathLike) -> "Agent":
+        """A new agent from a checkpoint written by :meth:`save`.
+
+        Raises:
+            NotFoundError: no such file. CorruptFileError: not a valid checkpoint.
+        """
+        L = _lib.lib()
+        h = _lib.AGENT_P()
+        _lib.check(L.tfms3_load(os.fsencode(os.fspath(path)), byref(h)))
+        self = cls.__new__(cls)
+        self._init(h, 0, 0, None, None)
+        try:
+            self.obs_dim, self.act_dim = self._probe_dims()
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def _probe_dims(self) -> Tuple[int, int]:
+        # The C API has no dimension getter: ask tfms3_act with empty buffers and read the
+        # sizes from its DIMENSION_MISMATCH messages (nothing in the agent changes).
+        L = self._L
+        dummy = np.zeros(1)
+        st = L.tfms3_act(self._handle, _dp(dummy), 0, _dp(dummy), 0)
+        m = re.search(r"obs_dim is (\d+)", _lib.last_error()) if st != 0 else None
+        if m is None:
+            raise Error("cannot determine the loaded agent's obs_dim")
+        obs_dim = int(m.group(1))
+        obs = np.zeros(obs_dim)
+        st = L.tfms3_act(self._handle, _dp(obs), obs_dim, _dp(dummy), 0)
+        m = re.search(r"act_dim is (\d+)", _lib.last_error()) if st != 0 else None
+        if m is None:
+            raise Error("cannot determine the loaded agent's act_dim")
+        return obs_dim, int(m.group(1))
+
+    def close(self) -> None:
+        """Free the handle (idempotent). Any later call raises :class:`InvalidStateError`."""
+        h, self._handle = self._handle, None
+        if h:
+            self._free(h)
+
+    def __enter__(self) -> "Agent":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:  # noqa: BLE001 - interpreter shutdown
+            pass
+
+    def _h(self) -> Any:
+        if not self._handle:
+            raise error_for_status(8, "the agent was closed")
+        return self._handle
+
+    def __repr__(self) -> str:
+        state = "closed" if not self._handle else f"env_steps={self.stats.env_steps}"
+        return f"Agent(obs_dim={self.obs_dim}, act_dim={self.act_dim}, {state})"
+
+    # -- helpers ---------------------------------------------------------------------------
+
+    def _obs(self, obs: ArrayLike) -> np.ndarray:
+        o = as_float64_vector(obs, self.obs_dim, "obs")
+        if not np.isfinite(o).all():
+            raise NonFiniteError(f"obs has non-finite entries: {o}")
+        return o
+
+    def _env(self, env: Any) -> CallbackEnv:
+        """``env`` as a :class:`CallbackEnv` (gymnasium envs and plain Python envs are wrapped
+        once and cached, so their callbacks stay alive)."""
+        if isinstance(env, CallbackEnv):
+            return env
+        cached = self._wrapped.get(id(env))
+        if cached is not None and cached.env is env:
+            return cached
+        if hasattr(env, "action_space") and hasattr(env, "observation_space"):
+            from .gym import GymEnv
+
+            w: CallbackEnv = GymEnv(env)
+        else:
+            w = CallbackEnv(env, self.obs_dim, self.act_dim, self.act_low, self.act_high)
+        self._wrapped[id(env)] = w
+        return w
+
+    def _call_env(self, env: CallbackEnv, fn: Callable[..., int], *args: Any) -> int:
+        """Call a C function taking the env struct; re-raise a Python callback's exception."""
+        env.error = None
+        status = fn(self._h(), byref(env.struct), *args)
+        exc, env.error = env.error, None
+        if exc is not None:
+            _raise_callback(exc, status)
+        return status
+
+    # -- co-simulation ---------------------------------------------------------------------
+
+    def step(self, obs: ArrayLike, reward: float = 0.0, terminated: bool = False,
+             truncated: bool = False) -> Tuple[np.ndarray, StepInfo]:
+        """One co-simulation transition (``tfms3_step``): pass the reset observation with
+        ``reward=0`` at an episode start, then the result of applying the returned action.
+
+        Returns:
+            ``(action, info)``; after a call with ``terminated`` or ``truncated`` the action
+            is zeros and ``info.episode_done`` is set.
+        """
+        o = self._obs(obs)
+        r = float(reward)
+        if not np.isfinite(r):
+            raise NonFiniteError(f"reward is {r}")
+        a = np.empty(self.act_dim)
+        info = _lib.CStepInfo()
+        _lib.check(self._L.tfms3_step(self._h(), _dp(o), self.obs_dim, r, bool(terminated), bool(truncated),
+                                      _dp(a), self.act_dim, byref(info)))
+        return a, StepInfo(info.episode_done, info.search_due, info.env_steps, info.episode_return,
+                           info.episode_length)
+
+    def episode_reset(self) -> None:
+        """Abandon the episode in progress; nothing is stored."""
+        _lib.check(self._L.tfms3_episode_reset(self._h()))
+
+    def act(self, obs: ArrayLike) -> np.ndarray:
+        """The deterministic policy's action (no noise, no learning, nothing stored)."""
+        o = self._obs(obs)
+        a = np.empty(self.act_dim)
+        _lib.check(self._L.tfms3_act(self._h(), _dp(o), self.obs_dim, _dp(a), self.act_dim))
+        return a
+
+    # -- library-driven ----------------------------------------------------------------------
+
+    def train(self, env: Any, steps: int, on_episode: Optional[Callable[[EpisodeInfo], Any]] = None) -> bool:
+        """Take ``steps`` training env steps through ``env`` (``tfms3_train``), with the TD3
+        updates (and search rounds) that fall due.
+
+        Args:
+            env: a :class:`CallbackEnv`, a ``gymnasium.Env`` or a Python env object.
+            steps: number of training transitions.
+            on_episode: called with an :class:`EpisodeInfo` after every finished episode;
+                returning ``False`` stops training early.
+
+        Returns:
+            ``True`` when all steps ran, ``False`` when ``on_episode`` stopped it.
+        """
+        if int(steps) < 0:
+            raise InvalidArgumentError(f"steps must be >= 0, got {steps}")
+        e = self._env(env)
+        cb_error: list = []
+
+        def _cb(_user: Any, info_p: Any) -> int:
+            try:
+                i = info_p.contents
+                keep = on_episode(EpisodeInfo(i.env_step, i.episode, i.episode_return, i.length, i.terminated))
+                return 1 if keep is False else 0
+            except BaseException as exc:  # noqa: BLE001
+                cb_error.append(exc)
+                return 1
+
+        cfun = _lib.EPISODE_FN(_cb) if on_episode is not None else ctypes.cast(None, _lib.EPISODE_FN)
+        status = self._call_env(e, self._L.tfms3_train, int(steps), cfun, None)
+        if cb_error:
+            _raise_callback(cb_error[0], status)
+        if status == StoppedError.STATUS:
+            return False
+        _lib.check(status)
+        return True
+
+    def evaluate(self, env: Any, episodes: int = 10, seed: int = 0) -> Tuple[float, float]:
+        """Mean and population std of the deterministic policy's return over ``episodes``
+        episodes reset with seeds ``seed``, ``seed + 1``, ... Nothing in the agent changes."""
+        if int(episodes) <= 0:
+            raise InvalidArgumentError(f"episodes must be >= 1, got {episodes}")
+        e = self._env(env)
+        mean, std = c_double(), c_double()
+        _lib.check(self._call_env(e, self._L.tfms3_evaluate, int(episodes), int(seed), byref(mean), byref(std)))
+        return mean.value, std.value
+
+    def search_round(self, env: Any) -> SearchResult:
+        """Run one TFM-S3 search round now (``tfms3_search_round``), with rollouts through
+        ``env`` (typically a separate env instance from the training one).
+
+        Raises:
+            InvalidStateError: too few gradient snapshots yet, or the variant is ``td3``.
+        """
+        e = self._env(env)
+        r = _lib.CSearchResult()
+        _lib.check(self._call_env(e, self._L.tfms3_search_round, byref(r)))
+        return SearchResult(r.base_return, r.y0, r.best_return, r.accepted, r.rollouts, r.env_steps,
+                            r.holdout_base, r.holdout_best, r.rank)
+
+    @property
+    def search_due(self) -> bool:
+        """Whether a search round is due (co-simulation mode)."""
+        return bool(self._L.tfms3_search_due(self._h()))
+
+    @property
+    def search_log_path(self) -> Optional[str]:
+        """File the library appends one JSON line per search round to (``None`` = off)."""
+        return self._search_log
+
+    @search_log_path.setter
+    def search_log_path(self, path: Optional[PathLike]) -> None:
+        p = None if path is None else os.fspath(path)
+        _lib.check(self._L.tfms3_search_log_path(self._h(), None if p is None else os.fsencode(p)))
+        self._search_log = p
+
+    # -- state -----------------------------------------------------------------------------
+
+    def save(self, path: PathLike) -> None:
+        """Save the full training state to ``path`` (atomically, with a checksum)."""
+        _lib.check(self._L.tfms3_save(self._h(), os.fsencode(os.fspath(path))))
+
+    @property
+    def stats(self) -> Stats:
+        """The agent's counters."""
+        s = _lib.CStats()
+        _lib.check(self._L.tfms3_agent_stats(self._h(), byref(s)))
+        return Stats(s.env_steps, s.search_env_steps, s.episodes, s.updates, s.actor_updates, s.search_rounds,
+                     s.last_episode_return, s.last_episode_length)
+
+    @property
+    def config(self) -> Dict[str, Any]:
+        """Every hyperparameter as used (``tfms3_config_to_json`` of ``tfms3_agent_config``)."""
+        cfg = _lib.Config()
+        _lib.check(self._L.tfms3_agent_config(self._h(), byref(cfg)))
+        return _config_json(cfg)
+
+    @property
+    def actor_param_count(self) -> int:
+        """D, the number of actor parameters."""
+        return int(self._L.tfms3_actor_param_count(self._h()))
+
+    @property
+    def actor_params(self) -> np.ndarray:
+        """A copy of the actor's flat parameter vector (float32, layer by layer: W row-major, b)."""
+        n = self.actor_param_count
+        out = np.empty(n, dtype=np.float32)
+        _lib.check(self._L.tfms3_get_actor_params(self._h(), out.ctypes.data_as(ctypes.POINTER(c_float)), n))
+        return out
+
+    @actor_params.setter
+    def actor_params(self, params: ArrayLike) -> None:
+        p = np.asarray(params)
+        if p.dtype.kind not in "fiu":
+            raise InvalidArgumentError(f"actor_params must be real numbers, got dtype {p.dtype}")
+        n = self.actor_param_count
+        if p.ndim != 1 or p.shape[0] != n:
+            raise DimensionMismatchError(f"actor_params must have shape ({n},), got {p.shape}")
+        with np.errstate(over="ignore"):
+            p32 = np.ascontiguousarray(p, dtype=np.float32)
+        if not np.isfinite(p32).all():
+            raise NonFiniteError("actor_params has non-finite entries (or values beyond float32's range)")
+        _lib.check(self._L.tfms3_set_actor_params(self._h(), p32.ctypes.data_as(ctypes.POINTER(c_float)), n))
+
+
+def _raise_callback(exc: BaseException, status: int) -> None:
+    """Re-raise an exception caught inside a Python callback after the C call failed."""
+    if not isinstance(exc, Exception):  # KeyboardInterrupt, SystemExit, GeneratorExit
+        raise exc
+    lib_msg = _lib.last_error() if status != 0 else "callback failed"
+    err = CallbackFailedError(f"{lib_msg}: Python callback raised {type(exc).__name__}: {exc}",
+                              CallbackFailedError.STATUS, original=exc)
+    raise err from exc
