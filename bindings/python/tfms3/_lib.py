@@ -316,13 +316,18 @@ def load_library(path: Union[str, os.PathLike, None] = None) -> ctypes.CDLL:
                 if explicit:
                     break
                 continue
-            _declare(lib)
+            try:
+                lib.tfms3_version.restype = c_char_p
+                lib.tfms3_version.argtypes = []
+            except AttributeError:
+                raise LibraryError(f"{cand} does not export tfms3_version: not libtfms3") from None
             version = lib.tfms3_version().decode()
             if version != BINDINGS_VERSION:
                 raise LibraryError(
                     f"{cand} is libtfms3 {version}, but these Python bindings are for {BINDINGS_VERSION}: "
                     "rebuild the library (cargo build --release --lib) or install matching bindings"
                 )
+            _declare(lib)
             _check_layout(lib)
             _lib, _lib_path = lib, cand
             return lib
