@@ -32,6 +32,7 @@ def test_version_and_library():
 
 def _run_python(code: str, **env) -> subprocess.CompletedProcess:
     e = dict(os.environ)
+    e["PYTHONPATH"] = str(PKG_DIR)
     e.update(env)
     return subprocess.run([sys.executable, "-c", textwrap.dedent(code)], capture_output=True, text=True,
                           env=e, cwd=PKG_DIR, timeout=120)
@@ -81,6 +82,7 @@ def test_version_mismatch_gives_clear_error(tmp_path):
 
 def test_library_found_from_repo_checkout_without_env_var():
     env = {k: v for k, v in os.environ.items() if k != "TFMS3_LIB"}
+    env["PYTHONPATH"] = str(PKG_DIR)
     r = subprocess.run([sys.executable, "-c", "import tfms3; tfms3.version(); print(tfms3.library_path())"],
                        capture_output=True, text=True, env=env, cwd="/", timeout=120)
     assert r.returncode == 0, r.stderr

@@ -86,6 +86,15 @@ def _moving_average(y: np.ndarray, k: int) -> np.ndarray:
     return np.concatenate([head, (c[k:] - c[:-k]) / k])
 
 
+def _steps_label(x: float, _pos: int = 0) -> str:
+    """Tick label for a step count: 0, 500, 5k, 1.5M."""
+    if abs(x) >= 1e6:
+        return f"{x / 1e6:g}M"
+    if abs(x) >= 1e3:
+        return f"{x / 1e3:g}k"
+    return f"{x:g}"
+
+
 def plot_runs(run_dirs: Sequence[Path], out: Path, labels: Optional[Sequence[str]] = None,
               x: str = "total", title: Optional[str] = None) -> Path:
     """Draw the learning curves of ``run_dirs`` into ``out`` (PNG, PDF, SVG: by suffix)."""
@@ -111,7 +120,7 @@ def plot_runs(run_dirs: Sequence[Path], out: Path, labels: Optional[Sequence[str
         if not xs:
             continue
         gx, gm, gs = _band(xs, ys)
-        ax_eval.plot(gx, gm, color=color, lw=2, label=f"{lab} ({len(xs)} seed{'s' if len(xs) > 1 else ''})")
+        ax_eval.plot(gx, gm, color=color, lw=2, marker="o" if len(xs) == 1 else None, ms=3.5, label=f"{lab} ({len(xs)} seed{'s' if len(xs) > 1 else ''})")
         if len(xs) > 1:
             ax_eval.fill_between(gx, gm - gs, gm + gs, color=color, alpha=0.2, lw=0)
         if has_progress:
@@ -137,9 +146,12 @@ def plot_runs(run_dirs: Sequence[Path], out: Path, labels: Optional[Sequence[str
         ax_tr.set_ylabel("episode return")
         ax_tr.grid(True, alpha=0.3)
         ax_tr.legend(loc="best", fontsize=9)
+    from matplotlib.ticker import FuncFormatter
+
     for ax in axes[0]:
-        ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 4))
-    fig.suptitle(title or f"{env_txt}: mean ± std over seeds", fontsize=12)
+        ax.xaxis.set_major_formatter(FuncFormatter(_steps_label))
+    multi = any(len(rs) > 1 for rs in groups.values())
+    fig.suptitle(title or (f"{env_txt}: mean ± std over seeds" if multi else env_txt), fontsize=12)
     fig.tight_layout()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
