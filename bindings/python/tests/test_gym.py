@@ -14,6 +14,12 @@ import tfms3
 import tfms3.gym as tgym
 
 
+@pytest.fixture(autouse=True)
+def _cwd_tmp(tmp_path, monkeypatch):
+    """MuJoCo writes MUJOCO_LOG.TXT (a deprecation warning of HalfCheetah's XML) to the cwd."""
+    monkeypatch.chdir(tmp_path)
+
+
 def _rows(path):
     with open(path, newline="") as f:
         r = csv.reader(f)
@@ -152,3 +158,38 @@ def test_halfcheetah_tfms3_search_rounds(tmp_path):
         assert len(lines) == s.search_rounds and all(json.loads(x) for x in lines)
         _, ev = _rows(out / "eval.csv")
         assert ev[-1][3] == s.env_steps + s.search_env_steps > ev[-1][0]
+
+
+def test_train_cli_and_config_values_from_text(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    pkg = os.path.dirname(os.path.dirname(os.path.abspath(tfms3.__file__)))
+    out = tmp_path / "cli"
+    r = subprocess.run([sys.executable, "-m", "tfms3.gym", "Pendulum-v1", "--variant", "td3", "--steps", "300",
+                        "--eval-every", "300", "--eval-episodes", "1", "--seed", "5", "--out", str(out),
+                        "hidden_sizes=16,8", "start_steps=100", "common_seed=false"],
+                       capture_output=True, text=True, timeout=300, env={**os.environ, "PYTHONPATH": pkg})
+    assert r.returncode == 0, r.stderr
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["hidden_sizes"] == [16, 8] and cfg["seed"] == 5 and cfg["common_seed"] is False
+    _, ev = _rows(out / "eval.csv")
+    assert [row[0] for row in ev] == [0, 300]
+    _, prog = _rows(out / "progress.csv")
+    assert [row[0] for row in prog] == [200]  # Pendulum episodes are 200 steps
+
+
+def test_progress_displays():
+    import io
+
+    from tfms3 import progress
+
+    assert isinstance(progress.make_progress(10, False), progress.NullProgress)
+    buf = io.StringIO()
+    p = progress.LineProgress(10, stream=buf)
+    p.update(5, episodes=2, last_return=-3.25)
+    p.update(10, eval_return=7.5)
+    p.close()
+    text = buf.getvalue()
+    assert "10/10" in text and "ep 2" in text and "ret -3.2" in text and "eval 7.5" in text

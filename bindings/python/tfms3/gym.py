@@ -196,6 +196,8 @@ def train(
         train_env = GymEnv(env, **env_kwargs)
         eval_env, search_env = GymEnv(env, **env_kwargs), GymEnv(env, **env_kwargs)
     else:
+        if env_kwargs:
+            raise InvalidArgumentError("env_kwargs only apply when env is an id")
         if env.spec is None:
             raise InvalidArgumentError("pass an env id, or an env made by gymnasium.make (it needs a spec)")
         train_env = GymEnv(env)
@@ -301,7 +303,7 @@ def _main(argv: Optional[List[str]] = None) -> int:
     p.add_argument("--eval-every", type=int, default=5000)
     p.add_argument("--eval-episodes", type=int, default=10)
     p.add_argument("config", nargs="*", help="hyperparameters as key=value (tfms3_config_set names)")
-    a = p.parse_args(argv)
+    a = p.parse_intermixed_args(argv)
     cfg = {}
     for kv in a.config:
         if "=" not in kv:
