@@ -40,7 +40,7 @@ def _run_python(code: str, **env) -> subprocess.CompletedProcess:
 
 def test_missing_library_gives_clear_error(tmp_path):
     missing = tmp_path / "nope" / "libtfms3.so"
-    r = _run_python(f"""
+    r = _run_python("""
         import tfms3
         try:
             tfms3.Agent(1, 1, -1, 1)

@@ -187,7 +187,6 @@ class Agent:
         self.act_low = low
         self.act_high = high
         self._search_log: Optional[str] = None
-        self._wrapped: Dict[int, CallbackEnv] = {}
 
     # -- lifetime ------------------------------------------------------------------------
 
@@ -263,21 +262,15 @@ class Agent:
         return o
 
     def _env(self, env: Any) -> CallbackEnv:
-        """``env`` as a :class:`CallbackEnv` (gymnasium envs and plain Python envs are wrapped
-        once and cached, so their callbacks stay alive)."""
+        """``env`` as a :class:`CallbackEnv`: gymnasium envs and plain Python envs are wrapped
+        for the duration of the call (the library keeps no pointer to the struct after it)."""
         if isinstance(env, CallbackEnv):
             return env
-        cached = self._wrapped.get(id(env))
-        if cached is not None and cached.env is env:
-            return cached
         if hasattr(env, "action_space") and hasattr(env, "observation_space"):
             from .gym import GymEnv
 
-            w: CallbackEnv = GymEnv(env)
-        else:
-            w = CallbackEnv(env, self.obs_dim, self.act_dim, self.act_low, self.act_high)
-        self._wrapped[id(env)] = w
-        return w
+            return GymEnv(env)
+        return CallbackEnv(env, self.obs_dim, self.act_dim, self.act_low, self.act_high)
 
     def _call_env(self, env: CallbackEnv, fn: Callable[..., int], *args: Any) -> int:
         """Call a C function taking the env struct; re-raise a Python callback's exception."""
