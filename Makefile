@@ -19,6 +19,8 @@ VERSION := $(shell sed -n 's/^version = "\(.*\)"/\1/p' Cargo.toml | head -1)
 
 # Sections: MuJoCo C hosts + training CLI, Python bindings, FMUs.
 include make/envs.mk
+include make/python.mk
+include make/fmu.mk
 
 all: lib
 
@@ -28,6 +30,8 @@ help:
 	@echo "make check-header  fail if include/tfms3.h is stale"
 	@echo "make test          every test (Rust, C, C++, envs, Python, FMU)"
 	@echo "make main          the README's main job (short TFM-S3 training run + plot)"
+	@echo "make fmu           build/fmu/TFMS3Controller.fmu and the plant FMUs; make test-fmu"
+	@echo "make test-envs-all MuJoCo conformance (2.2.2, wheel, ASan+UBSan); make test-python"
 	@echo "make install PREFIX=/usr/local  header, libs, pkg-config file"
 
 lib: $(STATICLIB)
@@ -66,7 +70,7 @@ test-cpp: $(BUILD)/test_link_cpp
 setup:
 	bash scripts/setup.sh
 
-test: setup check-header test-rust test-c test-cpp test-envs-all test-tfms3-mujoco
+test: setup check-header test-rust test-c test-cpp test-envs-all test-tfms3-mujoco test-python test-fmu
 
 # ---- install -----------------------------------------------------------------------
 install: lib

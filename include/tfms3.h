@@ -601,6 +601,20 @@ void tfms3_agent_free(struct tfms3_agent *agent);
 enum tfms3_status tfms3_agent_config(const struct tfms3_agent *agent, struct tfms3_config *cfg_out);
 
 /**
+ * The agent's dimensions and action bounds. Any output pointer may be NULL;
+ * `act_low_out` / `act_high_out` must have room for `act_dim` doubles (call once with
+ * them NULL to learn `act_dim`).
+ *
+ * # Safety
+ * `agent` valid; outputs writable or NULL.
+ */
+enum tfms3_status tfms3_agent_dims(const struct tfms3_agent *agent,
+                                   uint32_t *obs_dim_out,
+                                   uint32_t *act_dim_out,
+                                   double *act_low_out,
+                                   double *act_high_out);
+
+/**
  * Read the agent's counters.
  *
  * # Safety

@@ -286,6 +286,38 @@ pub unsafe extern "C" fn tfms3_agent_config(agent: *const tfms3_agent, cfg_out: 
     })
 }
 
+/// The agent's dimensions and action bounds. Any output pointer may be NULL;
+/// `act_low_out` / `act_high_out` must have room for `act_dim` doubles (call once with
+/// them NULL to learn `act_dim`).
+///
+/// # Safety
+/// `agent` valid; outputs writable or NULL.
+#[no_mangle]
+pub unsafe extern "C" fn tfms3_agent_dims(
+    agent: *const tfms3_agent,
+    obs_dim_out: *mut u32,
+    act_dim_out: *mut u32,
+    act_low_out: *mut f64,
+    act_high_out: *mut f64,
+) -> tfms3_status {
+    guard(|| {
+        let a = &agent_ref(agent)?.inner;
+        if let Some(p) = obs_dim_out.as_mut() {
+            *p = a.obs_dim as u32;
+        }
+        if let Some(p) = act_dim_out.as_mut() {
+            *p = a.act_dim as u32;
+        }
+        if !act_low_out.is_null() {
+            slice_mut(act_low_out, a.act_dim, "act_low_out")?.copy_from_slice(&a.act_low);
+        }
+        if !act_high_out.is_null() {
+            slice_mut(act_high_out, a.act_dim, "act_high_out")?.copy_from_slice(&a.act_high);
+        }
+        Ok(())
+    })
+}
+
 /// Read the agent's counters.
 ///
 /// # Safety

@@ -142,7 +142,6 @@ def test_halfcheetah_td3_run_folder(tmp_path):
             assert (b.obs_dim, b.act_dim) == (17, 6)
 
 
-@pytest.mark.xfail(strict=True, raises=tfms3.InvalidStateError, reason="search not merged")
 def test_halfcheetah_tfms3_search_rounds(tmp_path):
     out = tmp_path / "hc_s3"
     run = tgym.train("HalfCheetah-v5", variant="tfms3", surrogate="gp", steps=1500, seed=1, out=out,

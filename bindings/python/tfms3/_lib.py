@@ -194,6 +194,7 @@ _PROTOTYPES = {
     "tfms3_agent_free": (None, [AGENT_P]),
     "tfms3_agent_config": (c_int, [AGENT_P, POINTER(Config)]),
     "tfms3_agent_stats": (c_int, [AGENT_P, POINTER(CStats)]),
+    "tfms3_agent_dims": (c_int, [AGENT_P, POINTER(c_uint32), POINTER(c_uint32), POINTER(c_double), POINTER(c_double)]),
     "tfms3_train": (c_int, [AGENT_P, POINTER(CEnv), c_uint64, EPISODE_FN, c_void_p]),
     "tfms3_step": (c_int, [AGENT_P, _DP, c_uint32, c_double, c_bool, c_bool, _DP, c_uint32, POINTER(CStepInfo)]),
     "tfms3_episode_reset": (c_int, [AGENT_P]),

@@ -210,21 +210,15 @@ class Agent:
         return self
 
     def _probe_dims(self) -> Tuple[int, int]:
-        # The C API has no dimension getter: ask tfms3_act with empty buffers and read the
-        # sizes from its DIMENSION_MISMATCH messages (nothing in the agent changes).
+        """Dimensions and action bounds of the agent behind the handle (tfms3_agent_dims)."""
         L = self._L
-        dummy = np.zeros(1)
-        st = L.tfms3_act(self._handle, _dp(dummy), 0, _dp(dummy), 0)
-        m = re.search(r"obs_dim is (\d+)", _lib.last_error()) if st != 0 else None
-        if m is None:
-            raise Error("cannot determine the loaded agent's obs_dim")
-        obs_dim = int(m.group(1))
-        obs = np.zeros(obs_dim)
-        st = L.tfms3_act(self._handle, _dp(obs), obs_dim, _dp(dummy), 0)
-        m = re.search(r"act_dim is (\d+)", _lib.last_error()) if st != 0 else None
-        if m is None:
-            raise Error("cannot determine the loaded agent's act_dim")
-        return obs_dim, int(m.group(1))
+        obs_dim, act_dim = ctypes.c_uint32(0), ctypes.c_uint32(0)
+        _lib.check(L.tfms3_agent_dims(self._handle, byref(obs_dim), byref(act_dim), None, None))
+        low = np.zeros(act_dim.value)
+        high = np.zeros(act_dim.value)
+        _lib.check(L.tfms3_agent_dims(self._handle, None, None, _dp(low), _dp(high)))
+        self.act_low, self.act_high = low, high
+        return obs_dim.value, act_dim.value
 
     def close(self) -> None:
         """Free the handle (idempotent). Any later call raises :class:`InvalidStateError`."""

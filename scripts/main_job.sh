@@ -1,0 +1,36 @@
+#!/usr/bin/env bash
+# The README's main job: a short TFM-S3 training run on HalfCheetah-v5 (a few minutes on
+# 2 cores) with the search starting early, then its learning-curve plot.
+# Environment overrides: STEPS (default 20000), SEED (0), OUT (runs/main), SURROGATE
+# (tabpfn when its weights are found, else gp).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+STEPS="${STEPS:-20000}"
+SEED="${SEED:-0}"
+OUT="${OUT:-runs/main}"
+if [ -z "${SURROGATE:-}" ]; then
+    if build/tfms3 tabpfn-locate >/dev/null 2>&1; then
+        SURROGATE=tabpfn
+    else
+        SURROGATE=gp
+        echo "main: TabPFN v2 weights not found ($(build/tfms3 tabpfn-locate 2>&1 | head -1 || true));"
+        echo "main: using the GP surrogate. Put tabpfn-v2-regressor.ckpt where that message says to use TabPFN."
+    fi
+fi
+rm -rf "$OUT"
+echo "main: TFM-S3 ($SURROGATE surrogate) on HalfCheetah-v5, $STEPS steps, seed $SEED -> $OUT"
+build/tfms3-mujoco --env HalfCheetah-v5 --variant tfms3 --surrogate "$SURROGATE" --steps "$STEPS" --seed "$SEED" \
+    --out "$OUT" --eval-every 5000 --eval-episodes 3 \
+    --set start_steps=5000 --set search_start=10000 --set search_period=5000
+PYTHONPATH=bindings/python .venv/bin/python -m tfms3.plot "$OUT" --out "$OUT/curves.png"
+echo "main: rounds logged in $OUT/search.jsonl:"
+.venv/bin/python - "$OUT/search.jsonl" <<'PY'
+import json, sys
+for line in open(sys.argv[1]):
+    r = json.loads(line)
+    if "skipped" in r:
+        print(f"  step {r['env_step']}: skipped ({r['skipped']})"); continue
+    print(f"  step {r['env_step']}: base {r['base_return']:.1f}  y0 {r['y0']:.1f}  best {r['y_best']:.1f}"
+          f"  (best - y0 = {r['y_best'] - r['y0']:+.1f}, {r['rollouts']} rollouts, {r['time_s']['total']:.1f} s)")
+PY
+echo "main: done. Run folder: $OUT  plot: $OUT/curves.png"
