@@ -70,6 +70,10 @@ test-cpp: $(BUILD)/test_link_cpp
 setup:
 	bash scripts/setup.sh
 
+main: setup lib tfms3-mujoco
+	$(CARGO) build --release --bin tfms3
+	bash scripts/main_job.sh
+
 test: setup check-header test-rust test-c test-cpp test-envs-all test-tfms3-mujoco test-python test-fmu
 
 # ---- install -----------------------------------------------------------------------

@@ -9,11 +9,11 @@ STEPS="${STEPS:-20000}"
 SEED="${SEED:-0}"
 OUT="${OUT:-runs/main}"
 if [ -z "${SURROGATE:-}" ]; then
-    if build/tfms3 tabpfn-locate >/dev/null 2>&1; then
+    if target/release/tfms3 tabpfn-locate >/dev/null 2>&1; then
         SURROGATE=tabpfn
     else
         SURROGATE=gp
-        echo "main: TabPFN v2 weights not found ($(build/tfms3 tabpfn-locate 2>&1 | head -1 || true));"
+        echo "main: TabPFN v2 weights not found ($(target/release/tfms3 tabpfn-locate 2>&1 | head -1 || true));"
         echo "main: using the GP surrogate. Put tabpfn-v2-regressor.ckpt where that message says to use TabPFN."
     fi
 fi
