@@ -15,7 +15,7 @@ NATIVE_LIBS := -lgcc_s -lutil -lrt -lpthread -lm -ldl -lc
 CFLAGS ?= -O2 -g -Wall -Wextra -Werror=implicit-function-declaration
 VERSION := $(shell sed -n 's/^version = "\(.*\)"/\1/p' Cargo.toml | head -1)
 
-.PHONY: all lib header check-header test test-rust test-c test-cpp install uninstall clean help setup main
+.PHONY: all lib header check-header test test-rust test-c test-cpp test-install install uninstall clean help setup main
 
 # Sections: MuJoCo C hosts + training CLI, Python bindings, FMUs.
 include make/envs.mk
@@ -74,7 +74,16 @@ main: setup lib tfms3-mujoco
 	$(CARGO) build --release --bin tfms3
 	bash scripts/main_job.sh
 
-test: setup check-header test-rust test-c test-cpp test-envs-all test-tfms3-mujoco test-python test-fmu
+# `make install` into a temporary prefix, then build a host with pkg-config --static only.
+test-install: lib
+	@rm -rf $(BUILD)/prefix && mkdir -p $(BUILD)/prefix
+	$(MAKE) --no-print-directory install PREFIX=$(abspath $(BUILD)/prefix) >/dev/null
+	$(CC) -std=c11 -O2 tests/cpp/../c/test_core.c -Itests/c \
+	  $$(PKG_CONFIG_PATH=$(abspath $(BUILD)/prefix)/lib/pkgconfig pkg-config --cflags --libs --static tfms3) \
+	  -o $(BUILD)/test_core_installed
+	$(BUILD)/test_core_installed | tail -1
+
+test: setup check-header test-rust test-c test-cpp test-install test-envs-all test-tfms3-mujoco test-python test-fmu
 
 # ---- install -----------------------------------------------------------------------
 install: lib

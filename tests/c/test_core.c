@@ -125,16 +125,16 @@ static void test_train_learns(void) {
     point_mass p = {0}, pe = {0};
     tfms3_env e = pm_env(&p), ee = pm_env(&pe);
     double before = initial_mean(1000, 10), opt = optimal_mean(1000, 10), mean = 0, sd = 0;
-    CHECK_STATUS(tfms3_train(a, &e, 3000, NULL, NULL), TFMS3_OK);
+    CHECK_STATUS(tfms3_train(a, &e, 4000, NULL, NULL), TFMS3_OK);
     CHECK_STATUS(tfms3_evaluate(a, &ee, 10, 1000, &mean, &sd), TFMS3_OK);
     tfms3_stats st;
     tfms3_agent_stats(a, &st);
     printf("tfms3_train: eval return %.3f (optimal %.3f, untrained %.3f), %llu steps, %llu episodes\n", mean, opt,
            before, (unsigned long long)st.env_steps, (unsigned long long)st.episodes);
-    CHECK(st.env_steps == 3000 && st.episodes == 60 && st.updates == 2500, "counters %llu %llu %llu",
+    CHECK(st.env_steps == 4000 && st.episodes == 80 && st.updates == 3500, "counters %llu %llu %llu",
           (unsigned long long)st.env_steps, (unsigned long long)st.episodes, (unsigned long long)st.updates);
-    CHECK(mean > opt - 0.1 * fabs(opt) - 0.3, "learned: %.3f vs optimal %.3f", mean, opt);
-    CHECK(mean > before + 0.5 * (opt - before), "improved over untrained %.3f", before);
+    CHECK(mean > opt - 1.5, "learned: %.3f vs optimal %.3f", mean, opt);
+    CHECK(mean > before + 0.9 * (opt - before), "closed 90%% of the gap to the optimum from untrained %.3f", before);
     tfms3_agent_free(a);
 }
 
@@ -151,7 +151,7 @@ static void test_step_learns(void) {
     int calls = 0;
     long steps = 0;
     CHECK_STATUS(tfms3_step(a, obs, 1, 0.0, false, false, act, 1, &info), TFMS3_OK);
-    while (steps < 3000) {
+    while (steps < 4000) {
         pm_step(&p, act, obs, &r, &te, &tr);
         steps++;
         tfms3_status s = tfms3_step(a, obs, 1, r, te, tr, act, 1, &info);
@@ -173,8 +173,8 @@ static void test_step_learns(void) {
     tfms3_agent_stats(a, &st);
     printf("tfms3_step: eval return %.3f (optimal %.3f), %llu steps, %llu episodes\n", mean, opt,
            (unsigned long long)st.env_steps, (unsigned long long)st.episodes);
-    CHECK(st.env_steps == 3000 && st.episodes == 60, "counters");
-    CHECK(mean > opt - 0.1 * fabs(opt) - 0.3, "learned: %.3f vs optimal %.3f", mean, opt);
+    CHECK(st.env_steps == 4000 && st.episodes == 80, "counters");
+    CHECK(mean > opt - 1.5, "learned: %.3f vs optimal %.3f", mean, opt);
     tfms3_agent_free(a);
 }
 
