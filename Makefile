@@ -15,7 +15,7 @@ NATIVE_LIBS := -lgcc_s -lutil -lrt -lpthread -lm -ldl -lc
 CFLAGS ?= -O2 -g -Wall -Wextra -Werror=implicit-function-declaration
 VERSION := $(shell sed -n 's/^version = "\(.*\)"/\1/p' Cargo.toml | head -1)
 
-.PHONY: all lib header check-header test test-rust test-c test-cpp test-install install uninstall clean help setup main
+.PHONY: all lib header check-header test test-all main-run test-rust test-c test-cpp test-install install uninstall clean help setup main
 
 # Sections: MuJoCo C hosts + training CLI, Python bindings, FMUs.
 include make/envs.mk
@@ -70,7 +70,11 @@ test-cpp: $(BUILD)/test_link_cpp
 setup:
 	bash scripts/setup.sh
 
-main: setup lib tfms3-mujoco
+# setup first, then a fresh make: its file lookups must see what setup installed.
+main: setup
+	$(MAKE) --no-print-directory main-run
+
+main-run: lib tfms3-mujoco
 	$(CARGO) build --release --bin tfms3
 	bash scripts/main_job.sh
 
@@ -83,7 +87,10 @@ test-install: lib
 	  -o $(BUILD)/test_core_installed
 	$(BUILD)/test_core_installed | tail -1
 
-test: setup check-header test-rust test-c test-cpp test-install test-envs-all test-tfms3-mujoco test-python test-fmu
+test: setup
+	$(MAKE) --no-print-directory test-all
+
+test-all: check-header test-rust test-c test-cpp test-install test-envs-all test-tfms3-mujoco test-python test-fmu
 
 # ---- install -----------------------------------------------------------------------
 install: lib
