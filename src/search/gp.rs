@@ -146,16 +146,34 @@ fn solve_upper_t(l: &[f64], n: usize, b: &mut [f64]) {
 
 /// Everything needed to evaluate the LML of standardized data for one hyperparameter vector.
 struct Problem<'a> {
-    x: &'a [f64],
     y: &'a [f64],
     n: usize,
     dim: usize,
+    /// (x_a - x_b)^2 per dimension for every pair a > b (pair index a(a-1)/2 + b).
+    sq: Vec<f64>,
+}
+
+impl<'a> Problem<'a> {
+    fn new(x: &[f64], y: &'a [f64], n: usize, dim: usize) -> Self {
+        let mut sq = Vec::with_capacity(n * n.saturating_sub(1) / 2 * dim);
+        for a in 0..n {
+            for b in 0..a {
+                for d in 0..dim {
+                    let t = x[a * dim + d] - x[b * dim + d];
+                    sq.push(t * t);
+                }
+            }
+        }
+        Problem { y, n, dim, sq }
+    }
 }
 
 struct Factor {
     l: Vec<f64>,
     alpha: Vec<f64>,
     lml: f64,
+    /// Scaled distance r of every pair a > b.
+    r: Vec<f64>,
 }
 
 impl Problem<'_> {
@@ -166,9 +184,12 @@ impl Problem<'_> {
         let sf2 = p[dim].exp();
         let sn2 = p[dim + 1].exp();
         let mut k = vec![0.0; n * n];
+        let mut rs = Vec::with_capacity(n * n.saturating_sub(1) / 2);
         for a in 0..n {
             for b in 0..a {
-                let r = self.scaled_dist(a, b, &inv_ls2);
+                let p = rs.len();
+                let r = self.sq[p * dim..(p + 1) * dim].iter().zip(&inv_ls2).map(|(q, w)| q * w).sum::<f64>().sqrt();
+                rs.push(r);
                 k[a * n + b] = sf2 * matern52(r);
             }
             k[a * n + a] = sf2 + sn2;
@@ -187,16 +208,11 @@ impl Problem<'_> {
                 let logdet: f64 = (0..n).map(|i| l[i * n + i].ln()).sum::<f64>();
                 let lml = -0.5 * quad - logdet - 0.5 * n as f64 * (2.0 * std::f64::consts::PI).ln();
                 if lml.is_finite() {
-                    return Some(Factor { l, alpha, lml });
+                    return Some(Factor { l, alpha, lml, r: rs });
                 }
             }
         }
         None
-    }
-
-    fn scaled_dist(&self, a: usize, b: usize, inv_ls2: &[f64]) -> f64 {
-        let (xa, xb) = (&self.x[a * self.dim..(a + 1) * self.dim], &self.x[b * self.dim..(b + 1) * self.dim]);
-        xa.iter().zip(xb).zip(inv_ls2).map(|((u, v), w)| (u - v) * (u - v) * w).sum::<f64>().sqrt()
     }
 
     /// LML and its gradient w.r.t. the log-parameters `p`.
@@ -206,16 +222,27 @@ impl Problem<'_> {
         let inv_ls2: Vec<f64> = p[..dim].iter().map(|&l| (-2.0 * l).exp()).collect();
         let sf2 = p[dim].exp();
         let sn2 = p[dim + 1].exp();
-        // K^{-1} column by column.
-        let mut kinv = vec![0.0; n * n];
-        let mut e = vec![0.0; n];
+        // K^{-1} = L^{-T} L^{-1}: first M = L^{-1} (lower), then the lower triangle of M^T M.
+        let l = &f.l;
+        let mut m = vec![0.0; n * n];
         for c in 0..n {
-            e.iter_mut().for_each(|v| *v = 0.0);
-            e[c] = 1.0;
-            solve_lower(&f.l, n, &mut e);
-            solve_upper_t(&f.l, n, &mut e);
-            for r in 0..n {
-                kinv[r * n + c] = e[r];
+            m[c * n + c] = 1.0 / l[c * n + c];
+            for i in c + 1..n {
+                let mut s = 0.0;
+                for k in c..i {
+                    s -= l[i * n + k] * m[k * n + c];
+                }
+                m[i * n + c] = s / l[i * n + i];
+            }
+        }
+        let mut kinv = vec![0.0; n * n];
+        for a in 0..n {
+            for b in 0..=a {
+                let mut s = 0.0;
+                for k in a..n {
+                    s += m[k * n + a] * m[k * n + b];
+                }
+                kinv[a * n + b] = s;
             }
         }
         // W = alpha alpha^T - K^{-1}; dLML/dp = 0.5 sum_ab W_ab dK_ab/dp.
@@ -227,17 +254,16 @@ impl Problem<'_> {
             g_sf2 += 0.5 * waa * sf2;
             g_sn2 += 0.5 * waa * sn2;
             for b in 0..a {
+                let p = a * (a - 1) / 2 + b;
                 let w = f.alpha[a] * f.alpha[b] - kinv[a * n + b];
-                let r = self.scaled_dist(a, b, &inv_ls2);
+                let r = f.r[p];
                 let ex = (-SQRT5 * r).exp();
                 let kab = sf2 * (1.0 + SQRT5 * r + 5.0 / 3.0 * r * r) * ex;
                 // Off-diagonal pairs appear twice: 0.5 * 2 = 1.
                 g_sf2 += w * kab;
                 let c = w * (5.0 / 3.0) * sf2 * (1.0 + SQRT5 * r) * ex;
-                let (xa, xb) = (&self.x[a * dim..(a + 1) * dim], &self.x[b * dim..(b + 1) * dim]);
-                for d in 0..dim {
-                    let dd = xa[d] - xb[d];
-                    g[d] += c * dd * dd * inv_ls2[d];
+                for ((gd, q), il) in g[..dim].iter_mut().zip(&self.sq[p * dim..(p + 1) * dim]).zip(&inv_ls2) {
+                    *gd += c * q * il;
                 }
             }
         }
@@ -419,7 +445,7 @@ impl Surrogate for GpSurrogate {
             return Ok(());
         }
         let ys: Vec<f64> = y.iter().map(|v| (v - y_mean) / fitted.y_scale).collect();
-        let prob = Problem { x: &fitted.x, y: &ys, n, dim };
+        let prob = Problem::new(&fitted.x, &ys, n, dim);
         // Starting points: length scales scaled with sqrt(dim) (typical distance between
         // standardized points), three noise levels.
         let sd = (dim as f64).sqrt();
@@ -507,7 +533,7 @@ mod tests {
         let (n, dim) = (12, 3);
         let x = rand_points(n, dim, -1.0, 1.0, &mut rng);
         let y: Vec<f64> = (0..n).map(|i| rng.normal() + x[i * dim]).collect();
-        let prob = Problem { x: &x, y: &y, n, dim };
+        let prob = Problem::new(&x, &y, n, dim);
         let p = vec![0.3, -0.2, 0.5, 0.1, -2.0];
         let (_, g) = prob.lml_grad(&p).unwrap();
         for i in 0..p.len() {

@@ -248,6 +248,9 @@ pub fn run_round(
     if theta_base.len() != d {
         return Err(Error::dim(format!("search round: theta_base has {} values, the basis has dim {d}", theta_base.len())));
     }
+    if r == 0 {
+        return Err(Error::state("search round: the subspace basis has no direction"));
+    }
     let (n_init, n_guided) = params.split();
     let mut out = RoundOutcome {
         variant: params.variant,
@@ -305,7 +308,7 @@ pub fn run_round(
     let t = Instant::now();
     let ctx = initial_context(&sampler, r, n_init, rng)?;
     out.times.surrogate_s += t.elapsed().as_secs_f64();
-    for z in ctx.chunks_exact(r.max(1)).take(n_init) {
+    for z in ctx.chunks_exact(r) {
         let y = evaluate(z, &mut out.times, &mut out.rollouts)?;
         out.context_z.extend_from_slice(z);
         out.context_y.push(y);

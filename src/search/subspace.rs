@@ -303,6 +303,9 @@ fn gram_route(cols: &[&[f32]], dim: usize, rank: usize) -> Result<Parts> {
     }
     // 4. One modified Gram-Schmidt pass; drop columns that were numerically dependent.
     let kept = mgs(&mut a, dim, r_eff);
+    if kept.is_empty() {
+        return Err(Error::state("subspace: no numerically independent gradient direction"));
+    }
     let svals: Vec<f64> = kept.iter().map(|&j| all[j]).collect();
     let mut basis = Vec::with_capacity(dim * kept.len());
     for &j in &kept {
