@@ -123,4 +123,7 @@ fn main() {
         o.times.surrogate_s * 1e3,
         o.times.svd_s * 1e3
     );
+    if std::env::args().any(|a| a == "--json") {
+        println!("{}", o.to_json_line(150_000));
+    }
 }

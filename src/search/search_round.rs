@@ -511,6 +511,40 @@ mod tests {
     }
 
     #[test]
+    fn json_line_writes_null_for_missing_or_non_finite_and_fills_holdout() {
+        let b = basis(20, 5, 2, 9);
+        let theta = vec![0.0f32; 20];
+        let mut o = run_round(&params(TFMS3_VARIANT_RANDOM), &b, &theta, None, &mut Rng::new(1), &mut |t| {
+            Ok(t[0] as f64)
+        })
+        .unwrap();
+        o.iterations.push(IterationRecord {
+            center: vec![0.0; 2],
+            z: vec![0.0, f64::NAN],
+            predicted: f64::INFINITY,
+            predicted_std: None,
+            actual: 1.0,
+            delta_y: 0.5,
+        });
+        o.holdout_base = Some(10.0);
+        o.holdout_best = Some(12.5);
+        o.accepted = Some(true);
+        let line = o.to_json_line(7);
+        assert!(!line.contains("NaN") && !line.contains("inf"), "{line}");
+        assert!(line.contains("\"z\":[0.0,null],\"predicted\":null,\"predicted_std\":null,\"actual\":1.0,\"delta_y\":0.5"), "{line}");
+        assert!(line.contains("\"holdout_base\":10.0,\"holdout_best\":12.5,\"accepted\":true}"), "{line}");
+        assert!(line.contains("\"surrogate\":null"));
+        // Balanced brackets.
+        let depth = line.chars().fold(0i32, |d, c| match c {
+            '{' | '[' => d + 1,
+            '}' | ']' => d - 1,
+            _ => d,
+        });
+        assert_eq!(depth, 0);
+        assert!(line.starts_with('{') && line.ends_with('}'));
+    }
+
+    #[test]
     fn round_records_are_consistent() {
         let (d, r) = (40, 4);
         let b = basis(d, 10, r, 2);
