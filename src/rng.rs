@@ -157,6 +157,13 @@ impl Rng {
         self.cached_normal = None;
     }
 
+    /// An independent stream for `(seed, id)`: the agent's RNGs (initialisation,
+    /// exploration, training, search) are `stream(seed, 1..=4)`.
+    pub fn stream(seed: u64, id: u64) -> Self {
+        let mut x = seed ^ id.wrapping_mul(0xD1B5_4A32_D192_ED03);
+        Rng::new(splitmix64(&mut x))
+    }
+
     /// The complete state (for checkpoints).
     pub fn state(&self) -> RngState {
         RngState { s: self.s, cached_normal: self.cached_normal }
