@@ -372,7 +372,7 @@ mod tests {
         let mut bad = bytes.clone();
         bad[32] = 7;
         assert!(Rng::read_from(&mut &bad[..]).is_err());
-        let mut zero = vec![0u8; RNG_STATE_BYTES];
+        let mut zero = [0u8; RNG_STATE_BYTES];
         assert!(Rng::read_from(&mut &zero[..]).is_err());
         zero[0] = 1;
         assert!(Rng::read_from(&mut &zero[..]).is_ok());

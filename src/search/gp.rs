@@ -20,6 +20,9 @@
 //! targets. Constant targets (all equal, including a single point): the model is the
 //! constant, with std 0 everywhere.
 
+// `!(x > 0.0)` is deliberate throughout: it is also true for NaN.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use crate::error::{check_finite, Error, Result};
 use crate::surrogate::{Prediction, Surrogate};
 
@@ -456,7 +459,7 @@ impl Surrogate for GpSurrogate {
             p0.push(f64::ln(sf2));
             p0.push(f64::ln(sn2));
             if let Some((u, f)) = lbfgs(&prob, to_u(&p0, dim), &self.options) {
-                if best.as_ref().map_or(true, |(_, bf)| f < *bf) {
+                if best.as_ref().is_none_or(|(_, bf)| f < *bf) {
                     best = Some((u, f));
                 }
             }

@@ -225,7 +225,7 @@ pub struct RoundOutcome {
 fn argmax(v: &[f64]) -> Option<usize> {
     let mut best: Option<usize> = None;
     for (i, &x) in v.iter().enumerate() {
-        if best.map_or(true, |b| x > v[b]) {
+        if best.is_none_or(|b| x > v[b]) {
             best = Some(i);
         }
     }
@@ -237,7 +237,7 @@ pub fn run_round(
     params: &SearchParams,
     basis: &Subspace,
     theta_base: &[f32],
-    mut surrogate: Option<&mut dyn Surrogate>,
+    surrogate: Option<&mut dyn Surrogate>,
     rng: &mut Rng,
     rollout: &mut dyn FnMut(&[f32]) -> Result<f64>,
 ) -> Result<RoundOutcome> {
@@ -319,7 +319,7 @@ pub fn run_round(
 
     // Surrogate-guided refinement.
     if n_guided > 0 {
-        let sur = surrogate.as_deref_mut().expect("checked above");
+        let sur = surrogate.expect("checked above");
         let mut cand = Vec::with_capacity(params.candidates * r);
         for _ in 0..n_guided {
             let t = Instant::now();
