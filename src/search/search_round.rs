@@ -225,7 +225,7 @@ pub struct RoundOutcome {
 fn argmax(v: &[f64]) -> Option<usize> {
     let mut best: Option<usize> = None;
     for (i, &x) in v.iter().enumerate() {
-        if best.map_or(true, |b| x > v[b]) {
+        if best.is_none_or(|b| x > v[b]) {
             best = Some(i);
         }
     }
@@ -237,7 +237,7 @@ pub fn run_round(
     params: &SearchParams,
     basis: &Subspace,
     theta_base: &[f32],
-    mut surrogate: Option<&mut dyn Surrogate>,
+    surrogate: Option<&mut dyn Surrogate>,
     rng: &mut Rng,
     rollout: &mut dyn FnMut(&[f32]) -> Result<f64>,
 ) -> Result<RoundOutcome> {
@@ -247,6 +247,9 @@ pub fn run_round(
     let r = basis.rank();
     if theta_base.len() != d {
         return Err(Error::dim(format!("search round: theta_base has {} values, the basis has dim {d}", theta_base.len())));
+    }
+    if r == 0 {
+        return Err(Error::state("search round: the subspace basis has no direction"));
     }
     let (n_init, n_guided) = params.split();
     let mut out = RoundOutcome {
@@ -305,7 +308,7 @@ pub fn run_round(
     let t = Instant::now();
     let ctx = initial_context(&sampler, r, n_init, rng)?;
     out.times.surrogate_s += t.elapsed().as_secs_f64();
-    for z in ctx.chunks_exact(r.max(1)).take(n_init) {
+    for z in ctx.chunks_exact(r) {
         let y = evaluate(z, &mut out.times, &mut out.rollouts)?;
         out.context_z.extend_from_slice(z);
         out.context_y.push(y);
@@ -316,7 +319,7 @@ pub fn run_round(
 
     // Surrogate-guided refinement.
     if n_guided > 0 {
-        let sur = surrogate.as_deref_mut().expect("checked above");
+        let sur = surrogate.expect("checked above");
         let mut cand = Vec::with_capacity(params.candidates * r);
         for _ in 0..n_guided {
             let t = Instant::now();
@@ -505,6 +508,40 @@ mod tests {
         assert_eq!(o.y_best, None);
         let line = o.to_json_line(5);
         assert!(line.contains("\"variant\":\"td3\"") && line.contains("\"y_best\":null"), "{line}");
+    }
+
+    #[test]
+    fn json_line_writes_null_for_missing_or_non_finite_and_fills_holdout() {
+        let b = basis(20, 5, 2, 9);
+        let theta = vec![0.0f32; 20];
+        let mut o = run_round(&params(TFMS3_VARIANT_RANDOM), &b, &theta, None, &mut Rng::new(1), &mut |t| {
+            Ok(t[0] as f64)
+        })
+        .unwrap();
+        o.iterations.push(IterationRecord {
+            center: vec![0.0; 2],
+            z: vec![0.0, f64::NAN],
+            predicted: f64::INFINITY,
+            predicted_std: None,
+            actual: 1.0,
+            delta_y: 0.5,
+        });
+        o.holdout_base = Some(10.0);
+        o.holdout_best = Some(12.5);
+        o.accepted = Some(true);
+        let line = o.to_json_line(7);
+        assert!(!line.contains("NaN") && !line.contains("inf"), "{line}");
+        assert!(line.contains("\"z\":[0.0,null],\"predicted\":null,\"predicted_std\":null,\"actual\":1.0,\"delta_y\":0.5"), "{line}");
+        assert!(line.contains("\"holdout_base\":10.0,\"holdout_best\":12.5,\"accepted\":true}"), "{line}");
+        assert!(line.contains("\"surrogate\":null"));
+        // Balanced brackets.
+        let depth = line.chars().fold(0i32, |d, c| match c {
+            '{' | '[' => d + 1,
+            '}' | ']' => d - 1,
+            _ => d,
+        });
+        assert_eq!(depth, 0);
+        assert!(line.starts_with('{') && line.ends_with('}'));
     }
 
     #[test]
