@@ -11,7 +11,8 @@
  *   The library never keeps pointers passed to it beyond the call and never frees memory
  *   it did not allocate.
  * - Threading: one agent must not be used from two threads at once; distinct agents are
- *   independent. tfms3_last_error_message() is per thread.
+ *   independent. tfms3_last_error_message() is per thread. Callbacks (env reset/step,
+ *   on_episode) run on the calling thread and must not call into the same agent.
  * - Arrays are doubles (observations, actions, bounds) except actor parameters (float).
  *   Every array argument comes with its length, which is checked.
  * - No Rust panic crosses this boundary: an internal error returns TFMS3_PANIC.
