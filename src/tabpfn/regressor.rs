@@ -1,0 +1,517 @@
+//! The TabPFN v2 regressor: ensemble configuration from `random_state`, per-member
+//! preprocessing, model calls, bar-distribution post-processing (spec section 3).
+//!
+//! Behaviour follows `TabPFNRegressor` of tabpfn 2.2.1 with its defaults
+//! (`n_estimators=8`, `softmax_temperature=0.9`, `average_before_softmax=False`,
+//! fingerprint feature on, feature shuffling, target transforms `[None, "safepower"]`).
+//! Not ported: categorical-feature inference (the official code treats columns with < 4
+//! distinct values as categorical when there are more than 100 train rows; here every
+//! column is numerical), string columns, sample subsampling, the CPU 1000-row limit.
+//!
+//! `fit` runs every member's preprocessing once and keeps the preprocessed train rows
+//! (already cast to `f32`), so repeated `predict` calls only transform the test rows and
+//! call the model; each member's model call goes through one function
+//! ([`TabPfnRegressor::member_logits`]) that receives the member's cached train block.
+
+use std::sync::Arc;
+
+use crate::error::{check_finite, Error, Result};
+use crate::surrogate::{Prediction, Surrogate};
+use crate::tabpfn::model::TabPfnModel;
+use crate::tabpfn::numpy_rng::NumpyGenerator;
+use crate::tabpfn::preprocess::{FeatureTransform, FittedMember, Matrix, MemberSpec};
+
+/// Quantile levels reported by [`RegressorOutput::quantiles`] (tabpfn's default list).
+pub const QUANTILES: [f64; 9] = [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9];
+
+/// `REGRESSION_NAN_BORDER_LIMIT_UPPER/LOWER`.
+const BORDER_LIMIT: f64 = 1e3;
+
+/// Regressor hyperparameters (tabpfn names in parentheses).
+#[derive(Clone, Debug, PartialEq)]
+pub struct RegressorConfig {
+    /// Ensemble size (`n_estimators`), default 8.
+    pub n_estimators: usize,
+    /// Logits are divided by this before the softmax (`softmax_temperature`), default 0.9.
+    pub softmax_temperature: f32,
+    /// Seed of the ensemble configuration (`random_state`), default 0.
+    pub random_state: u64,
+    /// Append the salted row-hash feature (`FINGERPRINT_FEATURE`), default true.
+    pub fingerprint: bool,
+}
+
+impl Default for RegressorConfig {
+    fn default() -> Self {
+        RegressorConfig { n_estimators: 8, softmax_temperature: 0.9, random_state: 0, fingerprint: true }
+    }
+}
+
+/// Predictions for a batch of rows.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct RegressorOutput {
+    /// Mean of the predictive bar distribution (with half-normal tails).
+    pub mean: Vec<f64>,
+    /// Median (= the 0.5 quantile).
+    pub median: Vec<f64>,
+    /// Quantiles at [`QUANTILES`] per row.
+    pub quantiles: Vec<[f64; 9]>,
+}
+
+/// The ensemble members for `n` estimators and a seed, exactly as
+/// `EnsembleConfig.generate_for_regression` + `fit_preprocessing` draw them.
+pub fn ensemble_members(n: usize, random_state: u64, fingerprint: bool) -> Vec<MemberSpec> {
+    const MAXINT: i64 = (1 << 31) - 1;
+    let mut rng = NumpyGenerator::new(random_state);
+    let _static_seed = rng.integers(0, MAXINT);
+    let _start = rng.integers(0, 1000);
+    // feature-shift offsets: drawn (and so consumed) but unused with "shuffle".
+    let _shifts = rng.choice_without_replacement(n, n);
+    let combos = [
+        (FeatureTransform::QuantileUniSvd, false),
+        (FeatureTransform::QuantileUniSvd, true),
+        (FeatureTransform::SafePower, false),
+        (FeatureTransform::SafePower, true),
+    ];
+    let mut cfgs = Vec::with_capacity(n);
+    for c in combos.iter() {
+        for _ in 0..n / combos.len() {
+            cfgs.push(*c);
+        }
+    }
+    let left = n - cfgs.len();
+    cfgs.extend_from_slice(&combos[..left]);
+    // fit_preprocessing: infer_random_state(rng) draws one more integer, then the seeds.
+    let _ = rng.integers(0, MAXINT);
+    let seeds = rng.integers_n(0, MAXINT, n);
+    cfgs.into_iter()
+        .zip(seeds)
+        .map(|((transform, target_power), seed)| MemberSpec { seed: seed as u64, transform, target_power, fingerprint })
+        .collect()
+}
+
+/// Bucket borders of a member after the inverse target transform, with the logit mask
+/// of buckets that touch a repaired border (`transform_borders_one`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct MemberBorders {
+    pub borders: Vec<f64>,
+    pub cancel: Option<Vec<bool>>,
+}
+
+/// `transform_borders_one` with `repair_nan_borders_after_transform=True`, for a
+/// monotone transform given as a closure.
+pub fn transform_borders(z_borders: &[f32], inverse: impl Fn(f64) -> f64) -> MemberBorders {
+    let mut b: Vec<f64> = z_borders.iter().map(|&v| inverse(v as f64)).collect();
+    let n = b.len();
+    let broken: Vec<bool> = b.iter().map(|&v| !v.is_finite() || v > BORDER_LIMIT || v < -BORDER_LIMIT).collect();
+    let mut cancel: Option<Vec<bool>> = None;
+    if broken.iter().any(|&x| x) && n >= 2 {
+        // _cancel_nan_borders: broken runs touching either end
+        if broken[0] {
+            if let Some(first_good) = broken.iter().position(|&x| !x) {
+                let g = b[first_good];
+                for v in b.iter_mut().take(first_good) {
+                    *v = g;
+                }
+                b[0] = b[1] - 1.0;
+            }
+        }
+        if broken[n - 1] {
+            if let Some(last_good) = broken.iter().rposition(|&x| !x) {
+                let g = b[last_good];
+                for v in b.iter_mut().skip(last_good + 1) {
+                    *v = g;
+                }
+                b[n - 1] = b[n - 2] + 1.0;
+            }
+        }
+        cancel = Some((0..n - 1).map(|k| broken[k] || broken[k + 1]).collect());
+    }
+    // _repair_borders
+    if n >= 2 {
+        if b[n - 1].is_nan() {
+            let largest = b.iter().copied().filter(|v| !v.is_nan()).fold(f64::NEG_INFINITY, f64::max);
+            for v in b.iter_mut() {
+                if v.is_nan() {
+                    *v = largest;
+                }
+            }
+            b[n - 1] *= 2.0;
+        }
+        if b[n - 1] - b[n - 2] < 1e-6 {
+            b[n - 1] *= 1.1;
+        }
+        if b[0] == b[1] {
+            b[0] -= (b[0] * 0.1).abs();
+        }
+    }
+    // descending check (strictly reversed order): flip borders and mask.
+    if n >= 2 && b.windows(2).all(|w| w[0] > w[1]) {
+        b.reverse();
+        if let Some(c) = cancel.as_mut() {
+            c.reverse();
+        }
+    }
+    MemberBorders { borders: b, cancel }
+}
+
+/// Softmax of one logit row (entries at −inf get probability 0).
+fn softmax(logits: &[f64]) -> Vec<f64> {
+    let m = logits.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    if !m.is_finite() {
+        return vec![f64::NAN; logits.len()];
+    }
+    let e: Vec<f64> = logits.iter().map(|&l| (l - m).exp()).collect();
+    let s: f64 = e.iter().sum();
+    e.into_iter().map(|v| v / s).collect()
+}
+
+/// `translate_probs_across_borders(logits, frm, to)`: probabilities of the buckets `to`
+/// under the bar distribution (`logits`, borders `frm`).
+pub fn translate_probs_across_borders(logits: &[f64], frm: &[f64], to: &[f64]) -> Vec<f64> {
+    let nb = frm.len() - 1;
+    let p = softmax(logits);
+    let mut so_far = vec![0.0; nb];
+    let mut acc = 0.0;
+    for k in 0..nb {
+        so_far[k] = acc;
+        acc += p[k];
+    }
+    let mut cdf: Vec<f64> = to
+        .iter()
+        .map(|&t| {
+            if t <= frm[0] {
+                return 0.0;
+            }
+            if t >= frm[nb] {
+                return 1.0;
+            }
+            let mut b = frm.partition_point(|&v| v < t) as isize - 1;
+            if t == frm[0] {
+                b = 0;
+            }
+            let b = b.clamp(0, nb as isize - 1) as usize;
+            let w = frm[b + 1] - frm[b];
+            let mut share = (t - frm[b]) / w;
+            if share.is_nan() {
+                share = 1.0;
+            }
+            let v = so_far[b] + p[b] * share.clamp(0.0, 1.0);
+            v.clamp(0.0, 1.0)
+        })
+        .collect();
+    let n = cdf.len();
+    cdf[0] = 0.0;
+    cdf[n - 1] = 1.0;
+    (0..n - 1).map(|k| (cdf[k + 1] - cdf[k]).max(0.0)).collect()
+}
+
+/// `HalfNormal(1).icdf(0.5)` = sqrt(2)·erfinv(0.5).
+const HALFNORMAL_MEDIAN: f64 = 0.674_489_750_196_081_7;
+
+/// Mean of the full-support bar distribution with probabilities `p` over `borders`
+/// (half-normal tails on the outer buckets).
+pub fn bar_mean(p: &[f64], borders: &[f64]) -> f64 {
+    let nb = p.len();
+    let c = (2.0 / std::f64::consts::PI).sqrt() / HALFNORMAL_MEDIAN;
+    let mut s = 0.0;
+    for k in 0..nb {
+        let w = borders[k + 1] - borders[k];
+        let m = if k == 0 && nb > 1 {
+            borders[1] - w * c
+        } else if k == nb - 1 && nb > 1 {
+            borders[nb - 1] + w * c
+        } else {
+            borders[k] + w / 2.0
+        };
+        s += p[k] * m;
+    }
+    s
+}
+
+/// Quantile `q` of the bar distribution (`BarDistribution.icdf`, plain bars).
+pub fn bar_icdf(p: &[f64], borders: &[f64], q: f64) -> f64 {
+    let nb = p.len();
+    let mut cum = Vec::with_capacity(nb);
+    let mut acc = 0.0;
+    for &v in p {
+        acc += v;
+        cum.push(acc);
+    }
+    let idx = cum.partition_point(|&c| c < q).min(nb - 1);
+    let before = if idx == 0 { 0.0 } else { cum[idx - 1] };
+    let rest = q - before;
+    let (l, r) = (borders[idx], borders[idx + 1]);
+    l + (r - l) * rest / p[idx]
+}
+
+enum FitState {
+    /// `np.unique(y).size == 1`: every prediction is this value.
+    Constant(f64),
+    Members {
+        members: Vec<FittedMemberCache>,
+        raw_borders: Vec<f64>,
+    },
+}
+
+/// A fitted member with its model-ready train block and bucket borders.
+struct FittedMemberCache {
+    member: FittedMember,
+    x_train_f32: Vec<f32>,
+    y_train_f32: Vec<f32>,
+    borders: MemberBorders,
+}
+
+struct Fitted {
+    n_features: usize,
+    state: FitState,
+}
+
+/// TabPFN v2 regressor over a shared model.
+pub struct TabPfnRegressor {
+    model: Arc<TabPfnModel>,
+    cfg: RegressorConfig,
+    fitted: Option<Fitted>,
+}
+
+impl TabPfnRegressor {
+    /// New unfitted regressor.
+    pub fn new(model: Arc<TabPfnModel>, cfg: RegressorConfig) -> Self {
+        TabPfnRegressor { model, cfg, fitted: None }
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &RegressorConfig {
+        &self.cfg
+    }
+
+    /// The members' preprocessed train data (for tests / inspection); empty before `fit`
+    /// or for a constant target.
+    pub fn members(&self) -> Vec<&FittedMember> {
+        match &self.fitted {
+            Some(Fitted { state: FitState::Members { members, .. }, .. }) => members.iter().map(|m| &m.member).collect(),
+            _ => Vec::new(),
+        }
+    }
+
+    /// Fit on `n = y.len()` rows: `x` is `n x n_features` row-major (NaN allowed = missing),
+    /// `y` finite.
+    pub fn fit(&mut self, x: &[f64], y: &[f64], n_features: usize) -> Result<()> {
+        self.fitted = None;
+        if self.cfg.n_estimators == 0 {
+            return Err(Error::invalid("n_estimators must be at least 1"));
+        }
+        if !(self.cfg.softmax_temperature > 0.0) || !self.cfg.softmax_temperature.is_finite() {
+            return Err(Error::invalid("softmax_temperature must be a positive finite number"));
+        }
+        if n_features == 0 {
+            return Err(Error::dim("n_features must be at least 1"));
+        }
+        let n = y.len();
+        if n == 0 {
+            return Err(Error::dim("at least one training row is needed"));
+        }
+        if x.len() != n * n_features {
+            return Err(Error::dim(format!(
+                "x has {} values, expected {n} rows x {n_features} features = {}",
+                x.len(),
+                n * n_features
+            )));
+        }
+        check_finite(y, "y")?;
+        if let Some(i) = x.iter().position(|v| v.is_infinite()) {
+            return Err(Error::non_finite(format!("x[{i}] is infinite (NaN marks a missing value; inf is not allowed)")));
+        }
+        let xm = Matrix::new(n, n_features, x.to_vec())?;
+        // constant target
+        if y.iter().all(|&v| v == y[0]) {
+            self.fitted = Some(Fitted { n_features, state: FitState::Constant(y[0]) });
+            return Ok(());
+        }
+        let nb = self.model.num_buckets();
+        let zb = self.model.borders();
+        if nb == 0 || zb.len() != nb + 1 {
+            return Err(Error::corrupt(format!("model has {} borders for {nb} buckets", zb.len())));
+        }
+        let mean = pairwise_mean(y);
+        let var = {
+            let d: Vec<f64> = y.iter().map(|v| (v - mean) * (v - mean)).collect();
+            crate::tabpfn::preprocess::pairwise_sum(&d) / n as f64
+        };
+        let std = var.sqrt() + 1e-20;
+        let yz: Vec<f64> = y.iter().map(|v| (v - mean) / std).collect();
+        // raw-space borders, computed in f32 as torch does (borders * std + mean)
+        let (std32, mean32) = (std as f32, mean as f32);
+        let raw_borders: Vec<f64> = zb.iter().map(|&b| (b * std32 + mean32) as f64).collect();
+        let specs = ensemble_members(self.cfg.n_estimators, self.cfg.random_state, self.cfg.fingerprint);
+        let mut members = Vec::with_capacity(specs.len());
+        for spec in &specs {
+            let member = FittedMember::fit(&xm, &yz, spec)?;
+            let borders = match &member.target {
+                None => MemberBorders { borders: zb.iter().map(|&v| v as f64).collect(), cancel: None },
+                Some(_) => transform_borders(zb, |z| member.inverse_target(z)),
+            };
+            let x_train_f32 = member.x_train.to_f32();
+            let y_train_f32 = member.y_train.iter().map(|&v| v as f32).collect();
+            members.push(FittedMemberCache { member, x_train_f32, y_train_f32, borders });
+        }
+        self.fitted = Some(Fitted { n_features, state: FitState::Members { members, raw_borders } });
+        Ok(())
+    }
+
+    /// One member's logits for preprocessed test rows (`n_test x F` f32), divided by the
+    /// softmax temperature. The member's train block is the cached one from `fit`.
+    fn member_logits(&self, m: &FittedMemberCache, x_test: &[f32], n_test: usize) -> Result<Vec<f32>> {
+        let f = m.member.n_features();
+        let logits = self.model.forward(&m.x_train_f32, &m.y_train_f32, x_test, f)?;
+        let nb = self.model.num_buckets();
+        if logits.len() != n_test * nb {
+            return Err(Error::dim(format!("model returned {} logits, expected {n_test} x {nb}", logits.len())));
+        }
+        let t = self.cfg.softmax_temperature;
+        Ok(logits.into_iter().map(|l| l / t).collect())
+    }
+
+    /// Predict for `m = x.len() / n_features` rows.
+    pub fn predict(&self, x: &[f64]) -> Result<RegressorOutput> {
+        let fitted = self.fitted.as_ref().ok_or_else(|| Error::state("predict called before fit"))?;
+        let f = fitted.n_features;
+        if x.len() % f != 0 {
+            return Err(Error::dim(format!("x has {} values, not a multiple of {f} features", x.len())));
+        }
+        if let Some(i) = x.iter().position(|v| v.is_infinite()) {
+            return Err(Error::non_finite(format!("x[{i}] is infinite (NaN marks a missing value; inf is not allowed)")));
+        }
+        let n_test = x.len() / f;
+        let (members, raw_borders) = match &fitted.state {
+            FitState::Constant(c) => {
+                return Ok(RegressorOutput {
+                    mean: vec![*c; n_test],
+                    median: vec![*c; n_test],
+                    quantiles: vec![[*c; 9]; n_test],
+                })
+            }
+            FitState::Members { members, raw_borders } => (members, raw_borders),
+        };
+        let mut out = RegressorOutput::default();
+        if n_test == 0 {
+            return Ok(out);
+        }
+        let xm = Matrix::new(n_test, f, x.to_vec())?;
+        let nb = self.model.num_buckets();
+        let z_borders: Vec<f64> = self.model.borders().iter().map(|&v| v as f64).collect();
+        let mut probs = vec![0.0f64; n_test * nb];
+        for m in members {
+            let xt = m.member.transform(&xm)?;
+            let logits = self.member_logits(m, &xt.to_f32(), n_test)?;
+            for r in 0..n_test {
+                let mut row: Vec<f64> = logits[r * nb..(r + 1) * nb].iter().map(|&v| v as f64).collect();
+                if let Some(c) = &m.borders.cancel {
+                    for (v, &cm) in row.iter_mut().zip(c) {
+                        if cm {
+                            *v = f64::NEG_INFINITY;
+                        }
+                    }
+                }
+                let p = translate_probs_across_borders(&row, &m.borders.borders, &z_borders);
+                for (acc, v) in probs[r * nb..(r + 1) * nb].iter_mut().zip(p) {
+                    *acc += v;
+                }
+            }
+        }
+        let ne = members.len() as f64;
+        for r in 0..n_test {
+            // logits = log(mean probs); the bar distribution takes softmax(logits).
+            let lp: Vec<f64> = probs[r * nb..(r + 1) * nb].iter().map(|&v| (v / ne).ln()).collect();
+            let p = softmax(&lp);
+            out.mean.push(bar_mean(&p, raw_borders));
+            let mut qs = [0.0; 9];
+            for (k, &q) in QUANTILES.iter().enumerate() {
+                qs[k] = bar_icdf(&p, raw_borders, q);
+            }
+            out.median.push(bar_icdf(&p, raw_borders, 0.5));
+            out.quantiles.push(qs);
+        }
+        Ok(out)
+    }
+}
+
+fn pairwise_mean(y: &[f64]) -> f64 {
+    crate::tabpfn::preprocess::pairwise_sum(y) / y.len() as f64
+}
+
+impl Surrogate for TabPfnRegressor {
+    fn name(&self) -> &'static str {
+        "tabpfn"
+    }
+
+    fn fit(&mut self, z: &[f64], y: &[f64], dim: usize) -> Result<()> {
+        TabPfnRegressor::fit(self, z, y, dim)
+    }
+
+    /// Mean, and a spread `(q90 - q10) / 2.563` (the 10-90 % range of a normal is
+    /// 2.563 standard deviations).
+    fn predict(&mut self, z: &[f64]) -> Result<Prediction> {
+        let o = TabPfnRegressor::predict(self, z)?;
+        let std = o.quantiles.iter().map(|q| (q[8] - q[0]) / 2.563).collect();
+        Ok(Prediction { mean: o.mean, std: Some(std) })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_members_match_official_layout() {
+        let m = ensemble_members(8, 0, true);
+        let seeds: Vec<u64> = m.iter().map(|s| s.seed).collect();
+        assert_eq!(seeds, vec![1167425778, 1202413557, 2008052738, 595598245, 1752032165, 1440696407, 5880883, 846428919]);
+        let kinds: Vec<(FeatureTransform, bool)> = m.iter().map(|s| (s.transform, s.target_power)).collect();
+        use FeatureTransform::*;
+        assert_eq!(
+            kinds,
+            vec![
+                (QuantileUniSvd, false),
+                (QuantileUniSvd, false),
+                (QuantileUniSvd, true),
+                (QuantileUniSvd, true),
+                (SafePower, false),
+                (SafePower, false),
+                (SafePower, true),
+                (SafePower, true)
+            ]
+        );
+        let one = ensemble_members(1, 0, false);
+        assert_eq!((one[0].transform, one[0].target_power), (QuantileUniSvd, false));
+    }
+
+    #[test]
+    fn identity_translation_is_softmax() {
+        let b = [-2.0, -1.0, 0.0, 1.5, 3.0];
+        let l = [0.1, -0.3, 2.0, 0.5];
+        let p = translate_probs_across_borders(&l, &b, &b);
+        let s = softmax(&l);
+        for (a, c) in p.iter().zip(&s) {
+            assert!((a - c).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn icdf_and_mean_of_uniform_bars() {
+        let b = [0.0, 1.0, 2.0, 3.0, 4.0];
+        let p = [0.25; 4];
+        assert!((bar_icdf(&p, &b, 0.5) - 2.0).abs() < 1e-12);
+        assert!((bar_icdf(&p, &b, 0.1) - 0.4).abs() < 1e-12);
+        // symmetric tails: mean stays at the centre
+        assert!((bar_mean(&p, &b) - 2.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn broken_borders_are_cancelled() {
+        let zb: Vec<f32> = vec![-3.0, -1.0, 0.0, 1.0, 3.0];
+        let mb = transform_borders(&zb, |z| if z > 2.0 { f64::INFINITY } else { z });
+        assert_eq!(mb.cancel, Some(vec![false, false, false, true]));
+        assert_eq!(mb.borders[4], 2.0);
+        assert!(mb.borders.iter().all(|v| v.is_finite()));
+    }
+}
