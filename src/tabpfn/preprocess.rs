@@ -896,6 +896,18 @@ impl FittedMember {
         Ok(FittedMember { spec: spec.clone(), keep, reshape, salt, perm, x_train, y_train, target })
     }
 
+    /// Output column holding the fingerprint feature, if any.
+    pub fn fingerprint_column(&self) -> Option<usize> {
+        self.salt?;
+        let last = self.perm.len() - 1;
+        self.perm.iter().position(|&p| p == last)
+    }
+
+    /// The fingerprint salt (`default_rng(seed).integers(0, 2**16)`), if any.
+    pub fn salt(&self) -> Option<f64> {
+        self.salt
+    }
+
     /// Number of model input columns.
     pub fn n_features(&self) -> usize {
         self.x_train.cols

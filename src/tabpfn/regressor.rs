@@ -244,11 +244,22 @@ pub fn bar_icdf(p: &[f64], borders: &[f64], q: f64) -> f64 {
     l + (r - l) * rest / p[idx]
 }
 
+/// `mean(y)`, `std(y, ddof=0) + 1e-20` and the z-scored target, as `TabPFNRegressor.fit`.
+pub fn standardize_target(y: &[f64]) -> (f64, f64, Vec<f64>) {
+    let n = y.len() as f64;
+    let mean = pairwise_mean(y);
+    let d: Vec<f64> = y.iter().map(|v| (v - mean) * (v - mean)).collect();
+    let std = (crate::tabpfn::preprocess::pairwise_sum(&d) / n).sqrt() + 1e-20;
+    let yz = y.iter().map(|v| (v - mean) / std).collect();
+    (mean, std, yz)
+}
+
 enum FitState {
     /// `np.unique(y).size == 1`: every prediction is this value.
     Constant(f64),
     Members {
         members: Vec<FittedMemberCache>,
+        z_borders: Vec<f64>,
         raw_borders: Vec<f64>,
     },
 }
@@ -261,46 +272,24 @@ struct FittedMemberCache {
     borders: MemberBorders,
 }
 
-struct Fitted {
+/// Everything `fit` computes, independent of the model weights (only the model's z-space
+/// borders enter): the members' fitted pipelines, their preprocessed train blocks, their
+/// bucket borders and the raw-space borders of the output distribution. Reused by every
+/// `predict`.
+pub struct FittedEnsemble {
     n_features: usize,
     state: FitState,
 }
 
-/// TabPFN v2 regressor over a shared model.
-pub struct TabPfnRegressor {
-    model: Arc<TabPfnModel>,
-    cfg: RegressorConfig,
-    fitted: Option<Fitted>,
-}
-
-impl TabPfnRegressor {
-    /// New unfitted regressor.
-    pub fn new(model: Arc<TabPfnModel>, cfg: RegressorConfig) -> Self {
-        TabPfnRegressor { model, cfg, fitted: None }
-    }
-
-    /// The configuration.
-    pub fn config(&self) -> &RegressorConfig {
-        &self.cfg
-    }
-
-    /// The members' preprocessed train data (for tests / inspection); empty before `fit`
-    /// or for a constant target.
-    pub fn members(&self) -> Vec<&FittedMember> {
-        match &self.fitted {
-            Some(Fitted { state: FitState::Members { members, .. }, .. }) => members.iter().map(|m| &m.member).collect(),
-            _ => Vec::new(),
-        }
-    }
-
-    /// Fit on `n = y.len()` rows: `x` is `n x n_features` row-major (NaN allowed = missing),
-    /// `y` finite.
-    pub fn fit(&mut self, x: &[f64], y: &[f64], n_features: usize) -> Result<()> {
-        self.fitted = None;
-        if self.cfg.n_estimators == 0 {
+impl FittedEnsemble {
+    /// Fit the ensemble preprocessing on `n = y.len()` rows (`x` row-major `n x
+    /// n_features`, NaN = missing, inf rejected; `y` finite), for a model with the
+    /// z-space bucket borders `z_borders`.
+    pub fn fit(x: &[f64], y: &[f64], n_features: usize, cfg: &RegressorConfig, z_borders: &[f32]) -> Result<Self> {
+        if cfg.n_estimators == 0 {
             return Err(Error::invalid("n_estimators must be at least 1"));
         }
-        if !(self.cfg.softmax_temperature > 0.0) || !self.cfg.softmax_temperature.is_finite() {
+        if !(cfg.softmax_temperature > 0.0) || !cfg.softmax_temperature.is_finite() {
             return Err(Error::invalid("softmax_temperature must be a positive finite number"));
         }
         if n_features == 0 {
@@ -321,68 +310,102 @@ impl TabPfnRegressor {
         if let Some(i) = x.iter().position(|v| v.is_infinite()) {
             return Err(Error::non_finite(format!("x[{i}] is infinite (NaN marks a missing value; inf is not allowed)")));
         }
-        let xm = Matrix::new(n, n_features, x.to_vec())?;
-        // constant target
         if y.iter().all(|&v| v == y[0]) {
-            self.fitted = Some(Fitted { n_features, state: FitState::Constant(y[0]) });
-            return Ok(());
+            return Ok(FittedEnsemble { n_features, state: FitState::Constant(y[0]) });
         }
-        let nb = self.model.num_buckets();
-        let zb = self.model.borders();
-        if nb == 0 || zb.len() != nb + 1 {
-            return Err(Error::corrupt(format!("model has {} borders for {nb} buckets", zb.len())));
+        if z_borders.len() < 2 || z_borders.iter().any(|v| !v.is_finite()) || z_borders.windows(2).any(|w| !(w[1] > w[0])) {
+            return Err(Error::corrupt(format!(
+                "model borders must be >= 2 finite increasing values (got {})",
+                z_borders.len()
+            )));
         }
-        let mean = pairwise_mean(y);
-        let var = {
-            let d: Vec<f64> = y.iter().map(|v| (v - mean) * (v - mean)).collect();
-            crate::tabpfn::preprocess::pairwise_sum(&d) / n as f64
-        };
-        let std = var.sqrt() + 1e-20;
-        let yz: Vec<f64> = y.iter().map(|v| (v - mean) / std).collect();
+        let xm = Matrix::new(n, n_features, x.to_vec())?;
+        let (mean, std, yz) = standardize_target(y);
         // raw-space borders, computed in f32 as torch does (borders * std + mean)
         let (std32, mean32) = (std as f32, mean as f32);
-        let raw_borders: Vec<f64> = zb.iter().map(|&b| (b * std32 + mean32) as f64).collect();
-        let specs = ensemble_members(self.cfg.n_estimators, self.cfg.random_state, self.cfg.fingerprint);
+        let raw_borders: Vec<f64> = z_borders.iter().map(|&b| (b * std32 + mean32) as f64).collect();
+        let specs = ensemble_members(cfg.n_estimators, cfg.random_state, cfg.fingerprint);
         let mut members = Vec::with_capacity(specs.len());
         for spec in &specs {
             let member = FittedMember::fit(&xm, &yz, spec)?;
             let borders = match &member.target {
-                None => MemberBorders { borders: zb.iter().map(|&v| v as f64).collect(), cancel: None },
-                Some(_) => transform_borders(zb, |z| member.inverse_target(z)),
+                None => MemberBorders { borders: z_borders.iter().map(|&v| v as f64).collect(), cancel: None },
+                Some(_) => transform_borders(z_borders, |z| member.inverse_target(z)),
             };
             let x_train_f32 = member.x_train.to_f32();
             let y_train_f32 = member.y_train.iter().map(|&v| v as f32).collect();
             members.push(FittedMemberCache { member, x_train_f32, y_train_f32, borders });
         }
-        self.fitted = Some(Fitted { n_features, state: FitState::Members { members, raw_borders } });
-        Ok(())
+        let z_borders = z_borders.iter().map(|&v| v as f64).collect();
+        Ok(FittedEnsemble { n_features, state: FitState::Members { members, z_borders, raw_borders } })
     }
 
-    /// One member's logits for preprocessed test rows (`n_test x F` f32), divided by the
-    /// softmax temperature. The member's train block is the cached one from `fit`.
-    fn member_logits(&self, m: &FittedMemberCache, x_test: &[f32], n_test: usize) -> Result<Vec<f32>> {
-        let f = m.member.n_features();
-        let logits = self.model.forward(&m.x_train_f32, &m.y_train_f32, x_test, f)?;
-        let nb = self.model.num_buckets();
-        if logits.len() != n_test * nb {
-            return Err(Error::dim(format!("model returned {} logits, expected {n_test} x {nb}", logits.len())));
+    /// Number of raw input features.
+    pub fn n_features(&self) -> usize {
+        self.n_features
+    }
+
+    /// The constant prediction when the train target was constant.
+    pub fn constant(&self) -> Option<f64> {
+        match self.state {
+            FitState::Constant(c) => Some(c),
+            _ => None,
         }
-        let t = self.cfg.softmax_temperature;
-        Ok(logits.into_iter().map(|l| l / t).collect())
     }
 
-    /// Predict for `m = x.len() / n_features` rows.
-    pub fn predict(&self, x: &[f64]) -> Result<RegressorOutput> {
-        let fitted = self.fitted.as_ref().ok_or_else(|| Error::state("predict called before fit"))?;
-        let f = fitted.n_features;
+    /// The fitted members (empty for a constant target).
+    pub fn members(&self) -> Vec<&FittedMember> {
+        match &self.state {
+            FitState::Members { members, .. } => members.iter().map(|m| &m.member).collect(),
+            _ => Vec::new(),
+        }
+    }
+
+    /// The members' bucket borders (empty for a constant target).
+    pub fn member_borders(&self) -> Vec<&MemberBorders> {
+        match &self.state {
+            FitState::Members { members, .. } => members.iter().map(|m| &m.borders).collect(),
+            _ => Vec::new(),
+        }
+    }
+
+    /// Model-ready train block of member `i`: (x_train `n x F` f32, y_train f32, F).
+    pub fn member_train(&self, i: usize) -> Option<(&[f32], &[f32], usize)> {
+        match &self.state {
+            FitState::Members { members, .. } => members
+                .get(i)
+                .map(|m| (m.x_train_f32.as_slice(), m.y_train_f32.as_slice(), m.member.n_features())),
+            _ => None,
+        }
+    }
+
+    /// Check raw test rows; returns the row count.
+    fn check_test(&self, x: &[f64]) -> Result<usize> {
+        let f = self.n_features;
         if x.len() % f != 0 {
             return Err(Error::dim(format!("x has {} values, not a multiple of {f} features", x.len())));
         }
         if let Some(i) = x.iter().position(|v| v.is_infinite()) {
             return Err(Error::non_finite(format!("x[{i}] is infinite (NaN marks a missing value; inf is not allowed)")));
         }
-        let n_test = x.len() / f;
-        let (members, raw_borders) = match &fitted.state {
+        Ok(x.len() / f)
+    }
+
+    /// Preprocess raw test rows for member `i` (model-ready `n_test x F` f32).
+    pub fn member_test(&self, i: usize, x: &[f64]) -> Result<Vec<f32>> {
+        let n_test = self.check_test(x)?;
+        let m = match &self.state {
+            FitState::Members { members, .. } => members.get(i).ok_or_else(|| Error::invalid(format!("no member {i}")))?,
+            _ => return Err(Error::state("constant target: there are no members")),
+        };
+        let xm = Matrix::new(n_test, self.n_features, x.to_vec())?;
+        Ok(m.member.transform(&xm)?.to_f32())
+    }
+
+    /// Combine per-member raw model logits (`member_logits[i]` is `n_test x num_buckets`,
+    /// before the temperature) into the predictive distribution and its summaries.
+    pub fn combine(&self, member_logits: &[Vec<f32>], n_test: usize, softmax_temperature: f32) -> Result<RegressorOutput> {
+        let (members, z_borders, raw_borders) = match &self.state {
             FitState::Constant(c) => {
                 return Ok(RegressorOutput {
                     mean: vec![*c; n_test],
@@ -390,21 +413,20 @@ impl TabPfnRegressor {
                     quantiles: vec![[*c; 9]; n_test],
                 })
             }
-            FitState::Members { members, raw_borders } => (members, raw_borders),
+            FitState::Members { members, z_borders, raw_borders } => (members, z_borders, raw_borders),
         };
-        let mut out = RegressorOutput::default();
-        if n_test == 0 {
-            return Ok(out);
+        if member_logits.len() != members.len() {
+            return Err(Error::dim(format!("{} member logit blocks for {} members", member_logits.len(), members.len())));
         }
-        let xm = Matrix::new(n_test, f, x.to_vec())?;
-        let nb = self.model.num_buckets();
-        let z_borders: Vec<f64> = self.model.borders().iter().map(|&v| v as f64).collect();
+        let nb = z_borders.len() - 1;
         let mut probs = vec![0.0f64; n_test * nb];
-        for m in members {
-            let xt = m.member.transform(&xm)?;
-            let logits = self.member_logits(m, &xt.to_f32(), n_test)?;
+        for (m, logits) in members.iter().zip(member_logits) {
+            if logits.len() != n_test * nb {
+                return Err(Error::dim(format!("model returned {} logits, expected {n_test} x {nb}", logits.len())));
+            }
             for r in 0..n_test {
-                let mut row: Vec<f64> = logits[r * nb..(r + 1) * nb].iter().map(|&v| v as f64).collect();
+                let mut row: Vec<f64> =
+                    logits[r * nb..(r + 1) * nb].iter().map(|&v| (v / softmax_temperature) as f64).collect();
                 if let Some(c) = &m.borders.cancel {
                     for (v, &cm) in row.iter_mut().zip(c) {
                         if cm {
@@ -412,13 +434,14 @@ impl TabPfnRegressor {
                         }
                     }
                 }
-                let p = translate_probs_across_borders(&row, &m.borders.borders, &z_borders);
+                let p = translate_probs_across_borders(&row, &m.borders.borders, z_borders);
                 for (acc, v) in probs[r * nb..(r + 1) * nb].iter_mut().zip(p) {
                     *acc += v;
                 }
             }
         }
         let ne = members.len() as f64;
+        let mut out = RegressorOutput::default();
         for r in 0..n_test {
             // logits = log(mean probs); the bar distribution takes softmax(logits).
             let lp: Vec<f64> = probs[r * nb..(r + 1) * nb].iter().map(|&v| (v / ne).ln()).collect();
@@ -432,6 +455,67 @@ impl TabPfnRegressor {
             out.quantiles.push(qs);
         }
         Ok(out)
+    }
+}
+
+/// TabPFN v2 regressor over a shared model.
+pub struct TabPfnRegressor {
+    model: Arc<TabPfnModel>,
+    cfg: RegressorConfig,
+    fitted: Option<FittedEnsemble>,
+}
+
+impl TabPfnRegressor {
+    /// New unfitted regressor.
+    pub fn new(model: Arc<TabPfnModel>, cfg: RegressorConfig) -> Self {
+        TabPfnRegressor { model, cfg, fitted: None }
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &RegressorConfig {
+        &self.cfg
+    }
+
+    /// The fitted ensemble, after `fit`.
+    pub fn ensemble(&self) -> Option<&FittedEnsemble> {
+        self.fitted.as_ref()
+    }
+
+    /// Fit on `n = y.len()` rows: `x` is `n x n_features` row-major (NaN allowed = missing),
+    /// `y` finite. Runs every member's preprocessing once; nothing is sent to the model.
+    pub fn fit(&mut self, x: &[f64], y: &[f64], n_features: usize) -> Result<()> {
+        self.fitted = None;
+        let nb = self.model.num_buckets();
+        let zb = self.model.borders();
+        if nb == 0 || zb.len() != nb + 1 {
+            return Err(Error::corrupt(format!("model has {} borders for {nb} buckets", zb.len())));
+        }
+        self.fitted = Some(FittedEnsemble::fit(x, y, n_features, &self.cfg, zb)?);
+        Ok(())
+    }
+
+    /// One member's raw logits for its preprocessed test rows. The member's train block is
+    /// the cached one from `fit` (the same for every predict call, so a model that caches
+    /// its train-row representation can key on it).
+    fn member_logits(&self, ens: &FittedEnsemble, i: usize, x_test: &[f32]) -> Result<Vec<f32>> {
+        let (xtr, ytr, f) = ens.member_train(i).ok_or_else(|| Error::invalid(format!("no member {i}")))?;
+        self.model.forward(xtr, ytr, x_test, f)
+    }
+
+    /// Predict for `m = x.len() / n_features` rows.
+    pub fn predict(&self, x: &[f64]) -> Result<RegressorOutput> {
+        let ens = self.fitted.as_ref().ok_or_else(|| Error::state("predict called before fit"))?;
+        let n_test = ens.check_test(x)?;
+        if ens.constant().is_some() || n_test == 0 {
+            return ens.combine(&[], n_test, self.cfg.softmax_temperature).or_else(|_| Ok(RegressorOutput::default()));
+        }
+        let n_members = ens.members().len();
+        let mut logits = Vec::with_capacity(n_members);
+        for i in 0..n_members {
+            let xt = ens.member_test(i, x)?;
+            logits.push(self.member_logits(ens, i, &xt)?);
+        }
+        ens.combine(&logits, n_test, self.cfg.softmax_temperature)
     }
 }
 

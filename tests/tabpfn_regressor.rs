@@ -1,0 +1,283 @@
+//! Golden tests of the TabPFN v2 regressor pipeline against the official tabpfn 2.2.1
+//! (data from scripts/tabpfn_golden_regressor.py, in tests/data/tabpfn_reg/).
+//!
+//! * `members_*`: per-member preprocessed matrices / targets / seeds — independent of the
+//!   model weights;
+//! * `fingerprint_*`: the salted sha256 row hash, bit-exact;
+//! * `post_processing_*`: official raw member logits -> our borders / translation /
+//!   averaging / mean / quantiles vs the official outputs;
+//! * `end_to_end_*`: the tiny random-weight checkpoint through our model + pipeline
+//!   (ignored until the model branch is merged).
+
+use std::collections::HashMap;
+use std::path::PathBuf;
+
+use tfms3::tabpfn::numpy_rng::NumpyGenerator;
+use tfms3::tabpfn::preprocess::{fingerprint_test, fingerprint_train, FeatureTransform, FittedMember, Matrix};
+use tfms3::tabpfn::regressor::{ensemble_members, standardize_target, FittedEnsemble, RegressorConfig, RegressorOutput};
+
+struct Rec {
+    rows: usize,
+    cols: usize,
+    v: Vec<f64>,
+}
+
+fn data_dir() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/data/tabpfn_reg")
+}
+
+fn load(name: &str) -> HashMap<String, Rec> {
+    let text = std::fs::read_to_string(data_dir().join(name)).unwrap_or_else(|e| panic!("{name}: {e}"));
+    let mut lines = text.lines();
+    let mut out = HashMap::new();
+    while let Some(h) = lines.next() {
+        let mut it = h.split_whitespace();
+        let key = it.next().unwrap().to_string();
+        let rows: usize = it.next().unwrap().parse().unwrap();
+        let cols: usize = it.next().unwrap().parse().unwrap();
+        let v: Vec<f64> = lines.next().unwrap().split_whitespace().map(|t| t.parse::<f64>().unwrap()).collect();
+        assert_eq!(v.len(), rows * cols, "{name}:{key}");
+        out.insert(key, Rec { rows, cols, v });
+    }
+    out
+}
+
+fn scalar(g: &HashMap<String, Rec>, k: &str) -> f64 {
+    g[k].v[0]
+}
+
+/// max |a-b| / (1 + |b|) over entries, NaN must match NaN.
+fn max_err(a: &[f64], b: &[f64]) -> f64 {
+    assert_eq!(a.len(), b.len());
+    let mut m = 0.0f64;
+    for (x, y) in a.iter().zip(b) {
+        if y.is_nan() || x.is_nan() {
+            assert!(x.is_nan() && y.is_nan(), "NaN mismatch: ours {x} official {y}");
+            continue;
+        }
+        m = m.max((x - y).abs() / (1.0 + y.abs()));
+    }
+    m
+}
+
+fn check_members_case(file: &str) {
+    let g = load(file);
+    let (xtr, ytr, xte) = (&g["x_train"], &g["y_train"], &g["x_test"]);
+    let rs = scalar(&g, "random_state") as u64;
+    let n = scalar(&g, "n_members") as usize;
+    let specs = ensemble_members(n, rs, true);
+    let x = Matrix::new(xtr.rows, xtr.cols, xtr.v.clone()).unwrap();
+    let xt = Matrix::new(xte.rows, xte.cols, xte.v.clone()).unwrap();
+    let (_, _, yz) = standardize_target(&ytr.v);
+    let mut fp_equal = 0usize;
+    let mut fp_total = 0usize;
+    for (i, spec) in specs.iter().enumerate() {
+        let meta = &g[&format!("m{i}_meta")].v;
+        assert_eq!(spec.seed, meta[0] as u64, "{file} member {i} seed");
+        let kind = if spec.transform == FeatureTransform::QuantileUniSvd { 0.0 } else { 1.0 };
+        assert_eq!(kind, meta[1], "{file} member {i} kind");
+        assert_eq!(spec.target_power as u8 as f64, meta[2], "{file} member {i} target transform");
+        let salt = NumpyGenerator::new(spec.seed).integers(0, 1 << 16) as f64;
+        assert_eq!(salt, meta[3], "{file} member {i} salt");
+
+        let m = FittedMember::fit(&x, &yz, spec).unwrap();
+        let otr = &g[&format!("m{i}_xtrain")];
+        let ote = &g[&format!("m{i}_xtest")];
+        let oy = &g[&format!("m{i}_ytrain")];
+        assert_eq!((m.x_train.rows, m.x_train.cols), (otr.rows, otr.cols), "{file} member {i} train shape");
+        let test = m.transform(&xt).unwrap();
+        assert_eq!((test.rows, test.cols), (ote.rows, ote.cols), "{file} member {i} test shape");
+        let fc = m.fingerprint_column().expect("fingerprint on");
+        let strip = |mm: &[f64], cols: usize| -> Vec<f64> {
+            mm.iter().enumerate().filter(|(k, _)| k % cols != fc).map(|(_, v)| *v).collect()
+        };
+        // Quantile+SVD members: a deterministic SVD vs ARPACK, agree to float noise
+        // (observed <= 4e-14). Yeo-Johnson members: the λ comes from the same Brent search
+        // (the evaluation points agree to ~1e-15), but numpy's SIMD log1p/expm1 and libm
+        // differ in the last bit, and near the flat optimum Brent's comparisons flip, so λ
+        // agrees to ~1e-7 (fminbound's final bracket) and the values to ~2e-8.
+        let tol_x = if spec.transform == FeatureTransform::QuantileUniSvd { 1e-11 } else { 1e-6 };
+        let tol_y = if spec.target_power { 1e-6 } else { 1e-12 };
+        let etr = max_err(&strip(&m.x_train.data, otr.cols), &strip(&otr.v, otr.cols));
+        let ete = max_err(&strip(&test.data, ote.cols), &strip(&ote.v, ote.cols));
+        let ey = max_err(&m.y_train, &oy.v);
+        eprintln!("{file} member {i} ({:?}, target {}): train {etr:.2e} test {ete:.2e} y {ey:.2e}", spec.transform, spec.target_power);
+        assert!(etr < tol_x, "{file} member {i} train matrix err {etr}");
+        assert!(ete < tol_x, "{file} member {i} test matrix err {ete}");
+        assert!(ey < tol_y, "{file} member {i} target err {ey}");
+        // fingerprint column: values in [0, 1); count the bit-identical ones
+        let before = fp_equal;
+        for (mm, om) in [(&m.x_train.data, &otr.v), (&test.data, &ote.v)] {
+            let cols = otr.cols;
+            for r in 0..mm.len() / cols {
+                let (a, b) = (mm[r * cols + fc], om[r * cols + fc]);
+                assert!((0.0..1.0).contains(&a));
+                fp_total += 1;
+                if a == b {
+                    fp_equal += 1;
+                }
+            }
+        }
+        eprintln!("{file} member {i}: {} fingerprint values bit-identical", fp_equal - before);
+    }
+    eprintln!("{file}: fingerprint values bit-identical {fp_equal}/{fp_total}");
+}
+
+#[test]
+fn members_search_shape() {
+    check_members_case("members_search.txt");
+}
+
+#[test]
+fn members_nan_and_constant_columns() {
+    check_members_case("members_nan_const.txt");
+}
+
+#[test]
+fn members_skewed_120_rows() {
+    check_members_case("members_skewed120.txt");
+}
+
+#[test]
+fn members_one_feature_no_svd() {
+    check_members_case("members_one_feature.txt");
+}
+
+#[test]
+fn members_heavy_tailed_target() {
+    check_members_case("members_skewed_y.txt");
+}
+
+#[test]
+fn fingerprint_is_bit_exact() {
+    let g = load("fingerprint.txt");
+    let x = Matrix::new(g["x"].rows, g["x"].cols, g["x"].v.clone()).unwrap();
+    let seed = scalar(&g, "seed") as u64;
+    let salt = NumpyGenerator::new(seed).integers(0, 1 << 16) as f64;
+    assert_eq!(salt, scalar(&g, "salt"));
+    let tr = fingerprint_train(&x, salt);
+    let te = fingerprint_test(&x, salt);
+    assert_eq!(tr, g["train_hash"].v);
+    assert_eq!(te, g["test_hash"].v);
+    // the duplicate row (1 and 4) got different train hashes through the collision path
+    assert_ne!(tr[1], tr[4]);
+    assert_eq!(te[1], te[4]);
+}
+
+fn outputs_of(g: &HashMap<String, Rec>, prefix: &str) -> RegressorOutput {
+    let q = &g[&format!("{prefix}quantiles")];
+    RegressorOutput {
+        mean: g[&format!("{prefix}mean")].v.clone(),
+        median: g[&format!("{prefix}median")].v.clone(),
+        quantiles: (0..q.rows).map(|r| std::array::from_fn(|k| q.v[r * 9 + k])).collect(),
+    }
+}
+
+/// Relative error of `a` vs `b` scaled by the spread of `b` (outputs can be near 0).
+fn rel_err(a: &[f64], b: &[f64]) -> f64 {
+    let scale = b.iter().map(|v| v.abs()).fold(0.0, f64::max).max(1e-12);
+    a.iter().zip(b).map(|(x, y)| (x - y).abs() / scale).fold(0.0, f64::max)
+}
+
+fn ckpt_borders() -> Vec<f32> {
+    // the tiny checkpoint's z-space borders, recorded by the golden script so that this
+    // test does not need the checkpoint loader
+    let g = load("borders.txt");
+    g["borders"].v.iter().map(|&v| v as f32).collect()
+}
+
+#[test]
+fn post_processing_from_official_member_logits() {
+    let g = load("post.txt");
+    let (xtr, ytr, xte) = (&g["x_train"], &g["y_train"], &g["x_test"]);
+    let cfg = RegressorConfig::default();
+    let ens = FittedEnsemble::fit(&xtr.v, &ytr.v, xtr.cols, &cfg, &ckpt_borders()).unwrap();
+    let n = scalar(&g, "n_members") as usize;
+    assert_eq!(n, ens.members().len());
+    let logits: Vec<Vec<f32>> = (0..n).map(|i| g[&format!("m{i}_logits")].v.iter().map(|&v| v as f32).collect()).collect();
+    let ours = ens.combine(&logits, xte.rows, cfg.softmax_temperature).unwrap();
+    let off = outputs_of(&g, "");
+    let em = rel_err(&ours.mean, &off.mean);
+    let ed = rel_err(&ours.median, &off.median);
+    let q_ours: Vec<f64> = ours.quantiles.iter().flatten().copied().collect();
+    let q_off: Vec<f64> = off.quantiles.iter().flatten().copied().collect();
+    let eq = rel_err(&q_ours, &q_off);
+    eprintln!("post-processing: mean {em:.2e} median {ed:.2e} quantiles {eq:.2e}");
+    assert!(em < 1e-5 && ed < 1e-5 && eq < 1e-5, "mean {em} median {ed} quantiles {eq}");
+}
+
+fn spearman(a: &[f64], b: &[f64]) -> f64 {
+    fn ranks(v: &[f64]) -> Vec<f64> {
+        let mut idx: Vec<usize> = (0..v.len()).collect();
+        idx.sort_by(|&i, &j| v[i].partial_cmp(&v[j]).unwrap());
+        let mut r = vec![0.0; v.len()];
+        for (k, &i) in idx.iter().enumerate() {
+            r[i] = k as f64;
+        }
+        r
+    }
+    let (ra, rb) = (ranks(a), ranks(b));
+    let n = a.len() as f64;
+    let ma = ra.iter().sum::<f64>() / n;
+    let mb = rb.iter().sum::<f64>() / n;
+    let cov: f64 = ra.iter().zip(&rb).map(|(x, y)| (x - ma) * (y - mb)).sum();
+    let va: f64 = ra.iter().map(|x| (x - ma).powi(2)).sum();
+    let vb: f64 = rb.iter().map(|y| (y - mb).powi(2)).sum();
+    cov / (va * vb).sqrt()
+}
+
+fn end_to_end(file: &str, n_estimators: usize, random_state: u64) {
+    use std::sync::Arc;
+    use tfms3::tabpfn::model::TabPfnModel;
+    use tfms3::tabpfn::regressor::TabPfnRegressor;
+    let model = Arc::new(TabPfnModel::load(&data_dir().join("tiny_reg.ckpt")).unwrap());
+    let g = load(file);
+    let (xtr, ytr, xte) = (&g["x_train"], &g["y_train"], &g["x_test"]);
+    for (tag, fingerprint) in [("nofp_", false), ("default_", true)] {
+        let cfg = RegressorConfig { n_estimators, random_state, fingerprint, ..RegressorConfig::default() };
+        let mut reg = TabPfnRegressor::new(model.clone(), cfg);
+        reg.fit(&xtr.v, &ytr.v, xtr.cols).unwrap();
+        let ours = reg.predict(&xte.v).unwrap();
+        let off = outputs_of(&g, tag);
+        let em = rel_err(&ours.mean, &off.mean);
+        let rho = spearman(&ours.mean, &off.mean);
+        eprintln!("{file} {tag}: mean rel err {em:.2e}, spearman {rho:.5}");
+        if !fingerprint {
+            assert!(em < 1e-3, "{file} {tag} mean rel err {em}");
+        } else {
+            assert!(em < 1e-3 || rho >= 0.999, "{file} {tag} mean rel err {em}, spearman {rho}");
+        }
+    }
+}
+
+#[test]
+#[ignore = "needs tabpfn model merge (src/tabpfn/model.rs is a placeholder on this branch)"]
+fn end_to_end_search_shape() {
+    end_to_end("e2e_search.txt", 8, 0);
+}
+
+#[test]
+#[ignore = "needs tabpfn model merge (src/tabpfn/model.rs is a placeholder on this branch)"]
+fn end_to_end_nan() {
+    end_to_end("e2e_nan.txt", 5, 42);
+}
+
+#[test]
+fn bad_inputs_are_errors() {
+    let cfg = RegressorConfig::default();
+    let b: Vec<f32> = vec![-1.0, 0.0, 1.0];
+    assert!(FittedEnsemble::fit(&[1.0, 2.0, 3.0], &[1.0, 2.0], 2, &cfg, &b).is_err());
+    assert!(FittedEnsemble::fit(&[1.0, f64::INFINITY], &[1.0, 2.0], 1, &cfg, &b).is_err());
+    assert!(FittedEnsemble::fit(&[1.0, 2.0], &[1.0, f64::NAN], 1, &cfg, &b).is_err());
+    assert!(FittedEnsemble::fit(&[1.0, 2.0], &[1.0, 2.0], 1, &cfg, &[1.0, 0.0]).is_err());
+    assert!(FittedEnsemble::fit(&[], &[], 1, &cfg, &b).is_err());
+    let zero = RegressorConfig { n_estimators: 0, ..cfg.clone() };
+    assert!(FittedEnsemble::fit(&[1.0, 2.0], &[1.0, 2.0], 1, &zero, &b).is_err());
+    // constant target: constant predictions without any model call
+    let ens = FittedEnsemble::fit(&[1.0, 2.0, 3.0], &[5.0, 5.0, 5.0], 1, &cfg, &b).unwrap();
+    let o = ens.combine(&[], 2, 0.9).unwrap();
+    assert_eq!(o.mean, vec![5.0, 5.0]);
+    assert_eq!(o.quantiles[1], [5.0; 9]);
+    // all features constant: the official error
+    assert!(FittedEnsemble::fit(&[1.0, 1.0, 1.0], &[1.0, 2.0, 3.0], 1, &cfg, &b).is_err());
+}
