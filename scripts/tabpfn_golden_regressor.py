@@ -19,6 +19,7 @@ Outputs (all small text files, format below):
                          seeds and kinds from TabPFNRegressor(n_estimators=4).fit
                          (executor_.X_trains / y_trains / preprocessors[i].transform).
   fingerprint.txt        AddFingerprintFeaturesStep on a fixed matrix (train + test columns).
+  members_post.txt       member matrices of the post.txt fit (8 members).
   post.txt               official raw per-member logits (iter_outputs, before temperature)
                          and final outputs for 16 test rows: tests the post-processing.
   e2e_<case>.txt         inputs and final outputs (mean, median, q10..q90) of
@@ -281,6 +282,14 @@ def main():
     w.rec("mean", o["mean"])
     w.rec("median", o["median"])
     w.rec("quantiles", np.stack(o["quantiles"], axis=1))
+    w.close()
+    # the same fit's member matrices (fingerprint on, 8 members)
+    w = Writer(out / "members_post.txt")
+    w.rec("x_train", xtr)
+    w.rec("y_train", y)
+    w.rec("x_test", xte)
+    w.rec("random_state", [0])
+    dump_members(np, r, w, xte)
     w.close()
     print("wrote", out)
 
