@@ -263,6 +263,28 @@ fn end_to_end_search_shape_no_fingerprint() {
     assert!(em < 1e-3, "mean rel err {em}");
 }
 
+/// The `Surrogate` interface over the regressor: name, fit/predict, repeated predicts reuse
+/// the fitted preprocessing and give identical results, the spread is non-negative.
+#[test]
+#[ignore = "needs tabpfn model merge (src/tabpfn/model.rs is a placeholder on this branch)"]
+fn surrogate_interface() {
+    use tfms3::surrogate::Surrogate;
+    use tfms3::tabpfn::regressor::TabPfnRegressor;
+    let g = load("e2e_search.txt");
+    let (xtr, ytr, xte) = (&g["x_train"], &g["y_train"], &g["x_test"]);
+    let mut s = TabPfnRegressor::new(tiny_model(), RegressorConfig { fingerprint: false, ..RegressorConfig::default() });
+    assert_eq!(s.name(), "tabpfn");
+    assert!(s.predict(&xte.v).is_err(), "predict before fit must fail");
+    Surrogate::fit(&mut s, &xtr.v, &ytr.v, xtr.cols).unwrap();
+    let a = Surrogate::predict(&mut s, &xte.v).unwrap();
+    let b = Surrogate::predict(&mut s, &xte.v[..10 * xte.cols]).unwrap();
+    assert_eq!(a.mean.len(), xte.rows);
+    assert!(rel_err(&b.mean, &a.mean[..10]) < 1e-6, "test rows are independent");
+    assert!(a.std.as_ref().unwrap().iter().all(|&v| v >= 0.0));
+    assert!(rel_err(&a.mean, &g["nofp_mean"].v) < 1e-3);
+    assert!(Surrogate::predict(&mut s, &xte.v[..xte.cols - 1]).is_err(), "wrong width must fail");
+}
+
 #[test]
 #[ignore = "needs tabpfn model merge (src/tabpfn/model.rs is a placeholder on this branch)"]
 fn end_to_end_nan_no_fingerprint() {

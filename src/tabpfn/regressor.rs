@@ -313,10 +313,16 @@ impl FittedEnsemble {
         if y.iter().all(|&v| v == y[0]) {
             return Ok(FittedEnsemble { n_features, state: FitState::Constant(y[0]) });
         }
-        if z_borders.len() < 2 || z_borders.iter().any(|v| !v.is_finite()) || z_borders.windows(2).any(|w| !(w[1] > w[0])) {
+        let nzb = z_borders.len();
+        if nzb < 2
+            || z_borders.iter().any(|v| !v.is_finite())
+            || z_borders.windows(2).any(|w| !(w[1] >= w[0]))
+            || !(z_borders[1] > z_borders[0])
+            || !(z_borders[nzb - 1] > z_borders[nzb - 2])
+        {
             return Err(Error::corrupt(format!(
-                "model borders must be >= 2 finite increasing values (got {})",
-                z_borders.len()
+                "model borders must be >= 2 finite non-decreasing values with positive outer \
+                 bucket widths (got {nzb} values)"
             )));
         }
         let xm = Matrix::new(n, n_features, x.to_vec())?;
@@ -506,8 +512,11 @@ impl TabPfnRegressor {
     pub fn predict(&self, x: &[f64]) -> Result<RegressorOutput> {
         let ens = self.fitted.as_ref().ok_or_else(|| Error::state("predict called before fit"))?;
         let n_test = ens.check_test(x)?;
-        if ens.constant().is_some() || n_test == 0 {
-            return ens.combine(&[], n_test, self.cfg.softmax_temperature).or_else(|_| Ok(RegressorOutput::default()));
+        if n_test == 0 {
+            return Ok(RegressorOutput::default());
+        }
+        if ens.constant().is_some() {
+            return ens.combine(&[], n_test, self.cfg.softmax_temperature);
         }
         let n_members = ens.members().len();
         let mut logits = Vec::with_capacity(n_members);
