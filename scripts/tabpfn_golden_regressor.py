@@ -24,7 +24,9 @@ Outputs (all small text files, format below):
                          and final outputs for 16 test rows: tests the post-processing.
   e2e_<case>.txt         inputs and final outputs (mean, median, q10..q90) of
                          TabPFNRegressor(model_path=tiny_reg.ckpt) with defaults and with
-                         FINGERPRINT_FEATURE=False.
+                         FINGERPRINT_FEATURE=False; plus default_ulp{0..3}_mean, the official
+                         output with every input moved by one ulp (np.nextafter), which
+                         measures how far a non-bit-exact pipeline can be expected to be.
 
 Format: a sequence of records, each "name rows cols" on one line and the rows*cols values
 (row-major, repr() of float64, 'nan'/'inf'/'-inf') on the next line.
@@ -235,12 +237,27 @@ def main():
     w.rec("y_train", y)
     w.rec("x_test", xte)
     for tag, icfg in (("default", None), ("nofp", {"FINGERPRINT_FEATURE": False})):
-        r = reg(n_estimators=8, random_state=0, inference_config=icfg)
+        NEST, RS = 8, 0
+        r = reg(n_estimators=NEST, random_state=RS, inference_config=icfg)
         r.fit(xtr, y)
         o = r.predict(xte, output_type="main")
         w.rec(f"{tag}_mean", o["mean"])
         w.rec(f"{tag}_median", o["median"])
         w.rec(f"{tag}_quantiles", np.stack(o["quantiles"], axis=1))
+        if icfg is None:
+            # the official pipeline's own sensitivity: every input moved by one ulp
+            # (all up, all down, two random up/down patterns)
+            for k in range(4):
+                if k < 2:
+                    d = np.inf if k == 0 else -np.inf
+                    ptr, pte = np.nextafter(xtr, d), np.nextafter(xte, d)
+                else:
+                    pr = np.random.default_rng(k)
+                    ptr = np.nextafter(xtr, np.where(pr.random(xtr.shape) < 0.5, np.inf, -np.inf))
+                    pte = np.nextafter(xte, np.where(pr.random(xte.shape) < 0.5, np.inf, -np.inf))
+                r = reg(n_estimators=NEST, random_state=RS, inference_config=icfg)
+                r.fit(ptr, y)
+                w.rec(f"{tag}_ulp{k}_mean", r.predict(pte))
     w.close()
 
     rng = np.random.default_rng(99)
@@ -254,12 +271,27 @@ def main():
     w.rec("y_train", y)
     w.rec("x_test", xte)
     for tag, icfg in (("default", None), ("nofp", {"FINGERPRINT_FEATURE": False})):
-        r = reg(n_estimators=5, random_state=42, inference_config=icfg)
+        NEST, RS = 5, 42
+        r = reg(n_estimators=NEST, random_state=RS, inference_config=icfg)
         r.fit(xtr, y)
         o = r.predict(xte, output_type="main")
         w.rec(f"{tag}_mean", o["mean"])
         w.rec(f"{tag}_median", o["median"])
         w.rec(f"{tag}_quantiles", np.stack(o["quantiles"], axis=1))
+        if icfg is None:
+            # the official pipeline's own sensitivity: every input moved by one ulp
+            # (all up, all down, two random up/down patterns)
+            for k in range(4):
+                if k < 2:
+                    d = np.inf if k == 0 else -np.inf
+                    ptr, pte = np.nextafter(xtr, d), np.nextafter(xte, d)
+                else:
+                    pr = np.random.default_rng(k)
+                    ptr = np.nextafter(xtr, np.where(pr.random(xtr.shape) < 0.5, np.inf, -np.inf))
+                    pte = np.nextafter(xte, np.where(pr.random(xte.shape) < 0.5, np.inf, -np.inf))
+                r = reg(n_estimators=NEST, random_state=RS, inference_config=icfg)
+                r.fit(ptr, y)
+                w.rec(f"{tag}_ulp{k}_mean", r.predict(pte))
     w.close()
 
     # post-processing from official raw member logits (32 test rows, defaults)
