@@ -145,6 +145,11 @@ def member_cases(np):
     x = rng.normal(size=(25 + 10, 4))
     y = np.exp(2 * x[:25, 0]) * 50 + rng.normal(size=25)
     cases.append(("skewed_y", x[:25], y, x[25:], 11))
+    # an all-NaN train column (with values in the test rows), very few rows
+    x = rng.normal(size=(6 + 5, 3))
+    x[:6, 1] = np.nan
+    y = rng.normal(size=6)
+    cases.append(("all_nan_col", x[:6], y, x[6:], 5))
     return cases
 
 

@@ -151,6 +151,11 @@ fn members_post_eight_members() {
 }
 
 #[test]
+fn members_all_nan_column_few_rows() {
+    check_members_case("members_all_nan_col.txt");
+}
+
+#[test]
 fn members_heavy_tailed_target() {
     check_members_case("members_skewed_y.txt");
 }

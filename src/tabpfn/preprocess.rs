@@ -224,8 +224,13 @@ fn np_interp(x: f64, xp: &[f64], fp: &[f64]) -> f64 {
     if x < xp[0] {
         return fp[0];
     }
-    // largest j with xp[j] <= x
-    let j = xp.partition_point(|&v| v <= x) - 1;
+    // largest j with xp[j] <= x (xp containing NaN, e.g. the quantiles of an all-NaN
+    // train column, gives no such j: the result is undefined, return NaN)
+    let pp = xp.partition_point(|&v| v <= x);
+    if pp == 0 || xp.iter().any(|v| v.is_nan()) {
+        return f64::NAN;
+    }
+    let j = pp - 1;
     if j == n - 1 {
         return fp[j];
     }
