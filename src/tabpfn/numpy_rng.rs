@@ -72,9 +72,9 @@ impl SeedSequence {
             }
         }
         for &w in words.iter().skip(4) {
-            for i_dst in 0..4 {
+            for p in pool.iter_mut() {
                 let h = hashmix(w, &mut hc);
-                pool[i_dst] = mix(pool[i_dst], h);
+                *p = mix(*p, h);
             }
         }
         SeedSequence { pool }

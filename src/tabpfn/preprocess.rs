@@ -15,12 +15,19 @@
 //! and the target transforms (identity or the same Yeo-Johnson + scaler pipeline on the
 //! z-scored target, with its inverse for the bucket borders).
 //!
-//! Differences from the official code that are inherent: the SVD is a full deterministic
-//! SVD (faer) instead of ARPACK (`svds` with a random start vector), which agrees up to
-//! floating-point noise and the (identical) sign rule; sums follow numpy's order where it
-//! is known (pairwise for 1-d arrays) but libm / SVML results may differ in the last bit,
-//! so the salted-hash fingerprint column is only reproduced when the preceding values are
-//! bit-identical.
+//! Differences from the official code that are inherent (measured against tabpfn 2.2.1,
+//! tests/tabpfn_regressor.rs):
+//! * the SVD is a full deterministic SVD (faer) instead of ARPACK (`svds` with a random
+//!   start vector); with the same sign rule the quantile+SVD members' matrices agree to
+//!   <= 4e-14 (relative to 1+|v|), and most rows bit-exactly;
+//! * Yeo-Johnson: same bounds, same Brent search (`fminbound` port, evaluation points agree
+//!   to ~1e-15), but numpy evaluates log1p/expm1 with SIMD (SVML) kernels that differ from
+//!   libm in the last bit for ~7 % of inputs; near the flat optimum Brent's comparisons then
+//!   flip and λ agrees to ~1e-7, the transformed values to ~2e-8;
+//! * so the salted-hash fingerprint column — a sha256 of the float64 row bytes — is
+//!   reproduced exactly only for rows that are bit-identical: most rows of the
+//!   quantile+SVD members, no rows of the Yeo-Johnson members. The hash itself is
+//!   bit-exact given identical inputs.
 
 use crate::error::{Error, Result};
 use crate::tabpfn::numpy_rng::NumpyGenerator;

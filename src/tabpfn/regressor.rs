@@ -4,6 +4,9 @@
 //! Behaviour follows `TabPFNRegressor` of tabpfn 2.2.1 with its defaults
 //! (`n_estimators=8`, `softmax_temperature=0.9`, `average_before_softmax=False`,
 //! fingerprint feature on, feature shuffling, target transforms `[None, "safepower"]`).
+//! [`FittedEnsemble`] holds everything `fit` computes and can be used without a model
+//! (member inputs out, member logits in), which is how the golden tests check it.
+//!
 //! Not ported: categorical-feature inference (the official code treats columns with < 4
 //! distinct values as categorical when there are more than 100 train rows; here every
 //! column is numerical), string columns, sample subsampling, the CPU 1000-row limit.
@@ -11,7 +14,7 @@
 //! `fit` runs every member's preprocessing once and keeps the preprocessed train rows
 //! (already cast to `f32`), so repeated `predict` calls only transform the test rows and
 //! call the model; each member's model call goes through one function
-//! ([`TabPfnRegressor::member_logits`]) that receives the member's cached train block.
+//! (`TabPfnRegressor::member_logits`) that receives the member's cached train block.
 
 use std::sync::Arc;
 
@@ -102,7 +105,7 @@ pub struct MemberBorders {
 pub fn transform_borders(z_borders: &[f32], inverse: impl Fn(f64) -> f64) -> MemberBorders {
     let mut b: Vec<f64> = z_borders.iter().map(|&v| inverse(v as f64)).collect();
     let n = b.len();
-    let broken: Vec<bool> = b.iter().map(|&v| !v.is_finite() || v > BORDER_LIMIT || v < -BORDER_LIMIT).collect();
+    let broken: Vec<bool> = b.iter().map(|&v| !v.is_finite() || !(-BORDER_LIMIT..=BORDER_LIMIT).contains(&v)).collect();
     let mut cancel: Option<Vec<bool>> = None;
     if broken.iter().any(|&x| x) && n >= 2 {
         // _cancel_nan_borders: broken runs touching either end
@@ -285,6 +288,8 @@ impl FittedEnsemble {
     /// Fit the ensemble preprocessing on `n = y.len()` rows (`x` row-major `n x
     /// n_features`, NaN = missing, inf rejected; `y` finite), for a model with the
     /// z-space bucket borders `z_borders`.
+    // negated comparisons are deliberate: they reject NaN too
+    #[allow(clippy::neg_cmp_op_on_partial_ord)]
     pub fn fit(x: &[f64], y: &[f64], n_features: usize, cfg: &RegressorConfig, z_borders: &[f32]) -> Result<Self> {
         if cfg.n_estimators == 0 {
             return Err(Error::invalid("n_estimators must be at least 1"));
