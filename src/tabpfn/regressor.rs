@@ -168,44 +168,80 @@ fn softmax(logits: &[f64]) -> Vec<f64> {
     e.into_iter().map(|v| v / s).collect()
 }
 
-/// `translate_probs_across_borders(logits, frm, to)`: probabilities of the buckets `to`
-/// under the bar distribution (`logits`, borders `frm`).
-pub fn translate_probs_across_borders(logits: &[f64], frm: &[f64], to: &[f64]) -> Vec<f64> {
-    let nb = frm.len() - 1;
-    let p = softmax(logits);
-    let mut so_far = vec![0.0; nb];
-    let mut acc = 0.0;
-    for k in 0..nb {
-        so_far[k] = acc;
-        acc += p[k];
-    }
-    let mut cdf: Vec<f64> = to
-        .iter()
-        .map(|&t| {
+/// Where each target border `to[j]` falls in the source borders `frm`: the bucket and
+/// the clamped share of it to the left (`_cdf` of tabpfn, precomputed once per member
+/// because the borders do not depend on the row).
+#[derive(Clone, Debug, PartialEq)]
+pub struct TranslationPlan {
+    /// (bucket, share) per target border; `None` = cdf fixed at 0 (t <= frm[0]) or 1
+    /// (t >= frm[last]) given by `fixed`.
+    slots: Vec<Option<(usize, f64)>>,
+    fixed: Vec<f64>,
+}
+
+impl TranslationPlan {
+    /// Plan for translating from borders `frm` to borders `to`.
+    pub fn new(frm: &[f64], to: &[f64]) -> Self {
+        let nb = frm.len() - 1;
+        let mut slots = Vec::with_capacity(to.len());
+        let mut fixed = Vec::with_capacity(to.len());
+        for &t in to {
             if t <= frm[0] {
-                return 0.0;
+                slots.push(None);
+                fixed.push(0.0);
+                continue;
             }
             if t >= frm[nb] {
-                return 1.0;
+                slots.push(None);
+                fixed.push(1.0);
+                continue;
             }
-            let mut b = frm.partition_point(|&v| v < t) as isize - 1;
-            if t == frm[0] {
-                b = 0;
-            }
-            let b = b.clamp(0, nb as isize - 1) as usize;
+            // torch.searchsorted (left) - 1, clamped
+            let b = (frm.partition_point(|&v| v < t) as isize - 1).clamp(0, nb as isize - 1) as usize;
             let w = frm[b + 1] - frm[b];
             let mut share = (t - frm[b]) / w;
             if share.is_nan() {
                 share = 1.0;
             }
-            let v = so_far[b] + p[b] * share.clamp(0.0, 1.0);
-            v.clamp(0.0, 1.0)
-        })
-        .collect();
-    let n = cdf.len();
-    cdf[0] = 0.0;
-    cdf[n - 1] = 1.0;
-    (0..n - 1).map(|k| (cdf[k + 1] - cdf[k]).max(0.0)).collect()
+            slots.push(Some((b, share.clamp(0.0, 1.0))));
+            fixed.push(0.0);
+        }
+        TranslationPlan { slots, fixed }
+    }
+
+    /// Bucket probabilities on the target borders given logits on the source borders
+    /// (`translate_probs_across_borders`). `so_far` is scratch space of len num_buckets.
+    pub fn apply(&self, logits: &[f64], so_far: &mut Vec<f64>) -> Vec<f64> {
+        let p = softmax(logits);
+        so_far.clear();
+        let mut acc = 0.0;
+        for &v in &p {
+            so_far.push(acc);
+            acc += v;
+        }
+        let n = self.slots.len();
+        let mut prev = 0.0; // cdf[0] is set to 0
+        let mut out = Vec::with_capacity(n - 1);
+        for j in 1..n {
+            let c = if j == n - 1 {
+                1.0
+            } else {
+                match self.slots[j] {
+                    Some((b, share)) => (so_far[b] + p[b] * share).clamp(0.0, 1.0),
+                    None => self.fixed[j],
+                }
+            };
+            out.push((c - prev).max(0.0));
+            prev = c;
+        }
+        out
+    }
+}
+
+/// `translate_probs_across_borders(logits, frm, to)`: probabilities of the buckets `to`
+/// under the bar distribution (`logits`, borders `frm`).
+pub fn translate_probs_across_borders(logits: &[f64], frm: &[f64], to: &[f64]) -> Vec<f64> {
+    TranslationPlan::new(frm, to).apply(logits, &mut Vec::new())
 }
 
 /// `HalfNormal(1).icdf(0.5)` = sqrt(2)·erfinv(0.5).
@@ -233,13 +269,18 @@ pub fn bar_mean(p: &[f64], borders: &[f64]) -> f64 {
 
 /// Quantile `q` of the bar distribution (`BarDistribution.icdf`, plain bars).
 pub fn bar_icdf(p: &[f64], borders: &[f64], q: f64) -> f64 {
-    let nb = p.len();
-    let mut cum = Vec::with_capacity(nb);
+    let mut cum = Vec::with_capacity(p.len());
     let mut acc = 0.0;
     for &v in p {
         acc += v;
         cum.push(acc);
     }
+    bar_icdf_cum(p, &cum, borders, q)
+}
+
+/// [`bar_icdf`] with the cumulative sums of `p` precomputed.
+fn bar_icdf_cum(p: &[f64], cum: &[f64], borders: &[f64], q: f64) -> f64 {
+    let nb = p.len();
     let idx = cum.partition_point(|&c| c < q).min(nb - 1);
     let before = if idx == 0 { 0.0 } else { cum[idx - 1] };
     let rest = q - before;
@@ -273,6 +314,7 @@ struct FittedMemberCache {
     x_train_f32: Vec<f32>,
     y_train_f32: Vec<f32>,
     borders: MemberBorders,
+    plan: TranslationPlan,
 }
 
 /// Everything `fit` computes, independent of the model weights (only the model's z-space
@@ -345,7 +387,9 @@ impl FittedEnsemble {
             };
             let x_train_f32 = member.x_train.to_f32();
             let y_train_f32 = member.y_train.iter().map(|&v| v as f32).collect();
-            members.push(FittedMemberCache { member, x_train_f32, y_train_f32, borders });
+            let zb64: Vec<f64> = z_borders.iter().map(|&v| v as f64).collect();
+            let plan = TranslationPlan::new(&borders.borders, &zb64);
+            members.push(FittedMemberCache { member, x_train_f32, y_train_f32, borders, plan });
         }
         let z_borders = z_borders.iter().map(|&v| v as f64).collect();
         Ok(FittedEnsemble { n_features, state: FitState::Members { members, z_borders, raw_borders } })
@@ -431,6 +475,7 @@ impl FittedEnsemble {
         }
         let nb = z_borders.len() - 1;
         let mut probs = vec![0.0f64; n_test * nb];
+        let mut scratch = Vec::with_capacity(nb);
         for (m, logits) in members.iter().zip(member_logits) {
             if logits.len() != n_test * nb {
                 return Err(Error::dim(format!("model returned {} logits, expected {n_test} x {nb}", logits.len())));
@@ -445,7 +490,7 @@ impl FittedEnsemble {
                         }
                     }
                 }
-                let p = translate_probs_across_borders(&row, &m.borders.borders, z_borders);
+                let p = m.plan.apply(&row, &mut scratch);
                 for (acc, v) in probs[r * nb..(r + 1) * nb].iter_mut().zip(p) {
                     *acc += v;
                 }
@@ -458,11 +503,17 @@ impl FittedEnsemble {
             let lp: Vec<f64> = probs[r * nb..(r + 1) * nb].iter().map(|&v| (v / ne).ln()).collect();
             let p = softmax(&lp);
             out.mean.push(bar_mean(&p, raw_borders));
+            scratch.clear();
+            let mut acc = 0.0;
+            for &v in &p {
+                acc += v;
+                scratch.push(acc);
+            }
             let mut qs = [0.0; 9];
             for (k, &q) in QUANTILES.iter().enumerate() {
-                qs[k] = bar_icdf(&p, raw_borders, q);
+                qs[k] = bar_icdf_cum(&p, &scratch, raw_borders, q);
             }
-            out.median.push(bar_icdf(&p, raw_borders, 0.5));
+            out.median.push(bar_icdf_cum(&p, &scratch, raw_borders, 0.5));
             out.quantiles.push(qs);
         }
         Ok(out)
