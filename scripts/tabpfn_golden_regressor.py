@@ -19,6 +19,7 @@ Outputs (all small text files, format below):
                          seeds and kinds from TabPFNRegressor(n_estimators=4).fit
                          (executor_.X_trains / y_trains / preprocessors[i].transform).
   fingerprint.txt        AddFingerprintFeaturesStep on a fixed matrix (train + test columns).
+  members_wide500.txt    one member with 500 features (no original columns appended).
   members_post.txt       member matrices of the post.txt fit (8 members).
   post.txt               official raw per-member logits (iter_outputs, before temperature)
                          and final outputs for 16 test rows: tests the post-processing.
@@ -297,6 +298,21 @@ def main():
                 r = reg(n_estimators=NEST, random_state=RS, inference_config=icfg)
                 r.fit(ptr, y)
                 w.rec(f"{tag}_ulp{k}_mean", r.predict(pte))
+    w.close()
+
+    # 500 features: the original columns are no longer appended (append_to_original
+    # "auto" -> n_features < 500); one member only, to keep the file small
+    rng = np.random.default_rng(500)
+    x = rng.normal(size=(6 + 2, 500))
+    y = rng.normal(size=6)
+    r = reg(n_estimators=1, random_state=2)
+    r.fit(x[:6], y)
+    w = Writer(out / "members_wide500.txt")
+    w.rec("x_train", x[:6])
+    w.rec("y_train", y)
+    w.rec("x_test", x[6:])
+    w.rec("random_state", [2])
+    dump_members(np, r, w, x[6:])
     w.close()
 
     # post-processing from official raw member logits (32 test rows, defaults)

@@ -156,6 +156,11 @@ fn members_all_nan_column_few_rows() {
 }
 
 #[test]
+fn members_500_features_no_original_columns() {
+    check_members_case("members_wide500.txt");
+}
+
+#[test]
 fn members_heavy_tailed_target() {
     check_members_case("members_skewed_y.txt");
 }

@@ -817,10 +817,13 @@ fn append_col(x: &Matrix, c: &[f64]) -> Matrix {
 // ---------------------------------------------------------------------------------
 // the member pipeline
 
+/// `ReshapeFeatureDistributionsStep.APPEND_TO_ORIGINAL_THRESHOLD`.
+const APPEND_TO_ORIGINAL_THRESHOLD: usize = 500;
+
 /// Which feature reshaping a member uses (`PreprocessorConfig` of the default regressor).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum FeatureTransform {
-    /// "quantile_uni" + append original + global "svd".
+    /// "quantile_uni" + original columns (when < 500 features) + global "svd".
     QuantileUniSvd,
     /// "safepower", no original columns, no global transformer.
     SafePower,
@@ -873,7 +876,7 @@ impl FittedMember {
         let (reshape, mut xt) = match spec.transform {
             FeatureTransform::QuantileUniSvd => {
                 let qt = QuantileUniform::fit(&xk, (n / 5).max(2));
-                let cat = xk.hstack(&qt.transform(&xk));
+                let cat = Self::quantile_block(&xk, &qt);
                 if f >= 2 {
                     let k = (n / 10 + 1).min(f / 2).max(1);
                     let (svd, comp) = TruncSvd::fit_transform(&cat, k)?;
@@ -908,6 +911,17 @@ impl FittedMember {
         Ok(FittedMember { spec: spec.clone(), keep, reshape, salt, perm, x_train, y_train, target })
     }
 
+    /// `[original ; quantile]` columns; the original columns are only kept
+    /// (`append_to_original="auto"`) when there are fewer than 500 features.
+    fn quantile_block(xk: &Matrix, qt: &QuantileUniform) -> Matrix {
+        let q = qt.transform(xk);
+        if xk.cols < APPEND_TO_ORIGINAL_THRESHOLD {
+            xk.hstack(&q)
+        } else {
+            q
+        }
+    }
+
     /// Output column holding the fingerprint feature, if any.
     pub fn fingerprint_column(&self) -> Option<usize> {
         self.salt?;
@@ -930,7 +944,7 @@ impl FittedMember {
         let xk = x.select_cols(&self.keep);
         let mut xt = match &self.reshape {
             Reshape::Quantile { qt, svd } => {
-                let cat = xk.hstack(&qt.transform(&xk));
+                let cat = Self::quantile_block(&xk, qt);
                 match svd {
                     Some(s) => cat.hstack(&s.transform(&cat)),
                     None => cat,
