@@ -15,6 +15,7 @@ Outputs (all small text files, format below):
   tiny_reg.ckpt          random-weight tiny TabPFN v2 checkpoint written like
                          tabpfn.model_loading.save_tabpfn_model (emsize 32, 2 layers,
                          100 buckets), every weight re-randomized, random borders.
+  numpy_rng.txt          numpy Generator(PCG64) integers / choice / permutation streams.
   members_<case>.txt     per-member preprocessed train/test matrices, transformed targets,
                          seeds and kinds from TabPFNRegressor(n_estimators=4).fit
                          (executor_.X_trains / y_trains / preprocessors[i].transform).
@@ -202,6 +203,22 @@ def main():
     def reg(**kw):
         icfg = kw.pop("inference_config", None)
         return TabPFNRegressor(model_path=str(ckpt), device="cpu", n_jobs=1, inference_config=icfg, **kw)
+
+    # numpy Generator streams: every method the pipeline uses, plus the code paths the
+    # default pipeline does not reach (64-bit ranges, tail-shuffle choice, big seeds)
+    w = Writer(out / "numpy_rng.txt")
+    for seed in (0, 1, 12345, 2**31 - 2, 2**40 + 7):
+        g = np.random.default_rng(seed)
+        w.rec(f"s{seed}_int31", g.integers(0, 2**31 - 1, size=6))
+        w.rec(f"s{seed}_int1000", [g.integers(0, 1000) for _ in range(5)])
+        w.rec(f"s{seed}_int16", g.integers(0, 2**16, size=3))
+        w.rec(f"s{seed}_int_big", [g.integers(-(2**40), 2**50) for _ in range(4)])
+        w.rec(f"s{seed}_choice8", g.choice(8, size=8, replace=False))
+        w.rec(f"s{seed}_choice_small", g.choice(100, size=7, replace=False))
+        w.rec(f"s{seed}_choice_tail", g.choice(20000, size=600, replace=False)[:50])
+        w.rec(f"s{seed}_perm", g.permutation(37))
+        w.rec(f"s{seed}_after", g.integers(0, 10, size=5))
+    w.close()
 
     # (a) member preprocessing
     for name, xtr, y, xte, rs in member_cases(np):

@@ -502,3 +502,31 @@ fn cli_end_to_end_no_fingerprint() {
     assert!(err < 1e-3, "cli mean rel err {err}");
     std::fs::remove_dir_all(&d).ok();
 }
+
+// ---------------------------------------------------------------------------------
+// numpy Generator streams
+
+#[test]
+fn numpy_generator_streams_match_numpy() {
+    let g = load("numpy_rng.txt");
+    let ints = |k: &str| -> Vec<i64> { g[k].v.iter().map(|&v| v as i64).collect() };
+    for seed in [0u64, 1, 12345, (1 << 31) - 2, (1 << 40) + 7] {
+        let mut r = NumpyGenerator::new(seed);
+        let p = format!("s{seed}_");
+        assert_eq!(r.integers_n(0, (1 << 31) - 1, 6), ints(&(p.clone() + "int31")), "seed {seed}");
+        assert_eq!((0..5).map(|_| r.integers(0, 1000)).collect::<Vec<_>>(), ints(&(p.clone() + "int1000")));
+        assert_eq!(r.integers_n(0, 1 << 16, 3), ints(&(p.clone() + "int16")));
+        // 64-bit range (values < 2^53, exact in the f64 golden file)
+        assert_eq!((0..4).map(|_| r.integers(-(1 << 40), 1 << 50)).collect::<Vec<_>>(), ints(&(p.clone() + "int_big")));
+        let c8: Vec<i64> = r.choice_without_replacement(8, 8).unwrap().iter().map(|&v| v as i64).collect();
+        assert_eq!(c8, ints(&(p.clone() + "choice8")));
+        let cs: Vec<i64> = r.choice_without_replacement(100, 7).unwrap().iter().map(|&v| v as i64).collect();
+        assert_eq!(cs, ints(&(p.clone() + "choice_small")));
+        let ct: Vec<i64> = r.choice_without_replacement(20000, 600).unwrap()[..50].iter().map(|&v| v as i64).collect();
+        assert_eq!(ct, ints(&(p.clone() + "choice_tail")));
+        let pm: Vec<i64> = r.permutation(37).iter().map(|&v| v as i64).collect();
+        assert_eq!(pm, ints(&(p.clone() + "perm")));
+        assert_eq!(r.integers_n(0, 10, 5), ints(&(p + "after")));
+    }
+    assert!(NumpyGenerator::new(0).choice_without_replacement(3, 4).is_none());
+}
