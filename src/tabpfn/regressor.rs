@@ -9,7 +9,7 @@
 //!
 //! Not ported: categorical-feature inference (the official code treats columns with < 4
 //! distinct values as categorical when there are more than 100 train rows; here every
-//! column is numerical), string columns, sample subsampling, the CPU 1000-row limit.
+//! column is numerical — [`official_categorical_columns`] tells when that matters), string columns, sample subsampling, the CPU 1000-row limit.
 //!
 //! `fit` runs every member's preprocessing once and keeps the preprocessed train rows
 //! (already cast to `f32`), so repeated `predict` calls only transform the test rows and
@@ -89,6 +89,35 @@ pub fn ensemble_members(n: usize, random_state: u64, fingerprint: bool) -> Vec<M
     cfgs.into_iter()
         .zip(seeds)
         .map(|((transform, target_power), seed)| MemberSpec { seed: seed as u64, transform, target_power, fingerprint })
+        .collect()
+}
+
+/// Columns that the official `TabPFNRegressor` would infer as categorical
+/// (`infer_categorical_features`: more than 100 train rows and fewer than 4 distinct values,
+/// NaN counting as one). This port does not implement the categorical path (ordinal
+/// encoding, column reordering, per-member one-hot / shuffled ordinal encoding) and treats
+/// such columns as numerical; a non-empty result means its predictions deviate from the
+/// official package on this data.
+pub fn official_categorical_columns(x: &[f64], n_rows: usize, n_features: usize) -> Vec<usize> {
+    if n_rows <= 100 || n_features == 0 || x.len() != n_rows * n_features {
+        return Vec::new();
+    }
+    (0..n_features)
+        .filter(|&j| {
+            let mut seen: Vec<u64> = Vec::with_capacity(4);
+            for i in 0..n_rows {
+                let v = x[i * n_features + j];
+                // one key for every NaN, +0 and -0 equal
+                let key = if v.is_nan() { u64::MAX } else if v == 0.0 { 0 } else { v.to_bits() };
+                if !seen.contains(&key) {
+                    seen.push(key);
+                    if seen.len() >= 4 {
+                        return false;
+                    }
+                }
+            }
+            true
+        })
         .collect()
 }
 
@@ -632,6 +661,19 @@ mod tests {
         );
         let one = ensemble_members(1, 0, false);
         assert_eq!((one[0].transform, one[0].target_power), (QuantileUniSvd, false));
+    }
+
+    #[test]
+    fn categorical_detection_follows_official_rule() {
+        // 101 rows: col 0 has 3 values (+ NaN -> 4: numerical), col 1 has 3 values
+        let mut x = Vec::new();
+        for i in 0..101 {
+            x.push(if i == 0 { f64::NAN } else { (i % 3) as f64 });
+            x.push((i % 3) as f64);
+            x.push(i as f64);
+        }
+        assert_eq!(official_categorical_columns(&x, 101, 3), vec![1]);
+        assert!(official_categorical_columns(&x[..300], 100, 3).is_empty());
     }
 
     #[test]
