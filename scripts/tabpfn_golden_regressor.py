@@ -152,6 +152,9 @@ def member_cases(np):
     x[:6, 1] = np.nan
     y = rng.normal(size=6)
     cases.append(("all_nan_col", x[:6], y, x[6:], 5))
+    # two train rows
+    x = rng.normal(size=(2 + 3, 3))
+    cases.append(("two_rows", x[:2], np.array([0.5, -1.0]), x[2:], 9))
     return cases
 
 

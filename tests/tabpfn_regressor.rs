@@ -161,6 +161,11 @@ fn members_500_features_no_original_columns() {
 }
 
 #[test]
+fn members_two_train_rows() {
+    check_members_case("members_two_rows.txt");
+}
+
+#[test]
 fn members_heavy_tailed_target() {
     check_members_case("members_skewed_y.txt");
 }
