@@ -11,7 +11,8 @@
 //!
 //! # Method (default: [`SubspaceMethod::Gram`])
 //! 1. Gram matrix M = G^T G (Q x Q) in f64, accumulated over blocks of 2048 rows (each
-//!    block converted f32 -> f64, then one faer GEMM, `Par::Seq`); no D x Q f64 copy.
+//!    block converted f32 -> f64, then one faer lower-triangular GEMM, `Par::Seq`); no
+//!    D x Q f64 copy.
 //! 2. `self_adjoint_evd` of M (f64): M = V diag(s^2) V^T.
 //! 3. A = G V_r diag(1/s_r), again blockwise in f64.
 //! 4. Re-orthonormalization: one pass of modified Gram-Schmidt over the r_eff columns in
@@ -42,6 +43,7 @@ use crate::search::gradient_history::GradientHistory;
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::evd::{self_adjoint_evd, self_adjoint_evd_scratch, ComputeEigenvectors};
 use faer::linalg::matmul::matmul;
+use faer::linalg::matmul::triangular::{matmul as tri_matmul, BlockStructure};
 use faer::linalg::svd::{svd, svd_scratch, ComputeSvdVectors};
 use faer::diag::Diag;
 use faer::{Accum, Mat, MatRef, Par};
@@ -253,7 +255,23 @@ fn gram_route(cols: &[&[f32]], dim: usize, rank: usize) -> Result<Parts> {
         let r1 = (r0 + BLOCK_ROWS).min(dim);
         load_block(cols, r0, r1, &mut buf);
         let b = MatRef::from_column_major_slice(&buf, r1 - r0, q);
-        matmul(m.as_mut(), Accum::Add, b.transpose(), b, 1.0, Par::Seq);
+        // Only the lower triangle (M is symmetric): half the flops of a full GEMM.
+        tri_matmul(
+            m.as_mut(),
+            BlockStructure::TriangularLower,
+            Accum::Add,
+            b.transpose(),
+            BlockStructure::Rectangular,
+            b,
+            BlockStructure::Rectangular,
+            1.0,
+            Par::Seq,
+        );
+    }
+    for j in 0..q {
+        for i in 0..j {
+            m[(i, j)] = m[(j, i)];
+        }
     }
     // A NaN/inf anywhere in G shows up on the diagonal (sum of squares).
     if (0..q).any(|i| !m[(i, i)].is_finite()) {
