@@ -46,7 +46,7 @@
 #define TFMS3_VARIANT_TFMS3 1
 
 /**
- * `variant`: one-shot ablation (K initial rollouts, then one surrogate-guided rollout).
+ * `variant`: one-shot ablation (K + T - 1 initial rollouts, then one surrogate-guided rollout: the same budget as tfms3).
  */
 #define TFMS3_VARIANT_ONESHOT 2
 
@@ -502,6 +502,11 @@ typedef struct tfms3_search_result {
    */
   uint32_t rank;
 } tfms3_search_result;
+
+/**
+ * Quantile levels reported by [`RegressorOutput::quantiles`] (tabpfn's default list).
+ */
+#define QUANTILES { 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, }
 
 #ifdef __cplusplus
 extern "C" {

@@ -17,7 +17,7 @@ pub const TFMS3_PATH_MAX: usize = 1024;
 pub const TFMS3_VARIANT_TD3: u32 = 0;
 /// `variant`: TFM-S3 (K initial rollouts, then T surrogate-guided ones; Algorithm 2).
 pub const TFMS3_VARIANT_TFMS3: u32 = 1;
-/// `variant`: one-shot ablation (K initial rollouts, then one surrogate-guided rollout).
+/// `variant`: one-shot ablation (K + T - 1 initial rollouts, then one surrogate-guided rollout: the same budget as tfms3).
 pub const TFMS3_VARIANT_ONESHOT: u32 = 2;
 /// `variant`: random search (K + T random subspace candidates, best kept).
 pub const TFMS3_VARIANT_RANDOM: u32 = 3;
