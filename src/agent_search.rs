@@ -70,6 +70,7 @@ pub fn read_state(agent: &mut Agent, r: &mut Reader) -> Result<()> {
 pub struct SearchState {
     pub log_path: Option<std::path::PathBuf>,
     gp: GpSurrogate,
+    tabpfn: Option<crate::tabpfn::regressor::TabPfnRegressor>,
 }
 
 impl SearchState {
@@ -80,7 +81,21 @@ impl SearchState {
     fn surrogate(&mut self, agent: &Agent) -> Result<&mut dyn Surrogate> {
         match agent.cfg.surrogate {
             TFMS3_SURROGATE_GP => Ok(&mut self.gp),
-            TFMS3_SURROGATE_TABPFN => Err(Error::not_found("TABPFN_PENDING")),
+            TFMS3_SURROGATE_TABPFN => {
+                if self.tabpfn.is_none() {
+                    // Loaded once per agent (about 44 MB); the regressor is re-fitted on the
+                    // context at every iteration. random_state = 0 as in the official defaults.
+                    let explicit = agent.cfg.tabpfn_model_path().map(std::path::PathBuf::from);
+                    let path = crate::tabpfn::weights::resolve_model_path(explicit.as_deref())?;
+                    let model = std::sync::Arc::new(crate::tabpfn::model::TabPfnModel::load(&path)?);
+                    let rc = crate::tabpfn::regressor::RegressorConfig {
+                        n_estimators: agent.cfg.tabpfn_n_estimators as usize,
+                        ..Default::default()
+                    };
+                    self.tabpfn = Some(crate::tabpfn::regressor::TabPfnRegressor::new(model, rc));
+                }
+                Ok(self.tabpfn.as_mut().unwrap())
+            }
             s => Err(Error::invalid(format!("surrogate: unknown value {s}"))),
         }
     }

@@ -26,6 +26,7 @@ tfms3 — TFM-S3 tools
 USAGE:
     tfms3 tabpfn-predict [--model CKPT] --train TRAIN.csv --test TEST.csv --out PRED.csv
                          [--n-estimators N] [--seed S] [--no-fingerprint]
+    tfms3 tabpfn-locate [--model CKPT]
     tfms3 --help
 
 tabpfn-predict
@@ -45,6 +46,10 @@ tabpfn-predict
     --no-fingerprint    disable the row-hash fingerprint feature
 
     Empty cells and `nan` are missing values; infinite values are rejected.
+
+tabpfn-locate
+    Print the checkpoint path tabpfn-predict and the search's `surrogate=tabpfn` would
+    use (same lookup as --model above); exit 1 with where to put the file if none.
 ";
 
 /// Parsed `tabpfn-predict` arguments.
@@ -255,6 +260,22 @@ fn main() -> ExitCode {
             };
             match run_predict(&parsed) {
                 Ok(()) => ExitCode::SUCCESS,
+                Err(e) => {
+                    eprintln!("tfms3: error: {}", e.message);
+                    ExitCode::from(1)
+                }
+            }
+        }
+        Some("tabpfn-locate") => {
+            let explicit = match args.get(1).map(String::as_str) {
+                Some("--model") => args.get(2).map(std::path::PathBuf::from),
+                _ => None,
+            };
+            match weights::resolve_model_path(explicit.as_deref()) {
+                Ok(p) => {
+                    println!("{}", p.display());
+                    ExitCode::SUCCESS
+                }
                 Err(e) => {
                     eprintln!("tfms3: error: {}", e.message);
                     ExitCode::from(1)
