@@ -11,9 +11,10 @@ if [ ! -x "$VENV/bin/python" ] || ! "$VENV/bin/python" -c "import torch" 2>/dev/
     python3 -m venv "$VENV"
     "$VENV/bin/pip" install -q --disable-pip-version-check torch numpy
 fi
+CORES=$(nproc --all)
 export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 RAYON_NUM_THREADS=1
 cargo build -q --release --example td3_throughput
-echo "machine: $(nproc) cores, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs), load $(cut -d' ' -f1-3 /proc/loadavg)"
+echo "machine: $CORES cores, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs), load $(cut -d' ' -f1-3 /proc/loadavg)"
 R=$(target/release/examples/td3_throughput "$STEPS" "$WARMUP")
 T=$("$VENV/bin/python" bench/td3_throughput/torch_td3.py "$STEPS" "$WARMUP")
 echo "$R"
