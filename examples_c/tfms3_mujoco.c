@@ -282,6 +282,8 @@ static int on_episode(void *user, const tfms3_episode_info *info) {
         s.env_steps = info->env_step;
         s.episodes = info->episode;
         s.last_episode_return = info->episode_return;
+        s.search_env_steps = info->search_env_steps;
+        s.search_rounds = info->search_rounds;
         print_progress(r, &s, false);
     }
     /* Stop between episodes for a checkpoint or a signal. */

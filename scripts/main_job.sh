@@ -18,6 +18,7 @@ if [ -z "${SURROGATE:-}" ]; then
     fi
 fi
 rm -rf "$OUT"
+mkdir -p "$(dirname "$OUT")"
 echo "main: TFM-S3 ($SURROGATE surrogate) on HalfCheetah-v5, $STEPS steps, seed $SEED -> $OUT"
 build/tfms3-mujoco --env HalfCheetah-v5 --variant tfms3 --surrogate "$SURROGATE" --steps "$STEPS" --seed "$SEED" \
     --out "$OUT" --eval-every 5000 --eval-episodes 3 \

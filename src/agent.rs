@@ -67,6 +67,10 @@ pub struct tfms3_episode_info {
     pub length: u64,
     /// Whether it ended by termination (else by truncation or a search round).
     pub terminated: bool,
+    /// Environment steps spent in search rollouts so far.
+    pub search_env_steps: u64,
+    /// Search rounds completed so far.
+    pub search_rounds: u64,
 }
 
 #[derive(Clone, Debug)]
@@ -231,6 +235,8 @@ impl Agent {
             episode_return: ep.ret,
             length: ep.len,
             terminated,
+            search_env_steps: self.stats.search_env_steps,
+            search_rounds: self.stats.search_rounds,
         }
     }
 

@@ -138,6 +138,8 @@ class CEpisodeInfo(Structure):
         ("episode_return", c_double),
         ("length", c_uint64),
         ("terminated", c_bool),
+        ("search_env_steps", c_uint64),
+        ("search_rounds", c_uint64),
     ]
 
 
