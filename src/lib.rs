@@ -6,6 +6,7 @@ pub mod config;
 pub mod env;
 pub mod error;
 pub mod surrogate;
+pub mod tabpfn;
 
 pub use config::Config;
 pub use error::{Error, Result};

@@ -1,0 +1,36 @@
+#!/usr/bin/env python3
+"""Official tabpfn 2.2.1 timing of the problem in main.rs (one member forward, 1 thread).
+
+    build/venv-tabpfn/bin/python bench/tabpfn_forward/official.py build/tabpfn-full/full.ckpt [REPEATS]
+"""
+import math
+import sys
+import time
+
+import numpy as np
+import torch
+
+from tabpfn.model_loading import load_model
+
+torch.set_num_threads(1)
+ckpt = sys.argv[1] if len(sys.argv) > 1 else "build/tabpfn-full/full.ckpt"
+repeats = int(sys.argv[2]) if len(sys.argv) > 2 else 5
+n_train, n_test, f = 32, 256, 35
+i = np.arange((n_train + n_test) * f)
+x = (np.sin(0.37 * i) * (1 + i % 7)).astype(np.float32)
+x[i % 20 == 3] = np.nan
+x = x.reshape(n_train + n_test, f)
+y = np.cos(0.11 * np.arange(n_train)).astype(np.float32)
+model, _, _ = load_model(path=ckpt, cache_trainset_representation=False)
+X = torch.from_numpy(x)[:, None, :]
+Y = torch.from_numpy(y)
+with torch.inference_mode():
+    model(X, Y)  # warm-up
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        out = model(X, Y)
+        times.append(time.perf_counter() - t)
+times.sort()
+print(f"official tabpfn member forward: 32+256 rows, 35 features, 1 thread: median {times[len(times)//2]*1e3:.1f} ms, "
+      f"min {times[0]*1e3:.1f} ms ({repeats} runs; logit sum {out.double().sum().item():.4f})")

@@ -1,0 +1,295 @@
+//! Reader for `torch.save` zip archives (the TabPFN `.ckpt` format).
+//!
+//! A torch archive is a zip file whose entries are all *stored* (no compression):
+//! `<prefix>/data.pkl` (the pickled object graph), `<prefix>/data/<key>` (raw
+//! little-endian storages), `<prefix>/byteorder`, `<prefix>/version`, ... The prefix
+//! is whatever the writer chose (the file stem for `torch.save`), so it is discovered
+//! from the location of `data.pkl`, never hard-coded.
+//!
+//! This is a small zip reader of our own rather than the `zip` crate: torch only writes
+//! stored entries, so no decompressor is needed, and owning the ~150 lines lets every
+//! size and offset be validated against the real buffer before anything is sliced or
+//! allocated (hostile central directories, overlapping or out-of-range entries, zip64
+//! fields) and every entry's CRC-32 be checked. All entries are borrowed from the one
+//! in-memory file buffer; nothing is allocated from a size the file claims.
+
+use super::pickle::{self, DType, Id, Node, Pickle, TensorRef};
+use crate::error::{Error, Result};
+use std::collections::HashMap;
+
+fn bad(msg: impl std::fmt::Display) -> Error {
+    Error::corrupt(format!("checkpoint archive: {msg}"))
+}
+
+fn rd16(b: &[u8], at: usize) -> Result<u16> {
+    b.get(at..at + 2).map(|s| u16::from_le_bytes([s[0], s[1]])).ok_or_else(|| bad("truncated record"))
+}
+fn rd32(b: &[u8], at: usize) -> Result<u32> {
+    b.get(at..at + 4).map(|s| u32::from_le_bytes(s.try_into().unwrap())).ok_or_else(|| bad("truncated record"))
+}
+fn rd64(b: &[u8], at: usize) -> Result<u64> {
+    b.get(at..at + 8).map(|s| u64::from_le_bytes(s.try_into().unwrap())).ok_or_else(|| bad("truncated record"))
+}
+
+fn to_usize(v: u64, what: &str) -> Result<usize> {
+    usize::try_from(v).map_err(|_| bad(format!("{what} {v} does not fit in memory")))
+}
+
+/// A parsed zip archive: entry name -> byte range of the (stored) entry data.
+pub struct ZipArchive<'a> {
+    data: &'a [u8],
+    entries: HashMap<String, (usize, usize)>,
+    names: Vec<String>,
+}
+
+impl<'a> ZipArchive<'a> {
+    /// Parses the central directory of `data`. Every entry must be stored (method 0);
+    /// every entry's range is checked to lie inside `data` and its CRC-32 is verified.
+    pub fn new(data: &'a [u8]) -> Result<Self> {
+        const EOCD: u32 = 0x0605_4b50;
+        if data.len() < 22 {
+            return Err(bad(format!("file is {} bytes, too small to be a zip archive", data.len())));
+        }
+        // End of central directory: within the last 22 + 65535 bytes.
+        let lo = data.len().saturating_sub(22 + 65535);
+        let eocd = (lo..=data.len() - 22)
+            .rev()
+            .find(|&i| rd32(data, i).ok() == Some(EOCD))
+            .ok_or_else(|| bad("no zip end-of-central-directory record (not a torch.save file?)"))?;
+        let mut count = rd16(data, eocd + 10)? as u64;
+        let mut cd_size = rd32(data, eocd + 12)? as u64;
+        let mut cd_off = rd32(data, eocd + 16)? as u64;
+        if count == 0xFFFF || cd_size == 0xFFFF_FFFF || cd_off == 0xFFFF_FFFF {
+            // zip64: locator right before the EOCD points at the zip64 EOCD record.
+            let loc = eocd.checked_sub(20).ok_or_else(|| bad("zip64 locator missing"))?;
+            if rd32(data, loc)? != 0x0706_4b50 {
+                return Err(bad("zip64 end-of-central-directory locator missing"));
+            }
+            let z = to_usize(rd64(data, loc + 8)?, "zip64 record offset")?;
+            if rd32(data, z)? != 0x0606_4b50 {
+                return Err(bad("bad zip64 end-of-central-directory record"));
+            }
+            count = rd64(data, z + 32)?;
+            cd_size = rd64(data, z + 40)?;
+            cd_off = rd64(data, z + 48)?;
+        }
+        let cd_off = to_usize(cd_off, "central directory offset")?;
+        let cd_size = to_usize(cd_size, "central directory size")?;
+        let cd_end = cd_off
+            .checked_add(cd_size)
+            .filter(|&e| e <= data.len())
+            .ok_or_else(|| bad("central directory lies outside the file"))?;
+        // Each central directory record is at least 46 bytes: bound the count by the size.
+        if count > (cd_size / 46) as u64 {
+            return Err(bad(format!("{count} entries claimed but the central directory holds at most {}", cd_size / 46)));
+        }
+        let mut entries = HashMap::new();
+        let mut names = Vec::new();
+        let mut p = cd_off;
+        for _ in 0..count {
+            if p + 46 > cd_end || rd32(data, p)? != 0x0201_4b50 {
+                return Err(bad("bad central directory record"));
+            }
+            let method = rd16(data, p + 10)?;
+            let crc = rd32(data, p + 16)?;
+            let mut csize = rd32(data, p + 20)? as u64;
+            let mut usize_ = rd32(data, p + 24)? as u64;
+            let nlen = rd16(data, p + 28)? as usize;
+            let xlen = rd16(data, p + 30)? as usize;
+            let clen = rd16(data, p + 32)? as usize;
+            let mut lho = rd32(data, p + 42)? as u64;
+            let name_end = p + 46 + nlen;
+            let rec_end = name_end + xlen + clen;
+            if rec_end > cd_end {
+                return Err(bad("central directory record overruns the directory"));
+            }
+            let name = std::str::from_utf8(&data[p + 46..name_end])
+                .map_err(|_| bad("entry name is not UTF-8"))?
+                .to_owned();
+            // zip64 extended information extra field.
+            let mut x = name_end;
+            while x + 4 <= name_end + xlen {
+                let id = rd16(data, x)?;
+                let sz = rd16(data, x + 2)? as usize;
+                let body = x + 4;
+                if body + sz > name_end + xlen {
+                    return Err(bad(format!("entry '{name}': extra field overruns the record")));
+                }
+                if id == 0x0001 {
+                    let mut q = body;
+                    let mut next = |field: &mut u64| -> Result<()> {
+                        if *field == 0xFFFF_FFFF {
+                            if q + 8 > body + sz {
+                                return Err(bad(format!("entry '{name}': short zip64 extra field")));
+                            }
+                            *field = rd64(data, q)?;
+                            q += 8;
+                        }
+                        Ok(())
+                    };
+                    next(&mut usize_)?;
+                    next(&mut csize)?;
+                    next(&mut lho)?;
+                }
+                x = body + sz;
+            }
+            if method != 0 {
+                return Err(bad(format!("entry '{name}' is compressed (method {method}); torch archives store entries uncompressed")));
+            }
+            if csize != usize_ {
+                return Err(bad(format!("entry '{name}': stored size {csize} != uncompressed size {usize_}")));
+            }
+            let lho = to_usize(lho, "local header offset")?;
+            if rd32(data, lho).ok() != Some(0x0403_4b50) {
+                return Err(bad(format!("entry '{name}': bad local header at offset {lho}")));
+            }
+            let lnlen = rd16(data, lho + 26)? as usize;
+            let lxlen = rd16(data, lho + 28)? as usize;
+            let start = lho + 30 + lnlen + lxlen;
+            let len = to_usize(csize, "entry size")?;
+            let end = start
+                .checked_add(len)
+                .filter(|&e| e <= data.len())
+                .ok_or_else(|| bad(format!("entry '{name}' ({len} bytes at {start}) lies outside the {}-byte file", data.len())))?;
+            if crc32fast::hash(&data[start..end]) != crc {
+                return Err(bad(format!("entry '{name}': CRC-32 mismatch (file corrupt)")));
+            }
+            if entries.insert(name.clone(), (start, len)).is_some() {
+                return Err(bad(format!("duplicate entry '{name}'")));
+            }
+            names.push(name);
+            p = rec_end;
+        }
+        Ok(ZipArchive { data, entries, names })
+    }
+
+    /// Entry names in central-directory order.
+    pub fn names(&self) -> &[String] {
+        &self.names
+    }
+
+    /// The bytes of entry `name`.
+    pub fn get(&self, name: &str) -> Option<&'a [u8]> {
+        self.entries.get(name).map(|&(s, l)| &self.data[s..s + l])
+    }
+}
+
+/// A loaded torch checkpoint: the unpickled object graph plus access to its storages.
+pub struct Checkpoint<'a> {
+    pub archive: ZipArchive<'a>,
+    /// Archive prefix including the trailing `/` (may be empty).
+    pub prefix: String,
+    pub pickle: Pickle,
+}
+
+impl<'a> Checkpoint<'a> {
+    /// Parses the archive in `data`, finds `<prefix>/data.pkl` and unpickles it.
+    pub fn parse(data: &'a [u8]) -> Result<Self> {
+        let archive = ZipArchive::new(data)?;
+        let pkls: Vec<&String> = archive
+            .names()
+            .iter()
+            .filter(|n| n.as_str() == "data.pkl" || n.ends_with("/data.pkl"))
+            .collect();
+        let pkl = match pkls.as_slice() {
+            [one] => (*one).clone(),
+            [] => return Err(bad("no data.pkl entry (not a torch.save archive)")),
+            _ => return Err(bad(format!("{} data.pkl entries; expected exactly one", pkls.len()))),
+        };
+        let prefix = pkl[..pkl.len() - "data.pkl".len()].to_owned();
+        if let Some(order) = archive.get(&format!("{prefix}byteorder")) {
+            if order.trim_ascii() != b"little" {
+                return Err(bad(format!(
+                    "byteorder '{}' is not supported (only little-endian)",
+                    String::from_utf8_lossy(order)
+                )));
+            }
+        }
+        let pickle = pickle::unpickle(archive.get(&pkl).expect("entry listed"))?;
+        Ok(Checkpoint { archive, prefix, pickle })
+    }
+
+    /// Copies the elements of a float32 tensor into a new row-major (contiguous) vector,
+    /// after checking the dtype and that every addressed element lies in the storage.
+    pub fn tensor_f32(&self, t: &TensorRef, what: &str) -> Result<Vec<f32>> {
+        if t.storage.dtype != DType::F32 {
+            return Err(Error::corrupt(format!("tensor '{what}' has dtype {:?}; float32 expected", t.storage.dtype)));
+        }
+        let entry = format!("{}data/{}", self.prefix, t.storage.key);
+        let bytes = self
+            .archive
+            .get(&entry)
+            .ok_or_else(|| Error::corrupt(format!("tensor '{what}': storage entry '{entry}' missing from the archive")))?;
+        let avail = (bytes.len() / 4) as u64;
+        if t.storage.numel > avail {
+            return Err(Error::corrupt(format!(
+                "tensor '{what}': storage claims {} elements but entry '{entry}' holds {avail}",
+                t.storage.numel
+            )));
+        }
+        // numel and the largest addressed element, with overflow checks.
+        let mut numel: u64 = 1;
+        let mut last: u64 = t.offset;
+        for (&s, &st) in t.size.iter().zip(&t.stride) {
+            numel = numel.checked_mul(s).ok_or_else(|| Error::corrupt(format!("tensor '{what}': size overflows")))?;
+            if s > 0 {
+                last = (s - 1)
+                    .checked_mul(st)
+                    .and_then(|v| v.checked_add(last))
+                    .ok_or_else(|| Error::corrupt(format!("tensor '{what}': stride overflows")))?;
+            }
+        }
+        if numel == 0 {
+            return Ok(Vec::new());
+        }
+        if last >= t.storage.numel {
+            return Err(Error::corrupt(format!(
+                "tensor '{what}': view (offset {}, size {:?}, stride {:?}) exceeds its storage of {} elements",
+                t.offset, t.size, t.stride, t.storage.numel
+            )));
+        }
+        let get = |i: u64| {
+            let i = i as usize * 4;
+            f32::from_le_bytes([bytes[i], bytes[i + 1], bytes[i + 2], bytes[i + 3]])
+        };
+        let n = numel as usize; // <= last + 1 <= storage elements, so it fits
+        let mut contiguous = true;
+        let mut expect = 1u64;
+        for (&s, &st) in t.size.iter().zip(&t.stride).rev() {
+            if s != 1 && st != expect {
+                contiguous = false;
+            }
+            expect *= s;
+        }
+        if contiguous {
+            let start = t.offset as usize * 4;
+            return Ok(bytes[start..start + n * 4]
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect());
+        }
+        let mut out = Vec::with_capacity(n);
+        let nd = t.size.len();
+        let mut idx = vec![0u64; nd];
+        for _ in 0..n {
+            let off: u64 = t.offset + idx.iter().zip(&t.stride).map(|(i, s)| i * s).sum::<u64>();
+            out.push(get(off));
+            for d in (0..nd).rev() {
+                idx[d] += 1;
+                if idx[d] < t.size[d] {
+                    break;
+                }
+                idx[d] = 0;
+            }
+        }
+        Ok(out)
+    }
+
+    /// The tensor node `id`, or an error naming `what`.
+    pub fn tensor_ref(&self, id: Id, what: &str) -> Result<&TensorRef> {
+        match self.pickle.node(id) {
+            Node::Tensor(t) => Ok(t),
+            other => Err(Error::corrupt(format!("'{what}' is a {}, expected a tensor", pickle::kind(other)))),
+        }
+    }
+}

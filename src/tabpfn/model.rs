@@ -1,0 +1,966 @@
+//! TabPFN v2 `PerFeatureTransformer` inference (tabpfn 2.2.1, "base" architecture), in f32.
+//!
+//! Layout follows the spec (`shared/docs/tabpfn-v2-spec.md` §1-2): a config read from the
+//! checkpoint's `config` dict, weights looked up by their official state-dict names, and a
+//! forward pass whose steps are named like the official modules:
+//!
+//! 1. x encoder (remove empty features, NaN handling, train-only normalization, scaling by
+//!    used features, `Linear(2*fpg -> E)`), y encoder (NaN handling, `Linear(2 -> E)`),
+//!    "subspace" feature positional embedding from `torch.randn` (see [`super::torch_randn`]);
+//! 2. `nlayers` post-norm layers: feature attention, item attention (test rows attend to
+//!    train rows through head 0's K/V), MLP;
+//! 3. decoder on the target token of the test rows.
+//!
+//! Work layout: the train rows go through all layers once per call and leave, per layer and
+//! token column, head 0's item-attention keys/values; test rows then run in chunks that only
+//! compute what they need (no K/V for test rows, last layer only for the target token).
+//! Token-wise linear maps run as large faer GEMMs (one thread by default); attention,
+//! layer norm and GELU are vectorizable loops compiled for AVX2/FMA when the CPU has them.
+
+use super::checkpoint::Checkpoint;
+use super::pickle::{Id, Node};
+use super::torch_randn;
+use crate::error::{Error, Result};
+use faer::{Accum, MatMut, MatRef, Par};
+use std::collections::HashMap;
+use std::path::Path;
+
+/// The architecture hyperparameters used at inference, read from the checkpoint's
+/// `config` dict (missing keys take the `ModelConfig` defaults of tabpfn 2.2.1).
+#[derive(Clone, Debug, PartialEq)]
+pub struct TabPfnConfig {
+    /// Embedding size E (192 for the released v2 models).
+    pub emsize: usize,
+    /// Attention heads (head size E / nhead).
+    pub nhead: usize,
+    /// Number of transformer layers.
+    pub nlayers: usize,
+    /// MLP / decoder hidden size = nhid_factor * E.
+    pub nhid_factor: usize,
+    /// Features per token (2).
+    pub features_per_group: usize,
+    /// Number of bar-distribution buckets (= decoder outputs).
+    pub num_buckets: usize,
+    /// Seed of the feature positional embedding RNG (`torch.manual_seed(seed)`).
+    pub seed: u64,
+    /// Threads for the GEMMs (1 = sequential, the default; >1 needs faer's rayon feature,
+    /// which this crate does not enable, so it is clamped to 1).
+    pub threads: usize,
+}
+
+/// Weights of one `PerFeatureEncoderLayer`.
+struct Layer {
+    /// `self_attn_between_features._w_qkv` as a (3E x E) row-major matrix (out x in).
+    fa_qkv: Vec<f32>,
+    /// `self_attn_between_features._w_out` as (E x E) (head*dim x out).
+    fa_out: Vec<f32>,
+    ia_qkv: Vec<f32>,
+    ia_out: Vec<f32>,
+    /// `mlp.linear1.weight` (hid x E), `mlp.linear2.weight` (E x hid).
+    mlp1: Vec<f32>,
+    mlp2: Vec<f32>,
+}
+
+/// A loaded TabPFN v2 regressor model.
+pub struct TabPfnModel {
+    pub config: TabPfnConfig,
+    /// `encoder.5.layer.weight` (E x 2*fpg).
+    enc_w: Vec<f32>,
+    /// `y_encoder.1.layer.weight` (E x 2) and bias (E).
+    y_w: Vec<f32>,
+    y_b: Vec<f32>,
+    /// `feature_positional_embedding_embeddings` weight (E x E/4) and bias (E).
+    pe_w: Vec<f32>,
+    pe_b: Vec<f32>,
+    layers: Vec<Layer>,
+    /// `decoder_dict.standard.0` (hid x E, hid) and `.2` (nb x hid, nb).
+    dec1_w: Vec<f32>,
+    dec1_b: Vec<f32>,
+    dec2_w: Vec<f32>,
+    dec2_b: Vec<f32>,
+    /// `criterion.borders` (nb + 1).
+    borders: Vec<f32>,
+}
+
+fn corrupt(msg: impl Into<String>) -> Error {
+    Error::corrupt(msg)
+}
+
+/// Reads the config dict. Unknown keys are ignored (as the official `parse_config` does);
+/// settings this implementation does not support are refused.
+fn parse_config(ck: &Checkpoint, cfg: Id) -> Result<TabPfnConfig> {
+    let p = &ck.pickle;
+    let pairs = p.dict(cfg).ok_or_else(|| corrupt("checkpoint 'config' is not a dict"))?;
+    let mut map: HashMap<&str, &Node> = HashMap::new();
+    for &(k, v) in pairs {
+        if let Some(k) = p.str(k) {
+            map.insert(k, p.node(v));
+        }
+    }
+    let int = |key: &str, default: Option<i64>| -> Result<i64> {
+        match map.get(key) {
+            Some(Node::Int(i)) => Ok(*i),
+            Some(Node::Bool(b)) => Ok(*b as i64),
+            Some(other) => Err(corrupt(format!("config '{key}' is a {}, expected an int", super::pickle::kind(other)))),
+            None => default.ok_or_else(|| corrupt(format!("config has no '{key}'"))),
+        }
+    };
+    let pos = |key: &str, default: Option<i64>, max: i64| -> Result<usize> {
+        let v = int(key, default)?;
+        if v < 1 || v > max {
+            return Err(corrupt(format!("config '{key}' = {v} is out of range 1..={max}")));
+        }
+        Ok(v as usize)
+    };
+    let flag = |key: &str, default: bool| -> Result<bool> {
+        match map.get(key) {
+            None | Some(Node::None) => Ok(default),
+            Some(Node::Bool(b)) => Ok(*b),
+            Some(Node::Int(i)) => Ok(*i != 0),
+            Some(other) => Err(corrupt(format!("config '{key}' is a {}, expected a bool", super::pickle::kind(other)))),
+        }
+    };
+    let string = |key: &str, default: &str| -> Result<String> {
+        match map.get(key) {
+            None => Ok(default.to_owned()),
+            Some(Node::Str(s)) => Ok(s.clone()),
+            Some(other) => Err(corrupt(format!("config '{key}' is a {}, expected a str", super::pickle::kind(other)))),
+        }
+    };
+    let require = |key: &str, default: bool, want: bool| -> Result<()> {
+        if flag(key, default)? != want {
+            return Err(corrupt(format!("unsupported checkpoint: config '{key}' must be {want}")));
+        }
+        Ok(())
+    };
+    let max_classes = int("max_num_classes", None)?;
+    if max_classes != 0 {
+        return Err(corrupt(format!(
+            "checkpoint is a classifier (max_num_classes = {max_classes}); a regressor (0) is required"
+        )));
+    }
+    let emsize = pos("emsize", Some(192), 8192)?;
+    let nhead = pos("nhead", Some(6), 1024)?;
+    let features_per_group = pos("features_per_group", Some(2), 64)?;
+    if emsize % nhead != 0 || emsize % 4 != 0 {
+        return Err(corrupt(format!("config emsize {emsize} must be divisible by nhead {nhead} and by 4")));
+    }
+    let fpe = string("feature_positional_embedding", "subspace")?;
+    if fpe != "subspace" {
+        return Err(corrupt(format!("unsupported feature_positional_embedding '{fpe}' (only 'subspace')")));
+    }
+    require("multiquery_item_attention", false, false)?;
+    require("multiquery_item_attention_for_test_set", true, true)?;
+    require("nan_handling_enabled", true, true)?;
+    require("nan_handling_y_encoder", true, true)?;
+    require("normalize_by_used_features", true, true)?;
+    require("normalize_on_train_only", true, true)?;
+    require("normalize_x", true, true)?;
+    require("normalize_to_ranking", false, false)?;
+    require("remove_outliers", false, false)?;
+    require("remove_empty_features", true, true)?;
+    require("use_separate_decoder", false, false)?;
+    require("encoder_use_bias", false, false)?;
+    require("remove_duplicate_features", false, false)?;
+    for bad_key in ["canonical_y_encoder", "bias", "two_sets_of_queries"] {
+        require(bad_key, false, false)?;
+    }
+    for (key, want) in [("item_attention_type", "full"), ("feature_attention_type", "full")] {
+        let v = string(key, want)?;
+        if v != want {
+            return Err(corrupt(format!("unsupported config {key} = '{v}'")));
+        }
+    }
+    if let Some(n) = map.get("dag_pos_enc_dim") {
+        if !matches!(n, Node::None | Node::Int(0)) {
+            return Err(corrupt("unsupported config: dag_pos_enc_dim is set"));
+        }
+    }
+    let seed = int("seed", Some(0))?;
+    Ok(TabPfnConfig {
+        emsize,
+        nhead,
+        nlayers: pos("nlayers", Some(12), 1024)?,
+        nhid_factor: pos("nhid_factor", Some(4), 64)?,
+        features_per_group,
+        num_buckets: pos("num_buckets", None, 1 << 24)?,
+        seed: seed as u64,
+        threads: 1,
+    })
+}
+
+impl TabPfnModel {
+    /// Loads a checkpoint file. Errors: `TFMS3_NOT_FOUND` if the file does not exist,
+    /// `TFMS3_IO_ERROR` if it cannot be read, `TFMS3_CORRUPT_FILE` if it is not a valid
+    /// TabPFN v2 regressor checkpoint.
+    pub fn load(path: &Path) -> Result<TabPfnModel> {
+        let bytes = std::fs::read(path).map_err(|e| {
+            if e.kind() == std::io::ErrorKind::NotFound {
+                Error::not_found(format!("TabPFN checkpoint '{}' not found", path.display()))
+            } else {
+                Error::io(format!("cannot read TabPFN checkpoint '{}': {e}", path.display()))
+            }
+        })?;
+        Self::from_bytes(&bytes).map_err(|e| Error::new(e.status, format!("{}: {}", path.display(), e.message)))
+    }
+
+    /// Parses a checkpoint held in memory (see [`TabPfnModel::load`]).
+    pub fn from_bytes(bytes: &[u8]) -> Result<TabPfnModel> {
+        let ck = Checkpoint::parse(bytes)?;
+        let p = &ck.pickle;
+        if p.dict(p.root).is_none() {
+            return Err(corrupt("checkpoint root object is not a dict"));
+        }
+        if let Some(a) = p.get(p.root, "architecture_name") {
+            if p.str(a) != Some("base") {
+                return Err(corrupt("unsupported architecture_name (only 'base')"));
+            }
+        }
+        let cfg_id = p.get(p.root, "config").ok_or_else(|| corrupt("checkpoint has no 'config'"))?;
+        let sd_id = p.get(p.root, "state_dict").ok_or_else(|| corrupt("checkpoint has no 'state_dict'"))?;
+        let config = parse_config(&ck, cfg_id)?;
+        let sd = p.dict(sd_id).ok_or_else(|| corrupt("checkpoint 'state_dict' is not a dict"))?;
+        let mut tensors: HashMap<String, Id> = HashMap::new();
+        for &(k, v) in sd {
+            let name = p.str(k).ok_or_else(|| corrupt("state_dict key is not a string"))?;
+            tensors.insert(name.to_owned(), v);
+        }
+        let mut used = 0usize;
+        let mut take = |name: &str, shape: &[usize]| -> Result<Vec<f32>> {
+            let id = *tensors.get(name).ok_or_else(|| corrupt(format!("state_dict has no '{name}'")))?;
+            let t = ck.tensor_ref(id, name)?;
+            let got: Vec<u64> = t.size.clone();
+            if got.len() != shape.len() || got.iter().zip(shape).any(|(&a, &b)| a != b as u64) {
+                return Err(corrupt(format!("state_dict '{name}' has shape {got:?}, expected {shape:?}")));
+            }
+            used += 1;
+            ck.tensor_f32(t, name)
+        };
+        let e = config.emsize;
+        let hid = e * config.nhid_factor;
+        let (h, d) = (config.nhead, e / config.nhead);
+        let nb = config.num_buckets;
+        let fpg = config.features_per_group;
+        let enc_w = take("encoder.5.layer.weight", &[e, 2 * fpg])?;
+        let y_w = take("y_encoder.1.layer.weight", &[e, 2])?;
+        let y_b = take("y_encoder.1.layer.bias", &[e])?;
+        let pe_w = take("feature_positional_embedding_embeddings.weight", &[e, e / 4])?;
+        let pe_b = take("feature_positional_embedding_embeddings.bias", &[e])?;
+        let mut layers = Vec::with_capacity(config.nlayers);
+        for l in 0..config.nlayers {
+            let pre = format!("transformer_encoder.layers.{l}.");
+            layers.push(Layer {
+                fa_qkv: take(&format!("{pre}self_attn_between_features._w_qkv"), &[3, h, d, e])?,
+                fa_out: take(&format!("{pre}self_attn_between_features._w_out"), &[h, d, e])?,
+                ia_qkv: take(&format!("{pre}self_attn_between_items._w_qkv"), &[3, h, d, e])?,
+                ia_out: take(&format!("{pre}self_attn_between_items._w_out"), &[h, d, e])?,
+                mlp1: take(&format!("{pre}mlp.linear1.weight"), &[hid, e])?,
+                mlp2: take(&format!("{pre}mlp.linear2.weight"), &[e, hid])?,
+            });
+        }
+        let dec1_w = take("decoder_dict.standard.0.weight", &[hid, e])?;
+        let dec1_b = take("decoder_dict.standard.0.bias", &[hid])?;
+        let dec2_w = take("decoder_dict.standard.2.weight", &[nb, hid])?;
+        let dec2_b = take("decoder_dict.standard.2.bias", &[nb])?;
+        let borders = take("criterion.borders", &[nb + 1])?;
+        drop(take);
+        // Strict like `load_state_dict`: every model key must be consumed (criterion.* keys
+        // other than borders, e.g. losses_per_bucket, are training-only).
+        let extra: Vec<&String> = tensors.keys().filter(|k| !k.starts_with("criterion.")).collect();
+        let n_model = tensors.len() - tensors.keys().filter(|k| k.starts_with("criterion.")).count();
+        if n_model + 1 != used {
+            let mut unexpected: Vec<&&String> = extra
+                .iter()
+                .filter(|k| {
+                    !(k.starts_with("encoder.5.")
+                        || k.starts_with("y_encoder.1.")
+                        || k.starts_with("feature_positional_embedding_embeddings.")
+                        || k.starts_with("decoder_dict.standard.")
+                        || k.starts_with("transformer_encoder.layers."))
+                })
+                .collect();
+            unexpected.sort();
+            return Err(corrupt(format!(
+                "state_dict has {n_model} model tensors but the config needs {} (unexpected keys: {:?}; \
+                 is nlayers right?)",
+                used - 1,
+                unexpected.iter().take(5).collect::<Vec<_>>()
+            )));
+        }
+        if borders.iter().any(|b| !b.is_finite()) || borders.windows(2).any(|w| w[1] <= w[0]) {
+            return Err(corrupt("criterion.borders must be finite and strictly increasing"));
+        }
+        Ok(TabPfnModel { config, enc_w, y_w, y_b, pe_w, pe_b, layers, dec1_w, dec1_b, dec2_w, dec2_b, borders })
+    }
+
+    /// `criterion.borders`: bucket edges in z-space, `num_buckets + 1` values.
+    pub fn borders(&self) -> &[f32] {
+        &self.borders
+    }
+
+    /// Number of output buckets.
+    pub fn num_buckets(&self) -> usize {
+        self.config.num_buckets
+    }
+
+    /// Runs the model on one problem (the official `model(x, y)` with batch 1).
+    ///
+    /// `x_train`: `n_train x n_features` row-major (NaN/inf allowed), `y_train`: `n_train`,
+    /// `x_test`: `n_test x n_features`. Returns the decoder logits, `n_test x num_buckets`
+    /// row-major (before any softmax temperature).
+    pub fn forward(&self, x_train: &[f32], y_train: &[f32], x_test: &[f32], n_features: usize) -> Result<Vec<f32>> {
+        let n_train = y_train.len();
+        if n_features == 0 {
+            return Err(Error::dim("TabPFN forward: n_features must be at least 1"));
+        }
+        if n_train == 0 {
+            return Err(Error::dim("TabPFN forward: at least one training row is required"));
+        }
+        if x_train.len() != n_train * n_features {
+            return Err(Error::dim(format!(
+                "TabPFN forward: x_train has {} values, expected n_train {} x n_features {}",
+                x_train.len(),
+                n_train,
+                n_features
+            )));
+        }
+        if x_test.len() % n_features != 0 {
+            return Err(Error::dim(format!(
+                "TabPFN forward: x_test has {} values, not a multiple of n_features {}",
+                x_test.len(),
+                n_features
+            )));
+        }
+        let n_test = x_test.len() / n_features;
+        let nb = self.config.num_buckets;
+        if n_test == 0 {
+            return Ok(Vec::new());
+        }
+        let enc = self.encode_inputs(x_train, y_train, x_test, n_features);
+        let dims = Dims::new(&self.config, enc.groups);
+        // Train rows: full layers, keep head-0 item-attention K/V per layer.
+        let mut kv0 = vec![0f32; self.config.nlayers * dims.t * n_train * 2 * dims.d];
+        let mut ws = Workspace::new(&dims, n_train, n_train, TOKEN_BUDGET);
+        {
+            let mut h = vec![0f32; n_train * dims.t * dims.e];
+            self.embed_rows(&enc, 0, n_train, &mut h);
+            for (l, layer) in self.layers.iter().enumerate() {
+                let last = l + 1 == self.layers.len();
+                let kv = &mut kv0[l * dims.t * n_train * 2 * dims.d..(l + 1) * dims.t * n_train * 2 * dims.d];
+                self.train_layer(layer, &dims, n_train, &mut h, kv, &mut ws, last);
+            }
+        }
+        // Test rows, in chunks of at most TOKEN_BUDGET tokens.
+        let n_chunks = (n_test * dims.t).div_ceil(TOKEN_BUDGET).max(1);
+        let rows_per_chunk = n_test.div_ceil(n_chunks);
+        let mut out = vec![0f32; n_test * nb];
+        let mut ws = Workspace::new(&dims, rows_per_chunk, n_train, TOKEN_BUDGET);
+        let mut h = vec![0f32; rows_per_chunk * dims.t * dims.e];
+        let mut target = vec![0f32; rows_per_chunk * dims.e];
+        let mut dec_hid = vec![0f32; rows_per_chunk * dims.hid];
+        let mut r0 = 0;
+        while r0 < n_test {
+            let r = rows_per_chunk.min(n_test - r0);
+            let h = &mut h[..r * dims.t * dims.e];
+            self.embed_rows(&enc, n_train + r0, r, h);
+            for (l, layer) in self.layers.iter().enumerate() {
+                let last = l + 1 == self.layers.len();
+                let kv = &kv0[l * dims.t * n_train * 2 * dims.d..(l + 1) * dims.t * n_train * 2 * dims.d];
+                self.test_layer(layer, &dims, r, n_train, h, kv, &mut ws, last, &mut target[..r * dims.e]);
+            }
+            // Decoder on the target tokens.
+            let hid = &mut dec_hid[..r * dims.hid];
+            for i in 0..r {
+                hid[i * dims.hid..(i + 1) * dims.hid].copy_from_slice(&self.dec1_b);
+            }
+            gemm(rm_mut(hid, r, dims.hid), rm(&target[..r * dims.e], r, dims.e), wt(&self.dec1_w, dims.hid, dims.e), true);
+            kernels::gelu(hid);
+            let o = &mut out[r0 * nb..(r0 + r) * nb];
+            for i in 0..r {
+                o[i * nb..(i + 1) * nb].copy_from_slice(&self.dec2_b);
+            }
+            gemm(rm_mut(o, r, nb), rm(hid, r, dims.hid), wt(&self.dec2_w, nb, dims.hid), true);
+            r0 += r;
+        }
+        Ok(out)
+    }
+}
+
+/// Tokens per test chunk (bounds the workspace: about 9 E floats per token).
+const TOKEN_BUDGET: usize = 8192;
+
+#[derive(Clone, Copy)]
+pub(crate) struct Dims {
+    e: usize,
+    h: usize,
+    d: usize,
+    hid: usize,
+    /// Tokens per row: feature groups + target.
+    t: usize,
+}
+
+impl Dims {
+    fn new(c: &TabPfnConfig, groups: usize) -> Dims {
+        Dims { e: c.emsize, h: c.nhead, d: c.emsize / c.nhead, hid: c.emsize * c.nhid_factor, t: groups + 1 }
+    }
+}
+
+/// Scratch buffers reused by every layer.
+struct Workspace {
+    qkv: Vec<f32>,
+    att: Vec<f32>,
+    hid: Vec<f32>,
+    scores: Vec<f32>,
+}
+
+impl Workspace {
+    fn new(d: &Dims, rows: usize, keys: usize, budget: usize) -> Workspace {
+        let tokens = rows * d.t;
+        Workspace {
+            qkv: vec![0f32; tokens * 3 * d.e],
+            att: vec![0f32; tokens * d.e],
+            hid: vec![0f32; budget.max(d.t).min(tokens.max(1)) * d.hid],
+            scores: vec![0f32; keys.max(d.t) + 16],
+        }
+    }
+}
+
+/// Encoder outputs that depend on all rows: per row and group the `2*fpg` linear-layer
+/// inputs (values then NaN indicators), plus the y inputs.
+struct Encoded {
+    groups: usize,
+    /// (S x G x 2fpg)
+    xin: Vec<f32>,
+    /// (n_train x 2): filled y and NaN indicator.
+    yin: Vec<f32>,
+    /// Filled value for test rows (mean of finite train y).
+    y_test_fill: f32,
+    /// Positional embedding per group (G x E).
+    pe: Vec<f32>,
+}
+
+fn nan_indicator(v: f32) -> f32 {
+    if v.is_nan() {
+        -2.0
+    } else if v == f32::INFINITY {
+        2.0
+    } else if v == f32::NEG_INFINITY {
+        4.0
+    } else {
+        0.0
+    }
+}
+
+/// Mean over the finite values (0 if none), as `torch_nanmean(include_inf=True)`.
+fn finite_mean(vals: impl Iterator<Item = f32>) -> f32 {
+    let (mut s, mut n) = (0f64, 0usize);
+    for v in vals.filter(|v| v.is_finite()) {
+        s += v as f64;
+        n += 1;
+    }
+    (s / n.max(1) as f64) as f32
+}
+
+impl TabPfnModel {
+    fn encode_inputs(&self, x_train: &[f32], y_train: &[f32], x_test: &[f32], f: usize) -> Encoded {
+        let fpg = self.config.features_per_group;
+        let n_train = y_train.len();
+        let s = n_train + x_test.len() / f;
+        let g = f.div_ceil(fpg);
+        let at = |row: usize, col: usize| -> f32 {
+            if col >= f {
+                0.0
+            } else if row < n_train {
+                x_train[row * f + col]
+            } else {
+                x_test[(row - n_train) * f + col]
+            }
+        };
+        let mut xin = vec![0f32; s * g * 2 * fpg];
+        let mut col = vec![0f32; s];
+        for gi in 0..g {
+            // Step 0: non-constant columns (over all rows, NaN != NaN) to the front.
+            let src: Vec<usize> = (gi * fpg..(gi + 1) * fpg)
+                .filter(|&c| {
+                    let x0 = at(0, c);
+                    (1..s).any(|r| at(r, c) != x0)
+                })
+                .collect();
+            let mut used = 0usize;
+            for slot in 0..fpg {
+                let Some(&c) = src.get(slot) else {
+                    continue; // zeroed column: value 0, indicator 0, constant
+                };
+                for (r, v) in col.iter_mut().enumerate() {
+                    *v = at(r, c);
+                }
+                // Step 1: NaN indicators and fill with the finite train mean.
+                let fill = finite_mean(col[..n_train].iter().copied());
+                for r in 0..s {
+                    xin[(r * g + gi) * 2 * fpg + fpg + slot] = nan_indicator(col[r]);
+                    if !col[r].is_finite() {
+                        col[r] = fill;
+                    }
+                }
+                // Step 3: normalize with train mean / std (ddof 1), clip to +-100.
+                let mean64 = col[..n_train].iter().map(|&v| v as f64).sum::<f64>() / n_train as f64;
+                let mean = mean64 as f32;
+                let var = col[..n_train].iter().map(|&v| ((v as f64) - mean64).powi(2)).sum::<f64>()
+                    / (n_train.saturating_sub(1).max(1)) as f64;
+                let mut std = var.sqrt() as f32;
+                if std == 0.0 || n_train == 1 {
+                    std = 1.0;
+                }
+                for v in col.iter_mut() {
+                    *v = ((*v - mean) / (std + 1e-16)).clamp(-100.0, 100.0);
+                }
+                // Step 4 input: is the normalized column non-constant over all rows?
+                if col[1..].iter().any(|&v| v != col[0]) {
+                    used += 1;
+                }
+                for r in 0..s {
+                    xin[(r * g + gi) * 2 * fpg + slot] = col[r];
+                }
+            }
+            let scale = (fpg as f32 / used.max(1) as f32).sqrt();
+            for r in 0..s {
+                for slot in 0..fpg {
+                    xin[(r * g + gi) * 2 * fpg + slot] *= scale;
+                }
+            }
+        }
+        // y encoder inputs.
+        let y_fill = finite_mean(y_train.iter().copied());
+        let mut yin = vec![0f32; n_train * 2];
+        for (i, &y) in y_train.iter().enumerate() {
+            yin[2 * i] = if y.is_finite() { y } else { y_fill };
+            yin[2 * i + 1] = nan_indicator(y);
+        }
+        // Subspace positional embedding: Linear(randn(G, E/4)).
+        let e = self.config.emsize;
+        let q = e / 4;
+        let r = torch_randn::randn(self.config.seed, g * q);
+        let mut pe = vec![0f32; g * e];
+        for gi in 0..g {
+            for o in 0..e {
+                let w = &self.pe_w[o * q..(o + 1) * q];
+                let x = &r[gi * q..(gi + 1) * q];
+                pe[gi * e + o] = self.pe_b[o] + w.iter().zip(x).map(|(a, b)| a * b).sum::<f32>();
+            }
+        }
+        Encoded { groups: g, xin, yin, y_test_fill: y_fill, pe }
+    }
+
+    /// Token embeddings for rows `r0..r0+n` into `h` (n x T x E).
+    fn embed_rows(&self, enc: &Encoded, r0: usize, n: usize, h: &mut [f32]) {
+        let e = self.config.emsize;
+        let k = 2 * self.config.features_per_group;
+        let g = enc.groups;
+        let t = g + 1;
+        let n_train = enc.yin.len() / 2;
+        for i in 0..n {
+            let row = r0 + i;
+            for gi in 0..g {
+                let x = &enc.xin[(row * g + gi) * k..(row * g + gi + 1) * k];
+                let dst = &mut h[(i * t + gi) * e..(i * t + gi + 1) * e];
+                for o in 0..e {
+                    let w = &self.enc_w[o * k..(o + 1) * k];
+                    dst[o] = w.iter().zip(x).map(|(a, b)| a * b).sum::<f32>() + enc.pe[gi * e + o];
+                }
+            }
+            let (yv, yn) = if row < n_train { (enc.yin[2 * row], enc.yin[2 * row + 1]) } else { (enc.y_test_fill, -2.0) };
+            let dst = &mut h[(i * t + g) * e..(i * t + g + 1) * e];
+            for o in 0..e {
+                dst[o] = self.y_b[o] + self.y_w[2 * o] * yv + self.y_w[2 * o + 1] * yn;
+            }
+        }
+    }
+
+    /// One layer for the train rows. Stores head 0's item-attention K/V of every token
+    /// column into `kv` (T x n x [k(D), v(D)]). In the last layer only that is computed.
+    #[allow(clippy::too_many_arguments)]
+    fn train_layer(&self, w: &Layer, dm: &Dims, n: usize, h: &mut [f32], kv: &mut [f32], ws: &mut Workspace, last: bool) {
+        let Dims { e, d, t, .. } = *dm;
+        let tok = n * t;
+        if last {
+            // Test rows only read the target column's K/V of the last layer.
+            feature_attention(w, dm, n, h, ws, true);
+            let kvt = &mut ws.qkv[..n * 2 * e];
+            gemm(rm_mut(kvt, n, 2 * e), rm(&h[..n * e], n, e), wt(&w.ia_qkv[e * e..], 2 * e, e), false);
+            for u in 0..n {
+                let src = &kvt[u * 2 * e..];
+                let dst = &mut kv[((t - 1) * n + u) * 2 * d..((t - 1) * n + u + 1) * 2 * d];
+                dst[..d].copy_from_slice(&src[..d]);
+                dst[d..].copy_from_slice(&src[e..e + d]);
+            }
+            return;
+        }
+        feature_attention(w, dm, n, h, ws, false);
+        // Item attention: Q, K, V for all train tokens.
+        let qkv = &mut ws.qkv[..tok * 3 * e];
+        gemm(rm_mut(qkv, tok, 3 * e), rm(h, tok, e), wt(&w.ia_qkv, 3 * e, e), false);
+        for col in 0..t {
+            for u in 0..n {
+                let src = &qkv[(u * t + col) * 3 * e..];
+                let dst = &mut kv[(col * n + u) * 2 * d..(col * n + u + 1) * 2 * d];
+                dst[..d].copy_from_slice(&src[e..e + d]);
+                dst[d..].copy_from_slice(&src[2 * e..2 * e + d]);
+            }
+        }
+        let att = &mut ws.att[..tok * e];
+        kernels::item_attention_train(qkv, att, dm, n, &mut ws.scores);
+        gemm(rm_mut(h, tok, e), rm(att, tok, e), rm(&w.ia_out, e, e), true);
+        kernels::layer_norm(h, e);
+        mlp(w, dm, tok, h, &mut ws.hid);
+    }
+
+    /// One layer for a chunk of `r` test rows, attending to the train K/V in `kv`.
+    /// In the last layer only the target token is computed and written to `target`.
+    #[allow(clippy::too_many_arguments)]
+    fn test_layer(
+        &self,
+        w: &Layer,
+        dm: &Dims,
+        r: usize,
+        n_train: usize,
+        h: &mut [f32],
+        kv: &[f32],
+        ws: &mut Workspace,
+        last: bool,
+        target: &mut [f32],
+    ) {
+        let Dims { e, t, .. } = *dm;
+        let tok = r * t;
+        feature_attention(w, dm, r, h, ws, last);
+        if last {
+            // h now holds the target tokens only: r x E, contiguous.
+            let q = &mut ws.qkv[..r * e];
+            gemm(rm_mut(q, r, e), rm(&h[..r * e], r, e), wt(&w.ia_qkv[..e * e], e, e), false);
+            let att = &mut ws.att[..r * e];
+            kernels::item_attention_test(q, att, dm, r, 1, t - 1, n_train, kv, &mut ws.scores);
+            let hh = &mut h[..r * e];
+            gemm(rm_mut(hh, r, e), rm(att, r, e), rm(&w.ia_out, e, e), true);
+            kernels::layer_norm(hh, e);
+            mlp(w, dm, r, hh, &mut ws.hid);
+            target.copy_from_slice(hh);
+            return;
+        }
+        let q = &mut ws.qkv[..tok * e];
+        gemm(rm_mut(q, tok, e), rm(h, tok, e), wt(&w.ia_qkv[..e * e], e, e), false);
+        let att = &mut ws.att[..tok * e];
+        kernels::item_attention_test(q, att, dm, r, t, 0, n_train, kv, &mut ws.scores);
+        gemm(rm_mut(h, tok, e), rm(att, tok, e), rm(&w.ia_out, e, e), true);
+        kernels::layer_norm(h, e);
+        mlp(w, dm, tok, h, &mut ws.hid);
+    }
+}
+
+/// `h = LN(h + FeatAttn(h))` for `rows` rows of T tokens. With `target_only`, only the
+/// target token of each row is updated and the result is compacted to the front of `h`
+/// (rows x E).
+fn feature_attention(w: &Layer, dm: &Dims, rows: usize, h: &mut [f32], ws: &mut Workspace, target_only: bool) {
+    let Dims { e, t, .. } = *dm;
+    let tok = rows * t;
+    let qkv = &mut ws.qkv[..tok * 3 * e];
+    gemm(rm_mut(qkv, tok, 3 * e), rm(h, tok, e), wt(&w.fa_qkv, 3 * e, e), false);
+    if !target_only {
+        let att = &mut ws.att[..tok * e];
+        kernels::feature_attention(qkv, att, dm, rows, 0, t, &mut ws.scores);
+        gemm(rm_mut(h, tok, e), rm(att, tok, e), rm(&w.fa_out, e, e), true);
+        kernels::layer_norm(h, e);
+    } else {
+        let att = &mut ws.att[..rows * e];
+        kernels::feature_attention(qkv, att, dm, rows, t - 1, 1, &mut ws.scores);
+        for i in 0..rows {
+            h.copy_within((i * t + t - 1) * e..(i * t + t) * e, i * e);
+        }
+        let hh = &mut h[..rows * e];
+        gemm(rm_mut(hh, rows, e), rm(att, rows, e), rm(&w.fa_out, e, e), true);
+        kernels::layer_norm(hh, e);
+    }
+}
+
+/// `h = LN(h + MLP(h))`, in sub-chunks of the hidden buffer.
+fn mlp(w: &Layer, dm: &Dims, tok: usize, h: &mut [f32], hid_buf: &mut [f32]) {
+    let Dims { e, hid, .. } = *dm;
+    let chunk = (hid_buf.len() / hid).max(1);
+    let mut t0 = 0;
+    while t0 < tok {
+        let n = chunk.min(tok - t0);
+        let hh = &mut h[t0 * e..(t0 + n) * e];
+        let buf = &mut hid_buf[..n * hid];
+        gemm(rm_mut(buf, n, hid), rm(hh, n, e), wt(&w.mlp1, hid, e), false);
+        kernels::gelu(buf);
+        gemm(rm_mut(hh, n, e), rm(buf, n, hid), wt(&w.mlp2, e, hid), true);
+        kernels::layer_norm(hh, e);
+        t0 += n;
+    }
+}
+
+/// Row-major view.
+fn rm(s: &[f32], rows: usize, cols: usize) -> MatRef<'_, f32> {
+    MatRef::from_row_major_slice(&s[..rows * cols], rows, cols)
+}
+fn rm_mut(s: &mut [f32], rows: usize, cols: usize) -> MatMut<'_, f32> {
+    MatMut::from_row_major_slice_mut(&mut s[..rows * cols], rows, cols)
+}
+/// `W^T` for a row-major (out x in) weight: an (in x out) view.
+fn wt(w: &[f32], out: usize, inp: usize) -> MatRef<'_, f32> {
+    MatRef::from_row_major_slice(&w[..out * inp], out, inp).transpose()
+}
+/// `dst (+)= a * b`, single-threaded.
+fn gemm(dst: MatMut<'_, f32>, a: MatRef<'_, f32>, b: MatRef<'_, f32>, accumulate: bool) {
+    faer::linalg::matmul::matmul(dst, if accumulate { Accum::Add } else { Accum::Replace }, a, b, 1.0f32, Par::Seq);
+}
+
+/// Elementwise and attention kernels. Each public function dispatches once to a copy
+/// compiled with AVX2+FMA when the CPU supports it (same math, wider vectors).
+pub(crate) mod kernels {
+    use super::Dims;
+
+    macro_rules! dispatch {
+        ($name:ident, $imp:ident, ($($a:ident : $t:ty),*)) => {
+            pub(crate) fn $name($($a: $t),*) {
+                #[cfg(target_arch = "x86_64")]
+                {
+                    #[target_feature(enable = "avx2,fma")]
+                    unsafe fn avx2($($a: $t),*) { $imp($($a),*) }
+                    if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+                        // SAFETY: the required CPU features were detected at run time.
+                        return unsafe { avx2($($a),*) };
+                    }
+                }
+                $imp($($a),*)
+            }
+        };
+    }
+
+    dispatch!(gelu, gelu_imp, (x: &mut [f32]));
+    dispatch!(layer_norm, layer_norm_imp, (x: &mut [f32], e: usize));
+    dispatch!(feature_attention, feature_attention_imp,
+        (qkv: &[f32], att: &mut [f32], dm: &Dims, rows: usize, q0: usize, nq: usize, scores: &mut [f32]));
+    dispatch!(item_attention_train, item_attention_train_imp,
+        (qkv: &[f32], att: &mut [f32], dm: &Dims, n: usize, scores: &mut [f32]));
+    dispatch!(item_attention_test, item_attention_test_imp,
+        (q: &[f32], att: &mut [f32], dm: &Dims, r: usize, tq: usize, col0: usize, n_train: usize, kv: &[f32], scores: &mut [f32]));
+
+    /// `exp(x)` for `x <= ~88`, Cephes-style polynomial (relative error ~1e-7),
+    /// branch-free so that loops over it vectorize.
+    #[inline(always)]
+    pub(crate) fn exp(x: f32) -> f32 {
+        let x = x.clamp(-87.0, 88.0);
+        let fx = x * std::f32::consts::LOG2_E + 12582912.0; // round-to-nearest trick
+        let n = fx - 12582912.0;
+        let r = x - n * 0.693_359_4 - n * -2.121_944_4e-4;
+        let p = ((((1.987_569_1e-4 * r + 1.398_199_9e-3) * r + 8.333_452e-3) * r + 4.166_579_6e-2) * r
+            + 1.666_666_5e-1)
+            * r
+            + 5.000_000_1e-1;
+        let y = p * r * r + r + 1.0;
+        y * f32::from_bits(((n as i32 + 127) as u32) << 23)
+    }
+
+    /// `erf(x)` by a rational approximation on [-4, 4] (max error a few ulp of f32).
+    #[inline(always)]
+    pub(crate) fn erf(x: f32) -> f32 {
+        let x = x.clamp(-4.0, 4.0);
+        let x2 = x * x;
+        let mut p = -2.726_142_3e-10f32;
+        p = p * x2 + 2.770_681_4e-8;
+        p = p * x2 + -2.101_024e-6;
+        p = p * x2 + -5.692_506_4e-5;
+        p = p * x2 + -7.349_906_3e-4;
+        p = p * x2 + -2.954_600_0e-3;
+        p = p * x2 + -1.609_603_3e-2;
+        let mut q = -1.456_607_2e-5f32;
+        q = q * x2 + -2.133_740_6e-4;
+        q = q * x2 + -1.682_827e-3;
+        q = q * x2 + -7.373_329_3e-3;
+        q = q * x2 + -1.426_474e-2;
+        x * p / q
+    }
+
+    #[inline(always)]
+    fn gelu_imp(x: &mut [f32]) {
+        for v in x.iter_mut() {
+            *v = 0.5 * *v * (1.0 + erf(*v * std::f32::consts::FRAC_1_SQRT_2));
+        }
+    }
+
+    #[inline(always)]
+    fn sum8(x: &[f32]) -> f32 {
+        let mut acc = [0f32; 8];
+        let mut it = x.chunks_exact(8);
+        for c in &mut it {
+            for i in 0..8 {
+                acc[i] += c[i];
+            }
+        }
+        let mut s: f32 = it.remainder().iter().sum();
+        for a in acc {
+            s += a;
+        }
+        s
+    }
+
+    #[inline(always)]
+    fn layer_norm_imp(x: &mut [f32], e: usize) {
+        let inv = 1.0 / e as f32;
+        for row in x.chunks_exact_mut(e) {
+            let mean = sum8(row) * inv;
+            let mut acc = [0f32; 8];
+            let mut it = row.chunks_exact(8);
+            for c in &mut it {
+                for i in 0..8 {
+                    let dv = c[i] - mean;
+                    acc[i] += dv * dv;
+                }
+            }
+            let mut var: f32 = it.remainder().iter().map(|v| (v - mean) * (v - mean)).sum();
+            for a in acc {
+                var += a;
+            }
+            let rstd = 1.0 / (var * inv + 1e-5).sqrt();
+            for v in row.iter_mut() {
+                *v = (*v - mean) * rstd;
+            }
+        }
+    }
+
+    #[inline(always)]
+    fn dot(a: &[f32], b: &[f32]) -> f32 {
+        let mut acc = [0f32; 8];
+        let n8 = a.len() / 8 * 8;
+        let (a8, ar) = a.split_at(n8);
+        let (b8, br) = b[..a.len()].split_at(n8);
+        for (ca, cb) in a8.chunks_exact(8).zip(b8.chunks_exact(8)) {
+            for i in 0..8 {
+                acc[i] += ca[i] * cb[i];
+            }
+        }
+        let mut s = 0f32;
+        for (x, y) in ar.iter().zip(br) {
+            s += x * y;
+        }
+        for v in acc {
+            s += v;
+        }
+        s
+    }
+
+    /// Softmax attention of one query over `n` keys/values read at `kv[u*stride + k_off]`
+    /// and `kv[u*stride + v_off]` (length d each); writes d outputs.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn attend(q: &[f32], kv: &[f32], n: usize, stride: usize, k_off: usize, v_off: usize, d: usize, scale: f32, scores: &mut [f32], out: &mut [f32]) {
+        let scores = &mut scores[..n];
+        let mut m = f32::NEG_INFINITY;
+        for (u, s) in scores.iter_mut().enumerate() {
+            let k = &kv[u * stride + k_off..u * stride + k_off + d];
+            *s = dot(q, k) * scale;
+            m = m.max(*s);
+        }
+        for s in scores.iter_mut() {
+            *s = exp(*s - m);
+        }
+        let inv = 1.0 / sum8(scores);
+        let out = &mut out[..d];
+        out.fill(0.0);
+        for (u, &p) in scores.iter().enumerate() {
+            let v = &kv[u * stride + v_off..u * stride + v_off + d];
+            let p = p * inv;
+            for (o, &vv) in out.iter_mut().zip(v) {
+                *o += p * vv;
+            }
+        }
+    }
+
+    /// Feature attention within each row: queries are tokens `q0..q0+nq` of each row
+    /// (outputs written compactly, row-major rows x nq x E), keys/values all T tokens.
+    #[inline(always)]
+    fn feature_attention_imp(qkv: &[f32], att: &mut [f32], dm: &Dims, rows: usize, q0: usize, nq: usize, scores: &mut [f32]) {
+        let Dims { e, h, d, t, .. } = *dm;
+        let scale = 1.0 / (d as f32).sqrt();
+        for r in 0..rows {
+            let base = &qkv[r * t * 3 * e..(r + 1) * t * 3 * e];
+            for hh in 0..h {
+                for qi in 0..nq {
+                    let tq = q0 + qi;
+                    let q = &base[tq * 3 * e + hh * d..tq * 3 * e + hh * d + d];
+                    let out = &mut att[(r * nq + qi) * e + hh * d..(r * nq + qi) * e + hh * d + d];
+                    attend(q, base, t, 3 * e, e + hh * d, 2 * e + hh * d, d, scale, scores, out);
+                }
+            }
+        }
+    }
+
+    /// Item attention among the `n` train rows, per token column and head.
+    #[inline(always)]
+    fn item_attention_train_imp(qkv: &[f32], att: &mut [f32], dm: &Dims, n: usize, scores: &mut [f32]) {
+        let Dims { e, h, d, t, .. } = *dm;
+        let scale = 1.0 / (d as f32).sqrt();
+        let stride = t * 3 * e;
+        for col in 0..t {
+            let kvcol = &qkv[col * 3 * e..];
+            for hh in 0..h {
+                for r in 0..n {
+                    let q = &qkv[(r * t + col) * 3 * e + hh * d..(r * t + col) * 3 * e + hh * d + d];
+                    let out = &mut att[(r * t + col) * e + hh * d..(r * t + col) * e + hh * d + d];
+                    attend(q, kvcol, n, stride, e + hh * d, 2 * e + hh * d, d, scale, scores, out);
+                }
+            }
+        }
+    }
+
+    /// Item attention of test tokens (queries `q`: r rows x tq tokens x E, token `i` of a
+    /// row is column `col0 + i`) over the train rows' head-0 K/V (`kv`: T x n x 2D).
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn item_attention_test_imp(q: &[f32], att: &mut [f32], dm: &Dims, r: usize, tq: usize, col0: usize, n_train: usize, kv: &[f32], scores: &mut [f32]) {
+        let Dims { e, h, d, .. } = *dm;
+        let scale = 1.0 / (d as f32).sqrt();
+        for row in 0..r {
+            for i in 0..tq {
+                let col = col0 + i;
+                let kvcol = &kv[col * n_train * 2 * d..(col + 1) * n_train * 2 * d];
+                for hh in 0..h {
+                    let o = (row * tq + i) * e + hh * d;
+                    attend(&q[o..o + d], kvcol, n_train, 2 * d, 0, d, d, scale, scores, &mut att[o..o + d]);
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::kernels;
+
+    /// erf by its Taylor series in f64 (accurate to ~1e-12 on [-4, 4]).
+    fn erf_ref(x: f64) -> f64 {
+        let mut term = x;
+        let mut sum = x;
+        for n in 1..200 {
+            term *= -x * x / n as f64;
+            sum += term / (2 * n + 1) as f64;
+        }
+        sum * 2.0 / std::f64::consts::PI.sqrt()
+    }
+
+    #[test]
+    fn fast_erf_and_exp_are_accurate() {
+        let mut worst_erf = 0f64;
+        let mut worst_exp = 0f64;
+        for i in -4000..=4000 {
+            let x = i as f32 * 1e-3 * 4.5;
+            let e = kernels::erf(x) as f64;
+            worst_erf = worst_erf.max((e - erf_ref(x.clamp(-4.0, 4.0) as f64)).abs());
+            let y = i as f32 * 0.02;
+            let ex = kernels::exp(y) as f64;
+            worst_exp = worst_exp.max(((ex - (y as f64).exp()) / (y as f64).exp()).abs());
+        }
+        assert!(worst_erf < 2e-7, "erf error {worst_erf}");
+        assert!(worst_exp < 3e-7, "exp relative error {worst_exp}");
+        assert!((kernels::erf(10.0) - 1.0).abs() < 1e-7 && (kernels::erf(-10.0) + 1.0).abs() < 1e-7);
+    }
+}
