@@ -230,7 +230,13 @@ fn loader_refuses_bad_offsets_and_sizes() {
     let eocd = good.len() - 22;
     // Central directory offset beyond the file.
     let mut b = good.clone();
+    b[eocd + 16..eocd + 20].copy_from_slice(&0xFFFF_FFF0u32.to_le_bytes());
+    expect_corrupt(&b, "central directory lies outside");
+    // torch writes zip64 records: the 0xFFFFFFFF sentinel sends the reader to the zip64
+    // record, whose offset is then validated too.
+    let mut b = good.clone();
     b[eocd + 16..eocd + 20].copy_from_slice(&u32::MAX.to_le_bytes());
+    b[eocd - 12..eocd - 4].copy_from_slice(&u64::MAX.to_le_bytes());
     expect_corrupt(&b, "zip64");
     let mut b = good.clone();
     b[eocd + 16..eocd + 20].copy_from_slice(&((good.len() as u32) - 30).to_le_bytes());
@@ -249,7 +255,7 @@ fn loader_refuses_bad_offsets_and_sizes() {
     // rewrite the numel of the first persistent id (BININT after the location string 'cpu').
     let b = replace_pkl(|pkl| {
         let mut p = pkl.to_vec();
-        let i = p.windows(4).position(|w| w == b"\x03cpu").expect("location 'cpu'") + 4;
+        let i = p.windows(7).position(|w| w == b"\x03\x00\x00\x00cpu").expect("location 'cpu'") + 7;
         // skip an optional BINPUT/LONG_BINPUT of the string
         let j = match p[i] {
             b'q' => i + 2,

@@ -21,14 +21,17 @@ fn bad(msg: impl std::fmt::Display) -> Error {
     Error::corrupt(format!("checkpoint archive: {msg}"))
 }
 
+fn field(b: &[u8], at: usize, n: usize) -> Option<&[u8]> {
+    b.get(at..at.checked_add(n)?)
+}
 fn rd16(b: &[u8], at: usize) -> Result<u16> {
-    b.get(at..at + 2).map(|s| u16::from_le_bytes([s[0], s[1]])).ok_or_else(|| bad("truncated record"))
+    field(b, at, 2).map(|s| u16::from_le_bytes([s[0], s[1]])).ok_or_else(|| bad("truncated record"))
 }
 fn rd32(b: &[u8], at: usize) -> Result<u32> {
-    b.get(at..at + 4).map(|s| u32::from_le_bytes(s.try_into().unwrap())).ok_or_else(|| bad("truncated record"))
+    field(b, at, 4).map(|s| u32::from_le_bytes(s.try_into().unwrap())).ok_or_else(|| bad("truncated record"))
 }
 fn rd64(b: &[u8], at: usize) -> Result<u64> {
-    b.get(at..at + 8).map(|s| u64::from_le_bytes(s.try_into().unwrap())).ok_or_else(|| bad("truncated record"))
+    field(b, at, 8).map(|s| u64::from_le_bytes(s.try_into().unwrap())).ok_or_else(|| bad("truncated record"))
 }
 
 fn to_usize(v: u64, what: &str) -> Result<usize> {
@@ -66,12 +69,13 @@ impl<'a> ZipArchive<'a> {
                 return Err(bad("zip64 end-of-central-directory locator missing"));
             }
             let z = to_usize(rd64(data, loc + 8)?, "zip64 record offset")?;
-            if rd32(data, z)? != 0x0606_4b50 {
+            if rd32(data, z).ok() != Some(0x0606_4b50) {
                 return Err(bad("bad zip64 end-of-central-directory record"));
             }
-            count = rd64(data, z + 32)?;
-            cd_size = rd64(data, z + 40)?;
-            cd_off = rd64(data, z + 48)?;
+            let z = z.checked_add(32).ok_or_else(|| bad("bad zip64 record offset"))?;
+            count = rd64(data, z)?;
+            cd_size = rd64(data, z + 8)?;
+            cd_off = rd64(data, z + 16)?;
         }
         let cd_off = to_usize(cd_off, "central directory offset")?;
         let cd_size = to_usize(cd_size, "central directory size")?;
@@ -145,7 +149,9 @@ impl<'a> ZipArchive<'a> {
             }
             let lnlen = rd16(data, lho + 26)? as usize;
             let lxlen = rd16(data, lho + 28)? as usize;
-            let start = lho + 30 + lnlen + lxlen;
+            let start = lho
+                .checked_add(30 + lnlen + lxlen)
+                .ok_or_else(|| bad(format!("entry '{name}': local header offset out of range")))?;
             let len = to_usize(csize, "entry size")?;
             let end = start
                 .checked_add(len)
