@@ -6,6 +6,14 @@
 //!     cargo bench --bench tabpfn_forward -- CKPT [REPEATS]
 
 use std::time::Instant;
+
+/// CPU time of this thread in seconds (robust against other processes on a busy machine).
+fn thread_cpu() -> f64 {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: clock_gettime writes into the valid timespec we pass.
+    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
+}
 use tfms3::tabpfn::TabPfnModel;
 
 /// Deterministic input shared with official.py: x[i] = sin(0.37 i) * (1 + (i % 7)),
@@ -30,19 +38,25 @@ fn main() {
     let (xtr, xte) = x.split_at(n_train * f);
     let _ = model.forward(xtr, &y, xte, f).unwrap(); // warm-up
     let mut times = Vec::new();
+    let mut cpu = Vec::new();
     let mut checksum = 0f64;
     for _ in 0..repeats {
         let t = Instant::now();
+        let c = thread_cpu();
         let out = model.forward(xtr, &y, xte, f).unwrap();
+        cpu.push(thread_cpu() - c);
         times.push(t.elapsed().as_secs_f64());
         checksum = out.iter().map(|&v| v as f64).sum();
     }
     times.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    cpu.sort_by(|a, b| a.partial_cmp(b).unwrap());
     println!(
-        "rust tabpfn member forward: 32+256 rows, 35 features, 1 thread: median {:.1} ms, min {:.1} ms \
-         ({repeats} runs; load {:.0} ms; logit sum {checksum:.4})",
+        "rust tabpfn member forward: 32+256 rows, 35 features, 1 thread: wall median {:.1} ms, min {:.1} ms; \
+         thread CPU median {:.1} ms, min {:.1} ms ({repeats} runs; load {:.0} ms; logit sum {checksum:.4})",
         times[times.len() / 2] * 1e3,
         times[0] * 1e3,
+        cpu[cpu.len() / 2] * 1e3,
+        cpu[0] * 1e3,
         load.as_secs_f64() * 1e3
     );
 }

@@ -26,11 +26,15 @@ X = torch.from_numpy(x)[:, None, :]
 Y = torch.from_numpy(y)
 with torch.inference_mode():
     model(X, Y)  # warm-up
-    times = []
+    times, cpu = [], []
     for _ in range(repeats):
         t = time.perf_counter()
+        c = time.thread_time()
         out = model(X, Y)
+        cpu.append(time.thread_time() - c)
         times.append(time.perf_counter() - t)
 times.sort()
-print(f"official tabpfn member forward: 32+256 rows, 35 features, 1 thread: median {times[len(times)//2]*1e3:.1f} ms, "
-      f"min {times[0]*1e3:.1f} ms ({repeats} runs; logit sum {out.double().sum().item():.4f})")
+cpu.sort()
+print(f"official tabpfn member forward: 32+256 rows, 35 features, 1 thread: wall median {times[len(times)//2]*1e3:.1f} ms, "
+      f"min {times[0]*1e3:.1f} ms; thread CPU median {cpu[len(cpu)//2]*1e3:.1f} ms, min {cpu[0]*1e3:.1f} ms "
+      f"({repeats} runs; logit sum {out.double().sum().item():.4f})")

@@ -339,14 +339,15 @@ impl TabPfnModel {
         let enc = self.encode_inputs(x_train, y_train, x_test, n_features);
         let dims = Dims::new(&self.config, enc.groups);
         // Train rows: full layers, keep head-0 item-attention K/V per layer.
-        let mut kv0 = vec![0f32; self.config.nlayers * dims.t * n_train * 2 * dims.d];
+        let kv_layer = dims.t * kv_block(n_train, dims.d);
+        let mut kv0 = vec![0f32; self.config.nlayers * kv_layer];
         let mut ws = Workspace::new(&dims, n_train, n_train, TOKEN_BUDGET);
         {
             let mut h = vec![0f32; n_train * dims.t * dims.e];
             self.embed_rows(&enc, 0, n_train, &mut h);
             for (l, layer) in self.layers.iter().enumerate() {
                 let last = l + 1 == self.layers.len();
-                let kv = &mut kv0[l * dims.t * n_train * 2 * dims.d..(l + 1) * dims.t * n_train * 2 * dims.d];
+                let kv = &mut kv0[l * kv_layer..(l + 1) * kv_layer];
                 self.train_layer(layer, &dims, n_train, &mut h, kv, &mut ws, last);
             }
         }
@@ -365,7 +366,7 @@ impl TabPfnModel {
             self.embed_rows(&enc, n_train + r0, r, h);
             for (l, layer) in self.layers.iter().enumerate() {
                 let last = l + 1 == self.layers.len();
-                let kv = &kv0[l * dims.t * n_train * 2 * dims.d..(l + 1) * dims.t * n_train * 2 * dims.d];
+                let kv = &kv0[l * kv_layer..(l + 1) * kv_layer];
                 self.test_layer(layer, &dims, r, n_train, h, kv, &mut ws, last, &mut target[..r * dims.e]);
             }
             // Decoder on the target tokens.
@@ -411,6 +412,34 @@ struct Workspace {
     att: Vec<f32>,
     hid: Vec<f32>,
     scores: Vec<f32>,
+    /// Transposed keys of one attention (D x padded keys).
+    kt: Vec<f32>,
+}
+
+/// Keys padded to a multiple of 8 in the transposed-key layout.
+fn pad8(n: usize) -> usize {
+    n.div_ceil(8) * 8
+}
+
+/// Floats per token column of the stored head-0 item-attention K/V of `n` train rows:
+/// `K^T` (D x pad8(n)) followed by `V` (n x D).
+fn kv_block(n: usize, d: usize) -> usize {
+    d * pad8(n) + n * d
+}
+
+/// Stores head 0's keys/values of `n` train tokens (token `u` at `src[u*stride..]`, key at
+/// `k_off`, value at `v_off`) in the [`kv_block`] layout.
+fn store_kv0(dst: &mut [f32], src: &[f32], n: usize, stride: usize, k_off: usize, v_off: usize, d: usize) {
+    let np = pad8(n);
+    let (kt, v) = dst.split_at_mut(d * np);
+    kt.fill(0.0);
+    for u in 0..n {
+        let row = &src[u * stride..];
+        for dd in 0..d {
+            kt[dd * np + u] = row[k_off + dd];
+        }
+        v[u * d..(u + 1) * d].copy_from_slice(&row[v_off..v_off + d]);
+    }
 }
 
 impl Workspace {
@@ -421,6 +450,7 @@ impl Workspace {
             att: vec![0f32; tokens * d.e],
             hid: vec![0f32; budget.max(d.t).min(tokens.max(1)) * d.hid],
             scores: vec![0f32; keys.max(d.t) + 16],
+            kt: vec![0f32; d.d * (keys.max(d.t) + 16)],
         }
     }
 }
@@ -587,28 +617,20 @@ impl TabPfnModel {
             feature_attention(w, dm, n, h, ws, true);
             let kvt = &mut ws.qkv[..n * 2 * e];
             gemm(rm_mut(kvt, n, 2 * e), rm(&h[..n * e], n, e), wt(&w.ia_qkv[e * e..], 2 * e, e), false);
-            for u in 0..n {
-                let src = &kvt[u * 2 * e..];
-                let dst = &mut kv[((t - 1) * n + u) * 2 * d..((t - 1) * n + u + 1) * 2 * d];
-                dst[..d].copy_from_slice(&src[..d]);
-                dst[d..].copy_from_slice(&src[e..e + d]);
-            }
+            let kb = kv_block(n, d);
+            store_kv0(&mut kv[(t - 1) * kb..t * kb], kvt, n, 2 * e, 0, e, d);
             return;
         }
         feature_attention(w, dm, n, h, ws, false);
         // Item attention: Q, K, V for all train tokens.
         let qkv = &mut ws.qkv[..tok * 3 * e];
         gemm(rm_mut(qkv, tok, 3 * e), rm(h, tok, e), wt(&w.ia_qkv, 3 * e, e), false);
+        let kb = kv_block(n, d);
         for col in 0..t {
-            for u in 0..n {
-                let src = &qkv[(u * t + col) * 3 * e..];
-                let dst = &mut kv[(col * n + u) * 2 * d..(col * n + u + 1) * 2 * d];
-                dst[..d].copy_from_slice(&src[e..e + d]);
-                dst[d..].copy_from_slice(&src[2 * e..2 * e + d]);
-            }
+            store_kv0(&mut kv[col * kb..(col + 1) * kb], &qkv[col * 3 * e..], n, t * 3 * e, e, 2 * e, d);
         }
         let att = &mut ws.att[..tok * e];
-        kernels::item_attention_train(qkv, att, dm, n, &mut ws.scores);
+        kernels::item_attention_train(qkv, att, dm, n, &mut ws.scores, &mut ws.kt);
         gemm(rm_mut(h, tok, e), rm(att, tok, e), rm(&w.ia_out, e, e), true);
         kernels::layer_norm(h, e);
         mlp(w, dm, tok, h, &mut ws.hid);
@@ -665,12 +687,12 @@ fn feature_attention(w: &Layer, dm: &Dims, rows: usize, h: &mut [f32], ws: &mut 
     gemm(rm_mut(qkv, tok, 3 * e), rm(h, tok, e), wt(&w.fa_qkv, 3 * e, e), false);
     if !target_only {
         let att = &mut ws.att[..tok * e];
-        kernels::feature_attention(qkv, att, dm, rows, 0, t, &mut ws.scores);
+        kernels::feature_attention(qkv, att, dm, rows, 0, t, &mut ws.scores, &mut ws.kt);
         gemm(rm_mut(h, tok, e), rm(att, tok, e), rm(&w.fa_out, e, e), true);
         kernels::layer_norm(h, e);
     } else {
         let att = &mut ws.att[..rows * e];
-        kernels::feature_attention(qkv, att, dm, rows, t - 1, 1, &mut ws.scores);
+        kernels::feature_attention(qkv, att, dm, rows, t - 1, 1, &mut ws.scores, &mut ws.kt);
         for i in 0..rows {
             h.copy_within((i * t + t - 1) * e..(i * t + t) * e, i * e);
         }
@@ -738,9 +760,9 @@ pub(crate) mod kernels {
     dispatch!(gelu, gelu_imp, (x: &mut [f32]));
     dispatch!(layer_norm, layer_norm_imp, (x: &mut [f32], e: usize));
     dispatch!(feature_attention, feature_attention_imp,
-        (qkv: &[f32], att: &mut [f32], dm: &Dims, rows: usize, q0: usize, nq: usize, scores: &mut [f32]));
+        (qkv: &[f32], att: &mut [f32], dm: &Dims, rows: usize, q0: usize, nq: usize, scores: &mut [f32], kt: &mut [f32]));
     dispatch!(item_attention_train, item_attention_train_imp,
-        (qkv: &[f32], att: &mut [f32], dm: &Dims, n: usize, scores: &mut [f32]));
+        (qkv: &[f32], att: &mut [f32], dm: &Dims, n: usize, scores: &mut [f32], kt: &mut [f32]));
     dispatch!(item_attention_test, item_attention_test_imp,
         (q: &[f32], att: &mut [f32], dm: &Dims, r: usize, tq: usize, col0: usize, n_train: usize, kv: &[f32], scores: &mut [f32]));
 
@@ -827,68 +849,81 @@ pub(crate) mod kernels {
         }
     }
 
-    #[inline(always)]
-    fn dot(a: &[f32], b: &[f32]) -> f32 {
-        let mut acc = [0f32; 8];
-        let n8 = a.len() / 8 * 8;
-        let (a8, ar) = a.split_at(n8);
-        let (b8, br) = b[..a.len()].split_at(n8);
-        for (ca, cb) in a8.chunks_exact(8).zip(b8.chunks_exact(8)) {
-            for i in 0..8 {
-                acc[i] += ca[i] * cb[i];
-            }
-        }
-        let mut s = 0f32;
-        for (x, y) in ar.iter().zip(br) {
-            s += x * y;
-        }
-        for v in acc {
-            s += v;
-        }
-        s
-    }
-
-    /// Softmax attention of one query over `n` keys/values read at `kv[u*stride + k_off]`
-    /// and `kv[u*stride + v_off]` (length d each); writes d outputs.
+    /// Softmax attention of one query `q` (length d) over `n` keys given transposed
+    /// (`kt`: d x np, np = pad8(n), zero padded) and values `v[u*v_stride..][..d]`;
+    /// writes d outputs. Scores are accumulated as broadcast-FMAs over the key axis and
+    /// outputs as FMAs over the head dimension, so both loops vectorize.
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
-    fn attend(q: &[f32], kv: &[f32], n: usize, stride: usize, k_off: usize, v_off: usize, d: usize, scale: f32, scores: &mut [f32], out: &mut [f32]) {
-        let scores = &mut scores[..n];
-        let mut m = f32::NEG_INFINITY;
-        for (u, s) in scores.iter_mut().enumerate() {
-            let k = &kv[u * stride + k_off..u * stride + k_off + d];
-            *s = dot(q, k) * scale;
-            m = m.max(*s);
+    fn attend(q: &[f32], kt: &[f32], np: usize, v: &[f32], v_stride: usize, n: usize, d: usize, scale: f32, scores: &mut [f32], out: &mut [f32]) {
+        let s = &mut scores[..np];
+        s.fill(0.0);
+        for (dd, &qv) in q[..d].iter().enumerate() {
+            let qd = qv * scale;
+            let row = &kt[dd * np..dd * np + np];
+            for (sj, &kj) in s.iter_mut().zip(row) {
+                *sj += qd * kj;
+            }
         }
-        for s in scores.iter_mut() {
-            *s = exp(*s - m);
+        let s = &mut s[..n];
+        let mut mx = [f32::NEG_INFINITY; 8];
+        let mut it = s.chunks_exact(8);
+        for c in &mut it {
+            for i in 0..8 {
+                mx[i] = mx[i].max(c[i]);
+            }
         }
-        let inv = 1.0 / sum8(scores);
+        let mut m = it.remainder().iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b));
+        for v in mx {
+            m = m.max(v);
+        }
+        for x in s.iter_mut() {
+            *x = exp(*x - m);
+        }
+        let inv = 1.0 / sum8(s);
         let out = &mut out[..d];
         out.fill(0.0);
-        for (u, &p) in scores.iter().enumerate() {
-            let v = &kv[u * stride + v_off..u * stride + v_off + d];
+        for (u, &p) in s.iter().enumerate() {
+            let vr = &v[u * v_stride..u * v_stride + d];
             let p = p * inv;
-            for (o, &vv) in out.iter_mut().zip(v) {
+            for (o, &vv) in out.iter_mut().zip(vr) {
                 *o += p * vv;
             }
         }
     }
 
+    /// Gathers `n` keys (key `u` at `src[u*stride..][..d]`) transposed into `kt` (d x pad8(n)).
+    #[inline(always)]
+    fn transpose_keys(src: &[f32], n: usize, stride: usize, d: usize, kt: &mut [f32]) -> usize {
+        let np = super::pad8(n);
+        let kt = &mut kt[..d * np];
+        kt.fill(0.0);
+        for u in 0..n {
+            let k = &src[u * stride..u * stride + d];
+            for (dd, &kv) in k.iter().enumerate() {
+                kt[dd * np + u] = kv;
+            }
+        }
+        np
+    }
+
     /// Feature attention within each row: queries are tokens `q0..q0+nq` of each row
     /// (outputs written compactly, row-major rows x nq x E), keys/values all T tokens.
     #[inline(always)]
-    fn feature_attention_imp(qkv: &[f32], att: &mut [f32], dm: &Dims, rows: usize, q0: usize, nq: usize, scores: &mut [f32]) {
+    #[allow(clippy::too_many_arguments)]
+    fn feature_attention_imp(qkv: &[f32], att: &mut [f32], dm: &Dims, rows: usize, q0: usize, nq: usize, scores: &mut [f32], kt: &mut [f32]) {
         let Dims { e, h, d, t, .. } = *dm;
         let scale = 1.0 / (d as f32).sqrt();
         for r in 0..rows {
             let base = &qkv[r * t * 3 * e..(r + 1) * t * 3 * e];
             for hh in 0..h {
+                let np = transpose_keys(&base[e + hh * d..], t, 3 * e, d, kt);
+                let v = &base[2 * e + hh * d..];
                 for qi in 0..nq {
                     let tq = q0 + qi;
                     let q = &base[tq * 3 * e + hh * d..tq * 3 * e + hh * d + d];
                     let out = &mut att[(r * nq + qi) * e + hh * d..(r * nq + qi) * e + hh * d + d];
-                    attend(q, base, t, 3 * e, e + hh * d, 2 * e + hh * d, d, scale, scores, out);
+                    attend(q, kt, np, v, 3 * e, t, d, scale, scores, out);
                 }
             }
         }
@@ -896,36 +931,40 @@ pub(crate) mod kernels {
 
     /// Item attention among the `n` train rows, per token column and head.
     #[inline(always)]
-    fn item_attention_train_imp(qkv: &[f32], att: &mut [f32], dm: &Dims, n: usize, scores: &mut [f32]) {
+    fn item_attention_train_imp(qkv: &[f32], att: &mut [f32], dm: &Dims, n: usize, scores: &mut [f32], kt: &mut [f32]) {
         let Dims { e, h, d, t, .. } = *dm;
         let scale = 1.0 / (d as f32).sqrt();
         let stride = t * 3 * e;
         for col in 0..t {
-            let kvcol = &qkv[col * 3 * e..];
             for hh in 0..h {
+                let np = transpose_keys(&qkv[col * 3 * e + e + hh * d..], n, stride, d, kt);
+                let v = &qkv[col * 3 * e + 2 * e + hh * d..];
                 for r in 0..n {
                     let q = &qkv[(r * t + col) * 3 * e + hh * d..(r * t + col) * 3 * e + hh * d + d];
                     let out = &mut att[(r * t + col) * e + hh * d..(r * t + col) * e + hh * d + d];
-                    attend(q, kvcol, n, stride, e + hh * d, 2 * e + hh * d, d, scale, scores, out);
+                    attend(q, kt, np, v, stride, n, d, scale, scores, out);
                 }
             }
         }
     }
 
     /// Item attention of test tokens (queries `q`: r rows x tq tokens x E, token `i` of a
-    /// row is column `col0 + i`) over the train rows' head-0 K/V (`kv`: T x n x 2D).
+    /// row is column `col0 + i`) over the train rows' head-0 K/V (`kv`: T blocks in the
+    /// [`super::kv_block`] layout).
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
     fn item_attention_test_imp(q: &[f32], att: &mut [f32], dm: &Dims, r: usize, tq: usize, col0: usize, n_train: usize, kv: &[f32], scores: &mut [f32]) {
         let Dims { e, h, d, .. } = *dm;
         let scale = 1.0 / (d as f32).sqrt();
+        let kb = super::kv_block(n_train, d);
+        let np = super::pad8(n_train);
         for row in 0..r {
             for i in 0..tq {
                 let col = col0 + i;
-                let kvcol = &kv[col * n_train * 2 * d..(col + 1) * n_train * 2 * d];
+                let (kt, v) = kv[col * kb..(col + 1) * kb].split_at(d * np);
                 for hh in 0..h {
                     let o = (row * tq + i) * e + hh * d;
-                    attend(&q[o..o + d], kvcol, n_train, 2 * d, 0, d, d, scale, scores, &mut att[o..o + d]);
+                    attend(&q[o..o + d], kt, np, v, d, n_train, d, scale, scores, &mut att[o..o + d]);
                 }
             }
         }
