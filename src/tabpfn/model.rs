@@ -412,33 +412,25 @@ struct Workspace {
     att: Vec<f32>,
     hid: Vec<f32>,
     scores: Vec<f32>,
-    /// Transposed keys of one attention (D x padded keys).
-    kt: Vec<f32>,
-}
-
-/// Keys padded to a multiple of 8 in the transposed-key layout.
-fn pad8(n: usize) -> usize {
-    n.div_ceil(8) * 8
+    /// Attention probabilities of a chunk of test rows over the train rows (rows x keys).
+    probs: Vec<f32>,
+    /// One head's attention output for a chunk of test rows (rows x D).
+    head_out: Vec<f32>,
 }
 
 /// Floats per token column of the stored head-0 item-attention K/V of `n` train rows:
-/// `K^T` (D x pad8(n)) followed by `V` (n x D).
+/// per row `u`, its key (D) then its value (D).
 fn kv_block(n: usize, d: usize) -> usize {
-    d * pad8(n) + n * d
+    2 * n * d
 }
 
 /// Stores head 0's keys/values of `n` train tokens (token `u` at `src[u*stride..]`, key at
 /// `k_off`, value at `v_off`) in the [`kv_block`] layout.
 fn store_kv0(dst: &mut [f32], src: &[f32], n: usize, stride: usize, k_off: usize, v_off: usize, d: usize) {
-    let np = pad8(n);
-    let (kt, v) = dst.split_at_mut(d * np);
-    kt.fill(0.0);
     for u in 0..n {
         let row = &src[u * stride..];
-        for dd in 0..d {
-            kt[dd * np + u] = row[k_off + dd];
-        }
-        v[u * d..(u + 1) * d].copy_from_slice(&row[v_off..v_off + d]);
+        dst[2 * u * d..(2 * u + 1) * d].copy_from_slice(&row[k_off..k_off + d]);
+        dst[(2 * u + 1) * d..(2 * u + 2) * d].copy_from_slice(&row[v_off..v_off + d]);
     }
 }
 
@@ -450,7 +442,8 @@ impl Workspace {
             att: vec![0f32; tokens * d.e],
             hid: vec![0f32; budget.max(d.t).min(tokens.max(1)) * d.hid],
             scores: vec![0f32; keys.max(d.t) + 16],
-            kt: vec![0f32; d.d * (keys.max(d.t) + 16)],
+            probs: vec![0f32; rows * keys],
+            head_out: vec![0f32; rows * d.d],
         }
     }
 }
@@ -630,7 +623,7 @@ impl TabPfnModel {
             store_kv0(&mut kv[col * kb..(col + 1) * kb], &qkv[col * 3 * e..], n, t * 3 * e, e, 2 * e, d);
         }
         let att = &mut ws.att[..tok * e];
-        kernels::item_attention_train(qkv, att, dm, n, &mut ws.scores, &mut ws.kt);
+        kernels::item_attention_train(qkv, att, dm, n, &mut ws.scores);
         gemm(rm_mut(h, tok, e), rm(att, tok, e), rm(&w.ia_out, e, e), true);
         kernels::layer_norm(h, e);
         mlp(w, dm, tok, h, &mut ws.hid);
@@ -659,7 +652,7 @@ impl TabPfnModel {
             let q = &mut ws.qkv[..r * e];
             gemm(rm_mut(q, r, e), rm(&h[..r * e], r, e), wt(&w.ia_qkv[..e * e], e, e), false);
             let att = &mut ws.att[..r * e];
-            kernels::item_attention_test(q, att, dm, r, 1, t - 1, n_train, kv, &mut ws.scores);
+            item_attention_test(q, att, dm, r, 1, t - 1, n_train, kv, &mut ws.probs, &mut ws.head_out);
             let hh = &mut h[..r * e];
             gemm(rm_mut(hh, r, e), rm(att, r, e), rm(&w.ia_out, e, e), true);
             kernels::layer_norm(hh, e);
@@ -670,7 +663,7 @@ impl TabPfnModel {
         let q = &mut ws.qkv[..tok * e];
         gemm(rm_mut(q, tok, e), rm(h, tok, e), wt(&w.ia_qkv[..e * e], e, e), false);
         let att = &mut ws.att[..tok * e];
-        kernels::item_attention_test(q, att, dm, r, t, 0, n_train, kv, &mut ws.scores);
+        item_attention_test(q, att, dm, r, t, 0, n_train, kv, &mut ws.probs, &mut ws.head_out);
         gemm(rm_mut(h, tok, e), rm(att, tok, e), rm(&w.ia_out, e, e), true);
         kernels::layer_norm(h, e);
         mlp(w, dm, tok, h, &mut ws.hid);
@@ -687,18 +680,56 @@ fn feature_attention(w: &Layer, dm: &Dims, rows: usize, h: &mut [f32], ws: &mut 
     gemm(rm_mut(qkv, tok, 3 * e), rm(h, tok, e), wt(&w.fa_qkv, 3 * e, e), false);
     if !target_only {
         let att = &mut ws.att[..tok * e];
-        kernels::feature_attention(qkv, att, dm, rows, 0, t, &mut ws.scores, &mut ws.kt);
+        kernels::feature_attention(qkv, att, dm, rows, 0, t, &mut ws.scores);
         gemm(rm_mut(h, tok, e), rm(att, tok, e), rm(&w.fa_out, e, e), true);
         kernels::layer_norm(h, e);
     } else {
         let att = &mut ws.att[..rows * e];
-        kernels::feature_attention(qkv, att, dm, rows, t - 1, 1, &mut ws.scores, &mut ws.kt);
+        kernels::feature_attention(qkv, att, dm, rows, t - 1, 1, &mut ws.scores);
         for i in 0..rows {
             h.copy_within((i * t + t - 1) * e..(i * t + t) * e, i * e);
         }
         let hh = &mut h[..rows * e];
         gemm(rm_mut(hh, rows, e), rm(att, rows, e), rm(&w.fa_out, e, e), true);
         kernels::layer_norm(hh, e);
+    }
+}
+
+/// Item attention of test tokens over the train rows' head-0 K/V, as two GEMMs per
+/// (token column, head): `P = softmax(Q_h K0^T / sqrt(D))`, `att_h = P V0`.
+/// `q`: r rows x tq tokens x E (token `i` of a row is column `col0 + i`); `kv`: the
+/// [`kv_block`] layout; `att` like `q`.
+#[allow(clippy::too_many_arguments)]
+fn item_attention_test(q: &[f32], att: &mut [f32], dm: &Dims, r: usize, tq: usize, col0: usize, n_train: usize, kv: &[f32], probs: &mut [f32], head_out: &mut [f32]) {
+    let Dims { e, h, d, .. } = *dm;
+    let scale = 1.0 / (d as f32).sqrt();
+    let kb = kv_block(n_train, d);
+    let rs = tq * e; // row stride of q / att
+    let p = &mut probs[..r * n_train];
+    for i in 0..tq {
+        let kvcol = &kv[(col0 + i) * kb..(col0 + i + 1) * kb];
+        let k0 = MatRef::from_row_major_slice_with_stride(kvcol, n_train, d, 2 * d);
+        let v0 = MatRef::from_row_major_slice_with_stride(&kvcol[d..], n_train, d, 2 * d);
+        for hh in 0..h {
+            let off = i * e + hh * d;
+            let qh = MatRef::from_row_major_slice_with_stride(&q[off..], r, d, rs);
+            faer::linalg::matmul::matmul(
+                MatMut::from_row_major_slice_mut(&mut p[..], r, n_train),
+                Accum::Replace,
+                qh,
+                k0.transpose(),
+                scale,
+                Par::Seq,
+            );
+            kernels::softmax_rows(p, n_train);
+            // Contiguous result, then scattered into the strided output (a strided faer
+            // destination corrupted memory for single-row products with faer 0.24.4).
+            let tmp = &mut head_out[..r * d];
+            gemm(rm_mut(tmp, r, d), rm(p, r, n_train), v0, false);
+            for row in 0..r {
+                att[row * rs + off..row * rs + off + d].copy_from_slice(&tmp[row * d..(row + 1) * d]);
+            }
+        }
     }
 }
 
@@ -736,7 +767,7 @@ fn gemm(dst: MatMut<'_, f32>, a: MatRef<'_, f32>, b: MatRef<'_, f32>, accumulate
 }
 
 /// Elementwise and attention kernels. Each public function dispatches once to a copy
-/// compiled with AVX2+FMA when the CPU supports it (same math, wider vectors).
+/// compiled for AVX-512 or AVX2+FMA when the CPU supports it (same math, wider vectors).
 pub(crate) mod kernels {
     use super::Dims;
 
@@ -745,8 +776,14 @@ pub(crate) mod kernels {
             pub(crate) fn $name($($a: $t),*) {
                 #[cfg(target_arch = "x86_64")]
                 {
+                    #[target_feature(enable = "avx512f,avx2,fma")]
+                    unsafe fn avx512($($a: $t),*) { $imp($($a),*) }
                     #[target_feature(enable = "avx2,fma")]
                     unsafe fn avx2($($a: $t),*) { $imp($($a),*) }
+                    if std::is_x86_feature_detected!("avx512f") && std::is_x86_feature_detected!("fma") {
+                        // SAFETY: the required CPU features were detected at run time.
+                        return unsafe { avx512($($a),*) };
+                    }
                     if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
                         // SAFETY: the required CPU features were detected at run time.
                         return unsafe { avx2($($a),*) };
@@ -760,11 +797,21 @@ pub(crate) mod kernels {
     dispatch!(gelu, gelu_imp, (x: &mut [f32]));
     dispatch!(layer_norm, layer_norm_imp, (x: &mut [f32], e: usize));
     dispatch!(feature_attention, feature_attention_imp,
-        (qkv: &[f32], att: &mut [f32], dm: &Dims, rows: usize, q0: usize, nq: usize, scores: &mut [f32], kt: &mut [f32]));
+        (qkv: &[f32], att: &mut [f32], dm: &Dims, rows: usize, q0: usize, nq: usize, scores: &mut [f32]));
     dispatch!(item_attention_train, item_attention_train_imp,
-        (qkv: &[f32], att: &mut [f32], dm: &Dims, n: usize, scores: &mut [f32], kt: &mut [f32]));
-    dispatch!(item_attention_test, item_attention_test_imp,
-        (q: &[f32], att: &mut [f32], dm: &Dims, r: usize, tq: usize, col0: usize, n_train: usize, kv: &[f32], scores: &mut [f32]));
+        (qkv: &[f32], att: &mut [f32], dm: &Dims, n: usize, scores: &mut [f32]));
+    dispatch!(softmax_rows, softmax_rows_imp, (p: &mut [f32], n: usize));
+
+    /// Row-wise softmax of a row-major matrix with rows of length `n`.
+    #[inline(always)]
+    fn softmax_rows_imp(p: &mut [f32], n: usize) {
+        for row in p.chunks_exact_mut(n) {
+            let inv = softmax_unnormalized(row);
+            for v in row.iter_mut() {
+                *v *= inv;
+            }
+        }
+    }
 
     /// `exp(x)` for `x <= ~88`, Cephes-style polynomial (relative error ~1e-7),
     /// branch-free so that loops over it vectorize.
@@ -849,23 +896,27 @@ pub(crate) mod kernels {
         }
     }
 
-    /// Softmax attention of one query `q` (length d) over `n` keys given transposed
-    /// (`kt`: d x np, np = pad8(n), zero padded) and values `v[u*v_stride..][..d]`;
-    /// writes d outputs. Scores are accumulated as broadcast-FMAs over the key axis and
-    /// outputs as FMAs over the head dimension, so both loops vectorize.
+    /// Softmax attention of one query `q` over `n` keys `kv[u*stride + k_off..][..d]` and
+    /// values `kv[u*stride + v_off..][..d]`; writes `d` outputs. Head sizes that are a
+    /// multiple of 8 up to 64 use a copy with the size fixed at compile time, so the query,
+    /// the dot products and the output accumulator stay in vector registers.
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
-    fn attend(q: &[f32], kt: &[f32], np: usize, v: &[f32], v_stride: usize, n: usize, d: usize, scale: f32, scores: &mut [f32], out: &mut [f32]) {
-        let s = &mut scores[..np];
-        s.fill(0.0);
-        for (dd, &qv) in q[..d].iter().enumerate() {
-            let qd = qv * scale;
-            let row = &kt[dd * np..dd * np + np];
-            for (sj, &kj) in s.iter_mut().zip(row) {
-                *sj += qd * kj;
-            }
+    fn attend(q: &[f32], kv: &[f32], n: usize, stride: usize, k_off: usize, v_off: usize, d: usize, scale: f32, scores: &mut [f32], out: &mut [f32]) {
+        match d {
+            8 => attend_c::<8>(q, kv, n, stride, k_off, v_off, scale, scores, out),
+            16 => attend_c::<16>(q, kv, n, stride, k_off, v_off, scale, scores, out),
+            24 => attend_c::<24>(q, kv, n, stride, k_off, v_off, scale, scores, out),
+            32 => attend_c::<32>(q, kv, n, stride, k_off, v_off, scale, scores, out),
+            48 => attend_c::<48>(q, kv, n, stride, k_off, v_off, scale, scores, out),
+            64 => attend_c::<64>(q, kv, n, stride, k_off, v_off, scale, scores, out),
+            _ => attend_generic(q, kv, n, stride, k_off, v_off, d, scale, scores, out),
         }
-        let s = &mut s[..n];
+    }
+
+    /// Softmax of `s` in place; returns 1 / sum of the exponentials.
+    #[inline(always)]
+    fn softmax_unnormalized(s: &mut [f32]) -> f32 {
         let mut mx = [f32::NEG_INFINITY; 8];
         let mut it = s.chunks_exact(8);
         for c in &mut it {
@@ -880,50 +931,77 @@ pub(crate) mod kernels {
         for x in s.iter_mut() {
             *x = exp(*x - m);
         }
-        let inv = 1.0 / sum8(s);
-        let out = &mut out[..d];
-        out.fill(0.0);
-        for (u, &p) in s.iter().enumerate() {
-            let vr = &v[u * v_stride..u * v_stride + d];
-            let p = p * inv;
-            for (o, &vv) in out.iter_mut().zip(vr) {
-                *o += p * vv;
+        1.0 / sum8(s)
+    }
+
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn attend_c<const D: usize>(q: &[f32], kv: &[f32], n: usize, stride: usize, k_off: usize, v_off: usize, scale: f32, scores: &mut [f32], out: &mut [f32]) {
+        let mut qa = [0f32; D];
+        for (a, &b) in qa.iter_mut().zip(&q[..D]) {
+            *a = b * scale;
+        }
+        let s = &mut scores[..n];
+        for (u, su) in s.iter_mut().enumerate() {
+            let k: &[f32; D] = kv[u * stride + k_off..u * stride + k_off + D].try_into().unwrap();
+            let mut acc = [0f32; 8];
+            for c in 0..D / 8 {
+                for i in 0..8 {
+                    acc[i] += qa[c * 8 + i] * k[c * 8 + i];
+                }
             }
+            *su = ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]));
+        }
+        let inv = softmax_unnormalized(s);
+        let mut o = [0f32; D];
+        for (u, &p) in s.iter().enumerate() {
+            let v: &[f32; D] = kv[u * stride + v_off..u * stride + v_off + D].try_into().unwrap();
+            for i in 0..D {
+                o[i] += p * v[i];
+            }
+        }
+        for (dst, &v) in out[..D].iter_mut().zip(&o) {
+            *dst = v * inv;
         }
     }
 
-    /// Gathers `n` keys (key `u` at `src[u*stride..][..d]`) transposed into `kt` (d x pad8(n)).
     #[inline(always)]
-    fn transpose_keys(src: &[f32], n: usize, stride: usize, d: usize, kt: &mut [f32]) -> usize {
-        let np = super::pad8(n);
-        let kt = &mut kt[..d * np];
-        kt.fill(0.0);
-        for u in 0..n {
-            let k = &src[u * stride..u * stride + d];
-            for (dd, &kv) in k.iter().enumerate() {
-                kt[dd * np + u] = kv;
+    #[allow(clippy::too_many_arguments)]
+    fn attend_generic(q: &[f32], kv: &[f32], n: usize, stride: usize, k_off: usize, v_off: usize, d: usize, scale: f32, scores: &mut [f32], out: &mut [f32]) {
+        let s = &mut scores[..n];
+        for (u, su) in s.iter_mut().enumerate() {
+            let k = &kv[u * stride + k_off..u * stride + k_off + d];
+            *su = q[..d].iter().zip(k).map(|(a, b)| a * b).sum::<f32>() * scale;
+        }
+        let inv = softmax_unnormalized(s);
+        let out = &mut out[..d];
+        out.fill(0.0);
+        for (u, &p) in s.iter().enumerate() {
+            let v = &kv[u * stride + v_off..u * stride + v_off + d];
+            for (o, &vv) in out.iter_mut().zip(v) {
+                *o += p * vv;
             }
         }
-        np
+        for o in out.iter_mut() {
+            *o *= inv;
+        }
     }
 
     /// Feature attention within each row: queries are tokens `q0..q0+nq` of each row
     /// (outputs written compactly, row-major rows x nq x E), keys/values all T tokens.
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
-    fn feature_attention_imp(qkv: &[f32], att: &mut [f32], dm: &Dims, rows: usize, q0: usize, nq: usize, scores: &mut [f32], kt: &mut [f32]) {
+    fn feature_attention_imp(qkv: &[f32], att: &mut [f32], dm: &Dims, rows: usize, q0: usize, nq: usize, scores: &mut [f32]) {
         let Dims { e, h, d, t, .. } = *dm;
         let scale = 1.0 / (d as f32).sqrt();
         for r in 0..rows {
             let base = &qkv[r * t * 3 * e..(r + 1) * t * 3 * e];
-            for hh in 0..h {
-                let np = transpose_keys(&base[e + hh * d..], t, 3 * e, d, kt);
-                let v = &base[2 * e + hh * d..];
-                for qi in 0..nq {
-                    let tq = q0 + qi;
+            for qi in 0..nq {
+                let tq = q0 + qi;
+                for hh in 0..h {
                     let q = &base[tq * 3 * e + hh * d..tq * 3 * e + hh * d + d];
                     let out = &mut att[(r * nq + qi) * e + hh * d..(r * nq + qi) * e + hh * d + d];
-                    attend(q, kt, np, v, 3 * e, t, d, scale, scores, out);
+                    attend(q, base, t, 3 * e, e + hh * d, 2 * e + hh * d, d, scale, scores, out);
                 }
             }
         }
@@ -931,40 +1009,17 @@ pub(crate) mod kernels {
 
     /// Item attention among the `n` train rows, per token column and head.
     #[inline(always)]
-    fn item_attention_train_imp(qkv: &[f32], att: &mut [f32], dm: &Dims, n: usize, scores: &mut [f32], kt: &mut [f32]) {
+    fn item_attention_train_imp(qkv: &[f32], att: &mut [f32], dm: &Dims, n: usize, scores: &mut [f32]) {
         let Dims { e, h, d, t, .. } = *dm;
         let scale = 1.0 / (d as f32).sqrt();
         let stride = t * 3 * e;
         for col in 0..t {
-            for hh in 0..h {
-                let np = transpose_keys(&qkv[col * 3 * e + e + hh * d..], n, stride, d, kt);
-                let v = &qkv[col * 3 * e + 2 * e + hh * d..];
-                for r in 0..n {
+            let kvcol = &qkv[col * 3 * e..];
+            for r in 0..n {
+                for hh in 0..h {
                     let q = &qkv[(r * t + col) * 3 * e + hh * d..(r * t + col) * 3 * e + hh * d + d];
                     let out = &mut att[(r * t + col) * e + hh * d..(r * t + col) * e + hh * d + d];
-                    attend(q, kt, np, v, stride, n, d, scale, scores, out);
-                }
-            }
-        }
-    }
-
-    /// Item attention of test tokens (queries `q`: r rows x tq tokens x E, token `i` of a
-    /// row is column `col0 + i`) over the train rows' head-0 K/V (`kv`: T blocks in the
-    /// [`super::kv_block`] layout).
-    #[inline(always)]
-    #[allow(clippy::too_many_arguments)]
-    fn item_attention_test_imp(q: &[f32], att: &mut [f32], dm: &Dims, r: usize, tq: usize, col0: usize, n_train: usize, kv: &[f32], scores: &mut [f32]) {
-        let Dims { e, h, d, .. } = *dm;
-        let scale = 1.0 / (d as f32).sqrt();
-        let kb = super::kv_block(n_train, d);
-        let np = super::pad8(n_train);
-        for row in 0..r {
-            for i in 0..tq {
-                let col = col0 + i;
-                let (kt, v) = kv[col * kb..(col + 1) * kb].split_at(d * np);
-                for hh in 0..h {
-                    let o = (row * tq + i) * e + hh * d;
-                    attend(&q[o..o + d], kt, np, v, d, n_train, d, scale, scores, &mut att[o..o + d]);
+                    attend(q, kvcol, n, stride, e + hh * d, 2 * e + hh * d, d, scale, scores, out);
                 }
             }
         }
