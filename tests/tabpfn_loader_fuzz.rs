@@ -68,7 +68,7 @@ fn write_zip(entries: &[(String, Vec<u8>)]) -> Vec<u8> {
 
 const INTERESTING: [u32; 8] = [0, 1, 0x7F, 0xFF, 0xFFFF, 0x7FFF_FFFF, 0xFFFF_FFFF, 0x8000_0000];
 
-fn mutate_bytes(rng: &mut Rng, b: &mut Vec<u8>, region: std::ops::Range<usize>) {
+fn mutate_bytes(rng: &mut Rng, b: &mut [u8], region: std::ops::Range<usize>) {
     if region.is_empty() {
         return;
     }
