@@ -14,5 +14,6 @@ if cargo fuzz --version >/dev/null 2>&1 && rustup toolchain list 2>/dev/null | g
   exec cargo +nightly fuzz run tabpfn_loader corpus/tabpfn_loader -- -max_total_time="$SECS" -rss_limit_mb=2048
 else
   echo "cargo-fuzz not available: running the stable mutation fuzzer for ${SECS}s" >&2
-  TABPFN_FUZZ_SECONDS="$SECS" exec cargo test --release --test tabpfn_loader_fuzz -- --nocapture
+  # Test profile (not --release): keeps integer-overflow checks on, so overflows panic.
+  TABPFN_FUZZ_SECONDS="$SECS" exec cargo test --test tabpfn_loader_fuzz -- --nocapture
 fi

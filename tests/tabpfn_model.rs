@@ -369,3 +369,10 @@ fn full_model_matches_official_logits() {
         check_case(&model, &dir.join(name), 1e-4);
     }
 }
+
+#[test]
+fn forward_rejects_overflowing_dimensions() {
+    let m = TabPfnModel::from_bytes(&tiny_bytes()).unwrap();
+    let e = m.forward(&[1.0; 6], &[1.0, 2.0], &[0.0; 3], usize::MAX / 2 + 1).err().unwrap();
+    assert_eq!(e.status, tfms3_status::TFMS3_DIMENSION_MISMATCH);
+}

@@ -315,7 +315,7 @@ impl TabPfnModel {
         if n_train == 0 {
             return Err(Error::dim("TabPFN forward: at least one training row is required"));
         }
-        if x_train.len() != n_train * n_features {
+        if n_train.checked_mul(n_features) != Some(x_train.len()) {
             return Err(Error::dim(format!(
                 "TabPFN forward: x_train has {} values, expected n_train {} x n_features {}",
                 x_train.len(),
