@@ -8,7 +8,7 @@
 //! `TFMS3_CORRUPT_FILE` error, never panic; a successfully loaded model must run a small
 //! forward without panicking.
 //!
-//! Default budget: 300 iterations (a few seconds). `TABPFN_FUZZ_SECONDS=N` runs for N
+//! Default budget: 2000 iterations (well under a second). `TABPFN_FUZZ_SECONDS=N` runs for N
 //! seconds instead (see scripts/fuzz_tabpfn_loader.sh); `TABPFN_FUZZ_SEED` picks the seed.
 
 use std::panic::{catch_unwind, AssertUnwindSafe};
@@ -92,14 +92,15 @@ fn mutate_bytes(rng: &mut Rng, b: &mut [u8], region: std::ops::Range<usize>) {
     }
 }
 
-fn run_one(input: &[u8]) -> Result<(), String> {
+/// Ok(true): loaded (and ran a forward), Ok(false): refused with TFMS3_CORRUPT_FILE.
+fn run_one(input: &[u8]) -> Result<bool, String> {
     let r = catch_unwind(AssertUnwindSafe(|| match TabPfnModel::from_bytes(input) {
         Ok(m) => {
             let x = [0.5f32, -1.0, f32::NAN, 2.0, 0.0, 1.0, 3.0, -2.0, 0.25];
             let _ = m.forward(&x[..6], &[1.0, 2.0], &x[6..], 3);
-            Ok(())
+            Ok(true)
         }
-        Err(e) if e.status == tfms3_status::TFMS3_CORRUPT_FILE => Ok(()),
+        Err(e) if e.status == tfms3_status::TFMS3_CORRUPT_FILE => Ok(false),
         Err(e) => Err(format!("unexpected status {e}")),
     }));
     match r {
@@ -126,10 +127,11 @@ fn fuzz_checkpoint_loader() {
     std::panic::set_hook(Box::new(|_| {}));
     let mut failures = Vec::new();
     let mut iters = 0u64;
+    let mut loaded = 0u64;
     loop {
         match budget {
             Some(s) if start.elapsed() >= Duration::from_secs(s) => break,
-            None if iters >= 300 => break,
+            None if iters >= 2000 => break,
             _ => {}
         }
         iters += 1;
@@ -180,10 +182,14 @@ fn fuzz_checkpoint_loader() {
                 write_zip(&e)
             }
         };
-        if let Err(why) = run_one(&input) {
-            failures.push((why, input));
-            if failures.len() >= 3 {
-                break;
+        match run_one(&input) {
+            Ok(true) => loaded += 1,
+            Ok(false) => {}
+            Err(why) => {
+                failures.push((why, input));
+                if failures.len() >= 3 {
+                    break;
+                }
             }
         }
     }
@@ -193,6 +199,9 @@ fn fuzz_checkpoint_loader() {
         let _ = std::fs::write(&out, input);
         eprintln!("failure {i}: {why} (input saved to {})", out.display());
     }
-    eprintln!("fuzz_checkpoint_loader: {iters} inputs in {:.1?}", start.elapsed());
+    eprintln!(
+        "fuzz_checkpoint_loader: {iters} inputs in {:.1?}, {loaded} loaded and ran a forward",
+        start.elapsed()
+    );
     assert!(failures.is_empty(), "{} loader failures (see stderr)", failures.len());
 }
