@@ -1,15 +1,16 @@
-//! TabPFN v2 regressor in pure Rust: the `torch.save` checkpoint loader, the
-//! `PerFeatureTransformer` forward pass and the regressor pipeline around it.
-//! See `shared/docs/tabpfn-v2-spec.md` for the behaviour reproduced here.
+//! TabPFN v2 regressor in pure Rust: the `torch.save` checkpoint loader (`checkpoint`,
+//! `pickle`), the `PerFeatureTransformer` forward pass (`model`, with `torch_randn` for
+//! the feature positional embedding), the official preprocessing pipeline (`preprocess`,
+//! `numpy_rng`), the ensemble regressor (`regressor`) and where the weights come from
+//! (`weights`). See /work/shared/docs/tabpfn-v2-spec.md for the reference behaviour.
 
 pub mod checkpoint;
 pub mod model;
+pub mod numpy_rng;
 pub mod pickle;
+pub mod preprocess;
+pub mod regressor;
 pub mod torch_randn;
-// Added by the regressor branch (tabpfn-reg):
-// pub mod numpy_rng;
-// pub mod preprocess;
-// pub mod regressor;
-// pub mod weights;
+pub mod weights;
 
 pub use model::{TabPfnConfig, TabPfnModel};

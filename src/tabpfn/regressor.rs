@@ -1,0 +1,708 @@
+//! The TabPFN v2 regressor: ensemble configuration from `random_state`, per-member
+//! preprocessing, model calls, bar-distribution post-processing (spec section 3).
+//!
+//! Behaviour follows `TabPFNRegressor` of tabpfn 2.2.1 with its defaults
+//! (`n_estimators=8`, `softmax_temperature=0.9`, `average_before_softmax=False`,
+//! fingerprint feature on, feature shuffling, target transforms `[None, "safepower"]`).
+//! [`FittedEnsemble`] holds everything `fit` computes and can be used without a model
+//! (member inputs out, member logits in), which is how the golden tests check it.
+//!
+//! Not ported: categorical-feature inference (the official code treats columns with < 4
+//! distinct values as categorical when there are more than 100 train rows; here every
+//! column is numerical — [`official_categorical_columns`] tells when that matters), string columns, sample subsampling, the CPU 1000-row limit.
+//!
+//! `fit` runs every member's preprocessing once and keeps the preprocessed train rows
+//! (already cast to `f32`), so repeated `predict` calls only transform the test rows and
+//! call the model; each member's model call goes through one function
+//! (`TabPfnRegressor::member_logits`) that receives the member's cached train block.
+
+use std::sync::Arc;
+
+use crate::error::{check_finite, Error, Result};
+use crate::surrogate::{Prediction, Surrogate};
+use crate::tabpfn::model::TabPfnModel;
+use crate::tabpfn::numpy_rng::NumpyGenerator;
+use crate::tabpfn::preprocess::{FeatureTransform, FittedMember, Matrix, MemberSpec};
+
+/// Quantile levels reported by [`RegressorOutput::quantiles`] (tabpfn's default list).
+pub const QUANTILES: [f64; 9] = [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9];
+
+/// `REGRESSION_NAN_BORDER_LIMIT_UPPER/LOWER`.
+const BORDER_LIMIT: f64 = 1e3;
+
+/// Regressor hyperparameters (tabpfn names in parentheses).
+#[derive(Clone, Debug, PartialEq)]
+pub struct RegressorConfig {
+    /// Ensemble size (`n_estimators`), default 8.
+    pub n_estimators: usize,
+    /// Logits are divided by this before the softmax (`softmax_temperature`), default 0.9.
+    pub softmax_temperature: f32,
+    /// Seed of the ensemble configuration (`random_state`), default 0.
+    pub random_state: u64,
+    /// Append the salted row-hash feature (`FINGERPRINT_FEATURE`), default true.
+    pub fingerprint: bool,
+}
+
+impl Default for RegressorConfig {
+    fn default() -> Self {
+        RegressorConfig { n_estimators: 8, softmax_temperature: 0.9, random_state: 0, fingerprint: true }
+    }
+}
+
+/// Predictions for a batch of rows.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct RegressorOutput {
+    /// Mean of the predictive bar distribution (with half-normal tails).
+    pub mean: Vec<f64>,
+    /// Median (= the 0.5 quantile).
+    pub median: Vec<f64>,
+    /// Quantiles at [`QUANTILES`] per row.
+    pub quantiles: Vec<[f64; 9]>,
+}
+
+/// The ensemble members for `n` estimators and a seed, exactly as
+/// `EnsembleConfig.generate_for_regression` + `fit_preprocessing` draw them.
+pub fn ensemble_members(n: usize, random_state: u64, fingerprint: bool) -> Vec<MemberSpec> {
+    const MAXINT: i64 = (1 << 31) - 1;
+    let mut rng = NumpyGenerator::new(random_state);
+    let _static_seed = rng.integers(0, MAXINT);
+    let _start = rng.integers(0, 1000);
+    // feature-shift offsets: drawn (and so consumed) but unused with "shuffle".
+    let _shifts = rng.choice_without_replacement(n, n);
+    let combos = [
+        (FeatureTransform::QuantileUniSvd, false),
+        (FeatureTransform::QuantileUniSvd, true),
+        (FeatureTransform::SafePower, false),
+        (FeatureTransform::SafePower, true),
+    ];
+    let mut cfgs = Vec::with_capacity(n);
+    for c in combos.iter() {
+        for _ in 0..n / combos.len() {
+            cfgs.push(*c);
+        }
+    }
+    let left = n - cfgs.len();
+    cfgs.extend_from_slice(&combos[..left]);
+    // fit_preprocessing: infer_random_state(rng) draws one more integer, then the seeds.
+    let _ = rng.integers(0, MAXINT);
+    let seeds = rng.integers_n(0, MAXINT, n);
+    cfgs.into_iter()
+        .zip(seeds)
+        .map(|((transform, target_power), seed)| MemberSpec { seed: seed as u64, transform, target_power, fingerprint })
+        .collect()
+}
+
+/// Columns that the official `TabPFNRegressor` would infer as categorical
+/// (`infer_categorical_features`: more than 100 train rows and fewer than 4 distinct values,
+/// NaN counting as one). This port does not implement the categorical path (ordinal
+/// encoding, column reordering, per-member one-hot / shuffled ordinal encoding) and treats
+/// such columns as numerical; a non-empty result means its predictions deviate from the
+/// official package on this data.
+pub fn official_categorical_columns(x: &[f64], n_rows: usize, n_features: usize) -> Vec<usize> {
+    if n_rows <= 100 || n_features == 0 || x.len() != n_rows * n_features {
+        return Vec::new();
+    }
+    (0..n_features)
+        .filter(|&j| {
+            let mut seen: Vec<u64> = Vec::with_capacity(4);
+            for i in 0..n_rows {
+                let v = x[i * n_features + j];
+                // one key for every NaN, +0 and -0 equal
+                let key = if v.is_nan() { u64::MAX } else if v == 0.0 { 0 } else { v.to_bits() };
+                if !seen.contains(&key) {
+                    seen.push(key);
+                    if seen.len() >= 4 {
+                        return false;
+                    }
+                }
+            }
+            true
+        })
+        .collect()
+}
+
+/// Bucket borders of a member after the inverse target transform, with the logit mask
+/// of buckets that touch a repaired border (`transform_borders_one`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct MemberBorders {
+    pub borders: Vec<f64>,
+    pub cancel: Option<Vec<bool>>,
+}
+
+/// `transform_borders_one` with `repair_nan_borders_after_transform=True`, for a
+/// monotone transform given as a closure.
+pub fn transform_borders(z_borders: &[f32], inverse: impl Fn(f64) -> f64) -> MemberBorders {
+    let mut b: Vec<f64> = z_borders.iter().map(|&v| inverse(v as f64)).collect();
+    let n = b.len();
+    let broken: Vec<bool> = b.iter().map(|&v| !v.is_finite() || !(-BORDER_LIMIT..=BORDER_LIMIT).contains(&v)).collect();
+    let mut cancel: Option<Vec<bool>> = None;
+    if broken.iter().any(|&x| x) && n >= 2 {
+        // _cancel_nan_borders: broken runs touching either end
+        if broken[0] {
+            if let Some(first_good) = broken.iter().position(|&x| !x) {
+                let g = b[first_good];
+                for v in b.iter_mut().take(first_good) {
+                    *v = g;
+                }
+                b[0] = b[1] - 1.0;
+            }
+        }
+        if broken[n - 1] {
+            if let Some(last_good) = broken.iter().rposition(|&x| !x) {
+                let g = b[last_good];
+                for v in b.iter_mut().skip(last_good + 1) {
+                    *v = g;
+                }
+                b[n - 1] = b[n - 2] + 1.0;
+            }
+        }
+        cancel = Some((0..n - 1).map(|k| broken[k] || broken[k + 1]).collect());
+    }
+    // _repair_borders
+    if n >= 2 {
+        if b[n - 1].is_nan() {
+            let largest = b.iter().copied().filter(|v| !v.is_nan()).fold(f64::NEG_INFINITY, f64::max);
+            for v in b.iter_mut() {
+                if v.is_nan() {
+                    *v = largest;
+                }
+            }
+            b[n - 1] *= 2.0;
+        }
+        if b[n - 1] - b[n - 2] < 1e-6 {
+            b[n - 1] *= 1.1;
+        }
+        if b[0] == b[1] {
+            b[0] -= (b[0] * 0.1).abs();
+        }
+    }
+    // descending check (strictly reversed order): flip borders and mask.
+    if n >= 2 && b.windows(2).all(|w| w[0] > w[1]) {
+        b.reverse();
+        if let Some(c) = cancel.as_mut() {
+            c.reverse();
+        }
+    }
+    MemberBorders { borders: b, cancel }
+}
+
+/// Softmax of one logit row (entries at −inf get probability 0).
+fn softmax(logits: &[f64]) -> Vec<f64> {
+    let m = logits.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    if !m.is_finite() {
+        return vec![f64::NAN; logits.len()];
+    }
+    let e: Vec<f64> = logits.iter().map(|&l| (l - m).exp()).collect();
+    let s: f64 = e.iter().sum();
+    e.into_iter().map(|v| v / s).collect()
+}
+
+/// Where each target border `to[j]` falls in the source borders `frm`: the bucket and
+/// the clamped share of it to the left (`_cdf` of tabpfn, precomputed once per member
+/// because the borders do not depend on the row).
+#[derive(Clone, Debug, PartialEq)]
+pub struct TranslationPlan {
+    /// (bucket, share) per target border; `None` = cdf fixed at 0 (t <= frm[0]) or 1
+    /// (t >= frm[last]) given by `fixed`.
+    slots: Vec<Option<(usize, f64)>>,
+    fixed: Vec<f64>,
+}
+
+impl TranslationPlan {
+    /// Plan for translating from borders `frm` to borders `to`.
+    pub fn new(frm: &[f64], to: &[f64]) -> Self {
+        let nb = frm.len() - 1;
+        let mut slots = Vec::with_capacity(to.len());
+        let mut fixed = Vec::with_capacity(to.len());
+        for &t in to {
+            if t <= frm[0] {
+                slots.push(None);
+                fixed.push(0.0);
+                continue;
+            }
+            if t >= frm[nb] {
+                slots.push(None);
+                fixed.push(1.0);
+                continue;
+            }
+            // torch.searchsorted (left) - 1, clamped
+            let b = (frm.partition_point(|&v| v < t) as isize - 1).clamp(0, nb as isize - 1) as usize;
+            let w = frm[b + 1] - frm[b];
+            let mut share = (t - frm[b]) / w;
+            if share.is_nan() {
+                share = 1.0;
+            }
+            slots.push(Some((b, share.clamp(0.0, 1.0))));
+            fixed.push(0.0);
+        }
+        TranslationPlan { slots, fixed }
+    }
+
+    /// Bucket probabilities on the target borders given logits on the source borders
+    /// (`translate_probs_across_borders`). `so_far` is scratch space of len num_buckets.
+    pub fn apply(&self, logits: &[f64], so_far: &mut Vec<f64>) -> Vec<f64> {
+        let p = softmax(logits);
+        so_far.clear();
+        let mut acc = 0.0;
+        for &v in &p {
+            so_far.push(acc);
+            acc += v;
+        }
+        let n = self.slots.len();
+        let mut prev = 0.0; // cdf[0] is set to 0
+        let mut out = Vec::with_capacity(n - 1);
+        for j in 1..n {
+            let c = if j == n - 1 {
+                1.0
+            } else {
+                match self.slots[j] {
+                    Some((b, share)) => (so_far[b] + p[b] * share).clamp(0.0, 1.0),
+                    None => self.fixed[j],
+                }
+            };
+            out.push((c - prev).max(0.0));
+            prev = c;
+        }
+        out
+    }
+}
+
+/// `translate_probs_across_borders(logits, frm, to)`: probabilities of the buckets `to`
+/// under the bar distribution (`logits`, borders `frm`).
+pub fn translate_probs_across_borders(logits: &[f64], frm: &[f64], to: &[f64]) -> Vec<f64> {
+    TranslationPlan::new(frm, to).apply(logits, &mut Vec::new())
+}
+
+/// `HalfNormal(1).icdf(0.5)` = sqrt(2)·erfinv(0.5).
+const HALFNORMAL_MEDIAN: f64 = 0.674_489_750_196_081_7;
+
+/// Mean of the full-support bar distribution with probabilities `p` over `borders`
+/// (half-normal tails on the outer buckets).
+pub fn bar_mean(p: &[f64], borders: &[f64]) -> f64 {
+    let nb = p.len();
+    let c = (2.0 / std::f64::consts::PI).sqrt() / HALFNORMAL_MEDIAN;
+    let mut s = 0.0;
+    for k in 0..nb {
+        let w = borders[k + 1] - borders[k];
+        let m = if k == 0 && nb > 1 {
+            borders[1] - w * c
+        } else if k == nb - 1 && nb > 1 {
+            borders[nb - 1] + w * c
+        } else {
+            borders[k] + w / 2.0
+        };
+        s += p[k] * m;
+    }
+    s
+}
+
+/// Quantile `q` of the bar distribution (`BarDistribution.icdf`, plain bars).
+pub fn bar_icdf(p: &[f64], borders: &[f64], q: f64) -> f64 {
+    let mut cum = Vec::with_capacity(p.len());
+    let mut acc = 0.0;
+    for &v in p {
+        acc += v;
+        cum.push(acc);
+    }
+    bar_icdf_cum(p, &cum, borders, q)
+}
+
+/// [`bar_icdf`] with the cumulative sums of `p` precomputed.
+fn bar_icdf_cum(p: &[f64], cum: &[f64], borders: &[f64], q: f64) -> f64 {
+    let nb = p.len();
+    let idx = cum.partition_point(|&c| c < q).min(nb - 1);
+    let before = if idx == 0 { 0.0 } else { cum[idx - 1] };
+    let rest = q - before;
+    let (l, r) = (borders[idx], borders[idx + 1]);
+    l + (r - l) * rest / p[idx]
+}
+
+/// `mean(y)`, `std(y, ddof=0) + 1e-20` and the z-scored target, as `TabPFNRegressor.fit`.
+pub fn standardize_target(y: &[f64]) -> (f64, f64, Vec<f64>) {
+    let n = y.len() as f64;
+    let mean = pairwise_mean(y);
+    let d: Vec<f64> = y.iter().map(|v| (v - mean) * (v - mean)).collect();
+    let std = (crate::tabpfn::preprocess::pairwise_sum(&d) / n).sqrt() + 1e-20;
+    let yz = y.iter().map(|v| (v - mean) / std).collect();
+    (mean, std, yz)
+}
+
+enum FitState {
+    /// `np.unique(y).size == 1`: every prediction is this value.
+    Constant(f64),
+    Members {
+        members: Vec<FittedMemberCache>,
+        z_borders: Vec<f64>,
+        raw_borders: Vec<f64>,
+    },
+}
+
+/// A fitted member with its model-ready train block and bucket borders.
+struct FittedMemberCache {
+    member: FittedMember,
+    x_train_f32: Vec<f32>,
+    y_train_f32: Vec<f32>,
+    borders: MemberBorders,
+    plan: TranslationPlan,
+}
+
+/// Everything `fit` computes, independent of the model weights (only the model's z-space
+/// borders enter): the members' fitted pipelines, their preprocessed train blocks, their
+/// bucket borders and the raw-space borders of the output distribution. Reused by every
+/// `predict`.
+pub struct FittedEnsemble {
+    n_features: usize,
+    state: FitState,
+}
+
+impl FittedEnsemble {
+    /// Fit the ensemble preprocessing on `n = y.len()` rows (`x` row-major `n x
+    /// n_features`, NaN = missing, inf rejected; `y` finite), for a model with the
+    /// z-space bucket borders `z_borders`.
+    // negated comparisons are deliberate: they reject NaN too
+    #[allow(clippy::neg_cmp_op_on_partial_ord)]
+    pub fn fit(x: &[f64], y: &[f64], n_features: usize, cfg: &RegressorConfig, z_borders: &[f32]) -> Result<Self> {
+        if cfg.n_estimators == 0 {
+            return Err(Error::invalid("n_estimators must be at least 1"));
+        }
+        if !(cfg.softmax_temperature > 0.0) || !cfg.softmax_temperature.is_finite() {
+            return Err(Error::invalid("softmax_temperature must be a positive finite number"));
+        }
+        if n_features == 0 {
+            return Err(Error::dim("n_features must be at least 1"));
+        }
+        let n = y.len();
+        if n == 0 {
+            return Err(Error::dim("at least one training row is needed"));
+        }
+        if x.len() != n * n_features {
+            return Err(Error::dim(format!(
+                "x has {} values, expected {n} rows x {n_features} features = {}",
+                x.len(),
+                n * n_features
+            )));
+        }
+        check_finite(y, "y")?;
+        if let Some(i) = x.iter().position(|v| v.is_infinite()) {
+            return Err(Error::non_finite(format!("x[{i}] is infinite (NaN marks a missing value; inf is not allowed)")));
+        }
+        if y.iter().all(|&v| v == y[0]) {
+            return Ok(FittedEnsemble { n_features, state: FitState::Constant(y[0]) });
+        }
+        let nzb = z_borders.len();
+        if nzb < 2
+            || z_borders.iter().any(|v| !v.is_finite())
+            || z_borders.windows(2).any(|w| !(w[1] >= w[0]))
+            || !(z_borders[1] > z_borders[0])
+            || !(z_borders[nzb - 1] > z_borders[nzb - 2])
+        {
+            return Err(Error::corrupt(format!(
+                "model borders must be >= 2 finite non-decreasing values with positive outer \
+                 bucket widths (got {nzb} values)"
+            )));
+        }
+        let xm = Matrix::new(n, n_features, x.to_vec())?;
+        let (mean, std, yz) = standardize_target(y);
+        // raw-space borders, computed in f32 as torch does (borders * std + mean)
+        let (std32, mean32) = (std as f32, mean as f32);
+        let raw_borders: Vec<f64> = z_borders.iter().map(|&b| (b * std32 + mean32) as f64).collect();
+        let specs = ensemble_members(cfg.n_estimators, cfg.random_state, cfg.fingerprint);
+        let mut members = Vec::with_capacity(specs.len());
+        for spec in &specs {
+            let member = FittedMember::fit(&xm, &yz, spec)?;
+            let borders = match &member.target {
+                None => MemberBorders { borders: z_borders.iter().map(|&v| v as f64).collect(), cancel: None },
+                Some(_) => transform_borders(z_borders, |z| member.inverse_target(z)),
+            };
+            let x_train_f32 = member.x_train.to_f32();
+            let y_train_f32 = member.y_train.iter().map(|&v| v as f32).collect();
+            let zb64: Vec<f64> = z_borders.iter().map(|&v| v as f64).collect();
+            let plan = TranslationPlan::new(&borders.borders, &zb64);
+            members.push(FittedMemberCache { member, x_train_f32, y_train_f32, borders, plan });
+        }
+        let z_borders = z_borders.iter().map(|&v| v as f64).collect();
+        Ok(FittedEnsemble { n_features, state: FitState::Members { members, z_borders, raw_borders } })
+    }
+
+    /// Number of raw input features.
+    pub fn n_features(&self) -> usize {
+        self.n_features
+    }
+
+    /// The constant prediction when the train target was constant.
+    pub fn constant(&self) -> Option<f64> {
+        match self.state {
+            FitState::Constant(c) => Some(c),
+            _ => None,
+        }
+    }
+
+    /// The fitted members (empty for a constant target).
+    pub fn members(&self) -> Vec<&FittedMember> {
+        match &self.state {
+            FitState::Members { members, .. } => members.iter().map(|m| &m.member).collect(),
+            _ => Vec::new(),
+        }
+    }
+
+    /// The members' bucket borders (empty for a constant target).
+    pub fn member_borders(&self) -> Vec<&MemberBorders> {
+        match &self.state {
+            FitState::Members { members, .. } => members.iter().map(|m| &m.borders).collect(),
+            _ => Vec::new(),
+        }
+    }
+
+    /// Model-ready train block of member `i`: (x_train `n x F` f32, y_train f32, F).
+    pub fn member_train(&self, i: usize) -> Option<(&[f32], &[f32], usize)> {
+        match &self.state {
+            FitState::Members { members, .. } => members
+                .get(i)
+                .map(|m| (m.x_train_f32.as_slice(), m.y_train_f32.as_slice(), m.member.n_features())),
+            _ => None,
+        }
+    }
+
+    /// Check raw test rows; returns the row count.
+    fn check_test(&self, x: &[f64]) -> Result<usize> {
+        let f = self.n_features;
+        if x.len() % f != 0 {
+            return Err(Error::dim(format!("x has {} values, not a multiple of {f} features", x.len())));
+        }
+        if let Some(i) = x.iter().position(|v| v.is_infinite()) {
+            return Err(Error::non_finite(format!("x[{i}] is infinite (NaN marks a missing value; inf is not allowed)")));
+        }
+        Ok(x.len() / f)
+    }
+
+    /// Preprocess raw test rows for member `i` (model-ready `n_test x F` f32).
+    pub fn member_test(&self, i: usize, x: &[f64]) -> Result<Vec<f32>> {
+        let n_test = self.check_test(x)?;
+        let m = match &self.state {
+            FitState::Members { members, .. } => members.get(i).ok_or_else(|| Error::invalid(format!("no member {i}")))?,
+            _ => return Err(Error::state("constant target: there are no members")),
+        };
+        let xm = Matrix::new(n_test, self.n_features, x.to_vec())?;
+        Ok(m.member.transform(&xm)?.to_f32())
+    }
+
+    /// Combine per-member raw model logits (`member_logits[i]` is `n_test x num_buckets`,
+    /// before the temperature) into the predictive distribution and its summaries.
+    pub fn combine(&self, member_logits: &[Vec<f32>], n_test: usize, softmax_temperature: f32) -> Result<RegressorOutput> {
+        let (members, z_borders, raw_borders) = match &self.state {
+            FitState::Constant(c) => {
+                return Ok(RegressorOutput {
+                    mean: vec![*c; n_test],
+                    median: vec![*c; n_test],
+                    quantiles: vec![[*c; 9]; n_test],
+                })
+            }
+            FitState::Members { members, z_borders, raw_borders } => (members, z_borders, raw_borders),
+        };
+        if member_logits.len() != members.len() {
+            return Err(Error::dim(format!("{} member logit blocks for {} members", member_logits.len(), members.len())));
+        }
+        let nb = z_borders.len() - 1;
+        let mut probs = vec![0.0f64; n_test * nb];
+        let mut scratch = Vec::with_capacity(nb);
+        for (m, logits) in members.iter().zip(member_logits) {
+            if logits.len() != n_test * nb {
+                return Err(Error::dim(format!("model returned {} logits, expected {n_test} x {nb}", logits.len())));
+            }
+            for r in 0..n_test {
+                let mut row: Vec<f64> =
+                    logits[r * nb..(r + 1) * nb].iter().map(|&v| (v / softmax_temperature) as f64).collect();
+                if let Some(c) = &m.borders.cancel {
+                    for (v, &cm) in row.iter_mut().zip(c) {
+                        if cm {
+                            *v = f64::NEG_INFINITY;
+                        }
+                    }
+                }
+                let p = m.plan.apply(&row, &mut scratch);
+                for (acc, v) in probs[r * nb..(r + 1) * nb].iter_mut().zip(p) {
+                    *acc += v;
+                }
+            }
+        }
+        let ne = members.len() as f64;
+        let mut out = RegressorOutput::default();
+        for r in 0..n_test {
+            // logits = log(mean probs); the bar distribution takes softmax(logits).
+            let lp: Vec<f64> = probs[r * nb..(r + 1) * nb].iter().map(|&v| (v / ne).ln()).collect();
+            let p = softmax(&lp);
+            out.mean.push(bar_mean(&p, raw_borders));
+            scratch.clear();
+            let mut acc = 0.0;
+            for &v in &p {
+                acc += v;
+                scratch.push(acc);
+            }
+            let mut qs = [0.0; 9];
+            for (k, &q) in QUANTILES.iter().enumerate() {
+                qs[k] = bar_icdf_cum(&p, &scratch, raw_borders, q);
+            }
+            out.median.push(bar_icdf_cum(&p, &scratch, raw_borders, 0.5));
+            out.quantiles.push(qs);
+        }
+        Ok(out)
+    }
+}
+
+/// TabPFN v2 regressor over a shared model.
+pub struct TabPfnRegressor {
+    model: Arc<TabPfnModel>,
+    cfg: RegressorConfig,
+    fitted: Option<FittedEnsemble>,
+}
+
+impl TabPfnRegressor {
+    /// New unfitted regressor.
+    pub fn new(model: Arc<TabPfnModel>, cfg: RegressorConfig) -> Self {
+        TabPfnRegressor { model, cfg, fitted: None }
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &RegressorConfig {
+        &self.cfg
+    }
+
+    /// The fitted ensemble, after `fit`.
+    pub fn ensemble(&self) -> Option<&FittedEnsemble> {
+        self.fitted.as_ref()
+    }
+
+    /// Fit on `n = y.len()` rows: `x` is `n x n_features` row-major (NaN allowed = missing),
+    /// `y` finite. Runs every member's preprocessing once; nothing is sent to the model.
+    pub fn fit(&mut self, x: &[f64], y: &[f64], n_features: usize) -> Result<()> {
+        self.fitted = None;
+        let nb = self.model.num_buckets();
+        let zb = self.model.borders();
+        if nb == 0 || zb.len() != nb + 1 {
+            return Err(Error::corrupt(format!("model has {} borders for {nb} buckets", zb.len())));
+        }
+        self.fitted = Some(FittedEnsemble::fit(x, y, n_features, &self.cfg, zb)?);
+        Ok(())
+    }
+
+    /// One member's raw logits for its preprocessed test rows. The member's train block is
+    /// the cached one from `fit` (the same for every predict call, so a model that caches
+    /// its train-row representation can key on it).
+    fn member_logits(&self, ens: &FittedEnsemble, i: usize, x_test: &[f32]) -> Result<Vec<f32>> {
+        let (xtr, ytr, f) = ens.member_train(i).ok_or_else(|| Error::invalid(format!("no member {i}")))?;
+        self.model.forward(xtr, ytr, x_test, f)
+    }
+
+    /// Predict for `m = x.len() / n_features` rows.
+    pub fn predict(&self, x: &[f64]) -> Result<RegressorOutput> {
+        let ens = self.fitted.as_ref().ok_or_else(|| Error::state("predict called before fit"))?;
+        let n_test = ens.check_test(x)?;
+        if n_test == 0 {
+            return Ok(RegressorOutput::default());
+        }
+        if ens.constant().is_some() {
+            return ens.combine(&[], n_test, self.cfg.softmax_temperature);
+        }
+        let n_members = ens.members().len();
+        let mut logits = Vec::with_capacity(n_members);
+        for i in 0..n_members {
+            let xt = ens.member_test(i, x)?;
+            logits.push(self.member_logits(ens, i, &xt)?);
+        }
+        ens.combine(&logits, n_test, self.cfg.softmax_temperature)
+    }
+}
+
+fn pairwise_mean(y: &[f64]) -> f64 {
+    crate::tabpfn::preprocess::pairwise_sum(y) / y.len() as f64
+}
+
+impl Surrogate for TabPfnRegressor {
+    fn name(&self) -> &'static str {
+        "tabpfn"
+    }
+
+    fn fit(&mut self, z: &[f64], y: &[f64], dim: usize) -> Result<()> {
+        TabPfnRegressor::fit(self, z, y, dim)
+    }
+
+    /// Mean, and a spread `(q90 - q10) / 2.563` (the 10-90 % range of a normal is
+    /// 2.563 standard deviations).
+    fn predict(&mut self, z: &[f64]) -> Result<Prediction> {
+        let o = TabPfnRegressor::predict(self, z)?;
+        let std = o.quantiles.iter().map(|q| (q[8] - q[0]) / 2.563).collect();
+        Ok(Prediction { mean: o.mean, std: Some(std) })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_members_match_official_layout() {
+        let m = ensemble_members(8, 0, true);
+        let seeds: Vec<u64> = m.iter().map(|s| s.seed).collect();
+        assert_eq!(seeds, vec![1167425778, 1202413557, 2008052738, 595598245, 1752032165, 1440696407, 5880883, 846428919]);
+        let kinds: Vec<(FeatureTransform, bool)> = m.iter().map(|s| (s.transform, s.target_power)).collect();
+        use FeatureTransform::*;
+        assert_eq!(
+            kinds,
+            vec![
+                (QuantileUniSvd, false),
+                (QuantileUniSvd, false),
+                (QuantileUniSvd, true),
+                (QuantileUniSvd, true),
+                (SafePower, false),
+                (SafePower, false),
+                (SafePower, true),
+                (SafePower, true)
+            ]
+        );
+        let one = ensemble_members(1, 0, false);
+        assert_eq!((one[0].transform, one[0].target_power), (QuantileUniSvd, false));
+    }
+
+    #[test]
+    fn categorical_detection_follows_official_rule() {
+        // 101 rows: col 0 has 3 values (+ NaN -> 4: numerical), col 1 has 3 values
+        let mut x = Vec::new();
+        for i in 0..101 {
+            x.push(if i == 0 { f64::NAN } else { (i % 3) as f64 });
+            x.push((i % 3) as f64);
+            x.push(i as f64);
+        }
+        assert_eq!(official_categorical_columns(&x, 101, 3), vec![1]);
+        assert!(official_categorical_columns(&x[..300], 100, 3).is_empty());
+    }
+
+    #[test]
+    fn identity_translation_is_softmax() {
+        let b = [-2.0, -1.0, 0.0, 1.5, 3.0];
+        let l = [0.1, -0.3, 2.0, 0.5];
+        let p = translate_probs_across_borders(&l, &b, &b);
+        let s = softmax(&l);
+        for (a, c) in p.iter().zip(&s) {
+            assert!((a - c).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn icdf_and_mean_of_uniform_bars() {
+        let b = [0.0, 1.0, 2.0, 3.0, 4.0];
+        let p = [0.25; 4];
+        assert!((bar_icdf(&p, &b, 0.5) - 2.0).abs() < 1e-12);
+        assert!((bar_icdf(&p, &b, 0.1) - 0.4).abs() < 1e-12);
+        // symmetric tails: mean stays at the centre
+        assert!((bar_mean(&p, &b) - 2.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn broken_borders_are_cancelled() {
+        let zb: Vec<f32> = vec![-3.0, -1.0, 0.0, 1.0, 3.0];
+        let mb = transform_borders(&zb, |z| if z > 2.0 { f64::INFINITY } else { z });
+        assert_eq!(mb.cancel, Some(vec![false, false, false, true]));
+        assert_eq!(mb.borders[4], 2.0);
+        assert!(mb.borders.iter().all(|v| v.is_finite()));
+    }
+}
