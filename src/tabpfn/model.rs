@@ -14,8 +14,11 @@
 //! Work layout: the train rows go through all layers once per call and leave, per layer and
 //! token column, head 0's item-attention keys/values; test rows then run in chunks that only
 //! compute what they need (no K/V for test rows, last layer only for the target token).
-//! Token-wise linear maps run as large faer GEMMs (one thread by default); attention,
-//! layer norm and GELU are vectorizable loops compiled for AVX2/FMA when the CPU has them.
+//! Token-wise linear maps run as large faer GEMMs (one thread, `Par::Seq`); attention,
+//! layer norm and GELU are vectorizable loops compiled for AVX-512 or AVX2/FMA when the
+//! CPU has them (run-time dispatch, same math). Memory: the train rows need about
+//! `n_train * T * 5E` floats (T = feature groups + 1), test rows are processed in chunks
+//! of at most 8192 tokens.
 
 use super::checkpoint::Checkpoint;
 use super::pickle::{Id, Node};
@@ -43,9 +46,6 @@ pub struct TabPfnConfig {
     pub num_buckets: usize,
     /// Seed of the feature positional embedding RNG (`torch.manual_seed(seed)`).
     pub seed: u64,
-    /// Threads for the GEMMs (1 = sequential, the default; >1 needs faer's rayon feature,
-    /// which this crate does not enable, so it is clamped to 1).
-    pub threads: usize,
 }
 
 /// Weights of one `PerFeatureEncoderLayer`.
@@ -185,7 +185,6 @@ fn parse_config(ck: &Checkpoint, cfg: Id) -> Result<TabPfnConfig> {
         features_per_group,
         num_buckets: pos("num_buckets", None, 1 << 24)?,
         seed: seed as u64,
-        threads: 1,
     })
 }
 
