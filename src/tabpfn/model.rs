@@ -997,6 +997,21 @@ pub(crate) mod kernels {
         let scale = 1.0 / (d as f32).sqrt();
         for r in 0..rows {
             let base = &qkv[r * t * 3 * e..(r + 1) * t * 3 * e];
+            let att_row = &mut att[r * nq * e..(r + 1) * nq * e];
+            let blocked = match (d, t.div_ceil(8) * 8) {
+                (16, 8) => fa_row::<16, 8>(base, att_row, e, h, t, q0, nq, scale),
+                (16, 16) => fa_row::<16, 16>(base, att_row, e, h, t, q0, nq, scale),
+                (16, 24) => fa_row::<16, 24>(base, att_row, e, h, t, q0, nq, scale),
+                (16, 32) => fa_row::<16, 32>(base, att_row, e, h, t, q0, nq, scale),
+                (32, 8) => fa_row::<32, 8>(base, att_row, e, h, t, q0, nq, scale),
+                (32, 16) => fa_row::<32, 16>(base, att_row, e, h, t, q0, nq, scale),
+                (32, 24) => fa_row::<32, 24>(base, att_row, e, h, t, q0, nq, scale),
+                (32, 32) => fa_row::<32, 32>(base, att_row, e, h, t, q0, nq, scale),
+                _ => false,
+            };
+            if blocked {
+                continue;
+            }
             for qi in 0..nq {
                 let tq = q0 + qi;
                 for hh in 0..h {
@@ -1006,6 +1021,73 @@ pub(crate) mod kernels {
                 }
             }
         }
+    }
+
+    /// Feature attention of one row with head size `D` and `T <= NP` tokens (NP a multiple
+    /// of 8): keys transposed into a zero-padded `D x NP` tile, scores of 4 queries at a
+    /// time accumulated in registers (independent FMA chains), then softmax and `P V`.
+    /// Returns true (handled).
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn fa_row<const D: usize, const NP: usize>(
+        base: &[f32],
+        att_row: &mut [f32],
+        e: usize,
+        h: usize,
+        t: usize,
+        q0: usize,
+        nq: usize,
+        scale: f32,
+    ) -> bool {
+        for hh in 0..h {
+            let mut kt = [[0f32; NP]; D];
+            for u in 0..t {
+                let k: &[f32; D] = base[u * 3 * e + e + hh * D..u * 3 * e + e + hh * D + D].try_into().unwrap();
+                for dd in 0..D {
+                    kt[dd][u] = k[dd];
+                }
+            }
+            let mut qi = 0;
+            while qi < nq {
+                let nblk = (nq - qi).min(4);
+                let mut qs = [[0f32; D]; 4];
+                for j in 0..4 {
+                    let tq = q0 + qi + j.min(nblk - 1);
+                    let q: &[f32; D] = base[tq * 3 * e + hh * D..tq * 3 * e + hh * D + D].try_into().unwrap();
+                    for dd in 0..D {
+                        qs[j][dd] = q[dd] * scale;
+                    }
+                }
+                let mut acc = [[0f32; NP]; 4];
+                for dd in 0..D {
+                    let k = &kt[dd];
+                    for j in 0..4 {
+                        let qv = qs[j][dd];
+                        for i in 0..NP {
+                            acc[j][i] += qv * k[i];
+                        }
+                    }
+                }
+                for (j, a) in acc.iter_mut().enumerate().take(nblk) {
+                    let s = &mut a[..t];
+                    let inv = softmax_unnormalized(s);
+                    let mut o = [0f32; D];
+                    for (u, &p) in s.iter().enumerate() {
+                        let v: &[f32; D] =
+                            base[u * 3 * e + 2 * e + hh * D..u * 3 * e + 2 * e + hh * D + D].try_into().unwrap();
+                        for dd in 0..D {
+                            o[dd] += p * v[dd];
+                        }
+                    }
+                    let out = &mut att_row[(qi + j) * e + hh * D..(qi + j) * e + hh * D + D];
+                    for dd in 0..D {
+                        out[dd] = o[dd] * inv;
+                    }
+                }
+                qi += nblk;
+            }
+        }
+        true
     }
 
     /// Item attention among the `n` train rows, per token column and head.
