@@ -425,6 +425,14 @@ typedef struct tfms3_episode_info {
    * Whether it ended by termination (else by truncation or a search round).
    */
   bool terminated;
+  /**
+   * Environment steps spent in search rollouts so far.
+   */
+  uint64_t search_env_steps;
+  /**
+   * Search rounds completed so far.
+   */
+  uint64_t search_rounds;
 } tfms3_episode_info;
 
 /**

@@ -7,7 +7,7 @@
 //! * `post_processing_*`: official raw member logits -> our borders / translation /
 //!   averaging / mean / quantiles vs the official outputs;
 //! * `end_to_end_*`: the tiny random-weight checkpoint through our model + pipeline
-//!   (ignored until the model branch is merged).
+//!   with the model merged.
 
 use std::collections::HashMap;
 use std::path::PathBuf;
@@ -272,7 +272,6 @@ fn end_to_end(file: &str, n_estimators: usize, random_state: u64, fingerprint: b
 }
 
 #[test]
-#[ignore = "needs tabpfn model merge (src/tabpfn/model.rs is a placeholder on this branch)"]
 fn end_to_end_search_shape_no_fingerprint() {
     let (em, _) = end_to_end("e2e_search.txt", 8, 0, false);
     assert!(em < 1e-3, "mean rel err {em}");
@@ -281,7 +280,6 @@ fn end_to_end_search_shape_no_fingerprint() {
 /// The `Surrogate` interface over the regressor: name, fit/predict, repeated predicts reuse
 /// the fitted preprocessing and give identical results, the spread is non-negative.
 #[test]
-#[ignore = "needs tabpfn model merge (src/tabpfn/model.rs is a placeholder on this branch)"]
 fn surrogate_interface() {
     use tfms3::surrogate::Surrogate;
     use tfms3::tabpfn::regressor::TabPfnRegressor;
@@ -301,7 +299,6 @@ fn surrogate_interface() {
 }
 
 #[test]
-#[ignore = "needs tabpfn model merge (src/tabpfn/model.rs is a placeholder on this branch)"]
 fn end_to_end_nan_no_fingerprint() {
     let (em, _) = end_to_end("e2e_nan.txt", 5, 42, false);
     assert!(em < 1e-3, "mean rel err {em}");
@@ -319,7 +316,6 @@ fn end_to_end_nan_no_fingerprint() {
 /// is within the official pipeline's own one-ulp noise (worst of 4 perturbations, with
 /// a small margin).
 #[test]
-#[ignore = "needs tabpfn model merge (src/tabpfn/model.rs is a placeholder on this branch)"]
 fn end_to_end_defaults_within_official_ulp_noise() {
     for (file, n, rs) in [("e2e_search.txt", 8, 0), ("e2e_nan.txt", 5, 42)] {
         let g = load(file);
@@ -342,7 +338,6 @@ fn end_to_end_defaults_within_official_ulp_noise() {
 /// * our own preprocessing + model give the official logits for every member whose
 ///   fingerprint column came out bit-identical (at least member 0 does).
 #[test]
-#[ignore = "needs tabpfn model merge (src/tabpfn/model.rs is a placeholder on this branch)"]
 fn end_to_end_member_logits_with_fingerprint() {
     let g = load("post.txt");
     let gm = load("members_post.txt");
@@ -482,7 +477,6 @@ fn cli_bad_files_are_clear_errors() {
 }
 
 #[test]
-#[ignore = "needs tabpfn model merge (src/tabpfn/model.rs is a placeholder on this branch)"]
 fn cli_end_to_end_no_fingerprint() {
     let g = load("e2e_search.txt");
     let (xtr, ytr, xte) = (&g["x_train"], &g["y_train"], &g["x_test"]);
