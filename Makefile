@@ -15,7 +15,7 @@ NATIVE_LIBS := -lgcc_s -lutil -lrt -lpthread -lm -ldl -lc
 CFLAGS ?= -O2 -g -Wall -Wextra -Werror=implicit-function-declaration
 VERSION := $(shell sed -n 's/^version = "\(.*\)"/\1/p' Cargo.toml | head -1)
 
-.PHONY: all lib header check-header test test-all main-run test-rust test-c test-cpp test-install install uninstall clean help setup main
+.PHONY: all lib header check-header fuzz-loader test test-all main-run test-rust test-c test-cpp test-install install uninstall clean help setup main
 
 # Sections: MuJoCo C hosts + training CLI, Python bindings, FMUs.
 include make/envs.mk
@@ -90,7 +90,13 @@ test-install: lib
 test: setup
 	$(MAKE) --no-print-directory test-all
 
-test-all: check-header test-rust test-c test-cpp test-install test-envs-all test-tfms3-mujoco test-python test-fmu
+# Bounded fuzzing of the TabPFN checkpoint loader (cargo-fuzz when available, else the
+# stable mutation fuzzer in tests/tabpfn_loader_fuzz.rs).
+FUZZ_SECONDS ?= 30
+fuzz-loader:
+	bash scripts/fuzz_tabpfn_loader.sh $(FUZZ_SECONDS)
+
+test-all: check-header test-rust test-c test-cpp test-install test-envs-all test-tfms3-mujoco test-python test-fmu fuzz-loader
 
 # ---- install -----------------------------------------------------------------------
 install: lib
