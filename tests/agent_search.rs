@@ -228,3 +228,37 @@ fn checkpoint_keeps_the_gradient_history() {
     assert_eq!(ha.to_matrix(), hb.to_matrix(), "same snapshots in the same order");
     assert_eq!(ha.pushes(), hb.pushes(), "same stride phase");
 }
+
+#[test]
+fn tabpfn_surrogate_runs_a_round_from_a_checkpoint_path() {
+    let mut c = cfg("tfms3");
+    // The committed tiny random-weight checkpoint in the official format: this checks the
+    // wiring (lookup, load, fit/predict through the Surrogate trait), not the model quality.
+    let ckpt = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/tabpfn/tiny.ckpt");
+    c.set("surrogate", "tabpfn").unwrap();
+    c.set("tabpfn_model", ckpt).unwrap();
+    c.set("tabpfn_n_estimators", "2").unwrap();
+    let mut a = agent(&c);
+    let mut env = bandit();
+    let mut on_ep = |_: &tfms3_episode_info| true;
+    a.train(&mut env, 300, &mut on_ep, &mut |_: &mut Agent, _: &mut dyn Env| Ok(())).unwrap();
+    let mut search = SearchState::default();
+    let log = std::env::temp_dir().join(format!("tfms3_tabpfn_round_{}.jsonl", std::process::id()));
+    let _ = std::fs::remove_file(&log);
+    search.log_path = Some(log.clone());
+    let r = search.run_round(&mut a, &mut env).unwrap();
+    assert_eq!(r.rollouts, 10);
+    let line = std::fs::read_to_string(&log).unwrap();
+    let _ = std::fs::remove_file(&log);
+    assert!(line.contains("\"surrogate\":\"tabpfn\""), "{line}");
+
+    // A missing checkpoint is a clear NOT_FOUND that names the path.
+    let mut c2 = cfg("tfms3");
+    c2.set("surrogate", "tabpfn").unwrap();
+    c2.set("tabpfn_model", "/nonexistent/tabpfn-v2-regressor.ckpt").unwrap();
+    let mut b = agent(&c2);
+    b.train(&mut env, 300, &mut on_ep, &mut |_: &mut Agent, _: &mut dyn Env| Ok(())).unwrap();
+    let e = SearchState::default().run_round(&mut b, &mut env).unwrap_err();
+    assert_eq!(e.status, tfms3_status::TFMS3_NOT_FOUND, "{}", e.message);
+    assert!(e.message.contains("/nonexistent/tabpfn-v2-regressor.ckpt"), "{}", e.message);
+}
