@@ -1,11 +1,11 @@
 #!/usr/bin/env bash
 # The README's main job: a short TFM-S3 training run on HalfCheetah-v5 (a few minutes on
 # 2 cores) with the search starting early, then its learning-curve plot.
-# Environment overrides: STEPS (default 20000), SEED (0), OUT (runs/main), SURROGATE
+# Environment overrides: STEPS (default 50000), SEED (0), OUT (runs/main), SURROGATE
 # (tabpfn when its weights are found, else gp).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-STEPS="${STEPS:-20000}"
+STEPS="${STEPS:-50000}"
 SEED="${SEED:-0}"
 OUT="${OUT:-runs/main}"
 if [ -z "${SURROGATE:-}" ]; then
@@ -21,8 +21,8 @@ rm -rf "$OUT"
 mkdir -p "$(dirname "$OUT")"
 echo "main: TFM-S3 ($SURROGATE surrogate) on HalfCheetah-v5, $STEPS steps, seed $SEED -> $OUT"
 build/tfms3-mujoco --env HalfCheetah-v5 --variant tfms3 --surrogate "$SURROGATE" --steps "$STEPS" --seed "$SEED" \
-    --out "$OUT" --eval-every 5000 --eval-episodes 3 \
-    --set start_steps=5000 --set search_start=10000 --set search_period=5000
+    --out "$OUT" --eval-every 5000 --eval-episodes 5 \
+    --set start_steps=10000 --set search_start=25000 --set search_period=5000
 PYTHONPATH=bindings/python .venv/bin/python -m tfms3.plot "$OUT" --out "$OUT/curves.png"
 echo "main: rounds logged in $OUT/search.jsonl:"
 .venv/bin/python - "$OUT/search.jsonl" <<'PY'
