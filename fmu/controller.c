@@ -112,12 +112,26 @@ static int build_config(fmu_instance *c, tfms3_config *cfg) {
 
 /* Whether the agent takes FMU_OBS_DIM observations and gives FMU_ACT_DIM actions. */
 static int check_dims(fmu_instance *c, tfms3_agent *a, const char *path) {
-    double obs[FMU_OBS_DIM] = {0}, act[FMU_ACT_DIM];
-    tfms3_status s = tfms3_act(a, obs, FMU_OBS_DIM, act, FMU_ACT_DIM);
+    uint32_t od = 0, ad = 0;
+    tfms3_status s = tfms3_agent_dims(a, &od, &ad, NULL, NULL);
     if (s != TFMS3_OK) {
-        fmu_log(c, fmi2Error, "checkpoint '%s' does not fit this FMU (%d observations, %d actions): %s", path,
-                FMU_OBS_DIM, FMU_ACT_DIM, tfms3_last_error_message());
+        fmu_log(c, fmi2Error, "checkpoint '%s': %s", path, tfms3_last_error_message());
         return 0;
+    }
+    if (od != FMU_OBS_DIM || ad != FMU_ACT_DIM) {
+        fmu_log(c, fmi2Error, "checkpoint '%s' is for %u observations / %u actions, this FMU has %d / %d", path,
+                (unsigned)od, (unsigned)ad, FMU_OBS_DIM, FMU_ACT_DIM);
+        return 0;
+    }
+    double lo[FMU_ACT_DIM], hi[FMU_ACT_DIM];
+    if (tfms3_agent_dims(a, NULL, NULL, lo, hi) != TFMS3_OK) return 0;
+    for (int j = 0; j < FMU_ACT_DIM; j++) {
+        if (lo[j] != FMU_ACT_LOW[j] || hi[j] != FMU_ACT_HIGH[j]) {
+            fmu_log(c, fmi2Error,
+                    "checkpoint '%s' has action bounds [%g, %g] for action[%d], this FMU [%g, %g]", path, lo[j],
+                    hi[j], j, FMU_ACT_LOW[j], FMU_ACT_HIGH[j]);
+            return 0;
+        }
     }
     return 1;
 }

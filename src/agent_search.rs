@@ -109,6 +109,8 @@ impl SearchState {
         let q = cfg.grad_window as usize;
         let have = agent.grad_history.as_ref().map_or(0, |h| h.len());
         if have < q {
+            // Not possible at this step: the due flag is cleared (the next due step sets it).
+            agent.search_due = false;
             return Err(Error::state(format!(
                 "a search round needs grad_window = {q} actor-gradient snapshots, {have} recorded so far \
                  (actor updates start after start_steps = {} env steps, one every policy_delay = {} updates)",

@@ -112,7 +112,7 @@ fn schedule_in_cosimulation_mode_and_search_before_snapshots() {
                 let e = r.unwrap_err();
                 assert_eq!(e.status, tfms3_status::TFMS3_INVALID_STATE);
                 assert!(e.message.contains("grad_window"), "{}", e.message);
-                a.search_due = false;
+                assert!(!a.search_due, "an impossible round clears the due flag");
             } else {
                 let r = r.unwrap();
                 assert_eq!(r.rollouts, 10);

@@ -56,7 +56,7 @@ pub unsafe extern "C" fn tfms3_search_due(agent: *const tfms3_agent) -> bool {
 /// `accept`), `search_due` is cleared, and `result_out` (may be NULL) is filled.
 ///
 /// Errors: `TFMS3_INVALID_STATE` when fewer than `grad_window` actor-gradient snapshots
-/// exist yet or the variant is `td3`; a failing callback aborts the round with its
+/// exist yet (this also clears `search_due`: the round is skipped) or the variant is `td3`; a failing callback aborts the round with its
 /// status, the actor stays as before the round, and the counters show the env steps spent.
 ///
 /// # Safety

@@ -192,7 +192,7 @@ def test_checkpoint_of_other_sizes_is_refused(tfms3, tmp_path, log):
     with pytest.raises(Exception):
         simulate(require(CONTROLLER), stop_time=0.1, step_size=0.1, start_values={"checkpoint": str(ck)},
                      fmi_type="CoSimulation", log=log)
-    assert "does not fit this FMU (17 observations, 6 actions)" in log.text(), log.text()
+    assert "is for 1 observations / 1 actions, this FMU has 17 / 6" in log.text(), log.text()
 
 
 def test_corrupt_checkpoint_is_refused(tmp_path, log):

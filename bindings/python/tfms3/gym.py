@@ -36,6 +36,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Tuple, Union
 
+from .errors import InvalidStateError
+
 import numpy as np
 
 try:
@@ -276,7 +278,14 @@ def _run(agent: Agent, train_env: GymEnv, eval_env: GymEnv, search_env: GymEnv, 
                 obs = train_env.reset(seed + EPISODE_SEED_STRIDE * episode)
                 action, info = agent.step(obs)
             if info.search_due:
-                res.searches.append(agent.search_round(search_env))
+                try:
+                    res.searches.append(agent.search_round(search_env))
+                except InvalidStateError as e:
+                    # Due, but not possible yet (fewer than grad_window gradient snapshots):
+                    # skipped (the library clears search_due) and logged, as
+                    # library-driven training does.
+                    with open(Path(out) / "search.jsonl", "a") as f:
+                        f.write(json.dumps({"env_step": info.env_steps, "skipped": str(e)}) + "\n")
             if step % eval_every == 0 or step == steps:
                 evaluate(step)
             if step % ckpt_every == 0:
