@@ -353,6 +353,26 @@ static int do_eval(tfms3_agent *agent, const tfms3_env *eval_env, const args *a,
 
 static void mujoco_warning(const char *msg) { fprintf(stderr, "mujoco warning: %s\n", msg); }
 
+/* mkdir -p: create `path` and its missing parents. */
+static int mkdir_p(const char *path) {
+    char buf[4096];
+    size_t n = strlen(path);
+    if (n == 0 || n >= sizeof buf) {
+        errno = ENAMETOOLONG;
+        return -1;
+    }
+    memcpy(buf, path, n + 1);
+    for (size_t i = 1; i <= n; i++) {
+        if (buf[i] == '/' || buf[i] == '\0') {
+            char c = buf[i];
+            buf[i] = '\0';
+            if (mkdir(buf, 0777) != 0 && errno != EEXIST) return -1;
+            buf[i] = c;
+        }
+    }
+    return 0;
+}
+
 int main(int argc, char **argv) {
     args a;
     if (parse_args(argc, argv, &a)) {
@@ -360,7 +380,7 @@ int main(int argc, char **argv) {
         return 2;
     }
     mju_user_warning = mujoco_warning;
-    if (mkdir(a.out, 0777) != 0 && errno != EEXIST) {
+    if (mkdir_p(a.out) != 0) {
         fprintf(stderr, "tfms3-mujoco: cannot create %s: %s\n", a.out, strerror(errno));
         return 1;
     }
