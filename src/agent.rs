@@ -153,11 +153,6 @@ impl Agent {
         Ok(())
     }
 
-    /// Deterministic action of an arbitrary actor parameter vector (search candidates).
-    pub fn act_params(&mut self, params: &[f32], obs: &[f32], out: &mut [f32]) {
-        self.td3.act_with(params, obs, &mut self.tape, out);
-    }
-
     fn check_obs(&self, obs: &[f64]) -> Result<()> {
         if obs.len() != self.obs_dim {
             return Err(Error::dim(format!("observation has {} entries, obs_dim is {}", obs.len(), self.obs_dim)));

@@ -13,21 +13,8 @@ first use.
 from ._lib import BINDINGS_VERSION, candidate_paths, library_path, load_library, version
 from .agent import Agent, EpisodeInfo, SearchResult, Stats, StepInfo, config_text, default_config
 from .env import CallbackEnv, PyEnv
-from .errors import (
-    CallbackFailedError,
-    CorruptFileError,
-    DimensionMismatchError,
-    Error,
-    InvalidArgumentError,
-    InvalidStateError,
-    IoError,
-    LibraryError,
-    NonFiniteError,
-    NotFoundError,
-    NullPointerError,
-    PanicError,
-    StoppedError,
-)
+from . import errors as _errors
+from .errors import *  # noqa: F401,F403  (the exception classes, one per status)
 
 __version__ = BINDINGS_VERSION
 
@@ -46,17 +33,4 @@ __all__ = [
     "candidate_paths",
     "version",
     "BINDINGS_VERSION",
-    "Error",
-    "LibraryError",
-    "NullPointerError",
-    "InvalidArgumentError",
-    "DimensionMismatchError",
-    "NonFiniteError",
-    "CallbackFailedError",
-    "IoError",
-    "CorruptFileError",
-    "InvalidStateError",
-    "NotFoundError",
-    "PanicError",
-    "StoppedError",
-]
+] + [n for n in _errors.__all__ if n != "error_for_status"]
