@@ -242,28 +242,34 @@ impl TranslationPlan {
     /// (`translate_probs_across_borders`). `so_far` is scratch space of len num_buckets.
     pub fn apply(&self, logits: &[f64], so_far: &mut Vec<f64>) -> Vec<f64> {
         let p = softmax(logits);
+        let mut out = vec![0.0; self.slots.len().saturating_sub(1)];
+        self.accumulate(&p, so_far, &mut out);
+        out
+    }
+
+    /// Adds the translated bucket probabilities of the source-bucket probabilities `p`
+    /// to `out` (len = target buckets). `so_far` is scratch space.
+    pub fn accumulate<T: Copy + Into<f64>>(&self, p: &[T], so_far: &mut Vec<f64>, out: &mut [f64]) {
         so_far.clear();
         let mut acc = 0.0;
-        for &v in &p {
+        for &v in p {
             so_far.push(acc);
-            acc += v;
+            acc += v.into();
         }
         let n = self.slots.len();
         let mut prev = 0.0; // cdf[0] is set to 0
-        let mut out = Vec::with_capacity(n - 1);
-        for j in 1..n {
+        for (j, o) in (1..n).zip(out.iter_mut()) {
             let c = if j == n - 1 {
                 1.0
             } else {
                 match self.slots[j] {
-                    Some((b, share)) => (so_far[b] + p[b] * share).clamp(0.0, 1.0),
+                    Some((b, share)) => (so_far[b] + p[b].into() * share).clamp(0.0, 1.0),
                     None => self.fixed[j],
                 }
             };
-            out.push((c - prev).max(0.0));
+            *o += (c - prev).max(0.0);
             prev = c;
         }
-        out
     }
 }
 
@@ -503,46 +509,63 @@ impl FittedEnsemble {
             return Err(Error::dim(format!("{} member logit blocks for {} members", member_logits.len(), members.len())));
         }
         let nb = z_borders.len() - 1;
+        // Per member and row: softmax(logits / T) in f32 (as the official torch code),
+        // with cancelled buckets at probability 0, translated onto the model's borders
+        // and summed over the members in f64.
         let mut probs = vec![0.0f64; n_test * nb];
+        let mut row = vec![0f32; nb];
         let mut scratch = Vec::with_capacity(nb);
         for (m, logits) in members.iter().zip(member_logits) {
             if logits.len() != n_test * nb {
                 return Err(Error::dim(format!("model returned {} logits, expected {n_test} x {nb}", logits.len())));
             }
-            for r in 0..n_test {
-                let mut row: Vec<f64> =
-                    logits[r * nb..(r + 1) * nb].iter().map(|&v| (v / softmax_temperature) as f64).collect();
+            for (r, src) in logits.chunks_exact(nb).enumerate() {
+                for (d, &v) in row.iter_mut().zip(src) {
+                    *d = v / softmax_temperature;
+                }
                 if let Some(c) = &m.borders.cancel {
                     for (v, &cm) in row.iter_mut().zip(c) {
                         if cm {
-                            *v = f64::NEG_INFINITY;
+                            *v = f32::NEG_INFINITY;
                         }
                     }
                 }
-                let p = m.plan.apply(&row, &mut scratch);
-                for (acc, v) in probs[r * nb..(r + 1) * nb].iter_mut().zip(p) {
-                    *acc += v;
+                let acc = &mut probs[r * nb..(r + 1) * nb];
+                if !row.iter().copied().fold(f32::NEG_INFINITY, f32::max).is_finite() {
+                    acc.fill(f64::NAN); // softmax of all -inf / NaN / +inf logits
+                    continue;
                 }
+                crate::tabpfn::model::kernels::softmax_rows(&mut row, nb);
+                if let Some(c) = &m.borders.cancel {
+                    for (v, &cm) in row.iter_mut().zip(c) {
+                        if cm {
+                            *v = 0.0;
+                        }
+                    }
+                }
+                m.plan.accumulate(&row, &mut scratch, acc);
             }
         }
-        let ne = members.len() as f64;
         let mut out = RegressorOutput::default();
-        for r in 0..n_test {
-            // logits = log(mean probs); the bar distribution takes softmax(logits).
-            let lp: Vec<f64> = probs[r * nb..(r + 1) * nb].iter().map(|&v| (v / ne).ln()).collect();
-            let p = softmax(&lp);
-            out.mean.push(bar_mean(&p, raw_borders));
+        for p in probs.chunks_exact_mut(nb) {
+            // The official code takes logits = log(mean of the member probabilities) and
+            // the bar distribution softmax(logits), which is the mean renormalized.
+            let s: f64 = p.iter().sum();
+            for v in p.iter_mut() {
+                *v /= s;
+            }
+            out.mean.push(bar_mean(p, raw_borders));
             scratch.clear();
             let mut acc = 0.0;
-            for &v in &p {
+            for &v in p.iter() {
                 acc += v;
                 scratch.push(acc);
             }
             let mut qs = [0.0; 9];
             for (k, &q) in QUANTILES.iter().enumerate() {
-                qs[k] = bar_icdf_cum(&p, &scratch, raw_borders, q);
+                qs[k] = bar_icdf_cum(p, &scratch, raw_borders, q);
             }
-            out.median.push(bar_icdf_cum(&p, &scratch, raw_borders, 0.5));
+            out.median.push(bar_icdf_cum(p, &scratch, raw_borders, 0.5));
             out.quantiles.push(qs);
         }
         Ok(out)
