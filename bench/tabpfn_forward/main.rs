@@ -1,9 +1,11 @@
-//! Benchmark: one TabPFN v2 member forward (the model part of the regressor benchmark),
-//! full-size random checkpoint, 32 train + 256 test rows, 35 features, 1 thread.
-//! The same problem is timed with the official torch model by `official.py` (same
-//! directory); see README.md for the commands.
+//! Benchmark: one TabPFN v2 member forward, or the full regressor fit + predict, on the
+//! full-size random checkpoint, 32 train + 256 test rows. The same problems are timed
+//! with the official package by `official.py` (same directory); `run.sh` runs both at 1
+//! and 2 threads and prints the ratios (see README.md).
 //!
-//!     cargo bench --bench tabpfn_forward -- CKPT [REPEATS]
+//!     cargo bench --bench tabpfn_forward -- CKPT [REPEATS]                  # member forward
+//!     cargo bench --bench tabpfn_forward -- CKPT REPEATS predict [THREADS]  # fit + predict
+//!     cargo bench --bench tabpfn_forward -- peak                            # f32 FMA peak
 
 use std::time::Instant;
 
@@ -14,7 +16,53 @@ fn thread_cpu() -> f64 {
     unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
     ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
 }
+/// CPU time of the whole process (all threads) in seconds.
+fn process_cpu() -> f64 {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: clock_gettime writes into the valid timespec we pass.
+    unsafe { libc::clock_gettime(libc::CLOCK_PROCESS_CPUTIME_ID, &mut ts) };
+    ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
+}
 use tfms3::tabpfn::TabPfnModel;
+
+/// The f32 peak of one core, measured: 24 independent AVX-512 FMA chains (the FMA ports'
+/// throughput; 0 when the CPU has no AVX-512).
+fn fma_peak_gflops() -> f64 {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::*;
+        #[target_feature(enable = "avx512f")]
+        unsafe fn chains(iters: usize) -> f32 {
+            let mut acc = [_mm512_set1_ps(0.0); 24];
+            let a = _mm512_set1_ps(0.999_999);
+            let b = _mm512_set1_ps(1e-7);
+            for _ in 0..iters {
+                for v in acc.iter_mut() {
+                    *v = _mm512_fmadd_ps(*v, a, b);
+                }
+            }
+            let mut s = _mm512_set1_ps(0.0);
+            for v in acc {
+                s = _mm512_add_ps(s, v);
+            }
+            _mm512_reduce_add_ps(s)
+        }
+        if std::is_x86_feature_detected!("avx512f") {
+            let iters = 20_000_000;
+            let mut best = 0f64;
+            for _ in 0..3 {
+                let t = thread_cpu();
+                // SAFETY: AVX-512F was detected at run time.
+                let r = unsafe { chains(iters) };
+                let dt = thread_cpu() - t;
+                std::hint::black_box(r);
+                best = best.max((iters * 24 * 32) as f64 / dt / 1e9);
+            }
+            return best;
+        }
+    }
+    0.0
+}
 
 /// Deterministic input shared with official.py: x[i] = sin(0.37 i) * (1 + (i % 7)),
 /// 5% NaN at i % 20 == 3; y[i] = cos(0.11 i).
@@ -28,10 +76,15 @@ pub fn problem(n_train: usize, n_test: usize, f: usize) -> (Vec<f32>, Vec<f32>) 
 
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).filter(|a| a != "--bench").collect();
+    if args.first().map(String::as_str) == Some("peak") {
+        println!("f32 FMA peak of one core (AVX-512, measured): {:.1} GFLOP/s", fma_peak_gflops());
+        return;
+    }
     let ckpt = args.first().cloned().unwrap_or_else(|| "build/tabpfn-full/full.ckpt".into());
     let repeats: usize = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(5);
     if args.get(2).map(String::as_str) == Some("predict") {
-        return predict_bench(&ckpt, repeats);
+        let threads = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(1);
+        return predict_bench(&ckpt, repeats, threads);
     }
     let t0 = Instant::now();
     let model = TabPfnModel::load(std::path::Path::new(&ckpt)).unwrap_or_else(|e| panic!("{e}"));
@@ -53,20 +106,24 @@ fn main() {
     }
     times.sort_by(|a, b| a.partial_cmp(b).unwrap());
     cpu.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    let gflop = model.forward_flops(n_train, n_test, f) / 1e9;
     println!(
         "rust tabpfn member forward: 32+256 rows, 35 features, 1 thread: wall median {:.1} ms, min {:.1} ms; \
-         thread CPU median {:.1} ms, min {:.1} ms ({repeats} runs; load {:.0} ms; logit sum {checksum:.4})",
+         thread CPU median {:.1} ms, min {:.1} ms ({repeats} runs; load {:.0} ms; logit sum {checksum:.4}; \
+         {gflop:.1} GFLOP, {:.1} GFLOP/s at the min CPU time)",
         times[times.len() / 2] * 1e3,
         times[0] * 1e3,
         cpu[cpu.len() / 2] * 1e3,
         cpu[0] * 1e3,
-        load.as_secs_f64() * 1e3
+        load.as_secs_f64() * 1e3,
+        gflop / cpu[0]
     );
 }
 
 /// Full regressor fit + predict (8 members, default settings), 15 raw features
-/// (-> 35 model features for the quantile members), 32 train + 256 test rows.
-fn predict_bench(ckpt: &str, repeats: usize) {
+/// (-> 35 model features for the quantile members), 32 train + 256 test rows, on
+/// `threads` threads. Reports wall time and process CPU time (all threads).
+fn predict_bench(ckpt: &str, repeats: usize, threads: usize) {
     use std::sync::Arc;
     use tfms3::tabpfn::regressor::{RegressorConfig, TabPfnRegressor};
     let model = Arc::new(TabPfnModel::load(std::path::Path::new(ckpt)).unwrap_or_else(|e| panic!("{e}")));
@@ -75,29 +132,32 @@ fn predict_bench(ckpt: &str, repeats: usize) {
     let x: Vec<f64> = x.iter().map(|&v| v as f64).collect();
     let y: Vec<f64> = (0..n_train).map(|i| (0.11 * i as f64).cos() + 0.5 * (0.05 * i as f64)).collect();
     let (xtr, xte) = x.split_at(n_train * f);
-    let mut times = Vec::new();
-    let mut cpu = Vec::new();
-    let mut checksum = 0f64;
+    let cfg = RegressorConfig { n_threads: threads, ..RegressorConfig::default() };
+    let (mut wall, mut cpu) = (Vec::new(), Vec::new());
+    let (mut checksum, mut gflop) = (0f64, 0f64);
     for i in 0..=repeats {
         let t = Instant::now();
-        let c = thread_cpu();
-        let mut reg = TabPfnRegressor::new(model.clone(), RegressorConfig::default());
+        let c = process_cpu();
+        let mut reg = TabPfnRegressor::new(model.clone(), cfg.clone());
         reg.fit(xtr, &y, f).unwrap();
         let out = reg.predict(xte).unwrap();
         if i > 0 {
-            cpu.push(thread_cpu() - c);
-            times.push(t.elapsed().as_secs_f64());
+            cpu.push(process_cpu() - c);
+            wall.push(t.elapsed().as_secs_f64());
         }
         checksum = out.mean.iter().sum();
+        gflop = reg.predict_flops(n_test).unwrap_or(0.0) / 1e9;
     }
-    times.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    wall.sort_by(|a, b| a.partial_cmp(b).unwrap());
     cpu.sort_by(|a, b| a.partial_cmp(b).unwrap());
     println!(
-        "rust tabpfn fit+predict, 8 members, 15 features, 32+256 rows, 1 thread: wall median {:.1} ms, min {:.1} ms; \
-         thread CPU median {:.1} ms, min {:.1} ms ({repeats} runs; sum of means {checksum:.5})",
-        times[times.len() / 2] * 1e3,
-        times[0] * 1e3,
+        "rust tabpfn fit+predict, 8 members, 15 features, 32+256 rows, {threads} thread(s): wall median {:.1} ms, \
+         min {:.1} ms; process CPU median {:.1} ms, min {:.1} ms ({repeats} runs; sum of means {checksum:.5}; \
+         {gflop:.1} GFLOP, {:.1} GFLOP/s at the min wall time)",
+        wall[wall.len() / 2] * 1e3,
+        wall[0] * 1e3,
         cpu[cpu.len() / 2] * 1e3,
-        cpu[0] * 1e3
+        cpu[0] * 1e3,
+        gflop / wall[0]
     );
 }

@@ -2,7 +2,7 @@
 //!
 //! ```text
 //! tfms3 tabpfn-predict [--model CKPT] --train train.csv --test test.csv
-//!                      [--n-estimators N] [--seed S] [--no-fingerprint] --out pred.csv
+//!                      [--n-estimators N] [--seed S] [--threads T] [--no-fingerprint] --out pred.csv
 //! tfms3 --help
 //! ```
 //!
@@ -25,7 +25,7 @@ tfms3 — TFM-S3 tools
 
 USAGE:
     tfms3 tabpfn-predict [--model CKPT] --train TRAIN.csv --test TEST.csv --out PRED.csv
-                         [--n-estimators N] [--seed S] [--no-fingerprint]
+                         [--n-estimators N] [--seed S] [--threads T] [--no-fingerprint]
     tfms3 tabpfn-locate [--model CKPT]
     tfms3 --help
 
@@ -43,6 +43,7 @@ tabpfn-predict
     --out PRED.csv      written with header mean,median,q10,q20,...,q90
     --n-estimators N    ensemble size (default 8)
     --seed S            random_state of the ensemble configuration (default 0)
+    --threads T         run the ensemble members on T threads (default 1; same result)
     --no-fingerprint    disable the row-hash fingerprint feature
 
     Empty cells and `nan` are missing values; infinite values are rejected.
@@ -103,8 +104,16 @@ fn parse_predict(args: &[String]) -> Result<PredictArgs> {
             }
             "--seed" => {
                 let v = value(i, a)?;
-                cfg.random_state =
-                    v.parse().map_err(|_| usage(format!("--seed must be a non-negative integer, got {v:?}")))?;
+                cfg.random_state = v.parse().map_err(|_| usage(format!("--seed must be a non-negative integer, got {v:?}")))?;
+                i += 1;
+            }
+            "--threads" => {
+                let v = value(i, a)?;
+                cfg.n_threads = v
+                    .parse()
+                    .ok()
+                    .filter(|&n: &usize| (1..=256).contains(&n))
+                    .ok_or_else(|| usage(format!("--threads must be an integer in 1..=256, got {v:?}")))?;
                 i += 1;
             }
             "--no-fingerprint" => cfg.fingerprint = false,
@@ -133,9 +142,8 @@ fn parse_cell(s: &str, path: &Path, line: usize, col: &str) -> Result<f64> {
     if t.is_empty() || t.eq_ignore_ascii_case("nan") || t.eq_ignore_ascii_case("na") {
         return Ok(f64::NAN);
     }
-    let v: f64 = t.parse().map_err(|_| {
-        Error::invalid(format!("{}:{line}: column {col:?}: {t:?} is not a number", path.display()))
-    })?;
+    let v: f64 =
+        t.parse().map_err(|_| Error::invalid(format!("{}:{line}: column {col:?}: {t:?} is not a number", path.display())))?;
     if v.is_infinite() {
         return Err(Error::non_finite(format!("{}:{line}: column {col:?}: infinite value", path.display())));
     }
@@ -145,7 +153,8 @@ fn parse_cell(s: &str, path: &Path, line: usize, col: &str) -> Result<f64> {
 fn read_csv(path: &Path) -> Result<Table> {
     let text = std::fs::read_to_string(path).map_err(|e| Error::io(format!("cannot read {}: {e}", path.display())))?;
     let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty());
-    let (_, header) = lines.next().ok_or_else(|| Error::invalid(format!("{}: empty file (a header line is needed)", path.display())))?;
+    let (_, header) =
+        lines.next().ok_or_else(|| Error::invalid(format!("{}: empty file (a header line is needed)", path.display())))?;
     let names: Vec<String> = header.split(',').map(|s| s.trim().trim_matches('"').to_string()).collect();
     let mut values = Vec::new();
     let mut rows = 0;

@@ -5,6 +5,7 @@
 //! (`weights`). See /work/shared/docs/tabpfn-v2-spec.md for the reference behaviour.
 
 pub mod checkpoint;
+mod gemm;
 pub mod model;
 pub mod numpy_rng;
 pub mod pickle;

@@ -21,6 +21,7 @@
 //! of at most 8192 tokens.
 
 use super::checkpoint::Checkpoint;
+use super::gemm::{gemm, Epilogue, PackedB};
 use super::pickle::{Id, Node};
 use super::torch_randn;
 use crate::error::{Error, Result};
@@ -48,17 +49,20 @@ pub struct TabPfnConfig {
     pub seed: u64,
 }
 
-/// Weights of one `PerFeatureEncoderLayer`.
+/// Weights of one `PerFeatureEncoderLayer`, packed for [`gemm`] at load time.
 struct Layer {
-    /// `self_attn_between_features._w_qkv` as a (3E x E) row-major matrix (out x in).
-    fa_qkv: Vec<f32>,
-    /// `self_attn_between_features._w_out` as (E x E) (head*dim x out).
-    fa_out: Vec<f32>,
-    ia_qkv: Vec<f32>,
-    ia_out: Vec<f32>,
+    /// `self_attn_between_features._w_qkv` (a (3E x E) out x in matrix): x -> [q|k|v].
+    fa_qkv: PackedB,
+    /// `self_attn_between_features._w_out` ((head*dim) x E, in x out).
+    fa_out: PackedB,
+    /// `self_attn_between_items._w_qkv`, split into the query rows (E x E) and the
+    /// key/value rows (2E x E): test rows need only queries.
+    ia_q: PackedB,
+    ia_kv: PackedB,
+    ia_out: PackedB,
     /// `mlp.linear1.weight` (hid x E), `mlp.linear2.weight` (E x hid).
-    mlp1: Vec<f32>,
-    mlp2: Vec<f32>,
+    mlp1: PackedB,
+    mlp2: PackedB,
 }
 
 /// A loaded TabPFN v2 regressor model.
@@ -74,9 +78,9 @@ pub struct TabPfnModel {
     pe_b: Vec<f32>,
     layers: Vec<Layer>,
     /// `decoder_dict.standard.0` (hid x E, hid) and `.2` (nb x hid, nb).
-    dec1_w: Vec<f32>,
+    dec1_w: PackedB,
     dec1_b: Vec<f32>,
-    dec2_w: Vec<f32>,
+    dec2_w: PackedB,
     dec2_b: Vec<f32>,
     /// `criterion.borders` (nb + 1).
     borders: Vec<f32>,
@@ -248,18 +252,20 @@ impl TabPfnModel {
         let mut layers = Vec::with_capacity(config.nlayers);
         for l in 0..config.nlayers {
             let pre = format!("transformer_encoder.layers.{l}.");
+            let ia_qkv = take(&format!("{pre}self_attn_between_items._w_qkv"), &[3, h, d, e])?;
             layers.push(Layer {
-                fa_qkv: take(&format!("{pre}self_attn_between_features._w_qkv"), &[3, h, d, e])?,
-                fa_out: take(&format!("{pre}self_attn_between_features._w_out"), &[h, d, e])?,
-                ia_qkv: take(&format!("{pre}self_attn_between_items._w_qkv"), &[3, h, d, e])?,
-                ia_out: take(&format!("{pre}self_attn_between_items._w_out"), &[h, d, e])?,
-                mlp1: take(&format!("{pre}mlp.linear1.weight"), &[hid, e])?,
-                mlp2: take(&format!("{pre}mlp.linear2.weight"), &[e, hid])?,
+                fa_qkv: PackedB::linear(&take(&format!("{pre}self_attn_between_features._w_qkv"), &[3, h, d, e])?, 3 * e, e),
+                fa_out: PackedB::in_out(&take(&format!("{pre}self_attn_between_features._w_out"), &[h, d, e])?, e, e),
+                ia_q: PackedB::linear(&ia_qkv[..e * e], e, e),
+                ia_kv: PackedB::linear(&ia_qkv[e * e..], 2 * e, e),
+                ia_out: PackedB::in_out(&take(&format!("{pre}self_attn_between_items._w_out"), &[h, d, e])?, e, e),
+                mlp1: PackedB::linear(&take(&format!("{pre}mlp.linear1.weight"), &[hid, e])?, hid, e),
+                mlp2: PackedB::linear(&take(&format!("{pre}mlp.linear2.weight"), &[e, hid])?, e, hid),
             });
         }
-        let dec1_w = take("decoder_dict.standard.0.weight", &[hid, e])?;
+        let dec1_w = PackedB::linear(&take("decoder_dict.standard.0.weight", &[hid, e])?, hid, e);
         let dec1_b = take("decoder_dict.standard.0.bias", &[hid])?;
-        let dec2_w = take("decoder_dict.standard.2.weight", &[nb, hid])?;
+        let dec2_w = PackedB::linear(&take("decoder_dict.standard.2.weight", &[nb, hid])?, nb, hid);
         let dec2_b = take("decoder_dict.standard.2.bias", &[nb])?;
         let borders = take("criterion.borders", &[nb + 1])?;
         // Strict like `load_state_dict`: every model key must be consumed (criterion.* keys
@@ -299,6 +305,34 @@ impl TabPfnModel {
     /// Number of output buckets.
     pub fn num_buckets(&self) -> usize {
         self.config.num_buckets
+    }
+
+    /// Floating-point operations (multiply and add counted separately) of the matrix
+    /// products and attention of [`forward`](Self::forward) for this problem size, as this
+    /// implementation computes them (no K/V for test rows, last layer only for the target
+    /// token). For benchmark reports.
+    pub fn forward_flops(&self, n_train: usize, n_test: usize, n_features: usize) -> f64 {
+        let c = &self.config;
+        let (e, hid, nb, l) = (c.emsize as f64, (c.emsize * c.nhid_factor) as f64, c.num_buckets as f64, c.nlayers as f64);
+        let t = (n_features.div_ceil(c.features_per_group) + 1) as f64;
+        let (n, m) = (n_train as f64, n_test as f64);
+        // Full layer for `rows` rows of t tokens, item attention over `keys` rows; `kv`
+        // whether the rows' item-attention keys/values are computed.
+        let full = |rows: f64, keys: f64, kv: bool| {
+            let tok = rows * t;
+            2.0 * tok * e * 3.0 * e
+                + 4.0 * rows * t * t * e
+                + 2.0 * tok * e * e
+                + 2.0 * tok * e * e * if kv { 3.0 } else { 1.0 }
+                + 4.0 * tok * keys * e
+                + 2.0 * tok * e * e
+                + 4.0 * tok * e * hid
+        };
+        let train =
+            (l - 1.0) * full(n, n, true) + 2.0 * n * t * 3.0 * e * e + 4.0 * n * t * e + 2.0 * n * e * e + 4.0 * n * e * e;
+        let test_last = 2.0 * m * t * 3.0 * e * e + 4.0 * m * t * e + 2.0 * m * e * e * 3.0 + 4.0 * m * n * e + 4.0 * m * e * hid;
+        let decoder = 2.0 * m * e * hid + 2.0 * m * hid * nb;
+        train + (l - 1.0) * full(m, n, false) + test_last + decoder
     }
 
     /// Runs the model on one problem (the official `model(x, y)` with batch 1).
@@ -372,13 +406,13 @@ impl TabPfnModel {
             for i in 0..r {
                 hid[i * dims.hid..(i + 1) * dims.hid].copy_from_slice(&self.dec1_b);
             }
-            gemm(rm_mut(hid, r, dims.hid), rm(&target[..r * dims.e], r, dims.e), wt(&self.dec1_w, dims.hid, dims.e), true);
+            lin(hid, &target[..r * dims.e], r, &self.dec1_w, Epilogue::Add);
             kernels::gelu(hid);
             let o = &mut out[r0 * nb..(r0 + r) * nb];
             for i in 0..r {
                 o[i * nb..(i + 1) * nb].copy_from_slice(&self.dec2_b);
             }
-            gemm(rm_mut(o, r, nb), rm(hid, r, dims.hid), wt(&self.dec2_w, nb, dims.hid), true);
+            lin(o, hid, r, &self.dec2_w, Epilogue::Add);
             r0 += r;
         }
         Ok(out)
@@ -387,9 +421,11 @@ impl TabPfnModel {
 
 /// Tokens per test chunk (bounds the workspace: about 5 E floats per token).
 const TOKEN_BUDGET: usize = 8192;
-/// Tokens per MLP sub-chunk: the hidden activations (512 x 4E floats, 1.5 MB for E=192)
-/// stay in cache between the two GEMMs and the GELU (a few % faster than whole chunks).
-const MLP_CHUNK: usize = 512;
+/// Tokens per MLP sub-chunk: the hidden activations (256 x 4E floats, 0.8 MB for E=192)
+/// stay in cache between the two GEMMs.
+const MLP_CHUNK: usize = 256;
+/// Tokens per attention sub-chunk (its q/k/v and outputs stay in the L2 cache).
+const SUB_TOKENS: usize = 384;
 
 #[derive(Clone, Copy)]
 pub(crate) struct Dims {
@@ -610,7 +646,7 @@ impl TabPfnModel {
             // Test rows only read the target column's K/V of the last layer.
             feature_attention(w, dm, n, h, ws, true);
             let kvt = &mut ws.qkv[..n * 2 * e];
-            gemm(rm_mut(kvt, n, 2 * e), rm(&h[..n * e], n, e), wt(&w.ia_qkv[e * e..], 2 * e, e), false);
+            lin(kvt, &h[..n * e], n, &w.ia_kv, Epilogue::Store);
             let kb = kv_block(n, d);
             store_kv0(&mut kv[(t - 1) * kb..t * kb], kvt, n, 2 * e, 0, e, d);
             return;
@@ -618,14 +654,15 @@ impl TabPfnModel {
         feature_attention(w, dm, n, h, ws, false);
         // Item attention: Q, K, V for all train tokens.
         let qkv = &mut ws.qkv[..tok * 3 * e];
-        gemm(rm_mut(qkv, tok, 3 * e), rm(h, tok, e), wt(&w.ia_qkv, 3 * e, e), false);
+        gemm(qkv, 3 * e, h, e, tok, &w.ia_q, Epilogue::Store);
+        gemm(&mut qkv[e..], 3 * e, h, e, tok, &w.ia_kv, Epilogue::Store);
         let kb = kv_block(n, d);
         for col in 0..t {
             store_kv0(&mut kv[col * kb..(col + 1) * kb], &qkv[col * 3 * e..], n, t * 3 * e, e, 2 * e, d);
         }
         let att = &mut ws.att[..tok * e];
         kernels::item_attention_train(qkv, att, dm, n, &mut ws.scores);
-        gemm(rm_mut(h, tok, e), rm(att, tok, e), rm(&w.ia_out, e, e), true);
+        lin(h, att, tok, &w.ia_out, Epilogue::Add);
         kernels::layer_norm(h, e);
         mlp(w, dm, tok, h, &mut ws.hid);
     }
@@ -650,23 +687,13 @@ impl TabPfnModel {
         feature_attention(w, dm, r, h, ws, last);
         if last {
             // h now holds the target tokens only: r x E, contiguous.
-            let q = &mut ws.qkv[..r * e];
-            gemm(rm_mut(q, r, e), rm(&h[..r * e], r, e), wt(&w.ia_qkv[..e * e], e, e), false);
-            let att = &mut ws.att[..r * e];
-            item_attention_test(q, att, dm, r, 1, t - 1, n_train, kv, &mut ws.probs, &mut ws.head_out);
             let hh = &mut h[..r * e];
-            gemm(rm_mut(hh, r, e), rm(att, r, e), rm(&w.ia_out, e, e), true);
-            kernels::layer_norm(hh, e);
+            item_attention_test_block(w, dm, r, 1, t - 1, n_train, hh, kv, ws);
             mlp(w, dm, r, hh, &mut ws.hid);
             target.copy_from_slice(hh);
             return;
         }
-        let q = &mut ws.qkv[..tok * e];
-        gemm(rm_mut(q, tok, e), rm(h, tok, e), wt(&w.ia_qkv[..e * e], e, e), false);
-        let att = &mut ws.att[..tok * e];
-        item_attention_test(q, att, dm, r, t, 0, n_train, kv, &mut ws.probs, &mut ws.head_out);
-        gemm(rm_mut(h, tok, e), rm(att, tok, e), rm(&w.ia_out, e, e), true);
-        kernels::layer_norm(h, e);
+        item_attention_test_block(w, dm, r, t, 0, n_train, h, kv, ws);
         mlp(w, dm, tok, h, &mut ws.hid);
     }
 }
@@ -676,23 +703,65 @@ impl TabPfnModel {
 /// (rows x E).
 fn feature_attention(w: &Layer, dm: &Dims, rows: usize, h: &mut [f32], ws: &mut Workspace, target_only: bool) {
     let Dims { e, t, .. } = *dm;
-    let tok = rows * t;
-    let qkv = &mut ws.qkv[..tok * 3 * e];
-    gemm(rm_mut(qkv, tok, 3 * e), rm(h, tok, e), wt(&w.fa_qkv, 3 * e, e), false);
-    if !target_only {
-        let att = &mut ws.att[..tok * e];
-        kernels::feature_attention(qkv, att, dm, rows, 0, t, &mut ws.scores);
-        gemm(rm_mut(h, tok, e), rm(att, tok, e), rm(&w.fa_out, e, e), true);
-        kernels::layer_norm(h, e);
-    } else {
-        let att = &mut ws.att[..rows * e];
-        kernels::feature_attention(qkv, att, dm, rows, t - 1, 1, &mut ws.scores);
-        for i in 0..rows {
-            h.copy_within((i * t + t - 1) * e..(i * t + t) * e, i * e);
+    // Sub-chunks of rows keep q/k/v, the attention output and the weights in cache.
+    let sub = (SUB_TOKENS / t).max(1);
+    let mut r0 = 0;
+    while r0 < rows {
+        let nr = sub.min(rows - r0);
+        let tok = nr * t;
+        let qkv = &mut ws.qkv[..tok * 3 * e];
+        lin(qkv, &h[r0 * t * e..(r0 + nr) * t * e], tok, &w.fa_qkv, Epilogue::Store);
+        if !target_only {
+            let hs = &mut h[r0 * t * e..(r0 + nr) * t * e];
+            let att = &mut ws.att[..tok * e];
+            kernels::feature_attention(qkv, att, dm, nr, 0, t, &mut ws.scores);
+            lin(hs, att, tok, &w.fa_out, Epilogue::Add);
+            kernels::layer_norm(hs, e);
+        } else {
+            let att = &mut ws.att[..nr * e];
+            kernels::feature_attention(qkv, att, dm, nr, t - 1, 1, &mut ws.scores);
+            // Compact the target tokens to rows r0.. of the front: the destination lies
+            // before this sub-chunk's tokens (or is row i's own first token when r0 = 0)
+            // and after the rows compacted so far.
+            for i in r0..r0 + nr {
+                h.copy_within((i * t + t - 1) * e..(i * t + t) * e, i * e);
+            }
+            let hh = &mut h[r0 * e..(r0 + nr) * e];
+            lin(hh, att, nr, &w.fa_out, Epilogue::Add);
+            kernels::layer_norm(hh, e);
         }
-        let hh = &mut h[..rows * e];
-        gemm(rm_mut(hh, rows, e), rm(att, rows, e), rm(&w.fa_out, e, e), true);
-        kernels::layer_norm(hh, e);
+        r0 += nr;
+    }
+}
+
+/// `h = LN(h + ItemAttn(h))` for `r` test rows whose `tq` tokens per row are the token
+/// columns `col0..col0+tq`, attending to the train rows' K/V, in sub-chunks of rows.
+#[allow(clippy::too_many_arguments)]
+fn item_attention_test_block(
+    w: &Layer,
+    dm: &Dims,
+    r: usize,
+    tq: usize,
+    col0: usize,
+    n_train: usize,
+    h: &mut [f32],
+    kv: &[f32],
+    ws: &mut Workspace,
+) {
+    let e = dm.e;
+    let sub = (SUB_TOKENS / tq).max(1);
+    let mut r0 = 0;
+    while r0 < r {
+        let nr = sub.min(r - r0);
+        let tok = nr * tq;
+        let hs = &mut h[r0 * tq * e..(r0 + nr) * tq * e];
+        let q = &mut ws.qkv[..tok * e];
+        lin(q, hs, tok, &w.ia_q, Epilogue::Store);
+        let att = &mut ws.att[..tok * e];
+        item_attention_test(q, att, dm, nr, tq, col0, n_train, kv, &mut ws.probs, &mut ws.head_out);
+        lin(hs, att, tok, &w.ia_out, Epilogue::Add);
+        kernels::layer_norm(hs, e);
+        r0 += nr;
     }
 }
 
@@ -701,7 +770,18 @@ fn feature_attention(w: &Layer, dm: &Dims, rows: usize, h: &mut [f32], ws: &mut 
 /// `q`: r rows x tq tokens x E (token `i` of a row is column `col0 + i`); `kv`: the
 /// [`kv_block`] layout; `att` like `q`.
 #[allow(clippy::too_many_arguments)]
-fn item_attention_test(q: &[f32], att: &mut [f32], dm: &Dims, r: usize, tq: usize, col0: usize, n_train: usize, kv: &[f32], probs: &mut [f32], head_out: &mut [f32]) {
+fn item_attention_test(
+    q: &[f32],
+    att: &mut [f32],
+    dm: &Dims,
+    r: usize,
+    tq: usize,
+    col0: usize,
+    n_train: usize,
+    kv: &[f32],
+    probs: &mut [f32],
+    head_out: &mut [f32],
+) {
     let Dims { e, h, d, .. } = *dm;
     let scale = 1.0 / (d as f32).sqrt();
     let kb = kv_block(n_train, d);
@@ -726,7 +806,7 @@ fn item_attention_test(q: &[f32], att: &mut [f32], dm: &Dims, r: usize, tq: usiz
             // Contiguous result, then scattered into the strided output (a strided faer
             // destination corrupted memory for single-row products with faer 0.24.4).
             let tmp = &mut head_out[..r * d];
-            gemm(rm_mut(tmp, r, d), rm(p, r, n_train), v0, false);
+            faer_gemm(rm_mut(tmp, r, d), rm(p, r, n_train), v0, false);
             for row in 0..r {
                 att[row * rs + off..row * rs + off + d].copy_from_slice(&tmp[row * d..(row + 1) * d]);
             }
@@ -743,9 +823,8 @@ fn mlp(w: &Layer, dm: &Dims, tok: usize, h: &mut [f32], hid_buf: &mut [f32]) {
         let n = chunk.min(tok - t0);
         let hh = &mut h[t0 * e..(t0 + n) * e];
         let buf = &mut hid_buf[..n * hid];
-        gemm(rm_mut(buf, n, hid), rm(hh, n, e), wt(&w.mlp1, hid, e), false);
-        kernels::gelu(buf);
-        gemm(rm_mut(hh, n, e), rm(buf, n, hid), wt(&w.mlp2, e, hid), true);
+        lin(buf, hh, n, &w.mlp1, Epilogue::Gelu);
+        lin(hh, buf, n, &w.mlp2, Epilogue::Add);
         kernels::layer_norm(hh, e);
         t0 += n;
     }
@@ -758,12 +837,13 @@ fn rm(s: &[f32], rows: usize, cols: usize) -> MatRef<'_, f32> {
 fn rm_mut(s: &mut [f32], rows: usize, cols: usize) -> MatMut<'_, f32> {
     MatMut::from_row_major_slice_mut(&mut s[..rows * cols], rows, cols)
 }
-/// `W^T` for a row-major (out x in) weight: an (in x out) view.
-fn wt(w: &[f32], out: usize, inp: usize) -> MatRef<'_, f32> {
-    MatRef::from_row_major_slice(&w[..out * inp], out, inp).transpose()
+/// `c (op)= a · B` for `m` contiguous rows of `a` and `c`.
+fn lin(c: &mut [f32], a: &[f32], m: usize, b: &PackedB, ep: Epilogue) {
+    gemm(c, b.n(), a, b.k(), m, b, ep);
 }
-/// `dst (+)= a * b`, single-threaded.
-fn gemm(dst: MatMut<'_, f32>, a: MatRef<'_, f32>, b: MatRef<'_, f32>, accumulate: bool) {
+
+/// `dst (+)= a * b` with faer, single-threaded (the small attention products).
+fn faer_gemm(dst: MatMut<'_, f32>, a: MatRef<'_, f32>, b: MatRef<'_, f32>, accumulate: bool) {
     faer::linalg::matmul::matmul(dst, if accumulate { Accum::Add } else { Accum::Replace }, a, b, 1.0f32, Par::Seq);
 }
 
@@ -795,7 +875,7 @@ pub(crate) mod kernels {
         };
     }
 
-    dispatch!(gelu, gelu_imp, (x: &mut [f32]));
+    dispatch!(gelu, gelu_inline, (x: &mut [f32]));
     dispatch!(layer_norm, layer_norm_imp, (x: &mut [f32], e: usize));
     dispatch!(feature_attention, feature_attention_imp,
         (qkv: &[f32], att: &mut [f32], dm: &Dims, rows: usize, q0: usize, nq: usize, scores: &mut [f32]));
@@ -822,9 +902,7 @@ pub(crate) mod kernels {
         let fx = x * std::f32::consts::LOG2_E + 12582912.0; // round-to-nearest trick
         let n = fx - 12582912.0;
         let r = x - n * 0.693_359_4 - n * -2.121_944_4e-4;
-        let p = ((((1.987_569_1e-4 * r + 1.398_199_9e-3) * r + 8.333_452e-3) * r + 4.166_579_6e-2) * r
-            + 1.666_666_5e-1)
-            * r
+        let p = ((((1.987_569_1e-4 * r + 1.398_199_9e-3) * r + 8.333_452e-3) * r + 4.166_579_6e-2) * r + 1.666_666_5e-1) * r
             + 5.000_000_1e-1;
         let y = p * r * r + r + 1.0;
         y * f32::from_bits(((n as i32 + 127) as u32) << 23)
@@ -850,8 +928,9 @@ pub(crate) mod kernels {
         x * p / q
     }
 
+    /// Exact-erf GELU in place (inlined into the caller's target-feature context).
     #[inline(always)]
-    fn gelu_imp(x: &mut [f32]) {
+    pub(crate) fn gelu_inline(x: &mut [f32]) {
         for v in x.iter_mut() {
             *v = 0.5 * *v * (1.0 + erf(*v * std::f32::consts::FRAC_1_SQRT_2));
         }
@@ -903,7 +982,18 @@ pub(crate) mod kernels {
     /// the dot products and the output accumulator stay in vector registers.
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
-    fn attend(q: &[f32], kv: &[f32], n: usize, stride: usize, k_off: usize, v_off: usize, d: usize, scale: f32, scores: &mut [f32], out: &mut [f32]) {
+    fn attend(
+        q: &[f32],
+        kv: &[f32],
+        n: usize,
+        stride: usize,
+        k_off: usize,
+        v_off: usize,
+        d: usize,
+        scale: f32,
+        scores: &mut [f32],
+        out: &mut [f32],
+    ) {
         match d {
             8 => attend_c::<8>(q, kv, n, stride, k_off, v_off, scale, scores, out),
             16 => attend_c::<16>(q, kv, n, stride, k_off, v_off, scale, scores, out),
@@ -937,7 +1027,17 @@ pub(crate) mod kernels {
 
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
-    fn attend_c<const D: usize>(q: &[f32], kv: &[f32], n: usize, stride: usize, k_off: usize, v_off: usize, scale: f32, scores: &mut [f32], out: &mut [f32]) {
+    fn attend_c<const D: usize>(
+        q: &[f32],
+        kv: &[f32],
+        n: usize,
+        stride: usize,
+        k_off: usize,
+        v_off: usize,
+        scale: f32,
+        scores: &mut [f32],
+        out: &mut [f32],
+    ) {
         let mut qa = [0f32; D];
         for (a, &b) in qa.iter_mut().zip(&q[..D]) {
             *a = b * scale;
@@ -968,7 +1068,18 @@ pub(crate) mod kernels {
 
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
-    fn attend_generic(q: &[f32], kv: &[f32], n: usize, stride: usize, k_off: usize, v_off: usize, d: usize, scale: f32, scores: &mut [f32], out: &mut [f32]) {
+    fn attend_generic(
+        q: &[f32],
+        kv: &[f32],
+        n: usize,
+        stride: usize,
+        k_off: usize,
+        v_off: usize,
+        d: usize,
+        scale: f32,
+        scores: &mut [f32],
+        out: &mut [f32],
+    ) {
         let s = &mut scores[..n];
         for (u, su) in s.iter_mut().enumerate() {
             let k = &kv[u * stride + k_off..u * stride + k_off + d];
@@ -1073,8 +1184,7 @@ pub(crate) mod kernels {
                     let inv = softmax_unnormalized(s);
                     let mut o = [0f32; D];
                     for (u, &p) in s.iter().enumerate() {
-                        let v: &[f32; D] =
-                            base[u * 3 * e + 2 * e + hh * D..u * 3 * e + 2 * e + hh * D + D].try_into().unwrap();
+                        let v: &[f32; D] = base[u * 3 * e + 2 * e + hh * D..u * 3 * e + 2 * e + hh * D + D].try_into().unwrap();
                         for dd in 0..D {
                             o[dd] += p * v[dd];
                         }

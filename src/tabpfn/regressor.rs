@@ -41,11 +41,15 @@ pub struct RegressorConfig {
     pub random_state: u64,
     /// Append the salted row-hash feature (`FINGERPRINT_FEATURE`), default true.
     pub fingerprint: bool,
+    /// Threads for `predict` (not an official setting): the ensemble members run in
+    /// parallel, each member's computation is unchanged, so the result does not depend
+    /// on it. Default 1.
+    pub n_threads: usize,
 }
 
 impl Default for RegressorConfig {
     fn default() -> Self {
-        RegressorConfig { n_estimators: 8, softmax_temperature: 0.9, random_state: 0, fingerprint: true }
+        RegressorConfig { n_estimators: 8, softmax_temperature: 0.9, random_state: 0, fingerprint: true, n_threads: 1 }
     }
 }
 
@@ -108,7 +112,13 @@ pub fn official_categorical_columns(x: &[f64], n_rows: usize, n_features: usize)
             for i in 0..n_rows {
                 let v = x[i * n_features + j];
                 // one key for every NaN, +0 and -0 equal
-                let key = if v.is_nan() { u64::MAX } else if v == 0.0 { 0 } else { v.to_bits() };
+                let key = if v.is_nan() {
+                    u64::MAX
+                } else if v == 0.0 {
+                    0
+                } else {
+                    v.to_bits()
+                };
                 if !seen.contains(&key) {
                     seen.push(key);
                     if seen.len() >= 4 {
@@ -462,9 +472,9 @@ impl FittedEnsemble {
     /// Model-ready train block of member `i`: (x_train `n x F` f32, y_train f32, F).
     pub fn member_train(&self, i: usize) -> Option<(&[f32], &[f32], usize)> {
         match &self.state {
-            FitState::Members { members, .. } => members
-                .get(i)
-                .map(|m| (m.x_train_f32.as_slice(), m.y_train_f32.as_slice(), m.member.n_features())),
+            FitState::Members { members, .. } => {
+                members.get(i).map(|m| (m.x_train_f32.as_slice(), m.y_train_f32.as_slice(), m.member.n_features()))
+            }
             _ => None,
         }
     }
@@ -497,11 +507,7 @@ impl FittedEnsemble {
     pub fn combine(&self, member_logits: &[Vec<f32>], n_test: usize, softmax_temperature: f32) -> Result<RegressorOutput> {
         let (members, z_borders, raw_borders) = match &self.state {
             FitState::Constant(c) => {
-                return Ok(RegressorOutput {
-                    mean: vec![*c; n_test],
-                    median: vec![*c; n_test],
-                    quantiles: vec![[*c; 9]; n_test],
-                })
+                return Ok(RegressorOutput { mean: vec![*c; n_test], median: vec![*c; n_test], quantiles: vec![[*c; 9]; n_test] })
             }
             FitState::Members { members, z_borders, raw_borders } => (members, z_borders, raw_borders),
         };
@@ -616,6 +622,18 @@ impl TabPfnRegressor {
         self.model.forward(xtr, ytr, x_test, f)
     }
 
+    /// Floating-point operations of the model calls of one `predict` of `n_test` rows
+    /// (see [`TabPfnModel::forward_flops`]); `None` before `fit`.
+    pub fn predict_flops(&self, n_test: usize) -> Option<f64> {
+        let ens = self.fitted.as_ref()?;
+        Some(
+            (0..ens.members().len())
+                .filter_map(|i| ens.member_train(i))
+                .map(|(_, y, f)| self.model.forward_flops(y.len(), n_test, f))
+                .sum(),
+        )
+    }
+
     /// Predict for `m = x.len() / n_features` rows.
     pub fn predict(&self, x: &[f64]) -> Result<RegressorOutput> {
         let ens = self.fitted.as_ref().ok_or_else(|| Error::state("predict called before fit"))?;
@@ -627,11 +645,39 @@ impl TabPfnRegressor {
             return ens.combine(&[], n_test, self.cfg.softmax_temperature);
         }
         let n_members = ens.members().len();
-        let mut logits = Vec::with_capacity(n_members);
-        for i in 0..n_members {
+        let member = |i: usize| -> Result<Vec<f32>> {
             let xt = ens.member_test(i, x)?;
-            logits.push(self.member_logits(ens, i, &xt)?);
-        }
+            self.member_logits(ens, i, &xt)
+        };
+        let threads = self.cfg.n_threads.clamp(1, n_members.max(1));
+        let logits: Vec<Vec<f32>> = if threads == 1 {
+            (0..n_members).map(member).collect::<Result<_>>()?
+        } else {
+            // Members are taken in order from a shared counter by `threads` workers.
+            let next = std::sync::atomic::AtomicUsize::new(0);
+            let mut done: Vec<(usize, Result<Vec<f32>>)> = std::thread::scope(|sc| {
+                let workers: Vec<_> = (0..threads)
+                    .map(|_| {
+                        sc.spawn(|| {
+                            let mut mine = Vec::new();
+                            loop {
+                                let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                                if i >= n_members {
+                                    break mine;
+                                }
+                                mine.push((i, member(i)));
+                            }
+                        })
+                    })
+                    .collect();
+                workers.into_iter().flat_map(|w| w.join().unwrap_or_default()).collect()
+            });
+            done.sort_by_key(|(i, _)| *i);
+            if done.len() != n_members {
+                return Err(Error::invalid("a TabPFN worker thread panicked"));
+            }
+            done.into_iter().map(|(_, r)| r).collect::<Result<_>>()?
+        };
         ens.combine(&logits, n_test, self.cfg.softmax_temperature)
     }
 }
@@ -661,6 +707,25 @@ impl Surrogate for TabPfnRegressor {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Members on several threads give exactly the single-thread result.
+    #[test]
+    fn threads_do_not_change_predictions() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/tabpfn_reg/tiny_reg.ckpt");
+        let model = Arc::new(TabPfnModel::load(&path).unwrap());
+        let (n, f) = (24, 5);
+        let x: Vec<f64> = (0..(n + 9) * f).map(|i| ((i * 37 % 101) as f64 * 0.13).sin()).collect();
+        let y: Vec<f64> = (0..n).map(|i| (i as f64 * 0.3).cos()).collect();
+        let run = |threads: usize| {
+            let mut r = TabPfnRegressor::new(model.clone(), RegressorConfig { n_threads: threads, ..RegressorConfig::default() });
+            r.fit(&x[..n * f], &y, f).unwrap();
+            r.predict(&x[n * f..]).unwrap()
+        };
+        let one = run(1);
+        assert_eq!(one.mean.len(), 9);
+        assert_eq!(run(2), one);
+        assert_eq!(run(16), one);
+    }
 
     #[test]
     fn default_members_match_official_layout() {

@@ -1,0 +1,386 @@
+//! Single-threaded f32 GEMM for the TabPFN model's token-wise linear maps:
+//! `C (+)= A · B` with `A` the activations (row-major, any row stride) and `B` a weight
+//! matrix packed once, when the model is loaded, into panels of [`NR`] columns.
+//!
+//! The weights never change, so packing them once (instead of on every call, as a general
+//! GEMM must) and fixing the panel width lets the inner kernel run at close to the FMA
+//! peak: per step of `k` it loads two vectors of `B` and broadcasts [`MR`] values of `A`
+//! into `2·MR` fused multiply-adds on register accumulators (AVX-512, 14 x 32 tile). The
+//! activations are read in place (measured faster than re-packing them: the products
+//! here have k = 192 or 768 only). Panels are processed one at a time over all rows, in
+//! blocks of [`KC`] steps of k, so a weight panel is read from memory once per call and
+//! then from L1. Summation: one FMA chain per output within a k block, blocks added.
+//!
+//! CPUs without AVX-512 run a portable version of the same loops (vectorized by the
+//! compiler for AVX2/FMA when available).
+
+/// Panel width (output columns per kernel call).
+pub(crate) const NR: usize = 32;
+/// Rows per kernel call.
+const MR: usize = 14;
+/// Steps of k per kernel call (a 256 x 32 panel block is 32 KB, within L1).
+const KC: usize = 256;
+
+/// A `k x n` matrix `B` stored as `ceil(n / NR)` panels of `k x NR` floats (zero-padded).
+pub(crate) struct PackedB {
+    k: usize,
+    n: usize,
+    data: Vec<f32>,
+}
+
+/// What to do with the product.
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+pub(crate) enum Epilogue {
+    /// `C = A·B`.
+    Store,
+    /// `C += A·B`.
+    Add,
+    /// `C = gelu(A·B)` (exact erf GELU, as `torch.nn.GELU()`).
+    Gelu,
+}
+
+impl PackedB {
+    fn pack(k: usize, n: usize, at: impl Fn(usize, usize) -> f32) -> PackedB {
+        let panels = n.div_ceil(NR);
+        let mut data = vec![0f32; panels * k * NR];
+        for p in 0..panels {
+            for kk in 0..k {
+                for jj in 0..NR {
+                    let j = p * NR + jj;
+                    if j < n {
+                        data[(p * k + kk) * NR + jj] = at(kk, j);
+                    }
+                }
+            }
+        }
+        PackedB { k, n, data }
+    }
+
+    /// `B = W^T` for an `nn.Linear` weight `W` (`out x inp`, row-major): `A·B = x W^T`.
+    pub(crate) fn linear(w: &[f32], out: usize, inp: usize) -> PackedB {
+        assert_eq!(w.len(), out * inp, "weight size");
+        PackedB::pack(inp, out, |kk, j| w[j * inp + kk])
+    }
+
+    /// `B = W` for a weight stored `inp x out` row-major: `A·B = x W`.
+    pub(crate) fn in_out(w: &[f32], inp: usize, out: usize) -> PackedB {
+        assert_eq!(w.len(), out * inp, "weight size");
+        PackedB::pack(inp, out, |kk, j| w[kk * out + j])
+    }
+
+    /// Rows of `B` (the inner dimension).
+    pub(crate) fn k(&self) -> usize {
+        self.k
+    }
+
+    /// Columns of `B`.
+    pub(crate) fn n(&self) -> usize {
+        self.n
+    }
+}
+
+/// `c[i*ldc + j] (op)= sum_kk a[i*lda + kk] * B[kk][j]` for `i < m`, `j < b.n()`.
+///
+/// Panics (a programming error, never reachable from user input) if a slice is too short
+/// for the given sizes and strides.
+pub(crate) fn gemm(c: &mut [f32], ldc: usize, a: &[f32], lda: usize, m: usize, b: &PackedB, ep: Epilogue) {
+    let (k, n) = (b.k, b.n);
+    if m == 0 || n == 0 {
+        return;
+    }
+    assert!(lda >= k && ldc >= n, "gemm strides");
+    assert!(a.len() >= (m - 1) * lda + k, "gemm: A too short");
+    assert!(c.len() >= (m - 1) * ldc + n, "gemm: C too short");
+    let full = m / MR;
+    // Full strips of MR rows read A in place.
+    if full > 0 {
+        strips(c, ldc, a, lda, full, MR, b, ep);
+    }
+    // The last m % MR rows: copied into a zero-padded MR-row buffer (so the kernel never
+    // reads past A) and stored back row by row.
+    let rest = m - full * MR;
+    if rest > 0 {
+        let mut tail = vec![0f32; MR * k];
+        for r in 0..rest {
+            let src = &a[(full * MR + r) * lda..(full * MR + r) * lda + k];
+            tail[r * k..(r + 1) * k].copy_from_slice(src);
+        }
+        strips(&mut c[full * MR * ldc..], ldc, &tail, k, 1, rest, b, ep);
+    }
+}
+
+/// `n_strips` strips of MR rows of `a` (row stride `lda`, at least MR rows readable per
+/// strip) against every panel of `b`; only the first `rows` rows of each strip are stored.
+#[allow(clippy::too_many_arguments)]
+fn strips(c: &mut [f32], ldc: usize, a: &[f32], lda: usize, n_strips: usize, rows: usize, b: &PackedB, ep: Epilogue) {
+    debug_assert!(a.len() >= (n_strips * MR - 1) * lda + b.k);
+    debug_assert!(c.len() >= ((n_strips - 1) * MR + rows - 1) * ldc + b.n);
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx512f") {
+            // SAFETY: AVX-512F was detected at run time; `gemm` checked that `a` holds MR
+            // readable rows per strip and `c` the stored rows and columns.
+            return unsafe { avx512::strips(c, ldc, a, lda, n_strips, rows, b, ep) };
+        }
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            // SAFETY: AVX2 and FMA were detected at run time.
+            return unsafe { strips_avx2(c, ldc, a, lda, n_strips, rows, b, ep) };
+        }
+    }
+    strips_portable(c, ldc, a, lda, n_strips, rows, b, ep)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn strips_avx2(c: &mut [f32], ldc: usize, a: &[f32], lda: usize, n_strips: usize, rows: usize, b: &PackedB, ep: Epilogue) {
+    strips_portable(c, ldc, a, lda, n_strips, rows, b, ep)
+}
+
+/// Portable kernel: the same tiling, blocking and summation order with array
+/// accumulators (bounds-checked), so every CPU gets the same bits.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn strips_portable(c: &mut [f32], ldc: usize, a: &[f32], lda: usize, n_strips: usize, rows: usize, b: &PackedB, ep: Epilogue) {
+    let k = b.k;
+    for p in 0..b.n.div_ceil(NR) {
+        let j0 = p * NR;
+        let nc = NR.min(b.n - j0);
+        let mut k0 = 0;
+        while k0 < k {
+            let kc = KC.min(k - k0);
+            let add = k0 > 0 || ep == Epilogue::Add;
+            let gelu = k0 + kc == k && ep == Epilogue::Gelu;
+            let panel = &b.data[(p * k + k0) * NR..(p * k + k0 + kc) * NR];
+            for s in 0..n_strips {
+                let mut acc = [[0f32; NR]; MR];
+                for (r, accr) in acc.iter_mut().enumerate() {
+                    let arow = &a[(s * MR + r) * lda + k0..(s * MR + r) * lda + k0 + kc];
+                    for (kk, &av) in arow.iter().enumerate() {
+                        let bv: &[f32; NR] = panel[kk * NR..(kk + 1) * NR].try_into().unwrap();
+                        for jj in 0..NR {
+                            accr[jj] = av.mul_add(bv[jj], accr[jj]);
+                        }
+                    }
+                }
+                let stored = if s + 1 == n_strips { rows } else { MR };
+                for (r, accr) in acc.iter().enumerate().take(stored) {
+                    let dst = &mut c[(s * MR + r) * ldc + j0..(s * MR + r) * ldc + j0 + nc];
+                    if add {
+                        for (d, &v) in dst.iter_mut().zip(accr) {
+                            *d += v;
+                        }
+                    } else {
+                        dst.copy_from_slice(&accr[..nc]);
+                    }
+                    if gelu {
+                        super::model::kernels::gelu_inline(dst);
+                    }
+                }
+            }
+            k0 += kc;
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use super::{Epilogue, PackedB, KC, MR, NR};
+    use std::arch::x86_64::*;
+
+    /// AVX-512 version of `strips_portable`: a 14 x 32 register tile per kernel call.
+    ///
+    /// Safety: the caller guarantees `a` has `n_strips * MR` rows of `b.k` readable floats
+    /// at stride `lda`, and `c` the stored rows (all MR rows of every strip but the last,
+    /// `rows` of the last) of `b.n` floats at stride `ldc`.
+    #[target_feature(enable = "avx512f,avx2,fma")]
+    #[allow(clippy::too_many_arguments)]
+    pub(super) unsafe fn strips(
+        c: &mut [f32],
+        ldc: usize,
+        a: &[f32],
+        lda: usize,
+        n_strips: usize,
+        rows: usize,
+        b: &PackedB,
+        ep: Epilogue,
+    ) {
+        let k = b.k;
+        // Panel by panel (a panel is loaded from memory once and reused from cache for
+        // every strip), in blocks of KC steps of k so that a panel block fits in L1.
+        for p in 0..b.n.div_ceil(NR) {
+            let j0 = p * NR;
+            let mut k0 = 0;
+            while k0 < k {
+                let kc = KC.min(k - k0);
+                let first = k0 == 0;
+                let last = k0 + kc == k;
+                let add = !first || ep == Epilogue::Add;
+                let gelu = last && ep == Epilogue::Gelu;
+                let panel = b.data.as_ptr().add((p * k + k0) * NR);
+                for s in 0..n_strips {
+                    let ap = a.as_ptr().add(s * MR * lda + k0);
+                    let stored = if s + 1 == n_strips { rows } else { MR };
+                    let cp = c.as_mut_ptr().add(s * MR * ldc + j0);
+                    kernel(kc, ap, lda, panel, cp, ldc, stored, NR.min(b.n - j0), add, gelu);
+                }
+                k0 += kc;
+            }
+        }
+    }
+
+    /// One `rows x nc` tile of `C` at `cp` (rows <= MR, nc <= NR) from MR rows of `A` at
+    /// `a0` and one packed panel; only those rows and columns of `C` are touched (masked
+    /// loads and stores).
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn kernel(
+        k: usize,
+        a0: *const f32,
+        lda: usize,
+        panel: *const f32,
+        cp: *mut f32,
+        ldc: usize,
+        rows: usize,
+        nc: usize,
+        add: bool,
+        gelu: bool,
+    ) {
+        // The tile of C is needed only after the k loop: fetch it meanwhile.
+        for r in 0..rows {
+            _mm_prefetch::<_MM_HINT_T0>(cp.add(r * ldc) as *const i8);
+            _mm_prefetch::<_MM_HINT_T0>(cp.add(r * ldc + 16) as *const i8);
+        }
+        let mut c0 = [_mm512_setzero_ps(); MR];
+        let mut c1 = [_mm512_setzero_ps(); MR];
+        let mut bp = panel;
+        for kk in 0..k {
+            let b0 = _mm512_loadu_ps(bp);
+            let b1 = _mm512_loadu_ps(bp.add(16));
+            for r in 0..MR {
+                let av = _mm512_set1_ps(*a0.add(r * lda + kk));
+                c0[r] = _mm512_fmadd_ps(av, b0, c0[r]);
+                c1[r] = _mm512_fmadd_ps(av, b1, c1[r]);
+            }
+            bp = bp.add(NR);
+        }
+        let mask = if nc >= NR { u32::MAX } else { (1u32 << nc) - 1 };
+        let (m0, m1) = (mask as u16, (mask >> 16) as u16);
+        for r in 0..rows {
+            let dst = cp.add(r * ldc);
+            let (mut v0, mut v1) = (c0[r], c1[r]);
+            if add {
+                v0 = _mm512_add_ps(v0, _mm512_maskz_loadu_ps(m0, dst));
+                v1 = _mm512_add_ps(v1, _mm512_maskz_loadu_ps(m1, dst.add(16)));
+            }
+            _mm512_mask_storeu_ps(dst, m0, v0);
+            _mm512_mask_storeu_ps(dst.add(16), m1, v1);
+            if gelu {
+                crate::tabpfn::model::kernels::gelu_inline(std::slice::from_raw_parts_mut(dst, nc));
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn reference(a: &[f32], lda: usize, m: usize, w: &[f32], out: usize, inp: usize) -> Vec<f64> {
+        let mut c = vec![0f64; m * out];
+        for i in 0..m {
+            for j in 0..out {
+                c[i * out + j] = (0..inp).map(|kk| a[i * lda + kk] as f64 * w[j * inp + kk] as f64).sum();
+            }
+        }
+        c
+    }
+
+    fn rnd(n: usize, seed: u32) -> Vec<f32> {
+        let mut s = seed.wrapping_mul(2654435761).wrapping_add(1);
+        (0..n)
+            .map(|_| {
+                s ^= s << 13;
+                s ^= s >> 17;
+                s ^= s << 5;
+                (s as f32 / u32::MAX as f32) * 2.0 - 1.0
+            })
+            .collect()
+    }
+
+    /// Every epilogue, odd sizes (row/column tails, several blocks), strided A and C.
+    #[test]
+    fn matches_f64_reference() {
+        for &(m, k, n) in &[(1, 1, 1), (13, 7, 33), (14, 32, 32), (200, 48, 70), (350, 192, 64), (3, 768, 5)] {
+            let lda = k + 3;
+            let ldc = n + 5;
+            let a = rnd(m * lda, (m * 31 + k) as u32);
+            let w = rnd(n * k, (n * 7 + k) as u32);
+            let b = PackedB::linear(&w, n, k);
+            let want = reference(&a, lda, m, &w, n, k);
+            let c0 = rnd(m * ldc, 99);
+            for ep in [Epilogue::Store, Epilogue::Add, Epilogue::Gelu] {
+                let mut c = c0.clone();
+                gemm(&mut c, ldc, &a, lda, m, &b, ep);
+                for i in 0..m {
+                    for j in 0..ldc {
+                        let got = c[i * ldc + j] as f64;
+                        if j >= n {
+                            assert_eq!(got, c0[i * ldc + j] as f64, "padding column touched");
+                            continue;
+                        }
+                        let x = want[i * n + j];
+                        let exp = match ep {
+                            Epilogue::Store => x,
+                            Epilogue::Add => x + c0[i * ldc + j] as f64,
+                            Epilogue::Gelu => {
+                                let mut v = [x as f32];
+                                crate::tabpfn::model::kernels::gelu_inline(&mut v);
+                                v[0] as f64
+                            }
+                        };
+                        assert!(
+                            (got - exp).abs() <= 1e-5 * (1.0 + exp.abs()) * (k as f64).sqrt(),
+                            "{m}x{k}x{n} {ep:?} ({i},{j}): {got} vs {exp}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    /// The portable kernel (CPUs without AVX-512) gives the same bits as the dispatched
+    /// one: both run one sequential FMA chain per output.
+    #[test]
+    fn portable_kernel_is_bit_identical() {
+        let (m, k, n) = (2 * MR, 600, 45);
+        let a = rnd(m * k, 5);
+        let b = PackedB::linear(&rnd(n * k, 6), n, k);
+        for ep in [Epilogue::Store, Epilogue::Add, Epilogue::Gelu] {
+            let (mut c1, mut c2) = (rnd(m * n, 7), rnd(m * n, 7));
+            gemm(&mut c1, n, &a, k, m, &b, ep);
+            strips_portable(&mut c2, n, &a, k, 2, MR, &b, ep);
+            assert_eq!(c1, c2, "{ep:?}");
+        }
+    }
+
+    #[test]
+    fn in_out_layout_is_the_transpose() {
+        let (k, n) = (5, 40);
+        let w = rnd(k * n, 3); // k x n row-major
+        let wt: Vec<f32> = (0..n * k).map(|i| w[(i % k) * n + i / k]).collect(); // n x k
+        let a = rnd(3 * k, 4);
+        let (mut c1, mut c2) = (vec![0f32; 3 * n], vec![0f32; 3 * n]);
+        gemm(&mut c1, n, &a, k, 3, &PackedB::in_out(&w, k, n), Epilogue::Store);
+        gemm(&mut c2, n, &a, k, 3, &PackedB::linear(&wt, n, k), Epilogue::Store);
+        assert_eq!(c1, c2);
+    }
+
+    #[test]
+    #[should_panic(expected = "C too short")]
+    fn short_output_is_refused() {
+        let b = PackedB::linear(&[1.0; 4], 2, 2);
+        let mut c = vec![0f32; 3];
+        gemm(&mut c, 2, &[1.0; 4], 2, 2, &b, Epilogue::Store);
+    }
+}
