@@ -1,7 +1,11 @@
 #!/usr/bin/env python3
-"""Official tabpfn 2.2.1 timing of the problem in main.rs (one member forward, 1 thread).
+"""Official tabpfn 2.2.1 timing of the problems in main.rs.
 
-    build/venv-tabpfn/bin/python bench/tabpfn_forward/official.py build/tabpfn-full/full.ckpt [REPEATS]
+    build/venv-tabpfn/bin/python bench/tabpfn_forward/official.py CKPT [REPEATS]                  # member forward, 1 thread
+    build/venv-tabpfn/bin/python bench/tabpfn_forward/official.py CKPT REPEATS predict [THREADS]  # fit + predict
+
+THREADS (default 1) sets torch's intra-op threads and the regressor's n_jobs; run.sh also
+sets OMP/OpenBLAS/MKL_NUM_THREADS to it before Python starts.
 """
 import math
 import sys
@@ -12,7 +16,8 @@ import torch
 
 from tabpfn.model_loading import load_model
 
-torch.set_num_threads(1)
+threads = int(sys.argv[4]) if len(sys.argv) > 4 else 1
+torch.set_num_threads(threads)
 ckpt = sys.argv[1] if len(sys.argv) > 1 else "build/tabpfn-full/full.ckpt"
 repeats = int(sys.argv[2]) if len(sys.argv) > 2 else 5
 n_train, n_test, f = 32, 256, 35
@@ -34,17 +39,17 @@ if len(sys.argv) > 3 and sys.argv[3] == "predict":
     times, cpu = [], []
     for r in range(repeats + 1):
         t = time.perf_counter()
-        c = time.thread_time()
-        reg = TabPFNRegressor(model_path=ckpt, device="cpu", random_state=0)
+        c = time.process_time()
+        reg = TabPFNRegressor(model_path=ckpt, device="cpu", random_state=0, n_jobs=threads)
         reg.fit(xp[:n_train], yp)
         mean = reg.predict(xp[n_train:])
         if r > 0:
-            cpu.append(time.thread_time() - c)
+            cpu.append(time.process_time() - c)
             times.append(time.perf_counter() - t)
     times.sort()
     cpu.sort()
-    print(f"official tabpfn fit+predict, 8 members, 15 features, 32+256 rows, 1 thread: wall median "
-          f"{times[len(times)//2]*1e3:.1f} ms, min {times[0]*1e3:.1f} ms; thread CPU median "
+    print(f"official tabpfn fit+predict, 8 members, 15 features, 32+256 rows, {threads} thread(s): wall median "
+          f"{times[len(times)//2]*1e3:.1f} ms, min {times[0]*1e3:.1f} ms; process CPU median "
           f"{cpu[len(cpu)//2]*1e3:.1f} ms, min {cpu[0]*1e3:.1f} ms ({repeats} runs; sum of means {mean.sum():.5f})")
     sys.exit(0)
 model, _, _ = load_model(path=ckpt, cache_trainset_representation=False)
