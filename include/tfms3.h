@@ -303,6 +303,11 @@ typedef struct tfms3_config {
    */
   uint32_t tabpfn_n_estimators;
   /**
+   * `tabpfn_threads`: threads the TabPFN screening runs its ensemble members on (1);
+   * the predictions do not depend on it.
+   */
+  uint32_t tabpfn_threads;
+  /**
    * `tabpfn_model`: path of `tabpfn-v2-regressor.ckpt`, NUL-terminated; empty = look up
    * `TFMS3_TABPFN_MODEL`, then the official package's cache folder.
    */

@@ -90,6 +90,7 @@ impl SearchState {
                     let model = std::sync::Arc::new(crate::tabpfn::model::TabPfnModel::load(&path)?);
                     let rc = crate::tabpfn::regressor::RegressorConfig {
                         n_estimators: agent.cfg.tabpfn_n_estimators as usize,
+                        n_threads: agent.cfg.tabpfn_threads as usize,
                         ..Default::default()
                     };
                     self.tabpfn = Some(crate::tabpfn::regressor::TabPfnRegressor::new(model, rc));

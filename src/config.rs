@@ -104,6 +104,9 @@ pub struct tfms3_config {
     pub accept: u32,
     /// `tabpfn_n_estimators`: TabPFN ensemble members (8).
     pub tabpfn_n_estimators: u32,
+    /// `tabpfn_threads`: threads the TabPFN screening runs its ensemble members on (1);
+    /// the predictions do not depend on it.
+    pub tabpfn_threads: u32,
     /// `tabpfn_model`: path of `tabpfn-v2-regressor.ckpt`, NUL-terminated; empty = look up
     /// `TFMS3_TABPFN_MODEL`, then the official package's cache folder.
     pub tabpfn_model: [c_char; TFMS3_PATH_MAX],
@@ -148,6 +151,7 @@ impl Default for tfms3_config {
             holdout_episodes: 0,
             accept: TFMS3_ACCEPT_BEST,
             tabpfn_n_estimators: 8,
+            tabpfn_threads: 1,
             tabpfn_model: [0; TFMS3_PATH_MAX],
         }
     }
@@ -185,6 +189,7 @@ pub const KEYS: &[&str] = &[
     "holdout_episodes",
     "accept",
     "tabpfn_n_estimators",
+    "tabpfn_threads",
     "tabpfn_model",
 ];
 
@@ -303,6 +308,7 @@ impl tfms3_config {
             "holdout_episodes" => c.holdout_episodes = parse_int(key, value, 0, 100_000)? as u32,
             "accept" => c.accept = parse_choice(key, value, ACCEPTS)?,
             "tabpfn_n_estimators" => c.tabpfn_n_estimators = parse_int(key, value, 1, 256)? as u32,
+            "tabpfn_threads" => c.tabpfn_threads = parse_int(key, value, 1, 256)? as u32,
             "tabpfn_model" => {
                 let bytes = value.as_bytes();
                 if bytes.len() >= TFMS3_PATH_MAX || bytes.contains(&0) {
@@ -434,6 +440,9 @@ impl tfms3_config {
         if self.tabpfn_n_estimators == 0 || self.tabpfn_n_estimators > 256 {
             return bad("tabpfn_n_estimators", format!("{} is out of range [1, 256]", self.tabpfn_n_estimators));
         }
+        if self.tabpfn_threads == 0 || self.tabpfn_threads > 256 {
+            return bad("tabpfn_threads", format!("{} is out of range [1, 256]", self.tabpfn_threads));
+        }
         if !self.tabpfn_model.contains(&0) {
             return bad("tabpfn_model", "path is not NUL-terminated".into());
         }
@@ -473,6 +482,7 @@ impl tfms3_config {
             "holdout_episodes" => self.holdout_episodes.to_string(),
             "accept" => choice_name(ACCEPTS, self.accept).into(),
             "tabpfn_n_estimators" => self.tabpfn_n_estimators.to_string(),
+            "tabpfn_threads" => self.tabpfn_threads.to_string(),
             "tabpfn_model" => self.tabpfn_model_path().unwrap_or_default(),
             _ => return Err(Error::invalid(format!("unknown config key '{key}'"))),
         })

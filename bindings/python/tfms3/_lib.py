@@ -91,6 +91,7 @@ class Config(Structure):
         ("holdout_episodes", c_uint32),
         ("accept", c_uint32),
         ("tabpfn_n_estimators", c_uint32),
+        ("tabpfn_threads", c_uint32),
         ("tabpfn_model", c_char * TFMS3_PATH_MAX),
     ]
 
