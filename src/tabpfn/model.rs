@@ -14,7 +14,7 @@
 //! Work layout: the train rows go through all layers once per call and leave, per layer and
 //! token column, head 0's item-attention keys/values; test rows then run in chunks that only
 //! compute what they need (no K/V for test rows, last layer only for the target token).
-//! Token-wise linear maps run as large faer GEMMs (one thread, `Par::Seq`); attention,
+//! Token-wise linear maps run on [`super::gemm`] (weights packed at load, one thread); attention,
 //! layer norm and GELU are vectorizable loops compiled for AVX-512 or AVX2/FMA when the
 //! CPU has them (run-time dispatch, same math). Memory: the train rows need about
 //! `n_train * T * 5E` floats (T = feature groups + 1), test rows are processed in chunks
@@ -25,7 +25,6 @@ use super::gemm::{gemm, Epilogue, PackedB};
 use super::pickle::{Id, Node};
 use super::torch_randn;
 use crate::error::{Error, Result};
-use faer::{Accum, MatMut, MatRef, Par};
 use std::collections::HashMap;
 use std::path::Path;
 
@@ -449,14 +448,10 @@ struct Workspace {
     att: Vec<f32>,
     hid: Vec<f32>,
     scores: Vec<f32>,
-    /// Attention probabilities of a chunk of test rows over the train rows (rows x keys).
-    probs: Vec<f32>,
-    /// One head's attention output for a chunk of test rows (rows x D).
-    head_out: Vec<f32>,
 }
 
 /// Floats per token column of the stored head-0 item-attention K/V of `n` train rows:
-/// per row `u`, its key (D) then its value (D).
+/// the keys transposed (D x n), then the values (n x D).
 fn kv_block(n: usize, d: usize) -> usize {
     2 * n * d
 }
@@ -464,10 +459,13 @@ fn kv_block(n: usize, d: usize) -> usize {
 /// Stores head 0's keys/values of `n` train tokens (token `u` at `src[u*stride..]`, key at
 /// `k_off`, value at `v_off`) in the [`kv_block`] layout.
 fn store_kv0(dst: &mut [f32], src: &[f32], n: usize, stride: usize, k_off: usize, v_off: usize, d: usize) {
+    let (kt, v) = dst[..2 * n * d].split_at_mut(n * d);
     for u in 0..n {
         let row = &src[u * stride..];
-        dst[2 * u * d..(2 * u + 1) * d].copy_from_slice(&row[k_off..k_off + d]);
-        dst[(2 * u + 1) * d..(2 * u + 2) * d].copy_from_slice(&row[v_off..v_off + d]);
+        for dd in 0..d {
+            kt[dd * n + u] = row[k_off + dd];
+        }
+        v[u * d..(u + 1) * d].copy_from_slice(&row[v_off..v_off + d]);
     }
 }
 
@@ -479,8 +477,6 @@ impl Workspace {
             att: vec![0f32; tokens * d.e],
             hid: vec![0f32; budget.max(d.t).min(tokens.max(1)) * d.hid],
             scores: vec![0f32; keys.max(d.t) + 16],
-            probs: vec![0f32; rows * keys],
-            head_out: vec![0f32; rows * d.d],
         }
     }
 }
@@ -758,15 +754,15 @@ fn item_attention_test_block(
         let q = &mut ws.qkv[..tok * e];
         lin(q, hs, tok, &w.ia_q, Epilogue::Store);
         let att = &mut ws.att[..tok * e];
-        item_attention_test(q, att, dm, nr, tq, col0, n_train, kv, &mut ws.probs, &mut ws.head_out);
+        item_attention_test(q, att, dm, nr, tq, col0, n_train, kv, &mut ws.scores);
         lin(hs, att, tok, &w.ia_out, Epilogue::Add);
         kernels::layer_norm(hs, e);
         r0 += nr;
     }
 }
 
-/// Item attention of test tokens over the train rows' head-0 K/V, as two GEMMs per
-/// (token column, head): `P = softmax(Q_h K0^T / sqrt(D))`, `att_h = P V0`.
+/// Item attention of test tokens over the train rows' head-0 K/V (every head's query
+/// attends to head 0's keys and values): `att_h = softmax(q_h K0^T / sqrt(D)) V0`.
 /// `q`: r rows x tq tokens x E (token `i` of a row is column `col0 + i`); `kv`: the
 /// [`kv_block`] layout; `att` like `q`.
 #[allow(clippy::too_many_arguments)]
@@ -779,38 +775,12 @@ fn item_attention_test(
     col0: usize,
     n_train: usize,
     kv: &[f32],
-    probs: &mut [f32],
-    head_out: &mut [f32],
+    scores: &mut [f32],
 ) {
-    let Dims { e, h, d, .. } = *dm;
-    let scale = 1.0 / (d as f32).sqrt();
-    let kb = kv_block(n_train, d);
-    let rs = tq * e; // row stride of q / att
-    let p = &mut probs[..r * n_train];
+    let kb = kv_block(n_train, dm.d);
     for i in 0..tq {
         let kvcol = &kv[(col0 + i) * kb..(col0 + i + 1) * kb];
-        let k0 = MatRef::from_row_major_slice_with_stride(kvcol, n_train, d, 2 * d);
-        let v0 = MatRef::from_row_major_slice_with_stride(&kvcol[d..], n_train, d, 2 * d);
-        for hh in 0..h {
-            let off = i * e + hh * d;
-            let qh = MatRef::from_row_major_slice_with_stride(&q[off..], r, d, rs);
-            faer::linalg::matmul::matmul(
-                MatMut::from_row_major_slice_mut(&mut p[..], r, n_train),
-                Accum::Replace,
-                qh,
-                k0.transpose(),
-                scale,
-                Par::Seq,
-            );
-            kernels::softmax_rows(p, n_train);
-            // Contiguous result, then scattered into the strided output (a strided faer
-            // destination corrupted memory for single-row products with faer 0.24.4).
-            let tmp = &mut head_out[..r * d];
-            faer_gemm(rm_mut(tmp, r, d), rm(p, r, n_train), v0, false);
-            for row in 0..r {
-                att[row * rs + off..row * rs + off + d].copy_from_slice(&tmp[row * d..(row + 1) * d]);
-            }
-        }
+        kernels::item_attention_column(q, att, r, tq * dm.e, i * dm.e, dm.h, dm.d, kvcol, n_train, scores);
     }
 }
 
@@ -830,21 +800,9 @@ fn mlp(w: &Layer, dm: &Dims, tok: usize, h: &mut [f32], hid_buf: &mut [f32]) {
     }
 }
 
-/// Row-major view.
-fn rm(s: &[f32], rows: usize, cols: usize) -> MatRef<'_, f32> {
-    MatRef::from_row_major_slice(&s[..rows * cols], rows, cols)
-}
-fn rm_mut(s: &mut [f32], rows: usize, cols: usize) -> MatMut<'_, f32> {
-    MatMut::from_row_major_slice_mut(&mut s[..rows * cols], rows, cols)
-}
 /// `c (op)= a · B` for `m` contiguous rows of `a` and `c`.
 fn lin(c: &mut [f32], a: &[f32], m: usize, b: &PackedB, ep: Epilogue) {
     gemm(c, b.n(), a, b.k(), m, b, ep);
-}
-
-/// `dst (+)= a * b` with faer, single-threaded (the small attention products).
-fn faer_gemm(dst: MatMut<'_, f32>, a: MatRef<'_, f32>, b: MatRef<'_, f32>, accumulate: bool) {
-    faer::linalg::matmul::matmul(dst, if accumulate { Accum::Add } else { Accum::Replace }, a, b, 1.0f32, Par::Seq);
 }
 
 /// Elementwise and attention kernels. Each public function dispatches once to a copy
@@ -882,6 +840,58 @@ pub(crate) mod kernels {
     dispatch!(item_attention_train, item_attention_train_imp,
         (qkv: &[f32], att: &mut [f32], dm: &Dims, n: usize, scores: &mut [f32]));
     dispatch!(softmax_rows, softmax_rows_imp, (p: &mut [f32], n: usize));
+    dispatch!(item_attention_column, item_attention_column_imp,
+        (q: &[f32], att: &mut [f32], rows: usize, rs: usize, off0: usize, h: usize, d: usize, kvcol: &[f32], n: usize, scores: &mut [f32]));
+
+    /// Test-row item attention for one token column: for each of `rows` rows (stride `rs`,
+    /// the column's E values at `off0`) and head, `softmax(q_h K0^T / sqrt(d)) V0` over the
+    /// `n` train rows' head-0 keys (stored transposed, d x n) and values (n x d) in `kvcol`.
+    /// Scores for all keys are accumulated at once (vectors over the keys), so no
+    /// horizontal sums are needed.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn item_attention_column_imp(
+        q: &[f32],
+        att: &mut [f32],
+        rows: usize,
+        rs: usize,
+        off0: usize,
+        h: usize,
+        d: usize,
+        kvcol: &[f32],
+        n: usize,
+        scores: &mut [f32],
+    ) {
+        let scale = 1.0 / (d as f32).sqrt();
+        let (kt, v) = kvcol[..2 * n * d].split_at(n * d);
+        let s = &mut scores[..n];
+        for r in 0..rows {
+            for hh in 0..h {
+                let off = r * rs + off0 + hh * d;
+                let qh = &q[off..off + d];
+                s.fill(0.0);
+                for (dd, &qd) in qh.iter().enumerate() {
+                    for (su, &k) in s.iter_mut().zip(&kt[dd * n..(dd + 1) * n]) {
+                        *su += qd * k;
+                    }
+                }
+                for su in s.iter_mut() {
+                    *su *= scale;
+                }
+                let inv = softmax_unnormalized(s);
+                let o = &mut att[off..off + d];
+                o.fill(0.0);
+                for (u, &p) in s.iter().enumerate() {
+                    for (oj, &vj) in o.iter_mut().zip(&v[u * d..(u + 1) * d]) {
+                        *oj += p * vj;
+                    }
+                }
+                for oj in o.iter_mut() {
+                    *oj *= inv;
+                }
+            }
+        }
+    }
 
     /// Row-wise softmax of a row-major matrix with rows of length `n`.
     #[inline(always)]
