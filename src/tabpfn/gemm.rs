@@ -17,7 +17,7 @@
 /// Panel width (output columns per kernel call).
 pub(crate) const NR: usize = 32;
 /// Rows per kernel call.
-const MR: usize = 14;
+pub(crate) const MR: usize = 14;
 /// Steps of k per kernel call (a 256 x 32 panel block is 32 KB, within L1).
 const KC: usize = 256;
 

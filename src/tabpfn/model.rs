@@ -420,11 +420,28 @@ impl TabPfnModel {
 
 /// Tokens per test chunk (bounds the workspace: about 5 E floats per token).
 const TOKEN_BUDGET: usize = 8192;
-/// Tokens per MLP sub-chunk: the hidden activations (256 x 4E floats, 0.8 MB for E=192)
-/// stay in cache between the two GEMMs.
-const MLP_CHUNK: usize = 256;
+/// Tokens per MLP sub-chunk: the hidden activations (252 x 4E floats, 0.8 MB for E=192)
+/// stay in cache between the two GEMMs; a multiple of the GEMM's row strip.
+const MLP_CHUNK: usize = 18 * super::gemm::MR;
 /// Tokens per attention sub-chunk (its q/k/v and outputs stay in the L2 cache).
 const SUB_TOKENS: usize = 384;
+
+/// Rows per attention sub-chunk for rows of `t` tokens: about [`SUB_TOKENS`] tokens, and a
+/// whole number of the GEMM's row strips when that is possible.
+fn sub_rows(t: usize) -> usize {
+    let mr = super::gemm::MR;
+    let (mut a, mut b) = (t, mr);
+    while b != 0 {
+        (a, b) = (b, a % b);
+    }
+    let base = mr / a; // rows per whole number of strips
+    let r = (SUB_TOKENS / t).max(1);
+    if r >= base {
+        r / base * base
+    } else {
+        r
+    }
+}
 
 #[derive(Clone, Copy)]
 pub(crate) struct Dims {
@@ -700,7 +717,7 @@ impl TabPfnModel {
 fn feature_attention(w: &Layer, dm: &Dims, rows: usize, h: &mut [f32], ws: &mut Workspace, target_only: bool) {
     let Dims { e, t, .. } = *dm;
     // Sub-chunks of rows keep q/k/v, the attention output and the weights in cache.
-    let sub = (SUB_TOKENS / t).max(1);
+    let sub = sub_rows(t);
     let mut r0 = 0;
     while r0 < rows {
         let nr = sub.min(rows - r0);
@@ -745,7 +762,7 @@ fn item_attention_test_block(
     ws: &mut Workspace,
 ) {
     let e = dm.e;
-    let sub = (SUB_TOKENS / tq).max(1);
+    let sub = sub_rows(tq);
     let mut r0 = 0;
     while r0 < r {
         let nr = sub.min(r - r0);
