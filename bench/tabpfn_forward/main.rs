@@ -135,15 +135,18 @@ fn predict_bench(ckpt: &str, repeats: usize, threads: usize) {
     let cfg = RegressorConfig { n_threads: threads, ..RegressorConfig::default() };
     let (mut wall, mut cpu) = (Vec::new(), Vec::new());
     let (mut checksum, mut gflop) = (0f64, 0f64);
+    let mut fit_wall = f64::MAX;
     for i in 0..=repeats {
         let t = Instant::now();
         let c = process_cpu();
         let mut reg = TabPfnRegressor::new(model.clone(), cfg.clone());
         reg.fit(xtr, &y, f).unwrap();
+        let tf = t.elapsed().as_secs_f64();
         let out = reg.predict(xte).unwrap();
         if i > 0 {
             cpu.push(process_cpu() - c);
             wall.push(t.elapsed().as_secs_f64());
+            fit_wall = fit_wall.min(tf);
         }
         checksum = out.mean.iter().sum();
         gflop = reg.predict_flops(n_test).unwrap_or(0.0) / 1e9;
@@ -153,11 +156,12 @@ fn predict_bench(ckpt: &str, repeats: usize, threads: usize) {
     println!(
         "rust tabpfn fit+predict, 8 members, 15 features, 32+256 rows, {threads} thread(s): wall median {:.1} ms, \
          min {:.1} ms; process CPU median {:.1} ms, min {:.1} ms ({repeats} runs; sum of means {checksum:.5}; \
-         {gflop:.1} GFLOP, {:.1} GFLOP/s at the min wall time)",
+         {gflop:.1} GFLOP, {:.1} GFLOP/s at the min wall time; fit alone {:.1} ms)",
         wall[wall.len() / 2] * 1e3,
         wall[0] * 1e3,
         cpu[cpu.len() / 2] * 1e3,
         cpu[0] * 1e3,
-        gflop / wall[0]
+        gflop / wall[0],
+        fit_wall * 1e3
     );
 }
