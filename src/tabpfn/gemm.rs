@@ -153,25 +153,22 @@ fn strips_portable(c: &mut [f32], ldc: usize, a: &[f32], lda: usize, n_strips: u
             let gelu = k0 + kc == k && ep == Epilogue::Gelu;
             let panel = &b.data[(p * k + k0) * NR..(p * k + k0 + kc) * NR];
             for s in 0..n_strips {
-                let mut acc = [[0f32; NR]; MR];
-                for (r, accr) in acc.iter_mut().enumerate() {
+                let stored = if s + 1 == n_strips { rows } else { MR };
+                for r in 0..stored {
                     let arow = &a[(s * MR + r) * lda + k0..(s * MR + r) * lda + k0 + kc];
-                    for (kk, &av) in arow.iter().enumerate() {
-                        let bv: &[f32; NR] = panel[kk * NR..(kk + 1) * NR].try_into().unwrap();
-                        for jj in 0..NR {
-                            accr[jj] = av.mul_add(bv[jj], accr[jj]);
+                    let mut acc = [0f32; NR];
+                    for (bv, &av) in panel.chunks_exact(NR).zip(arow) {
+                        for (x, &bj) in acc.iter_mut().zip(bv) {
+                            *x = av.mul_add(bj, *x);
                         }
                     }
-                }
-                let stored = if s + 1 == n_strips { rows } else { MR };
-                for (r, accr) in acc.iter().enumerate().take(stored) {
                     let dst = &mut c[(s * MR + r) * ldc + j0..(s * MR + r) * ldc + j0 + nc];
                     if add {
-                        for (d, &v) in dst.iter_mut().zip(accr) {
+                        for (d, &v) in dst.iter_mut().zip(&acc) {
                             *d += v;
                         }
                     } else {
-                        dst.copy_from_slice(&accr[..nc]);
+                        dst.copy_from_slice(&acc[..nc]);
                     }
                     if gelu {
                         super::model::kernels::gelu_inline(dst);
