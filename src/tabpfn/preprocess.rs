@@ -138,13 +138,13 @@ fn np_var_1d(x: &[f64]) -> f64 {
     pairwise_sum(&d) / n
 }
 
-/// Sequential column sum (numpy's order for an axis-0 reduction of a C-ordered array).
+/// Column sum as numpy computes an axis-0 reduction of the matrices the official pipeline
+/// hands to its scikit-learn steps: those arrays are Fortran-ordered (the `ColumnTransformer`
+/// output, observed for every step and every golden case), so each column is contiguous and
+/// numpy sums it with its pairwise summation. (A C-ordered array would be summed row after
+/// row, i.e. sequentially per column — a different rounding.)
 fn col_sum(col: &[f64]) -> f64 {
-    let mut s = 0.0;
-    for &v in col {
-        s += v;
-    }
-    s
+    pairwise_sum(col)
 }
 
 /// sklearn `_is_constant_feature(var, mean, n)`.
@@ -332,23 +332,28 @@ fn inf_to_nan(m: &mut Matrix) {
     }
 }
 
-/// SimpleImputer(strategy="mean", keep_empty_features=True) statistics.
+/// SimpleImputer(strategy="mean", keep_empty_features=True) statistics: a masked mean,
+/// i.e. the column with its NaNs replaced by 0 summed as [`col_sum`] does, times 1.0, divided
+/// by the count of non-NaN values (0 for an all-NaN column).
 fn impute_stats(m: &Matrix) -> Vec<f64> {
     (0..m.cols)
         .map(|j| {
-            let mut s = 0.0;
             let mut c = 0usize;
-            for i in 0..m.rows {
-                let v = m.at(i, j);
-                if !v.is_nan() {
-                    s += v;
-                    c += 1;
-                }
-            }
+            let filled: Vec<f64> = (0..m.rows)
+                .map(|i| {
+                    let v = m.at(i, j);
+                    if v.is_nan() {
+                        0.0
+                    } else {
+                        c += 1;
+                        v
+                    }
+                })
+                .collect();
             if c == 0 {
                 0.0
             } else {
-                s * 1.0 / c as f64
+                col_sum(&filled) * 1.0 / c as f64
             }
         })
         .collect()
