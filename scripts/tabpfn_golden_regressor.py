@@ -28,13 +28,34 @@ Outputs (all small text files, format below):
                          TabPFNRegressor(model_path=tiny_reg.ckpt) with defaults and with
                          FINGERPRINT_FEATURE=False; plus default_ulp{0..3}_mean, the official
                          output with every input moved by one ulp (np.nextafter), which
-                         measures how far a non-bit-exact pipeline can be expected to be.
+                         measures how far a non-bit-exact pipeline can be expected to be;
+                         native_x86_v4 (1 if this numpy dispatched its AVX-512 kernels).
+
+Two numpy configurations. numpy (2.x) evaluates float64 log1p / expm1 / exp / log / power
+with AVX-512 (SVML) kernels when the CPU has AVX-512 ("X86_V4" dispatch target), and with
+the C library's libm otherwise; the two differ in the last bit for a few percent of inputs,
+which moves the Yeo-Johnson lambdas (~1e-7) and so the fingerprint hashes: the official
+output itself depends on the CPU. Everything above is recorded with numpy's native dispatch.
+The script then re-runs itself in a child process with NPY_DISABLE_CPU_FEATURES set to the
+dispatched ones of "X86_V4 AVX512_ICL AVX512_SPR" (numpy then calls libm, checked bit for
+bit against Python's math module, i.e. the same libm that Rust's f64 functions call) and
+appends to the files:
+  e2e_<case>.txt         default_libm_mean / default_libm_median / default_libm_quantiles
+                         and nofp_libm_mean: the official outputs under libm.
+  members_<case>.txt     libm_m<i>_xtrain_colhash, libm_m<i>_xtest_colhash (one value per
+                         member matrix column) and libm_m<i>_ytrain_hash: sha256 of the
+                         column's float64 bytes (NaN canonical) -> int % 10**12 / 10**12,
+                         the fingerprint's hash, so bit-exactness is checked without a
+                         second copy of the matrices.
+On a CPU without AVX-512 both configurations coincide. OPENBLAS_NUM_THREADS and
+OMP_NUM_THREADS default to 1.
 
 Format: a sequence of records, each "name rows cols" on one line and the rows*cols values
 (row-major, repr() of float64, 'nan'/'inf'/'-inf') on the next line.
 """
 import argparse
 import dataclasses
+import hashlib
 import math
 import os
 import subprocess
@@ -72,8 +93,8 @@ def fmt_vals(a):
 
 
 class Writer:
-    def __init__(self, path):
-        self.f = open(path, "w")
+    def __init__(self, path, mode="w"):
+        self.f = open(path, mode)
 
     def rec(self, name, a):
         import numpy as np
@@ -158,6 +179,125 @@ def member_cases(np):
     return cases
 
 
+def member_files(np):
+    """(file, x_train, y_train, x_test, random_state, n_estimators) of every members_*.txt."""
+    files = [(f"members_{name}.txt", xtr, y, xte, rs, 4) for name, xtr, y, xte, rs in member_cases(np)]
+    # 500 features: the original columns are no longer appended (append_to_original
+    # "auto" -> n_features < 500); one member only, to keep the file small
+    rng = np.random.default_rng(500)
+    x = rng.normal(size=(6 + 2, 500))
+    y = rng.normal(size=6)
+    files.append(("members_wide500.txt", x[:6], y, x[6:], 2, 1))
+    # the post.txt fit's member matrices (fingerprint on, 8 members)
+    xtr, y, xte = post_case(np)
+    files.append(("members_post.txt", xtr, y, xte, 0, 8))
+    return files
+
+
+def post_case(np):
+    rng = np.random.default_rng(31)
+    x = rng.normal(size=(32 + 16, 15))
+    y = np.exp(x[:32, 0]) * 3 + x[:32, 1] + rng.normal(size=32) * 0.1
+    return x[:32], y, x[32:]
+
+
+def e2e_cases(np):
+    """(name, x_train, y_train, x_test, n_estimators, random_state) of the e2e_*.txt files."""
+    rng = np.random.default_rng(777)
+    f = 15
+    x = rng.normal(size=(32 + 256, f)) * rng.uniform(0.3, 3, f)
+    y = np.sin(x[:32, 0]) + 0.3 * x[:32, 1] ** 2 + x[:32, 2] * x[:32, 3] + 0.05 * rng.normal(size=32)
+    cases = [("search", x[:32], y, x[32:], 8, 0)]
+    rng = np.random.default_rng(99)
+    x = rng.normal(size=(40 + 64, 6)) * 2
+    x[rng.random(x.shape) < 0.08] = np.nan
+    x[:, 3] = 4.0
+    y = np.exp(np.nan_to_num(x[:40, 0])) + rng.normal(size=40)
+    cases.append(("nan", x[:40], y, x[40:], 5, 42))
+    return cases
+
+
+# numpy's dispatch targets whose float64 log1p/expm1/exp/log/power are SIMD (AVX-512,
+# SVML) kernels; with them disabled numpy calls libm for these functions.
+LIBM_DISABLE = ("X86_V4", "AVX512_ICL", "AVX512_SPR")
+
+
+def libm_features(np):
+    """The LIBM_DISABLE targets this CPU would dispatch (only those may be disabled)."""
+    from numpy._core._multiarray_umath import __cpu_dispatch__, __cpu_features__
+
+    return [f for f in LIBM_DISABLE if f in __cpu_dispatch__ and __cpu_features__.get(f)]
+
+
+def native_avx512(np):
+    from numpy._core._multiarray_umath import __cpu_features__
+
+    return bool(__cpu_features__.get("X86_V4"))
+
+
+def check_numpy_uses_libm(np):
+    """Assert that numpy's float64 transcendental ufuncs give libm's (= math's) bits."""
+    from numpy._core._multiarray_umath import __cpu_features__
+
+    assert not __cpu_features__.get("X86_V4"), "numpy still dispatches X86_V4 (AVX-512)"
+    rng = np.random.default_rng(0)
+    a = np.abs(rng.normal(size=20000)) * 3
+    b = rng.normal(size=20000) * 2
+    for fn, ref, x in ((np.log1p, math.log1p, a), (np.expm1, math.expm1, b), (np.exp, math.exp, b), (np.log, math.log, a + 1e-3)):
+        got = fn(x)
+        assert all(g == ref(v) for g, v in zip(got, x)), fn.__name__
+    got = np.power(a + 0.1, b)
+    assert all(g == math.pow(u, v) for g, u, v in zip(got, a + 0.1, b)), "power"
+
+
+def col_hash(np, col):
+    """sha256 of a column's float64 bytes (NaNs canonical) -> [0, 1), as the fingerprint."""
+    c = np.ascontiguousarray(np.where(np.isnan(col), np.nan, col), dtype=np.float64)
+    return int(hashlib.sha256(c.tobytes()).hexdigest(), 16) % 10**12 / 10**12
+
+
+def read_inputs(np, path):
+    """x_train, y_train, x_test as written to `path` (so that the child process works on the
+    parent's exact inputs: the cases are generated with np.exp / np.sin / **, whose bits
+    depend on the dispatch too)."""
+    lines = Path(path).read_text().splitlines()
+    recs = {}
+    for h, v in zip(lines[::2], lines[1::2]):
+        k, r, c = h.split()
+        recs[k] = np.array([float(t) for t in v.split()], dtype=np.float64).reshape(int(r), int(c))
+    return recs["x_train"], recs["y_train"].ravel(), recs["x_test"]
+
+
+def libm_append(out, np, reg):
+    """Child process (numpy with AVX-512 dispatch disabled): append the libm records."""
+    check_numpy_uses_libm(np)
+    for name, _xtr, _y, _xte, nest, rs in e2e_cases(np):
+        xtr, y, xte = read_inputs(np, out / f"e2e_{name}.txt")
+        w = Writer(out / f"e2e_{name}.txt", mode="a")
+        for tag, icfg in (("default", None), ("nofp", {"FINGERPRINT_FEATURE": False})):
+            r = reg(n_estimators=nest, random_state=rs, inference_config=icfg)
+            r.fit(xtr, y)
+            o = r.predict(xte, output_type="main")
+            w.rec(f"{tag}_libm_mean", o["mean"])
+            if icfg is None:
+                w.rec(f"{tag}_libm_median", o["median"])
+                w.rec(f"{tag}_libm_quantiles", np.stack(o["quantiles"], axis=1))
+        w.close()
+    for fname, _xtr, _y, _xte, rs, nest in member_files(np):
+        xtr, y, xte = read_inputs(np, out / fname)
+        r = reg(n_estimators=nest, random_state=rs)
+        r.fit(xtr, y)
+        ex = r.executor_
+        w = Writer(out / fname, mode="a")
+        for i, (pre, mtr, mytr) in enumerate(zip(ex.preprocessors, ex.X_trains, ex.y_trains)):
+            mtr = np.asarray(mtr, dtype=np.float64)
+            mte = np.asarray(pre.transform(xte).X, dtype=np.float64)
+            w.rec(f"libm_m{i}_xtrain_colhash", [col_hash(np, mtr[:, j]) for j in range(mtr.shape[1])])
+            w.rec(f"libm_m{i}_xtest_colhash", [col_hash(np, mte[:, j]) for j in range(mte.shape[1])])
+            w.rec(f"libm_m{i}_ytrain_hash", [col_hash(np, np.asarray(mytr, dtype=np.float64))])
+        w.close()
+
+
 def dump_members(np, reg, w, x_test):
     ex = reg.executor_
     w.rec("n_members", [len(ex.X_trains)])
@@ -184,7 +324,11 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--venv", default=str(ROOT / "build" / "venv-tabpfn-reg"))
     ap.add_argument("--out", default=str(ROOT / "tests" / "data" / "tabpfn_reg"))
+    ap.add_argument("--libm-append", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    # one BLAS thread: OpenBLAS' threaded kernels may sum in another order
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
     ensure_venv(Path(args.venv))
 
     import numpy as np
@@ -197,15 +341,19 @@ def main():
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     ckpt = out / "tiny_reg.ckpt"
+
+    def reg(**kw):
+        icfg = kw.pop("inference_config", None)
+        return TabPFNRegressor(model_path=str(ckpt), device="cpu", n_jobs=1, inference_config=icfg, **kw)
+
+    if args.libm_append:
+        libm_append(out, np, reg)
+        return
     make_checkpoint(ckpt)
     ck = torch.load(ckpt, map_location="cpu", weights_only=True)
     w = Writer(out / "borders.txt")
     w.rec("borders", ck["state_dict"]["criterion.borders"].numpy())
     w.close()
-
-    def reg(**kw):
-        icfg = kw.pop("inference_config", None)
-        return TabPFNRegressor(model_path=str(ckpt), device="cpu", n_jobs=1, inference_config=icfg, **kw)
 
     # numpy Generator streams: every method the pipeline uses, plus the code paths the
     # default pipeline does not reach (64-bit ranges, tail-shuffle choice, big seeds)
@@ -224,10 +372,10 @@ def main():
     w.close()
 
     # (a) member preprocessing
-    for name, xtr, y, xte, rs in member_cases(np):
-        r = reg(n_estimators=4, random_state=rs)
+    for fname, xtr, y, xte, rs, nest in member_files(np)[:-2]:
+        r = reg(n_estimators=nest, random_state=rs)
         r.fit(xtr, y)
-        w = Writer(out / f"members_{name}.txt")
+        w = Writer(out / fname)
         w.rec("x_train", xtr)
         w.rec("y_train", y)
         w.rec("x_test", xte)
@@ -253,93 +401,49 @@ def main():
     w.close()
 
     # (b) end-to-end with the tiny checkpoint
-    rng = np.random.default_rng(777)
-    f = 15
-    x = rng.normal(size=(32 + 256, f)) * rng.uniform(0.3, 3, f)
-    y = np.sin(x[:32, 0]) + 0.3 * x[:32, 1] ** 2 + x[:32, 2] * x[:32, 3] + 0.05 * rng.normal(size=32)
-    xtr, xte = x[:32], x[32:]
-    w = Writer(out / "e2e_search.txt")
-    w.rec("x_train", xtr)
-    w.rec("y_train", y)
-    w.rec("x_test", xte)
-    for tag, icfg in (("default", None), ("nofp", {"FINGERPRINT_FEATURE": False})):
-        NEST, RS = 8, 0
-        r = reg(n_estimators=NEST, random_state=RS, inference_config=icfg)
+    for name, xtr, y, xte, NEST, RS in e2e_cases(np):
+        w = Writer(out / f"e2e_{name}.txt")
+        w.rec("x_train", xtr)
+        w.rec("y_train", y)
+        w.rec("x_test", xte)
+        for tag, icfg in (("default", None), ("nofp", {"FINGERPRINT_FEATURE": False})):
+            r = reg(n_estimators=NEST, random_state=RS, inference_config=icfg)
+            r.fit(xtr, y)
+            o = r.predict(xte, output_type="main")
+            w.rec(f"{tag}_mean", o["mean"])
+            w.rec(f"{tag}_median", o["median"])
+            w.rec(f"{tag}_quantiles", np.stack(o["quantiles"], axis=1))
+            if icfg is None:
+                # the official pipeline's own sensitivity: every input moved by one ulp
+                # (all up, all down, two random up/down patterns)
+                for k in range(4):
+                    if k < 2:
+                        d = np.inf if k == 0 else -np.inf
+                        ptr, pte = np.nextafter(xtr, d), np.nextafter(xte, d)
+                    else:
+                        pr = np.random.default_rng(k)
+                        ptr = np.nextafter(xtr, np.where(pr.random(xtr.shape) < 0.5, np.inf, -np.inf))
+                        pte = np.nextafter(xte, np.where(pr.random(xte.shape) < 0.5, np.inf, -np.inf))
+                    r = reg(n_estimators=NEST, random_state=RS, inference_config=icfg)
+                    r.fit(ptr, y)
+                    w.rec(f"{tag}_ulp{k}_mean", r.predict(pte))
+        w.rec("native_x86_v4", [1 if native_avx512(np) else 0])
+        w.close()
+
+    # 500 features (one member) and the post.txt fit's member matrices
+    for fname, xtr, y, xte, rs, nest in member_files(np)[-2:]:
+        r = reg(n_estimators=nest, random_state=rs)
         r.fit(xtr, y)
-        o = r.predict(xte, output_type="main")
-        w.rec(f"{tag}_mean", o["mean"])
-        w.rec(f"{tag}_median", o["median"])
-        w.rec(f"{tag}_quantiles", np.stack(o["quantiles"], axis=1))
-        if icfg is None:
-            # the official pipeline's own sensitivity: every input moved by one ulp
-            # (all up, all down, two random up/down patterns)
-            for k in range(4):
-                if k < 2:
-                    d = np.inf if k == 0 else -np.inf
-                    ptr, pte = np.nextafter(xtr, d), np.nextafter(xte, d)
-                else:
-                    pr = np.random.default_rng(k)
-                    ptr = np.nextafter(xtr, np.where(pr.random(xtr.shape) < 0.5, np.inf, -np.inf))
-                    pte = np.nextafter(xte, np.where(pr.random(xte.shape) < 0.5, np.inf, -np.inf))
-                r = reg(n_estimators=NEST, random_state=RS, inference_config=icfg)
-                r.fit(ptr, y)
-                w.rec(f"{tag}_ulp{k}_mean", r.predict(pte))
-    w.close()
+        w = Writer(out / fname)
+        w.rec("x_train", xtr)
+        w.rec("y_train", y)
+        w.rec("x_test", xte)
+        w.rec("random_state", [rs])
+        dump_members(np, r, w, xte)
+        w.close()
 
-    rng = np.random.default_rng(99)
-    x = rng.normal(size=(40 + 64, 6)) * 2
-    x[rng.random(x.shape) < 0.08] = np.nan
-    x[:, 3] = 4.0
-    y = np.exp(np.nan_to_num(x[:40, 0])) + rng.normal(size=40)
-    xtr, xte = x[:40], x[40:]
-    w = Writer(out / "e2e_nan.txt")
-    w.rec("x_train", xtr)
-    w.rec("y_train", y)
-    w.rec("x_test", xte)
-    for tag, icfg in (("default", None), ("nofp", {"FINGERPRINT_FEATURE": False})):
-        NEST, RS = 5, 42
-        r = reg(n_estimators=NEST, random_state=RS, inference_config=icfg)
-        r.fit(xtr, y)
-        o = r.predict(xte, output_type="main")
-        w.rec(f"{tag}_mean", o["mean"])
-        w.rec(f"{tag}_median", o["median"])
-        w.rec(f"{tag}_quantiles", np.stack(o["quantiles"], axis=1))
-        if icfg is None:
-            # the official pipeline's own sensitivity: every input moved by one ulp
-            # (all up, all down, two random up/down patterns)
-            for k in range(4):
-                if k < 2:
-                    d = np.inf if k == 0 else -np.inf
-                    ptr, pte = np.nextafter(xtr, d), np.nextafter(xte, d)
-                else:
-                    pr = np.random.default_rng(k)
-                    ptr = np.nextafter(xtr, np.where(pr.random(xtr.shape) < 0.5, np.inf, -np.inf))
-                    pte = np.nextafter(xte, np.where(pr.random(xte.shape) < 0.5, np.inf, -np.inf))
-                r = reg(n_estimators=NEST, random_state=RS, inference_config=icfg)
-                r.fit(ptr, y)
-                w.rec(f"{tag}_ulp{k}_mean", r.predict(pte))
-    w.close()
-
-    # 500 features: the original columns are no longer appended (append_to_original
-    # "auto" -> n_features < 500); one member only, to keep the file small
-    rng = np.random.default_rng(500)
-    x = rng.normal(size=(6 + 2, 500))
-    y = rng.normal(size=6)
-    r = reg(n_estimators=1, random_state=2)
-    r.fit(x[:6], y)
-    w = Writer(out / "members_wide500.txt")
-    w.rec("x_train", x[:6])
-    w.rec("y_train", y)
-    w.rec("x_test", x[6:])
-    w.rec("random_state", [2])
-    dump_members(np, r, w, x[6:])
-    w.close()
-
-    # post-processing from official raw member logits (32 test rows, defaults)
-    rng = np.random.default_rng(31)
-    x = rng.normal(size=(32 + 16, 15))
-    y = np.exp(x[:32, 0]) * 3 + x[:32, 1] + rng.normal(size=32) * 0.1
-    xtr, xte = x[:32], x[32:]
+    # post-processing from official raw member logits (16 test rows, defaults)
+    xtr, y, xte = post_case(np)
     r = reg(n_estimators=8, random_state=0)
     r.fit(xtr, y)
     o = r.predict(xte, output_type="main")
@@ -356,14 +460,14 @@ def main():
     w.rec("median", o["median"])
     w.rec("quantiles", np.stack(o["quantiles"], axis=1))
     w.close()
-    # the same fit's member matrices (fingerprint on, 8 members)
-    w = Writer(out / "members_post.txt")
-    w.rec("x_train", xtr)
-    w.rec("y_train", y)
-    w.rec("x_test", xte)
-    w.rec("random_state", [0])
-    dump_members(np, r, w, xte)
-    w.close()
+
+    # the same records under numpy's libm code paths, appended by a child process
+    # (NPY_DISABLE_CPU_FEATURES must be set before numpy is imported)
+    feats = libm_features(np)
+    env = dict(os.environ)
+    if feats:
+        env["NPY_DISABLE_CPU_FEATURES"] = " ".join(feats)
+    subprocess.check_call([sys.executable, __file__, "--venv", args.venv, "--out", str(out), "--libm-append"], env=env)
     print("wrote", out)
 
 

@@ -2,7 +2,9 @@
 //! (data from scripts/tabpfn_golden_regressor.py, in tests/data/tabpfn_reg/).
 //!
 //! * `members_*`: per-member preprocessed matrices / targets / seeds — independent of the
-//!   model weights;
+//!   model weights — against the official values (numpy's native SIMD dispatch) within
+//!   tolerances, and bit for bit (column hashes) against the official values computed with
+//!   numpy's libm code paths;
 //! * `fingerprint_*`: the salted sha256 row hash, bit-exact;
 //! * `post_processing_*`: official raw member logits -> our borders / translation /
 //!   averaging / mean / quantiles vs the official outputs;
@@ -13,7 +15,9 @@ use std::collections::HashMap;
 use std::path::PathBuf;
 
 use tfms3::tabpfn::numpy_rng::NumpyGenerator;
-use tfms3::tabpfn::preprocess::{fingerprint_test, fingerprint_train, FeatureTransform, FittedMember, Matrix};
+use tfms3::tabpfn::preprocess::{
+    fingerprint_hash, fingerprint_test, fingerprint_train, ColumnSource, FeatureTransform, FittedMember, Matrix,
+};
 use tfms3::tabpfn::regressor::{ensemble_members, standardize_target, FittedEnsemble, RegressorConfig, RegressorOutput};
 
 struct Rec {
@@ -91,11 +95,13 @@ fn check_members_case(file: &str) {
         let strip = |mm: &[f64], cols: usize| -> Vec<f64> {
             mm.iter().enumerate().filter(|(k, _)| k % cols != fc).map(|(_, v)| *v).collect()
         };
-        // Quantile+SVD members: a deterministic SVD vs ARPACK, agree to float noise
-        // (observed <= 4e-14). Yeo-Johnson members: the λ comes from the same Brent search
-        // (the evaluation points agree to ~1e-15), but numpy's SIMD log1p/expm1 and libm
-        // differ in the last bit, and near the flat optimum Brent's comparisons flip, so λ
-        // agrees to ~1e-7 (fminbound's final bracket) and the values to ~2e-8.
+        // Against these (native dispatch, AVX-512) goldens: quantile+SVD members: a
+        // deterministic SVD vs ARPACK, agree to float noise (observed <= 4e-14). Yeo-Johnson
+        // members: the λ comes from the same Brent search, but numpy's SIMD (SVML)
+        // log1p/expm1 and libm differ in the last bit, and near the flat optimum Brent's
+        // comparisons flip, so λ agrees to ~1e-7 (fminbound's final bracket) and the values
+        // to ~2e-8. Against numpy's libm code paths they are bit-exact
+        // (check_member_libm_bits).
         let tol_x = if spec.transform == FeatureTransform::QuantileUniSvd { 1e-11 } else { 1e-6 };
         let tol_y = if spec.target_power { 1e-6 } else { 1e-12 };
         let etr = max_err(&strip(&m.x_train.data, otr.cols), &strip(&otr.v, otr.cols));
@@ -121,8 +127,47 @@ fn check_members_case(file: &str) {
             }
         }
         eprintln!("{file} member {i}: {} fingerprint values bit-identical", fp_equal - before);
+        check_member_libm_bits(file, &g, i, &m, &test);
     }
     eprintln!("{file}: fingerprint values bit-identical {fp_equal}/{fp_total}");
+}
+
+/// sha256 hash of a column's f64 bytes (NaN canonical), as the golden script's `col_hash`.
+fn col_hash(m: &Matrix, j: usize) -> f64 {
+    let c: Vec<f64> = m.col(j).iter().map(|&v| if v.is_nan() { f64::NAN } else { v }).collect();
+    fingerprint_hash(&c)
+}
+
+/// Bit-exactness against the official member matrices computed with numpy's libm code
+/// paths (`libm_m<i>_*` column hashes): every column but the SVD components must be
+/// bit-identical (original, quantile and Yeo-Johnson columns), and the target; the
+/// fingerprint too wherever its input has no SVD column. SVD columns (ARPACK vs a full SVD)
+/// and the fingerprint of SVD members are counted, not required.
+fn check_member_libm_bits(file: &str, g: &HashMap<String, Rec>, i: usize, m: &FittedMember, test: &Matrix) {
+    let src = m.column_sources();
+    let has_svd = src.iter().any(|s| matches!(s, ColumnSource::Svd(_)));
+    let mut svd_same = 0;
+    let mut svd_total = 0;
+    for (tag, mm) in [("xtrain", &m.x_train), ("xtest", test)] {
+        let want = &g[&format!("libm_m{i}_{tag}_colhash")].v;
+        assert_eq!(want.len(), mm.cols, "{file} member {i} {tag} columns");
+        for (k, s) in src.iter().enumerate() {
+            let same = col_hash(mm, k) == want[k];
+            match s {
+                ColumnSource::Svd(_) => {
+                    svd_total += 1;
+                    svd_same += same as usize;
+                }
+                ColumnSource::Fingerprint if has_svd => {
+                    eprintln!("{file} member {i} {tag}: fingerprint column bit-identical to libm golden: {same}")
+                }
+                _ => assert!(same, "{file} member {i} {tag} column {k} ({s:?}) differs from the official (libm) bits"),
+            }
+        }
+    }
+    let y = Matrix::new(m.y_train.len(), 1, m.y_train.clone()).unwrap();
+    assert_eq!(col_hash(&y, 0), scalar(g, &format!("libm_m{i}_ytrain_hash")), "{file} member {i} target bits");
+    eprintln!("{file} member {i}: bit-exact vs libm golden (SVD columns bit-identical {svd_same}/{svd_total})");
 }
 
 #[test]
@@ -304,22 +349,33 @@ fn end_to_end_nan_no_fingerprint() {
     assert!(em < 1e-3, "mean rel err {em}");
 }
 
-/// Defaults (fingerprint on). The fingerprint column is a sha256 of each member's float64
-/// rows, so it is only reproduced where those rows are bit-identical: the quantile+SVD
-/// members mostly are (ARPACK noise flips a few train rows), the Yeo-Johnson members never
-/// are (numpy computes log1p/expm1 with SIMD/SVML kernels that differ from libm in the
-/// last bit for ~7 % of inputs). The random-weight tiny model is very sensitive to that
-/// column: the official pipeline itself, with every input moved by one ulp, reaches only
-/// spearman 0.956 against its own output (e2e_search; 0.775 on e2e_nan). The spec's criterion (spearman >=
-/// 0.999) is therefore not reachable by any non-bit-exact implementation with this
-/// checkpoint; this test checks the achievable one: our deviation from the official output
-/// is within the official pipeline's own one-ulp noise (worst of 4 perturbations, with
-/// a small margin).
+/// Defaults (fingerprint on) against the official output recorded with numpy's *native*
+/// dispatch (AVX-512 on the machine that made the goldens). Why there are two goldens: the
+/// fingerprint column is a sha256 of each member's float64 rows (plus a salt), and the
+/// official output itself depends on the CPU: with AVX-512 numpy computes log1p / expm1 /
+/// exp / log / power with SIMD (SVML) kernels that differ from libm in the last bit for
+/// ~5-10 % of inputs, which moves the Yeo-Johnson λ (~1e-7) and so every fingerprint of the
+/// Yeo-Johnson members; on a CPU without AVX-512 numpy calls libm, as Rust does. Official
+/// (AVX-512) vs official (libm) on the same problem: spearman 0.970 on e2e_search, 0.658 on
+/// e2e_nan (printed below). Against the libm golden our pipeline is bit-exact except for the
+/// SVD columns and meets the criterion (`end_to_end_defaults_against_official_libm`).
+/// Against this AVX-512 golden it cannot be bit-exact (we do not reimplement SVML), so
+/// this test checks that our deviation stays within the official pipeline's own one-ulp
+/// noise (every input moved by one ulp, worst of 4 perturbations, with a small margin):
+/// the random-weight tiny model is very sensitive to the fingerprint column, the official
+/// pipeline reaches only spearman 0.956 against its own output (0.775 on e2e_nan).
 #[test]
 fn end_to_end_defaults_within_official_ulp_noise() {
     for (file, n, rs) in [("e2e_search.txt", 8, 0), ("e2e_nan.txt", 5, 42)] {
         let g = load(file);
         let off = &g["default_mean"].v;
+        let libm = &g["default_libm_mean"].v;
+        eprintln!(
+            "{file}: official (native dispatch, x86_v4 {}) vs official (libm): mean rel err {:.2e}, spearman {:.5}",
+            scalar(&g, "native_x86_v4"),
+            rel_err(off, libm),
+            spearman(off, libm)
+        );
         let (em, rho) = end_to_end(file, n, rs, true);
         let (mut em_ulp, mut rho_ulp) = (0.0f64, 1.0f64);
         for k in 0..4 {
@@ -329,6 +385,46 @@ fn end_to_end_defaults_within_official_ulp_noise() {
         }
         eprintln!("{file}: official vs official(1-ulp perturbed inputs, worst of 4): mean rel err {em_ulp:.2e}, spearman {rho_ulp:.5}");
         assert!(em < 1e-3 || rho >= 0.999 || (rho >= rho_ulp - 0.05 && em <= 2.0 * em_ulp), "{file}: ours err {em} rho {rho}; official 1-ulp noise err {em_ulp} rho {rho_ulp}");
+    }
+}
+
+/// Defaults (fingerprint on) against the official output recorded with numpy's libm code
+/// paths (`default_libm_*`, see `end_to_end_defaults_within_official_ulp_noise` for why a
+/// second golden exists). The criterion: mean within 1e-3 relative if the
+/// preprocessing is bit-exact, else spearman >= 0.999 over the test rows. It is not fully
+/// bit-exact: the member matrices are bit-identical to the official ones except the
+/// truncated-SVD columns (ARPACK with a random start vector vs our full SVD: a few 1e-14),
+/// and the fingerprint hashes those columns; the salt absorbs most of that noise, but
+/// ~1-3 % of the SVD members' rows get another fingerprint (e2e_search: 1 train row in each
+/// of the 4 SVD members, 7 of 1024 test values; e2e_nan: 1 train row in 1 member). Measured:
+/// spearman 0.99938 / 0.99963, mean rel err 1.5e-2 / 2.3e-2 (e2e_search / e2e_nan); with
+/// the fingerprint off the same pipeline agrees to 3e-6 / 6e-6. So spearman >= 0.999 is
+/// asserted, and the mean error is bounded by the official pipeline's own one-ulp noise.
+#[test]
+fn end_to_end_defaults_against_official_libm() {
+    for (file, n, rs) in [("e2e_search.txt", 8, 0u64), ("e2e_nan.txt", 5, 42)] {
+        use tfms3::tabpfn::regressor::TabPfnRegressor;
+        let g = load(file);
+        let (xtr, ytr, xte) = (&g["x_train"], &g["y_train"], &g["x_test"]);
+        let cfg = RegressorConfig { n_estimators: n, random_state: rs, ..RegressorConfig::default() };
+        assert!(cfg.fingerprint, "defaults have the fingerprint feature on");
+        let mut reg = TabPfnRegressor::new(tiny_model(), cfg);
+        reg.fit(&xtr.v, &ytr.v, xtr.cols).unwrap();
+        let ours = reg.predict(&xte.v).unwrap();
+        let off = outputs_of(&g, "default_libm_");
+        let em = rel_err(&ours.mean, &off.mean);
+        let ed = rel_err(&ours.median, &off.median);
+        let rho = spearman(&ours.mean, &off.mean);
+        let em_ulp = (0..4).map(|k| rel_err(&g[&format!("default_ulp{k}_mean")].v, &g["default_mean"].v)).fold(0.0, f64::max);
+        eprintln!("{file} defaults vs official (libm): mean rel err {em:.2e}, median rel err {ed:.2e}, spearman {rho:.5}");
+        assert!(rho >= 0.999, "{file}: spearman {rho} against the official (libm) defaults");
+        assert!(em < 1e-3 || em <= em_ulp, "{file}: mean rel err {em} (official one-ulp noise {em_ulp})");
+        // fingerprint off: no hash, the whole pipeline agrees to float noise
+        let nofp = RegressorConfig { n_estimators: n, random_state: rs, fingerprint: false, ..RegressorConfig::default() };
+        let mut reg = TabPfnRegressor::new(tiny_model(), nofp);
+        reg.fit(&xtr.v, &ytr.v, xtr.cols).unwrap();
+        let e = rel_err(&reg.predict(&xte.v).unwrap().mean, &g["nofp_libm_mean"].v);
+        assert!(e < 1e-3, "{file}: no-fingerprint mean rel err {e} against the official (libm)");
     }
 }
 

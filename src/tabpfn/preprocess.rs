@@ -15,19 +15,27 @@
 //! and the target transforms (identity or the same Yeo-Johnson + scaler pipeline on the
 //! z-scored target, with its inverse for the bucket borders).
 //!
-//! Differences from the official code that are inherent (measured against tabpfn 2.2.1,
-//! tests/tabpfn_regressor.rs):
+//! Floating-point order follows numpy: the official pipeline hands Fortran-ordered arrays
+//! to its scikit-learn steps, so every column statistic (scaler mean / variance, imputer
+//! mean, the PowerTransformer constant check) is numpy's pairwise sum of a contiguous
+//! column; 1-d reductions (`np.var` in the Yeo-Johnson likelihood) are pairwise too.
+//!
+//! Bit-exactness against tabpfn 2.2.1 (tests/tabpfn_regressor.rs):
+//! * where numpy evaluates log1p / expm1 / exp / log / power with libm (a CPU without
+//!   AVX-512, or `NPY_DISABLE_CPU_FEATURES="X86_V4 AVX512_ICL AVX512_SPR"`), everything
+//!   except the SVD columns is bit-identical: original and quantile columns, the
+//!   Yeo-Johnson members (same λ to the bit), the transformed targets, and so the
+//!   fingerprint of the Yeo-Johnson members;
+//! * on an AVX-512 CPU numpy uses SIMD (SVML) kernels for those functions, which differ
+//!   from libm in the last bit for ~5-10 % of inputs; near the flat optimum Brent's
+//!   comparisons then flip and λ agrees to ~1e-7 only, the values to ~2e-8, and no
+//!   fingerprint value of a Yeo-Johnson member is reproduced;
 //! * the SVD is a full deterministic SVD (faer) instead of ARPACK (`svds` with a random
-//!   start vector); with the same sign rule the quantile+SVD members' matrices agree to
-//!   <= 4e-14 (relative to 1+|v|), and most rows bit-exactly;
-//! * Yeo-Johnson: same bounds, same Brent search (`fminbound` port, evaluation points agree
-//!   to ~1e-15), but numpy evaluates log1p/expm1 with SIMD (SVML) kernels that differ from
-//!   libm in the last bit for ~7 % of inputs; near the flat optimum Brent's comparisons then
-//!   flip and λ agrees to ~1e-7, the transformed values to ~2e-8;
-//! * so the salted-hash fingerprint column — a sha256 of the float64 row bytes — is
-//!   reproduced exactly only for rows that are bit-identical: most rows of the
-//!   quantile+SVD members, no rows of the Yeo-Johnson members. The hash itself is
-//!   bit-exact given identical inputs.
+//!   start vector, implicit restarts, OpenBLAS kernels); the components agree to a few
+//!   1e-14 (ARPACK's own error against an exact SVD is of that size too), never bit for bit.
+//!   The fingerprint adds an integer salt < 2^16 before hashing, which absorbs most of that
+//!   noise: ~1-3 % of the quantile+SVD members' rows get a different fingerprint.
+//!   The hash itself is bit-exact given identical inputs.
 
 use crate::error::{Error, Result};
 use crate::tabpfn::numpy_rng::NumpyGenerator;
@@ -852,6 +860,21 @@ enum Reshape {
     Power(SafePower),
 }
 
+/// Where one of a member's output columns comes from (see [`FittedMember::column_sources`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ColumnSource {
+    /// Non-constant input column `j` (index among the kept columns), unchanged.
+    Original(usize),
+    /// Quantile transform of kept column `j`.
+    Quantile(usize),
+    /// Truncated-SVD component `c`.
+    Svd(usize),
+    /// Yeo-Johnson + scaler of kept column `j`.
+    YeoJohnson(usize),
+    /// The salted-hash fingerprint feature.
+    Fingerprint,
+}
+
 /// A member's fitted pipeline plus its preprocessed train data.
 #[derive(Clone, Debug)]
 pub struct FittedMember {
@@ -932,6 +955,29 @@ impl FittedMember {
         self.salt?;
         let last = self.perm.len() - 1;
         self.perm.iter().position(|&p| p == last)
+    }
+
+    /// The source of every output column, in output (shuffled) order.
+    pub fn column_sources(&self) -> Vec<ColumnSource> {
+        let f = self.keep.len();
+        let mut pre: Vec<ColumnSource> = match &self.reshape {
+            Reshape::Quantile { svd, .. } => {
+                let mut v = Vec::new();
+                if f < APPEND_TO_ORIGINAL_THRESHOLD {
+                    v.extend((0..f).map(ColumnSource::Original));
+                }
+                v.extend((0..f).map(ColumnSource::Quantile));
+                if let Some(s) = svd {
+                    v.extend((0..s.v.cols).map(ColumnSource::Svd));
+                }
+                v
+            }
+            Reshape::Power(_) => (0..f).map(ColumnSource::YeoJohnson).collect(),
+        };
+        if self.salt.is_some() {
+            pre.push(ColumnSource::Fingerprint);
+        }
+        self.perm.iter().map(|&p| pre[p]).collect()
     }
 
     /// The fingerprint salt (`default_rng(seed).integers(0, 2**16)`), if any.
