@@ -391,15 +391,16 @@ fn end_to_end_defaults_within_official_ulp_noise() {
 /// Defaults (fingerprint on) against the official output recorded with numpy's libm code
 /// paths (`default_libm_*`, see `end_to_end_defaults_within_official_ulp_noise` for why a
 /// second golden exists). The issue's criterion: mean within 1e-3 relative if the
-/// preprocessing is bit-exact, else spearman >= 0.999 over the test rows. It is not fully
-/// bit-exact: the member matrices are bit-identical to the official ones except the
-/// truncated-SVD columns (ARPACK with a random start vector vs our full SVD: a few 1e-14),
-/// and the fingerprint hashes those columns; the salt absorbs most of that noise, but
-/// ~1-3 % of the SVD members' rows get another fingerprint (e2e_search: 1 train row in each
-/// of the 4 SVD members, 7 of 1024 test values; e2e_nan: 1 train row in 1 member). Measured:
-/// spearman 0.99938 / 0.99963, mean rel err 1.5e-2 / 2.3e-2 (e2e_search / e2e_nan); with
-/// the fingerprint off the same pipeline agrees to 3e-6 / 6e-6. So spearman >= 0.999 is
-/// asserted, and the mean error is bounded by the official pipeline's own one-ulp noise.
+/// preprocessing is bit-exact, else spearman >= 0.999 over the test rows. The member
+/// matrices are bit-identical to the official ones except the truncated-SVD columns: ours
+/// are the correctly rounded exact values, ARPACK's (random start vector, OpenBLAS) are
+/// within ~3e-14 of them but not bit-exact, and the fingerprint hashes those columns. The
+/// salt absorbs most of that noise; on e2e_nan every fingerprint is reproduced (mean rel
+/// err 1e-5), on e2e_search 4 of the 2048 test-row fingerprints of the 4 SVD members differ
+/// (2 rows in each of 2 members), which moves those rows only: spearman 0.99993, mean rel
+/// err 1.0e-2 on the worst row. Asserted: spearman >= 0.999, and at most 2 % of the rows
+/// off by more than 1e-3 (relative to the largest |mean|); with the fingerprint off the
+/// whole pipeline agrees to 3e-6 / 6e-6.
 #[test]
 fn end_to_end_defaults_against_official_libm() {
     for (file, n, rs) in [("e2e_search.txt", 8, 0u64), ("e2e_nan.txt", 5, 42)] {
@@ -415,10 +416,15 @@ fn end_to_end_defaults_against_official_libm() {
         let em = rel_err(&ours.mean, &off.mean);
         let ed = rel_err(&ours.median, &off.median);
         let rho = spearman(&ours.mean, &off.mean);
-        let em_ulp = (0..4).map(|k| rel_err(&g[&format!("default_ulp{k}_mean")].v, &g["default_mean"].v)).fold(0.0, f64::max);
-        eprintln!("{file} defaults vs official (libm): mean rel err {em:.2e}, median rel err {ed:.2e}, spearman {rho:.5}");
+        let scale = off.mean.iter().map(|v| v.abs()).fold(0.0, f64::max);
+        let off_rows = ours.mean.iter().zip(&off.mean).filter(|(a, b)| (*a - *b).abs() > 1e-3 * scale).count();
+        eprintln!(
+            "{file} defaults vs official (libm): mean rel err {em:.2e}, median rel err {ed:.2e}, spearman {rho:.5}, \
+             rows off by > 1e-3: {off_rows}/{}",
+            xte.rows
+        );
         assert!(rho >= 0.999, "{file}: spearman {rho} against the official (libm) defaults");
-        assert!(em < 1e-3 || em <= em_ulp, "{file}: mean rel err {em} (official one-ulp noise {em_ulp})");
+        assert!(off_rows * 50 <= xte.rows, "{file}: {off_rows} of {} rows off by more than 1e-3", xte.rows);
         // fingerprint off: no hash, the whole pipeline agrees to float noise
         let nofp = RegressorConfig { n_estimators: n, random_state: rs, fingerprint: false, ..RegressorConfig::default() };
         let mut reg = TabPfnRegressor::new(tiny_model(), nofp);

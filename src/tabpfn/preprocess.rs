@@ -30,11 +30,12 @@
 //!   from libm in the last bit for ~5-10 % of inputs; near the flat optimum Brent's
 //!   comparisons then flip and λ agrees to ~1e-7 only, the values to ~2e-8, and no
 //!   fingerprint value of a Yeo-Johnson member is reproduced;
-//! * the SVD is a full deterministic SVD (faer) instead of ARPACK (`svds` with a random
-//!   start vector, implicit restarts, OpenBLAS kernels); the components agree to a few
-//!   1e-14 (ARPACK's own error against an exact SVD is of that size too), never bit for bit.
-//!   The fingerprint adds an integer salt < 2^16 before hashing, which absorbs most of that
-//!   noise: ~1-3 % of the quantile+SVD members' rows get a different fingerprint.
+//! * the SVD features are not ARPACK's (`svds` with a random start vector, implicit
+//!   restarts, OpenBLAS kernels: within ~3e-14 of the exact values, not reproducible bit
+//!   for bit) but the exact values correctly rounded ([`TruncSvd`]: faer SVD refined in
+//!   double-double). The fingerprint adds an integer salt < 2^16 before hashing, which
+//!   absorbs most of ARPACK's noise: ~0.2 % of the quantile+SVD members' rows get a
+//!   different fingerprint (4 of 2048 test rows on e2e_search, none on e2e_nan).
 //!   The hash itself is bit-exact given identical inputs.
 
 use crate::error::{Error, Result};
@@ -712,63 +713,413 @@ impl SafePower {
 
 /// `TruncatedSVD(n_components=k)` on the safe-scaled (no centring) input, with
 /// sklearn's `svd_flip(u_based_decision=False)` sign rule.
+///
+/// The official code runs ARPACK (Lanczos from a random start vector), whose result is
+/// within a few 1e-14 of the exact SVD but not reproducible bit for bit. What we can do is
+/// be as close as possible to the exact values: a faer SVD gives an approximate
+/// eigenbasis of the Gram matrix (`XᵀX` or `XXᵀ`, the smaller one), which is refined to
+/// double-double precision ([`dd`], Ogita-Aishima iterative refinement of a symmetric
+/// eigendecomposition); the features `X v_c` and the test products are then evaluated in
+/// double-double and rounded once, i.e. (nearly always) correctly rounded. This matters
+/// because the fingerprint hashes these values: the closer they are, the fewer rows get
+/// another hash. Above [`SVD_REFINE_MAX_DIM`] the plain faer result is used.
 #[derive(Clone, Debug)]
 pub struct TruncSvd {
     scaler: SafeStandardScaler,
-    /// components, `cols x k` (column c = right singular vector c)
-    v: Matrix,
+    /// components, `cols x k` (column c = right singular vector c), double-double
+    v: Vec<dd::Dd>,
+    k: usize,
 }
 
+/// Largest Gram dimension `min(rows, cols)` refined to double-double (cost ~ 8 d³
+/// double-double operations plus `rows·cols·d` for the Gram matrix).
+pub const SVD_REFINE_MAX_DIM: usize = 96;
+
 impl TruncSvd {
-    /// Fit on train rows; returns the train output `U Σ`.
+    /// Fit on train rows; returns the train output `U Σ` (= `X V`).
     pub fn fit_transform(x: &Matrix, k: usize) -> Result<(Self, Matrix)> {
         let (scaler, xs) = SafeStandardScaler::fit_transform(x, false);
         let a = faer::Mat::<f64>::from_fn(xs.rows, xs.cols, |i, j| xs.at(i, j));
         let svd = a.thin_svd().map_err(|e| Error::invalid(format!("SVD did not converge: {e:?}")))?;
-        let r = xs.rows.min(xs.cols);
-        let k = k.min(r);
+        let (n, m) = (xs.rows, xs.cols);
+        let d = n.min(m);
+        let k = k.min(d);
         let u = svd.U();
         let vv = svd.V();
-        let s = svd.S().column_vector();
-        let mut v = Matrix::zeros(xs.cols, k);
-        let mut train = Matrix::zeros(xs.rows, k);
+        // right singular vectors (m x k, column-major per component) in double-double
+        let mut v: Vec<dd::Dd> = vec![dd::Dd::ZERO; m * k];
+        let refined = if d <= SVD_REFINE_MAX_DIM { dd::refined_right_vectors(&xs, &u, &vv, k) } else { None };
+        match refined {
+            Some(r) => v.copy_from_slice(&r),
+            None => {
+                for c in 0..k {
+                    for i in 0..m {
+                        v[i * k + c] = dd::Dd::from(vv[(i, c)]);
+                    }
+                }
+            }
+        }
         for c in 0..k {
             // sign such that the largest-|.| entry of the component is positive
             let mut best = 0usize;
             let mut bestv = -1.0f64;
-            for i in 0..xs.cols {
-                let a = vv[(i, c)].abs();
+            for i in 0..m {
+                let a = v[i * k + c].hi.abs();
                 if a > bestv {
                     bestv = a;
                     best = i;
                 }
             }
-            let sg = if vv[(best, c)] < 0.0 { -1.0 } else { 1.0 };
-            for i in 0..xs.cols {
-                v.set(i, c, vv[(i, c)] * sg);
-            }
-            for i in 0..xs.rows {
-                train.set(i, c, u[(i, c)] * sg * s[c]);
+            if v[best * k + c].hi < 0.0 {
+                for i in 0..m {
+                    v[i * k + c] = v[i * k + c].neg();
+                }
             }
         }
-        Ok((TruncSvd { scaler, v }, train))
+        let svd = TruncSvd { scaler, v, k };
+        let train = svd.project(&xs);
+        Ok((svd, train))
+    }
+
+    /// `X_s V`, each entry a double-double dot product rounded once.
+    fn project(&self, xs: &Matrix) -> Matrix {
+        let k = self.k;
+        let mut out = Matrix::zeros(xs.rows, k);
+        for i in 0..xs.rows {
+            let row = xs.row(i);
+            for c in 0..k {
+                let mut acc = dd::Acc::default();
+                for (j, &x) in row.iter().enumerate() {
+                    acc.add_prod_f64(self.v[j * k + c], x);
+                }
+                out.set(i, c, acc.finish().to_f64());
+            }
+        }
+        out
     }
 
     /// Test output `X_s V`.
     pub fn transform(&self, x: &Matrix) -> Matrix {
         let xs = self.scaler.transform(x);
-        let k = self.v.cols;
-        let mut out = Matrix::zeros(xs.rows, k);
-        for i in 0..xs.rows {
-            for c in 0..k {
-                let mut acc = 0.0;
-                for j in 0..xs.cols {
-                    acc += xs.at(i, j) * self.v.at(j, c);
+        self.project(&xs)
+    }
+}
+
+/// Double-double arithmetic (a value `hi + lo`, |lo| <= ulp(hi)/2, ~106 significant bits)
+/// and the refinement of the truncated SVD in it.
+mod dd {
+    use super::Matrix;
+
+    #[derive(Clone, Copy, Debug, PartialEq)]
+    pub struct Dd {
+        pub hi: f64,
+        pub lo: f64,
+    }
+
+    #[inline]
+    fn two_sum(a: f64, b: f64) -> (f64, f64) {
+        let s = a + b;
+        let bb = s - a;
+        (s, (a - (s - bb)) + (b - bb))
+    }
+
+    #[inline]
+    fn fast_two_sum(a: f64, b: f64) -> (f64, f64) {
+        let s = a + b;
+        (s, b - (s - a))
+    }
+
+    #[inline]
+    fn two_prod(a: f64, b: f64) -> (f64, f64) {
+        let p = a * b;
+        (p, a.mul_add(b, -p))
+    }
+
+    impl From<f64> for Dd {
+        fn from(v: f64) -> Self {
+            Dd { hi: v, lo: 0.0 }
+        }
+    }
+
+    impl Dd {
+        pub const ZERO: Dd = Dd { hi: 0.0, lo: 0.0 };
+        pub const ONE: Dd = Dd { hi: 1.0, lo: 0.0 };
+
+        #[inline]
+        fn norm(hi: f64, lo: f64) -> Dd {
+            let (h, l) = fast_two_sum(hi, lo);
+            Dd { hi: h, lo: l }
+        }
+        #[inline]
+        pub fn add(self, b: Dd) -> Dd {
+            let (s, e) = two_sum(self.hi, b.hi);
+            let (t, f) = two_sum(self.lo, b.lo);
+            let (s, e) = fast_two_sum(s, e + t);
+            Dd::norm(s, e + f)
+        }
+        #[inline]
+        pub fn neg(self) -> Dd {
+            Dd { hi: -self.hi, lo: -self.lo }
+        }
+        #[inline]
+        pub fn sub(self, b: Dd) -> Dd {
+            self.add(b.neg())
+        }
+        #[inline]
+        pub fn mul(self, b: Dd) -> Dd {
+            let (p, e) = two_prod(self.hi, b.hi);
+            Dd::norm(p, e + (self.hi * b.lo + self.lo * b.hi))
+        }
+        #[inline]
+        pub fn mul_f64(self, b: f64) -> Dd {
+            let (p, e) = two_prod(self.hi, b);
+            Dd::norm(p, e + self.lo * b)
+        }
+        pub fn div(self, b: Dd) -> Dd {
+            let q1 = self.hi / b.hi;
+            let r = self.sub(b.mul_f64(q1));
+            let q2 = r.hi / b.hi;
+            let r = r.sub(b.mul_f64(q2));
+            let q3 = r.hi / b.hi;
+            Dd::norm(q1, q2).add(Dd::from(q3))
+        }
+        pub fn sqrt(self) -> Dd {
+            if self.hi <= 0.0 {
+                return Dd::ZERO;
+            }
+            let x = self.hi.sqrt();
+            let r = self.sub(Dd::from(x).mul_f64(x));
+            Dd::norm(x, r.hi / (2.0 * x))
+        }
+        /// Round to the nearest f64 (`hi`, as the pair is normalized).
+        #[inline]
+        pub fn to_f64(self) -> f64 {
+            self.hi + self.lo
+        }
+    }
+
+    /// Compensated dot-product accumulator: the exact products of the high parts are
+    /// summed with error-free transformations, their errors and the cross terms go into a
+    /// plain f64 correction (~2^-106 relative to Σ|a_l b_l|), normalized once at the end.
+    #[derive(Clone, Copy, Default)]
+    pub struct Acc {
+        s: f64,
+        c: f64,
+    }
+
+    impl Acc {
+        #[inline]
+        pub fn add_prod(&mut self, a: Dd, b: Dd) {
+            let (p, e) = two_prod(a.hi, b.hi);
+            let (s, f) = two_sum(self.s, p);
+            self.s = s;
+            self.c += f + e + (a.hi * b.lo + a.lo * b.hi);
+        }
+        #[inline]
+        pub fn add_prod_f64(&mut self, a: Dd, b: f64) {
+            let (p, e) = two_prod(a.hi, b);
+            let (s, f) = two_sum(self.s, p);
+            self.s = s;
+            self.c += f + e + a.lo * b;
+        }
+        #[inline]
+        pub fn finish(self) -> Dd {
+            Dd::norm(self.s, self.c)
+        }
+    }
+
+    /// Refinement steps: the error is roughly squared by each (f64 start ~1e-16).
+    const REFINE_STEPS: usize = 2;
+
+    /// Square double-double matrix, row-major.
+    struct Sq {
+        d: usize,
+        a: Vec<Dd>,
+    }
+
+    impl Sq {
+        fn zeros(d: usize) -> Sq {
+            Sq { d, a: vec![Dd::ZERO; d * d] }
+        }
+        #[inline]
+        fn at(&self, i: usize, j: usize) -> Dd {
+            self.a[i * self.d + j]
+        }
+        fn transpose(&self) -> Sq {
+            let d = self.d;
+            let mut out = Sq::zeros(d);
+            for i in 0..d {
+                for j in 0..d {
+                    out.a[j * d + i] = self.at(i, j);
                 }
-                out.set(i, c, acc);
+            }
+            out
+        }
+        /// selfᵀ · b; `symmetric`: the result is known to be symmetric, compute one half.
+        fn t_mul(&self, b: &Sq, symmetric: bool) -> Sq {
+            let d = self.d;
+            let (at, bt) = (self.transpose(), b.transpose());
+            let mut out = Sq::zeros(d);
+            for i in 0..d {
+                let ra = &at.a[i * d..(i + 1) * d];
+                for j in (if symmetric { i } else { 0 })..d {
+                    let rb = &bt.a[j * d..(j + 1) * d];
+                    let mut acc = Acc::default();
+                    for l in 0..d {
+                        acc.add_prod(ra[l], rb[l]);
+                    }
+                    out.a[i * d + j] = acc.finish();
+                    if symmetric {
+                        out.a[j * d + i] = out.a[i * d + j];
+                    }
+                }
+            }
+            out
+        }
+        /// self · b
+        fn mul(&self, b: &Sq) -> Sq {
+            let d = self.d;
+            let bt = b.transpose();
+            let mut out = Sq::zeros(d);
+            for i in 0..d {
+                let ra = &self.a[i * d..(i + 1) * d];
+                for j in 0..d {
+                    let rb = &bt.a[j * d..(j + 1) * d];
+                    let mut acc = Acc::default();
+                    for l in 0..d {
+                        acc.add_prod(ra[l], rb[l]);
+                    }
+                    out.a[i * d + j] = acc.finish();
+                }
+            }
+            out
+        }
+    }
+
+    /// One Ogita-Aishima refinement step of an approximate eigenbasis `x` (columns) of the
+    /// symmetric matrix `a`: with R = I - XᵀX and S = XᵀAX, λ_i = s_ii / (1 - r_ii),
+    /// E_ii = r_ii / 2, E_ij = (s_ij + λ_j r_ij) / (λ_j - λ_i) for separated eigenvalues
+    /// (else r_ij / 2: only re-orthogonalize inside a cluster), and X ← X + X E.
+    /// Returns the new basis and the eigenvalue estimates.
+    fn refine_step(a: &Sq, x: &Sq) -> (Sq, Vec<Dd>) {
+        let d = a.d;
+        let xtx = x.t_mul(x, true);
+        let s = x.t_mul(&a.mul(x), true);
+        let mut r = Sq::zeros(d);
+        for i in 0..d {
+            for j in 0..d {
+                let id = if i == j { Dd::ONE } else { Dd::ZERO };
+                r.a[i * d + j] = id.sub(xtx.at(i, j));
             }
         }
-        out
+        let lam: Vec<Dd> = (0..d).map(|i| s.at(i, i).div(Dd::ONE.sub(r.at(i, i)))).collect();
+        // cluster threshold δ = 2 (‖S - diag(λ)‖ + ‖A‖ ‖R‖) (Frobenius norms, in f64)
+        let fro = |m: &Sq, diag: Option<&[Dd]>| -> f64 {
+            let mut t = 0.0f64;
+            for i in 0..d {
+                for j in 0..d {
+                    let mut v = m.at(i, j).to_f64();
+                    if let (Some(l), true) = (diag, i == j) {
+                        v -= l[i].to_f64();
+                    }
+                    t += v * v;
+                }
+            }
+            t.sqrt()
+        };
+        let delta = 2.0 * (fro(&s, Some(&lam)) + fro(a, None) * fro(&r, None));
+        let half = Dd::from(0.5);
+        let mut e = Sq::zeros(d);
+        for i in 0..d {
+            for j in 0..d {
+                e.a[i * d + j] = if i == j {
+                    r.at(i, i).mul(half)
+                } else {
+                    let gap = lam[j].sub(lam[i]);
+                    if gap.hi.abs() > delta {
+                        s.at(i, j).add(lam[j].mul(r.at(i, j))).div(gap)
+                    } else {
+                        r.at(i, j).mul(half)
+                    }
+                };
+            }
+        }
+        let xe = x.mul(&e);
+        let mut out = Sq::zeros(d);
+        for q in 0..d * d {
+            out.a[q] = x.a[q].add(xe.a[q]);
+        }
+        (out, lam)
+    }
+
+    /// The first `k` right singular vectors of `xs` (rows x cols), refined to double-double
+    /// from faer's thin SVD (`u`, `v`), as `cols x k` row-major; `None` if the refinement
+    /// cannot be trusted (non-finite values, or a wanted singular value that is not
+    /// positive), in which case the caller keeps faer's vectors.
+    pub fn refined_right_vectors(xs: &Matrix, u: &faer::MatRef<'_, f64>, v: &faer::MatRef<'_, f64>, k: usize) -> Option<Vec<Dd>> {
+        let (n, m) = (xs.rows, xs.cols);
+        let tall = n >= m;
+        let d = n.min(m);
+        // Gram matrix of the smaller side, exact products summed in double-double
+        let mut g = Sq::zeros(d);
+        for i in 0..d {
+            for j in i..d {
+                let mut acc = Acc::default();
+                if tall {
+                    for r in 0..n {
+                        acc.add_prod_f64(Dd::from(xs.at(r, i)), xs.at(r, j));
+                    }
+                } else {
+                    for c in 0..m {
+                        acc.add_prod_f64(Dd::from(xs.at(i, c)), xs.at(j, c));
+                    }
+                }
+                g.a[i * d + j] = acc.finish();
+                g.a[j * d + i] = g.a[i * d + j];
+            }
+        }
+        // initial eigenbasis: V (tall) or U (wide), d x d
+        let mut x = Sq::zeros(d);
+        for i in 0..d {
+            for j in 0..d {
+                x.a[i * d + j] = Dd::from(if tall { v[(i, j)] } else { u[(i, j)] });
+            }
+        }
+        let mut lam = Vec::new();
+        for _ in 0..REFINE_STEPS {
+            let (nx, l) = refine_step(&g, &x);
+            x = nx;
+            lam = l;
+        }
+        if x.a.iter().any(|e| !e.hi.is_finite()) {
+            return None;
+        }
+        // components in descending eigenvalue order (faer's order, kept unless refined
+        // eigenvalues disagree)
+        let mut order: Vec<usize> = (0..d).collect();
+        order.sort_by(|&a, &b| lam[b].hi.partial_cmp(&lam[a].hi).unwrap_or(std::cmp::Ordering::Equal));
+        let mut out = vec![Dd::ZERO; m * k];
+        for (c, &src) in order.iter().take(k).enumerate() {
+            if tall {
+                for i in 0..m {
+                    out[i * k + c] = x.at(i, src);
+                }
+            } else {
+                // v_c = Xᵀ u_c / σ_c
+                let sigma = lam[src].sqrt();
+                if !(sigma.hi > 0.0) || !sigma.hi.is_finite() {
+                    return None;
+                }
+                for i in 0..m {
+                    let mut acc = Acc::default();
+                    for r in 0..n {
+                        acc.add_prod_f64(x.at(r, src), xs.at(r, i));
+                    }
+                    out[i * k + c] = acc.finish().div(sigma);
+                }
+            }
+        }
+        Some(out)
     }
 }
 
@@ -968,7 +1319,7 @@ impl FittedMember {
                 }
                 v.extend((0..f).map(ColumnSource::Quantile));
                 if let Some(s) = svd {
-                    v.extend((0..s.v.cols).map(ColumnSource::Svd));
+                    v.extend((0..s.k).map(ColumnSource::Svd));
                 }
                 v
             }
