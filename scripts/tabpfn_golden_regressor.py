@@ -47,6 +47,10 @@ appends to the files:
                          column's float64 bytes (NaN canonical) -> int % 10**12 / 10**12,
                          the fingerprint's hash, so bit-exactness is checked without a
                          second copy of the matrices.
+  members_search.txt, members_wide500.txt: also exact_m<i>_svd_train / exact_m<i>_svd_test
+                         for the quantile+SVD members: the features of the exact SVD of
+                         the official TruncatedSVD input (50-digit mpmath, eigenvectors of
+                         the smaller Gram matrix, sklearn's sign rule), rounded once.
 On a CPU without AVX-512 both configurations coincide. OPENBLAS_NUM_THREADS and
 OMP_NUM_THREADS default to 1.
 
@@ -217,6 +221,10 @@ def e2e_cases(np):
     return cases
 
 
+# member files that also get the exact SVD features (50-digit mpmath): a tall (32 x 30)
+# and a wide (6 x 1000) SVD input
+EXACT_SVD_FILES = ("members_search.txt", "members_wide500.txt")
+
 # numpy's dispatch targets whose float64 log1p/expm1/exp/log/power are SIMD (AVX-512,
 # SVML) kernels; with them disabled numpy calls libm for these functions.
 LIBM_DISABLE = ("X86_V4", "AVX512_ICL", "AVX512_SPR")
@@ -268,6 +276,37 @@ def read_inputs(np, path):
     return recs["x_train"], recs["y_train"].ravel(), recs["x_test"]
 
 
+def exact_svd_features(np, x_fit, x_test, k):
+    """The TruncatedSVD features of the exact SVD of `x_fit` (50-digit mpmath, eigenvectors
+    of the smaller Gram matrix, sklearn's sign rule: largest |component entry| positive),
+    rounded once to float64: train `x_fit V` and test `x_test V`."""
+    import mpmath
+
+    mpmath.mp.dps = 50
+    n, m = x_fit.shape
+    X = mpmath.matrix(x_fit.tolist())
+    tall = n >= m
+    G = X.T * X if tall else X * X.T
+    lam, Q = mpmath.eigsy(G)
+    order = sorted(range(G.rows), key=lambda i: -lam[i])[:k]
+    comps = []
+    for c in order:
+        if tall:
+            v = [Q[j, c] for j in range(m)]
+        else:
+            sig = mpmath.sqrt(lam[c])
+            v = [sum(X[r, j] * Q[r, c] for r in range(n)) / sig for j in range(m)]
+        jmax = max(range(m), key=lambda j: abs(v[j]))
+        if v[jmax] < 0:
+            v = [-t for t in v]
+        comps.append(v)
+
+    def feats(a):
+        return np.array([[float(mpmath.fsum(mpmath.mpf(float(a[i, j])) * comps[c][j] for j in range(m))) for c in range(k)] for i in range(a.shape[0])])
+
+    return feats(x_fit), feats(x_test)
+
+
 def libm_append(out, np, reg):
     """Child process (numpy with AVX-512 dispatch disabled): append the libm records."""
     check_numpy_uses_libm(np)
@@ -283,8 +322,27 @@ def libm_append(out, np, reg):
                 w.rec(f"{tag}_libm_median", o["median"])
                 w.rec(f"{tag}_libm_quantiles", np.stack(o["quantiles"], axis=1))
         w.close()
+    import sklearn.decomposition
+
+    # observe the inputs of the official TruncatedSVD steps (fit and transform)
+    svd_seen = []
+    fit_transform, transform = sklearn.decomposition.TruncatedSVD.fit_transform, sklearn.decomposition.TruncatedSVD.transform
+
+    def spy_fit_transform(self, X, y=None):
+        svd_seen.append((self, np.array(X, dtype=np.float64), []))
+        return fit_transform(self, X, y)
+
+    def spy_transform(self, X):
+        for obj, _, tests in svd_seen:
+            if obj is self:
+                tests.append(np.array(X, dtype=np.float64))
+        return transform(self, X)
+
+    sklearn.decomposition.TruncatedSVD.fit_transform = spy_fit_transform
+    sklearn.decomposition.TruncatedSVD.transform = spy_transform
     for fname, _xtr, _y, _xte, rs, nest in member_files(np):
         xtr, y, xte = read_inputs(np, out / fname)
+        svd_seen.clear()
         r = reg(n_estimators=nest, random_state=rs)
         r.fit(xtr, y)
         ex = r.executor_
@@ -295,6 +353,14 @@ def libm_append(out, np, reg):
             w.rec(f"libm_m{i}_xtrain_colhash", [col_hash(np, mtr[:, j]) for j in range(mtr.shape[1])])
             w.rec(f"libm_m{i}_xtest_colhash", [col_hash(np, mte[:, j]) for j in range(mte.shape[1])])
             w.rec(f"libm_m{i}_ytrain_hash", [col_hash(np, np.asarray(mytr, dtype=np.float64))])
+        if fname in EXACT_SVD_FILES:
+            # the quantile members create their TruncatedSVD in member order
+            svd_members = [i for i, c in enumerate(ex.ensemble_configs) if c.preprocess_config.name == "quantile_uni"]
+            assert len(svd_members) == len(svd_seen), (fname, len(svd_seen))
+            for i, (obj, x_fit, tests) in zip(svd_members, svd_seen):
+                tr, te = exact_svd_features(np, x_fit, tests[-1], obj.n_components)
+                w.rec(f"exact_m{i}_svd_train", tr)
+                w.rec(f"exact_m{i}_svd_test", te)
         w.close()
 
 

@@ -167,6 +167,28 @@ fn check_member_libm_bits(file: &str, g: &HashMap<String, Rec>, i: usize, m: &Fi
     }
     let y = Matrix::new(m.y_train.len(), 1, m.y_train.clone()).unwrap();
     assert_eq!(col_hash(&y, 0), scalar(g, &format!("libm_m{i}_ytrain_hash")), "{file} member {i} target bits");
+    // where recorded: the SVD features are the exact ones, correctly rounded (<= 1 ulp
+    // everywhere, identical almost everywhere: a double-double result can round the other
+    // way only when the exact value is within ~1e-16 ulp of a rounding tie)
+    if let Some(ex_tr) = g.get(&format!("exact_m{i}_svd_train")) {
+        let ex_te = &g[&format!("exact_m{i}_svd_test")];
+        let (mut same, mut total, mut max_ulp) = (0usize, 0usize, 0u64);
+        for (mm, ex) in [(&m.x_train, ex_tr), (test, ex_te)] {
+            for (k, s) in src.iter().enumerate() {
+                if let ColumnSource::Svd(c) = *s {
+                    for r in 0..mm.rows {
+                        let (a, b) = (mm.at(r, k), ex.v[r * ex.cols + c]);
+                        let ulps = (a.to_bits() as i64).abs_diff(b.to_bits() as i64);
+                        total += 1;
+                        same += (ulps == 0) as usize;
+                        max_ulp = max_ulp.max(ulps);
+                    }
+                }
+            }
+        }
+        eprintln!("{file} member {i}: SVD features equal to the correctly rounded exact ones {same}/{total} (max {max_ulp} ulp)");
+        assert!(total > 0 && max_ulp <= 1 && same * 100 >= total * 99, "{file} member {i}: SVD features {same}/{total} exact, max {max_ulp} ulp");
+    }
     eprintln!("{file} member {i}: bit-exact vs libm golden (SVD columns bit-identical {svd_same}/{svd_total})");
 }
 

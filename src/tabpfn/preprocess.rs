@@ -739,11 +739,23 @@ impl TruncSvd {
     /// Fit on train rows; returns the train output `U Σ` (= `X V`).
     pub fn fit_transform(x: &Matrix, k: usize) -> Result<(Self, Matrix)> {
         let (scaler, xs) = SafeStandardScaler::fit_transform(x, false);
+        let k = k.min(xs.rows.min(xs.cols));
+        let v = Self::components(&xs, k)?;
+        let svd = TruncSvd { scaler, v, k };
+        let train = project(&svd.v, k, &xs);
+        Ok((svd, train))
+    }
+
+    /// The first `k` (<= min(rows, cols)) right singular vectors of `xs` (`cols x k`,
+    /// row-major), sign-flipped as sklearn's `svd_flip(u_based_decision=False)`.
+    fn components(xs: &Matrix, k: usize) -> Result<Vec<dd::Dd>> {
+        if k > xs.rows.min(xs.cols) {
+            return Err(Error::dim(format!("{k} SVD components of a {}x{} matrix", xs.rows, xs.cols)));
+        }
         let a = faer::Mat::<f64>::from_fn(xs.rows, xs.cols, |i, j| xs.at(i, j));
         let svd = a.thin_svd().map_err(|e| Error::invalid(format!("SVD did not converge: {e:?}")))?;
         let (n, m) = (xs.rows, xs.cols);
         let d = n.min(m);
-        let k = k.min(d);
         let u = svd.U();
         let vv = svd.V();
         // right singular vectors (m x k, column-major per component) in double-double
@@ -776,33 +788,31 @@ impl TruncSvd {
                 }
             }
         }
-        let svd = TruncSvd { scaler, v, k };
-        let train = svd.project(&xs);
-        Ok((svd, train))
-    }
-
-    /// `X_s V`, each entry a double-double dot product rounded once.
-    fn project(&self, xs: &Matrix) -> Matrix {
-        let k = self.k;
-        let mut out = Matrix::zeros(xs.rows, k);
-        for i in 0..xs.rows {
-            let row = xs.row(i);
-            for c in 0..k {
-                let mut acc = dd::Acc::default();
-                for (j, &x) in row.iter().enumerate() {
-                    acc.add_prod_f64(self.v[j * k + c], x);
-                }
-                out.set(i, c, acc.finish().to_f64());
-            }
-        }
-        out
+        Ok(v)
     }
 
     /// Test output `X_s V`.
     pub fn transform(&self, x: &Matrix) -> Matrix {
         let xs = self.scaler.transform(x);
-        self.project(&xs)
+        project(&self.v, self.k, &xs)
     }
+}
+
+/// `X V` for `V` (`cols x k`, double-double), each entry a compensated dot product rounded
+/// once.
+fn project(v: &[dd::Dd], k: usize, xs: &Matrix) -> Matrix {
+    let mut out = Matrix::zeros(xs.rows, k);
+    for i in 0..xs.rows {
+        let row = xs.row(i);
+        for c in 0..k {
+            let mut acc = dd::Acc::default();
+            for (j, &x) in row.iter().enumerate() {
+                acc.add_prod_f64(v[j * k + c], x);
+            }
+            out.set(i, c, acc.finish().to_f64());
+        }
+    }
+    out
 }
 
 /// Double-double arithmetic (a value `hi + lo`, |lo| <= ulp(hi)/2, ~106 significant bits)
@@ -1406,6 +1416,114 @@ mod tests {
         assert_eq!(np_interp(5.0, &xp, &fp), 1.0);
         assert_eq!(np_interp(1.0, &xp, &fp), 0.4);
         assert!((np_interp(2.0, &xp, &fp) - 0.7).abs() < 1e-15);
+    }
+
+    /// `U diag(σ) Vᵀ` with U, V columns of scaled Hadamard matrices (entries ±1/4, ±1/2:
+    /// exactly orthogonal in f64, X exactly representable): the SVD features `X v_c = σ_c u_c`
+    /// are known exactly, ±σ_c/4 (tall) or ±σ_c/2 (wide), and the refinement must hit them.
+    fn hadamard(n: usize) -> Vec<Vec<f64>> {
+        let mut h = vec![vec![1.0]];
+        while h.len() < n {
+            let m = h.len();
+            let mut g = vec![vec![0.0; 2 * m]; 2 * m];
+            for i in 0..m {
+                for j in 0..m {
+                    g[i][j] = h[i][j];
+                    g[i][j + m] = h[i][j];
+                    g[i + m][j] = h[i][j];
+                    g[i + m][j + m] = -h[i][j];
+                }
+            }
+            h = g;
+        }
+        h
+    }
+
+    fn exact_svd_case(tall: bool) -> (Matrix, Vec<f64>, f64) {
+        let h16 = hadamard(16);
+        let h4 = hadamard(4);
+        let sig = [7.0, 5.0, 3.0, 1.5];
+        let ucols = [3usize, 6, 9, 14];
+        let vperm = [2usize, 0, 3, 1];
+        // X (16 x 4) = Σ_c σ_c (h16[:, ucols[c]] / 4) (h4[:, vperm[c]] / 2)ᵀ
+        let mut x = Matrix::zeros(16, 4);
+        for i in 0..16 {
+            for j in 0..4 {
+                let v: f64 = (0..4).map(|c| sig[c] * (h16[i][ucols[c]] / 4.0) * (h4[j][vperm[c]] / 2.0)).sum();
+                x.set(i, j, v);
+            }
+        }
+        if tall {
+            (x, sig.to_vec(), 4.0)
+        } else {
+            let mut t = Matrix::zeros(4, 16);
+            for i in 0..16 {
+                for j in 0..4 {
+                    t.set(j, i, x.at(i, j));
+                }
+            }
+            (t, sig.to_vec(), 2.0)
+        }
+    }
+
+    #[test]
+    fn svd_features_are_exact_on_a_known_decomposition() {
+        for tall in [true, false] {
+            let (x, sig, denom) = exact_svd_case(tall);
+            let k = 3;
+            let v = TruncSvd::components(&x, k).unwrap();
+            let f = project(&v, k, &x);
+            for c in 0..k {
+                for i in 0..x.rows {
+                    assert_eq!(f.at(i, c).abs(), sig[c] / denom, "tall {tall} row {i} component {c}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn svd_rank_deficient_and_unrefined_paths_agree_with_faer() {
+        // duplicate and zero columns (zero singular values), and a size above the
+        // refinement limit: finite, and U Σ = X V with orthonormal V
+        let mut rng = NumpyGenerator::new(3);
+        let mut mk = |r: usize, c: usize| -> Matrix {
+            let data = (0..r * c).map(|_| rng.integers(-1000, 1000) as f64 / 100.0).collect();
+            Matrix::new(r, c, data).unwrap()
+        };
+        let mut a = mk(12, 6);
+        for i in 0..12 {
+            let v = a.at(i, 0);
+            a.set(i, 3, v);
+            a.set(i, 5, 0.0);
+        }
+        let big = mk(SVD_REFINE_MAX_DIM + 4, SVD_REFINE_MAX_DIM + 2);
+        assert!(TruncSvd::components(&mk(3, 2), 3).is_err());
+        for (x, k) in [(a, 4usize), (big, 5)] {
+            let v = TruncSvd::components(&x, k).unwrap();
+            let f = project(&v, k, &x);
+            assert!(f.data.iter().all(|e| e.is_finite()));
+            for c in 0..k {
+                for c2 in 0..k {
+                    let dot: f64 = (0..x.cols).map(|i| v[i * k + c].to_f64() * v[i * k + c2].to_f64()).sum();
+                    let want = if c == c2 { 1.0 } else { 0.0 };
+                    assert!((dot - want).abs() < 1e-12, "VᵀV[{c},{c2}] = {dot}");
+                }
+            }
+            // descending singular values: column norms of U Σ
+            let norms: Vec<f64> = (0..k).map(|c| (0..x.rows).map(|i| f.at(i, c).powi(2)).sum::<f64>().sqrt()).collect();
+            assert!(norms.windows(2).all(|w| w[0] >= w[1] - 1e-9), "{norms:?}");
+        }
+    }
+
+    #[test]
+    fn double_double_basics() {
+        use super::dd::Dd;
+        let third = Dd::ONE.div(Dd::from(3.0));
+        let back = third.mul(Dd::from(3.0)).sub(Dd::ONE);
+        assert!(back.to_f64().abs() < 1e-31, "{back:?}");
+        let r2 = Dd::from(2.0).sqrt();
+        assert!(r2.mul(r2).sub(Dd::from(2.0)).to_f64().abs() < 1e-31);
+        assert_eq!(r2.to_f64(), 2f64.sqrt());
     }
 
     #[test]
