@@ -51,8 +51,12 @@ appends to the files:
                          for the quantile+SVD members: the features of the exact SVD of
                          the official TruncatedSVD input (50-digit mpmath, eigenvectors of
                          the smaller Gram matrix, sklearn's sign rule), rounded once.
-On a CPU without AVX-512 both configurations coincide. OPENBLAS_NUM_THREADS and
-OMP_NUM_THREADS default to 1.
+The child reads x_train / y_train / x_test back from the files (the cases are generated
+with np.exp / np.sin / **, whose bits depend on the dispatch too). mpmath comes with torch
+(via sympy). On a CPU without AVX-512 both configurations coincide. OPENBLAS_NUM_THREADS and
+OMP_NUM_THREADS default to 1. OpenBLAS' kernel choice matters as well (ARPACK's noise): with
+OPENBLAS_CORETYPE=Haswell instead of this machine's SkylakeX, default_libm_mean of e2e_search
+moves by up to 4.9e-3 (relative to its largest value).
 
 Format: a sequence of records, each "name rows cols" on one line and the rows*cols values
 (row-major, repr() of float64, 'nan'/'inf'/'-inf') on the next line.
