@@ -107,7 +107,10 @@ fn check_members_case(file: &str) {
         let etr = max_err(&strip(&m.x_train.data, otr.cols), &strip(&otr.v, otr.cols));
         let ete = max_err(&strip(&test.data, ote.cols), &strip(&ote.v, ote.cols));
         let ey = max_err(&m.y_train, &oy.v);
-        eprintln!("{file} member {i} ({:?}, target {}): train {etr:.2e} test {ete:.2e} y {ey:.2e}", spec.transform, spec.target_power);
+        eprintln!(
+            "{file} member {i} ({:?}, target {}): train {etr:.2e} test {ete:.2e} y {ey:.2e}",
+            spec.transform, spec.target_power
+        );
         assert!(etr < tol_x, "{file} member {i} train matrix err {etr}");
         assert!(ete < tol_x, "{file} member {i} test matrix err {ete}");
         assert!(ey < tol_y, "{file} member {i} target err {ey}");
@@ -187,7 +190,10 @@ fn check_member_libm_bits(file: &str, g: &HashMap<String, Rec>, i: usize, m: &Fi
             }
         }
         eprintln!("{file} member {i}: SVD features equal to the correctly rounded exact ones {same}/{total} (max {max_ulp} ulp)");
-        assert!(total > 0 && max_ulp <= 1 && same * 100 >= total * 99, "{file} member {i}: SVD features {same}/{total} exact, max {max_ulp} ulp");
+        assert!(
+            total > 0 && max_ulp <= 1 && same * 100 >= total * 99,
+            "{file} member {i}: SVD features {same}/{total} exact, max {max_ulp} ulp"
+        );
     }
     eprintln!("{file} member {i}: bit-exact vs libm golden (SVD columns bit-identical {svd_same}/{svd_total})");
 }
@@ -405,8 +411,13 @@ fn end_to_end_defaults_within_official_ulp_noise() {
             em_ulp = em_ulp.max(rel_err(ulp, off));
             rho_ulp = rho_ulp.min(spearman(ulp, off));
         }
-        eprintln!("{file}: official vs official(1-ulp perturbed inputs, worst of 4): mean rel err {em_ulp:.2e}, spearman {rho_ulp:.5}");
-        assert!(em < 1e-3 || rho >= 0.999 || (rho >= rho_ulp - 0.05 && em <= 2.0 * em_ulp), "{file}: ours err {em} rho {rho}; official 1-ulp noise err {em_ulp} rho {rho_ulp}");
+        eprintln!(
+            "{file}: official vs official(1-ulp perturbed inputs, worst of 4): mean rel err {em_ulp:.2e}, spearman {rho_ulp:.5}"
+        );
+        assert!(
+            em < 1e-3 || rho >= 0.999 || (rho >= rho_ulp - 0.05 && em <= 2.0 * em_ulp),
+            "{file}: ours err {em} rho {rho}; official 1-ulp noise err {em_ulp} rho {rho_ulp}"
+        );
     }
 }
 
@@ -565,7 +576,17 @@ fn cli_bad_files_are_clear_errors() {
     let d = tmpdir("bad");
     let (tr, te, out) = (d.join("train.csv"), d.join("test.csv"), d.join("pred.csv"));
     let run = |model: &str| {
-        tfms3(&["tabpfn-predict", "--model", model, "--train", tr.to_str().unwrap(), "--test", te.to_str().unwrap(), "--out", out.to_str().unwrap()])
+        tfms3(&[
+            "tabpfn-predict",
+            "--model",
+            model,
+            "--train",
+            tr.to_str().unwrap(),
+            "--test",
+            te.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ])
     };
     let ck = data_dir().join("tiny_reg.ckpt");
     let ck = ck.to_str().unwrap();
@@ -611,9 +632,20 @@ fn cli_end_to_end_no_fingerprint() {
     let out = d.join("pred.csv");
     let ck = data_dir().join("tiny_reg.ckpt");
     let o = tfms3(&[
-        "tabpfn-predict", "--model", ck.to_str().unwrap(),
-        "--train", d.join("train.csv").to_str().unwrap(), "--test", d.join("test.csv").to_str().unwrap(),
-        "--out", out.to_str().unwrap(), "--no-fingerprint", "--n-estimators", "8", "--seed", "0",
+        "tabpfn-predict",
+        "--model",
+        ck.to_str().unwrap(),
+        "--train",
+        d.join("train.csv").to_str().unwrap(),
+        "--test",
+        d.join("test.csv").to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--no-fingerprint",
+        "--n-estimators",
+        "8",
+        "--seed",
+        "0",
     ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let text = std::fs::read_to_string(&out).unwrap();

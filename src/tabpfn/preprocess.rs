@@ -170,9 +170,7 @@ fn is_constant_feature(var: f64, mean: f64, n: f64) -> bool {
 /// (`(X[0:1] == X).mean(0) < 1`; a NaN makes a column non-constant). Errors if every
 /// column is constant, as the official code does.
 pub fn constant_feature_mask(x: &Matrix) -> Result<Vec<usize>> {
-    let keep: Vec<usize> = (0..x.cols)
-        .filter(|&j| (0..x.rows).any(|i| !(x.at(i, j) == x.at(0, j))))
-        .collect();
+    let keep: Vec<usize> = (0..x.cols).filter(|&j| (0..x.rows).any(|i| !(x.at(i, j) == x.at(0, j)))).collect();
     if keep.is_empty() {
         return Err(Error::invalid("all features are constant over the training rows; TabPFN cannot predict"));
     }
@@ -495,11 +493,8 @@ fn yj_neg_llf(lmbda: f64, data: &[f64], sum_sign_log1p: f64) -> f64 {
     }
     let trans: Vec<f64> = data.iter().map(|&x| yeo_johnson(x, lmbda)).collect();
     let var = np_var_1d(&trans);
-    let mut llf = if var < f64::MIN_POSITIVE {
-        f64::INFINITY
-    } else {
-        (-(n as f64) / 2.0) * var.ln() + (lmbda - 1.0) * sum_sign_log1p
-    };
+    let mut llf =
+        if var < f64::MIN_POSITIVE { f64::INFINITY } else { (-(n as f64) / 2.0) * var.ln() + (lmbda - 1.0) * sum_sign_log1p };
     if llf.is_infinite() {
         llf = f64::NEG_INFINITY;
     }
@@ -643,7 +638,13 @@ pub fn yeo_johnson_lambda(col: &[f64]) -> Result<f64> {
     let sl: Vec<f64> = x
         .iter()
         .map(|&v| {
-            let s = if v > 0.0 { 1.0 } else if v < 0.0 { -1.0 } else { 0.0 };
+            let s = if v > 0.0 {
+                1.0
+            } else if v < 0.0 {
+                -1.0
+            } else {
+                0.0
+            };
             s * v.abs().ln_1p()
         })
         .collect();
