@@ -732,8 +732,9 @@ pub struct TruncSvd {
     k: usize,
 }
 
-/// Largest Gram dimension `min(rows, cols)` refined to double-double (cost ~ 8 d³
-/// double-double operations plus `rows·cols·d` for the Gram matrix).
+/// Largest Gram dimension `min(rows, cols)` refined to double-double (cost ~ 6 d³
+/// compensated multiply-adds plus `rows·cols·d` for the Gram matrix; measured ~1 ms at
+/// d = 30, ~30 ms at d = 96 on one core).
 pub const SVD_REFINE_MAX_DIM: usize = 96;
 
 impl TruncSvd {
@@ -840,10 +841,26 @@ mod dd {
         (s, b - (s - a))
     }
 
+    /// Veltkamp split of `a` into two halves of 26 significant bits.
+    #[inline]
+    fn split(a: f64) -> (f64, f64) {
+        let t = 134217729.0 * a; // 2^27 + 1
+        let hi = t - (t - a);
+        (hi, a - hi)
+    }
+
+    /// Dekker's exact product `a b = p + e` (no FMA: without the `fma` target feature
+    /// `f64::mul_add` is a library call, ~50x slower here). Exact unless a factor exceeds
+    /// ~1e290 (the split would overflow): then the plain product with no error term.
     #[inline]
     fn two_prod(a: f64, b: f64) -> (f64, f64) {
         let p = a * b;
-        (p, a.mul_add(b, -p))
+        if a.abs() > 1e290 || b.abs() > 1e290 {
+            return (p, 0.0);
+        }
+        let (ah, al) = split(a);
+        let (bh, bl) = split(b);
+        (p, ((ah * bh - p) + ah * bl + al * bh) + al * bl)
     }
 
     impl From<f64> for Dd {
