@@ -433,7 +433,9 @@ fn end_to_end_defaults_within_official_ulp_noise() {
 /// (2 rows in each of 2 members), which moves those rows only: spearman 0.99993, mean rel
 /// err 1.0e-2 on the worst row. Asserted: spearman >= 0.999, and at most 2 % of the rows
 /// off by more than 1e-3 (relative to the largest |mean|); with the fingerprint off the
-/// whole pipeline agrees to 3e-6 / 6e-6.
+/// whole pipeline agrees to 3e-6 / 6e-6. (ARPACK's noise depends on the BLAS kernels too:
+/// with OpenBLAS' Haswell kernels instead of SkylakeX the official e2e_search output itself
+/// moves by up to 4.9e-3.)
 #[test]
 fn end_to_end_defaults_against_official_libm() {
     for (file, n, rs) in [("e2e_search.txt", 8, 0u64), ("e2e_nan.txt", 5, 42)] {
