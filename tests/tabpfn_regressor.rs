@@ -2,7 +2,9 @@
 //! (data from scripts/tabpfn_golden_regressor.py, in tests/data/tabpfn_reg/).
 //!
 //! * `members_*`: per-member preprocessed matrices / targets / seeds — independent of the
-//!   model weights;
+//!   model weights — against the official values (numpy's native SIMD dispatch) within
+//!   tolerances, and bit for bit (column hashes) against the official values computed with
+//!   numpy's libm code paths;
 //! * `fingerprint_*`: the salted sha256 row hash, bit-exact;
 //! * `post_processing_*`: official raw member logits -> our borders / translation /
 //!   averaging / mean / quantiles vs the official outputs;
@@ -13,7 +15,9 @@ use std::collections::HashMap;
 use std::path::PathBuf;
 
 use tfms3::tabpfn::numpy_rng::NumpyGenerator;
-use tfms3::tabpfn::preprocess::{fingerprint_test, fingerprint_train, FeatureTransform, FittedMember, Matrix};
+use tfms3::tabpfn::preprocess::{
+    fingerprint_hash, fingerprint_test, fingerprint_train, ColumnSource, FeatureTransform, FittedMember, Matrix,
+};
 use tfms3::tabpfn::regressor::{ensemble_members, standardize_target, FittedEnsemble, RegressorConfig, RegressorOutput};
 
 struct Rec {
@@ -91,17 +95,22 @@ fn check_members_case(file: &str) {
         let strip = |mm: &[f64], cols: usize| -> Vec<f64> {
             mm.iter().enumerate().filter(|(k, _)| k % cols != fc).map(|(_, v)| *v).collect()
         };
-        // Quantile+SVD members: a deterministic SVD vs ARPACK, agree to float noise
-        // (observed <= 4e-14). Yeo-Johnson members: the λ comes from the same Brent search
-        // (the evaluation points agree to ~1e-15), but numpy's SIMD log1p/expm1 and libm
-        // differ in the last bit, and near the flat optimum Brent's comparisons flip, so λ
-        // agrees to ~1e-7 (fminbound's final bracket) and the values to ~2e-8.
+        // Against these (native dispatch, AVX-512) goldens: quantile+SVD members: a
+        // deterministic SVD vs ARPACK, agree to float noise (observed <= 4e-14). Yeo-Johnson
+        // members: the λ comes from the same Brent search, but numpy's SIMD (SVML)
+        // log1p/expm1 and libm differ in the last bit, and near the flat optimum Brent's
+        // comparisons flip, so λ agrees to ~1e-7 (fminbound's final bracket) and the values
+        // to ~2e-8. Against numpy's libm code paths they are bit-exact
+        // (check_member_libm_bits).
         let tol_x = if spec.transform == FeatureTransform::QuantileUniSvd { 1e-11 } else { 1e-6 };
         let tol_y = if spec.target_power { 1e-6 } else { 1e-12 };
         let etr = max_err(&strip(&m.x_train.data, otr.cols), &strip(&otr.v, otr.cols));
         let ete = max_err(&strip(&test.data, ote.cols), &strip(&ote.v, ote.cols));
         let ey = max_err(&m.y_train, &oy.v);
-        eprintln!("{file} member {i} ({:?}, target {}): train {etr:.2e} test {ete:.2e} y {ey:.2e}", spec.transform, spec.target_power);
+        eprintln!(
+            "{file} member {i} ({:?}, target {}): train {etr:.2e} test {ete:.2e} y {ey:.2e}",
+            spec.transform, spec.target_power
+        );
         assert!(etr < tol_x, "{file} member {i} train matrix err {etr}");
         assert!(ete < tol_x, "{file} member {i} test matrix err {ete}");
         assert!(ey < tol_y, "{file} member {i} target err {ey}");
@@ -121,8 +130,72 @@ fn check_members_case(file: &str) {
             }
         }
         eprintln!("{file} member {i}: {} fingerprint values bit-identical", fp_equal - before);
+        check_member_libm_bits(file, &g, i, &m, &test);
     }
     eprintln!("{file}: fingerprint values bit-identical {fp_equal}/{fp_total}");
+}
+
+/// sha256 hash of a column's f64 bytes (NaN canonical), as the golden script's `col_hash`.
+fn col_hash(m: &Matrix, j: usize) -> f64 {
+    let c: Vec<f64> = m.col(j).iter().map(|&v| if v.is_nan() { f64::NAN } else { v }).collect();
+    fingerprint_hash(&c)
+}
+
+/// Bit-exactness against the official member matrices computed with numpy's libm code
+/// paths (`libm_m<i>_*` column hashes): every column but the SVD components must be
+/// bit-identical (original, quantile and Yeo-Johnson columns), and the target; the
+/// fingerprint too wherever its input has no SVD column. SVD columns (ARPACK vs a full SVD)
+/// and the fingerprint of SVD members are counted, not required.
+fn check_member_libm_bits(file: &str, g: &HashMap<String, Rec>, i: usize, m: &FittedMember, test: &Matrix) {
+    let src = m.column_sources();
+    let has_svd = src.iter().any(|s| matches!(s, ColumnSource::Svd(_)));
+    let mut svd_same = 0;
+    let mut svd_total = 0;
+    for (tag, mm) in [("xtrain", &m.x_train), ("xtest", test)] {
+        let want = &g[&format!("libm_m{i}_{tag}_colhash")].v;
+        assert_eq!(want.len(), mm.cols, "{file} member {i} {tag} columns");
+        for (k, s) in src.iter().enumerate() {
+            let same = col_hash(mm, k) == want[k];
+            match s {
+                ColumnSource::Svd(_) => {
+                    svd_total += 1;
+                    svd_same += same as usize;
+                }
+                ColumnSource::Fingerprint if has_svd => {
+                    eprintln!("{file} member {i} {tag}: fingerprint column bit-identical to libm golden: {same}")
+                }
+                _ => assert!(same, "{file} member {i} {tag} column {k} ({s:?}) differs from the official (libm) bits"),
+            }
+        }
+    }
+    let y = Matrix::new(m.y_train.len(), 1, m.y_train.clone()).unwrap();
+    assert_eq!(col_hash(&y, 0), scalar(g, &format!("libm_m{i}_ytrain_hash")), "{file} member {i} target bits");
+    // where recorded: the SVD features are the exact ones, correctly rounded (<= 1 ulp
+    // everywhere, identical almost everywhere: a double-double result can round the other
+    // way only when the exact value is within ~1e-16 ulp of a rounding tie)
+    if let Some(ex_tr) = g.get(&format!("exact_m{i}_svd_train")) {
+        let ex_te = &g[&format!("exact_m{i}_svd_test")];
+        let (mut same, mut total, mut max_ulp) = (0usize, 0usize, 0u64);
+        for (mm, ex) in [(&m.x_train, ex_tr), (test, ex_te)] {
+            for (k, s) in src.iter().enumerate() {
+                if let ColumnSource::Svd(c) = *s {
+                    for r in 0..mm.rows {
+                        let (a, b) = (mm.at(r, k), ex.v[r * ex.cols + c]);
+                        let ulps = (a.to_bits() as i64).abs_diff(b.to_bits() as i64);
+                        total += 1;
+                        same += (ulps == 0) as usize;
+                        max_ulp = max_ulp.max(ulps);
+                    }
+                }
+            }
+        }
+        eprintln!("{file} member {i}: SVD features equal to the correctly rounded exact ones {same}/{total} (max {max_ulp} ulp)");
+        assert!(
+            total > 0 && max_ulp <= 1 && same * 100 >= total * 99,
+            "{file} member {i}: SVD features {same}/{total} exact, max {max_ulp} ulp"
+        );
+    }
+    eprintln!("{file} member {i}: bit-exact vs libm golden (SVD columns bit-identical {svd_same}/{svd_total})");
 }
 
 #[test]
@@ -304,22 +377,33 @@ fn end_to_end_nan_no_fingerprint() {
     assert!(em < 1e-3, "mean rel err {em}");
 }
 
-/// Defaults (fingerprint on). The fingerprint column is a sha256 of each member's float64
-/// rows, so it is only reproduced where those rows are bit-identical: the quantile+SVD
-/// members mostly are (ARPACK noise flips a few train rows), the Yeo-Johnson members never
-/// are (numpy computes log1p/expm1 with SIMD/SVML kernels that differ from libm in the
-/// last bit for ~7 % of inputs). The random-weight tiny model is very sensitive to that
-/// column: the official pipeline itself, with every input moved by one ulp, reaches only
-/// spearman 0.956 against its own output (e2e_search; 0.775 on e2e_nan). The spec's criterion (spearman >=
-/// 0.999) is therefore not reachable by any non-bit-exact implementation with this
-/// checkpoint; this test checks the achievable one: our deviation from the official output
-/// is within the official pipeline's own one-ulp noise (worst of 4 perturbations, with
-/// a small margin).
+/// Defaults (fingerprint on) against the official output recorded with numpy's *native*
+/// dispatch (AVX-512 on the machine that made the goldens). Why there are two goldens: the
+/// fingerprint column is a sha256 of each member's float64 rows (plus a salt), and the
+/// official output itself depends on the CPU: with AVX-512 numpy computes log1p / expm1 /
+/// exp / log / power with SIMD (SVML) kernels that differ from libm in the last bit for
+/// ~5-10 % of inputs, which moves the Yeo-Johnson λ (~1e-7) and so every fingerprint of the
+/// Yeo-Johnson members; on a CPU without AVX-512 numpy calls libm, as Rust does. Official
+/// (AVX-512) vs official (libm) on the same problem: spearman 0.970 on e2e_search, 0.658 on
+/// e2e_nan (printed below). Against the libm golden our pipeline is bit-exact except for the
+/// SVD columns and meets the issue's criterion (`end_to_end_defaults_against_official_libm`).
+/// Against this AVX-512 golden it cannot be bit-exact (we do not reimplement SVML), so
+/// this test checks that our deviation stays within the official pipeline's own one-ulp
+/// noise (every input moved by one ulp, worst of 4 perturbations, with a small margin):
+/// the random-weight tiny model is very sensitive to the fingerprint column, the official
+/// pipeline reaches only spearman 0.956 against its own output (0.775 on e2e_nan).
 #[test]
 fn end_to_end_defaults_within_official_ulp_noise() {
     for (file, n, rs) in [("e2e_search.txt", 8, 0), ("e2e_nan.txt", 5, 42)] {
         let g = load(file);
         let off = &g["default_mean"].v;
+        let libm = &g["default_libm_mean"].v;
+        eprintln!(
+            "{file}: official (native dispatch, x86_v4 {}) vs official (libm): mean rel err {:.2e}, spearman {:.5}",
+            scalar(&g, "native_x86_v4"),
+            rel_err(off, libm),
+            spearman(off, libm)
+        );
         let (em, rho) = end_to_end(file, n, rs, true);
         let (mut em_ulp, mut rho_ulp) = (0.0f64, 1.0f64);
         for k in 0..4 {
@@ -327,8 +411,61 @@ fn end_to_end_defaults_within_official_ulp_noise() {
             em_ulp = em_ulp.max(rel_err(ulp, off));
             rho_ulp = rho_ulp.min(spearman(ulp, off));
         }
-        eprintln!("{file}: official vs official(1-ulp perturbed inputs, worst of 4): mean rel err {em_ulp:.2e}, spearman {rho_ulp:.5}");
-        assert!(em < 1e-3 || rho >= 0.999 || (rho >= rho_ulp - 0.05 && em <= 2.0 * em_ulp), "{file}: ours err {em} rho {rho}; official 1-ulp noise err {em_ulp} rho {rho_ulp}");
+        eprintln!(
+            "{file}: official vs official(1-ulp perturbed inputs, worst of 4): mean rel err {em_ulp:.2e}, spearman {rho_ulp:.5}"
+        );
+        assert!(
+            em < 1e-3 || rho >= 0.999 || (rho >= rho_ulp - 0.05 && em <= 2.0 * em_ulp),
+            "{file}: ours err {em} rho {rho}; official 1-ulp noise err {em_ulp} rho {rho_ulp}"
+        );
+    }
+}
+
+/// Defaults (fingerprint on) against the official output recorded with numpy's libm code
+/// paths (`default_libm_*`, see `end_to_end_defaults_within_official_ulp_noise` for why a
+/// second golden exists). The issue's criterion: mean within 1e-3 relative if the
+/// preprocessing is bit-exact, else spearman >= 0.999 over the test rows. The member
+/// matrices are bit-identical to the official ones except the truncated-SVD columns: ours
+/// are the correctly rounded exact values, ARPACK's (random start vector, OpenBLAS) are
+/// within ~3e-14 of them but not bit-exact, and the fingerprint hashes those columns. The
+/// salt absorbs most of that noise; on e2e_nan every fingerprint is reproduced (mean rel
+/// err 1e-5), on e2e_search 4 of the 2048 test-row fingerprints of the 4 SVD members differ
+/// (2 rows in each of 2 members), which moves those rows only: spearman 0.99993, mean rel
+/// err 1.0e-2 on the worst row. Asserted: spearman >= 0.999, and at most 2 % of the rows
+/// off by more than 1e-3 (relative to the largest |mean|); with the fingerprint off the
+/// whole pipeline agrees to 3e-6 / 6e-6. (ARPACK's noise depends on the BLAS kernels too:
+/// with OpenBLAS' Haswell kernels instead of SkylakeX the official e2e_search output itself
+/// moves by up to 4.9e-3.)
+#[test]
+fn end_to_end_defaults_against_official_libm() {
+    for (file, n, rs) in [("e2e_search.txt", 8, 0u64), ("e2e_nan.txt", 5, 42)] {
+        use tfms3::tabpfn::regressor::TabPfnRegressor;
+        let g = load(file);
+        let (xtr, ytr, xte) = (&g["x_train"], &g["y_train"], &g["x_test"]);
+        let cfg = RegressorConfig { n_estimators: n, random_state: rs, ..RegressorConfig::default() };
+        assert!(cfg.fingerprint, "defaults have the fingerprint feature on");
+        let mut reg = TabPfnRegressor::new(tiny_model(), cfg);
+        reg.fit(&xtr.v, &ytr.v, xtr.cols).unwrap();
+        let ours = reg.predict(&xte.v).unwrap();
+        let off = outputs_of(&g, "default_libm_");
+        let em = rel_err(&ours.mean, &off.mean);
+        let ed = rel_err(&ours.median, &off.median);
+        let rho = spearman(&ours.mean, &off.mean);
+        let scale = off.mean.iter().map(|v| v.abs()).fold(0.0, f64::max);
+        let off_rows = ours.mean.iter().zip(&off.mean).filter(|(a, b)| (*a - *b).abs() > 1e-3 * scale).count();
+        eprintln!(
+            "{file} defaults vs official (libm): mean rel err {em:.2e}, median rel err {ed:.2e}, spearman {rho:.5}, \
+             rows off by > 1e-3: {off_rows}/{}",
+            xte.rows
+        );
+        assert!(rho >= 0.999, "{file}: spearman {rho} against the official (libm) defaults");
+        assert!(off_rows * 50 <= xte.rows, "{file}: {off_rows} of {} rows off by more than 1e-3", xte.rows);
+        // fingerprint off: no hash, the whole pipeline agrees to float noise
+        let nofp = RegressorConfig { n_estimators: n, random_state: rs, fingerprint: false, ..RegressorConfig::default() };
+        let mut reg = TabPfnRegressor::new(tiny_model(), nofp);
+        reg.fit(&xtr.v, &ytr.v, xtr.cols).unwrap();
+        let e = rel_err(&reg.predict(&xte.v).unwrap().mean, &g["nofp_libm_mean"].v);
+        assert!(e < 1e-3, "{file}: no-fingerprint mean rel err {e} against the official (libm)");
     }
 }
 
@@ -441,7 +578,17 @@ fn cli_bad_files_are_clear_errors() {
     let d = tmpdir("bad");
     let (tr, te, out) = (d.join("train.csv"), d.join("test.csv"), d.join("pred.csv"));
     let run = |model: &str| {
-        tfms3(&["tabpfn-predict", "--model", model, "--train", tr.to_str().unwrap(), "--test", te.to_str().unwrap(), "--out", out.to_str().unwrap()])
+        tfms3(&[
+            "tabpfn-predict",
+            "--model",
+            model,
+            "--train",
+            tr.to_str().unwrap(),
+            "--test",
+            te.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ])
     };
     let ck = data_dir().join("tiny_reg.ckpt");
     let ck = ck.to_str().unwrap();
@@ -487,9 +634,20 @@ fn cli_end_to_end_no_fingerprint() {
     let out = d.join("pred.csv");
     let ck = data_dir().join("tiny_reg.ckpt");
     let o = tfms3(&[
-        "tabpfn-predict", "--model", ck.to_str().unwrap(),
-        "--train", d.join("train.csv").to_str().unwrap(), "--test", d.join("test.csv").to_str().unwrap(),
-        "--out", out.to_str().unwrap(), "--no-fingerprint", "--n-estimators", "8", "--seed", "0",
+        "tabpfn-predict",
+        "--model",
+        ck.to_str().unwrap(),
+        "--train",
+        d.join("train.csv").to_str().unwrap(),
+        "--test",
+        d.join("test.csv").to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--no-fingerprint",
+        "--n-estimators",
+        "8",
+        "--seed",
+        "0",
     ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let text = std::fs::read_to_string(&out).unwrap();
