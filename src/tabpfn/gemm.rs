@@ -11,8 +11,8 @@
 //! blocks of [`KC`] steps of k, so a weight panel is read from memory once per call and
 //! then from L1. Summation: one FMA chain per output within a k block, blocks added.
 //!
-//! CPUs without AVX-512 run a portable version of the same loops (vectorized by the
-//! compiler for AVX2/FMA when available).
+//! CPUs without AVX-512 run an AVX2/FMA kernel (2 x 32 tile) or, elsewhere, a portable
+//! version of the same loops; all three give the same bits.
 
 /// Panel width (output columns per kernel call).
 pub(crate) const NR: usize = 32;
@@ -123,17 +123,10 @@ fn strips(c: &mut [f32], ldc: usize, a: &[f32], lda: usize, n_strips: usize, row
             return unsafe { avx512::strips(c, ldc, a, lda, n_strips, rows, b, ep) };
         }
         if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-            // SAFETY: AVX2 and FMA were detected at run time.
-            return unsafe { strips_avx2(c, ldc, a, lda, n_strips, rows, b, ep) };
+            // SAFETY: AVX2 and FMA were detected at run time; bounds as above.
+            return unsafe { avx2::strips(c, ldc, a, lda, n_strips, rows, b, ep) };
         }
     }
-    strips_portable(c, ldc, a, lda, n_strips, rows, b, ep)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn strips_avx2(c: &mut [f32], ldc: usize, a: &[f32], lda: usize, n_strips: usize, rows: usize, b: &PackedB, ep: Epilogue) {
     strips_portable(c, ldc, a, lda, n_strips, rows, b, ep)
 }
 
@@ -279,6 +272,96 @@ mod avx512 {
     }
 }
 
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use super::{Epilogue, PackedB, KC, MR, NR};
+    use std::arch::x86_64::*;
+
+    /// AVX2/FMA version of `strips_portable` (same blocking and summation order, so the
+    /// same bits as the AVX-512 kernel): 2 rows x 32 columns per kernel call.
+    ///
+    /// Safety: as `avx512::strips` (MR is even, so both rows of a pair are readable).
+    #[target_feature(enable = "avx2,fma")]
+    #[allow(clippy::too_many_arguments)]
+    pub(super) unsafe fn strips(
+        c: &mut [f32],
+        ldc: usize,
+        a: &[f32],
+        lda: usize,
+        n_strips: usize,
+        rows: usize,
+        b: &PackedB,
+        ep: Epilogue,
+    ) {
+        let k = b.k;
+        for p in 0..b.n.div_ceil(NR) {
+            let j0 = p * NR;
+            let nc = NR.min(b.n - j0);
+            let mut k0 = 0;
+            while k0 < k {
+                let kc = KC.min(k - k0);
+                let add = k0 > 0 || ep == Epilogue::Add;
+                let gelu = k0 + kc == k && ep == Epilogue::Gelu;
+                let panel = b.data.as_ptr().add((p * k + k0) * NR);
+                for s in 0..n_strips {
+                    let stored = if s + 1 == n_strips { rows } else { MR };
+                    for r in (0..stored).step_by(2) {
+                        let ap = a.as_ptr().add((s * MR + r) * lda + k0);
+                        let cp = c.as_mut_ptr().add((s * MR + r) * ldc + j0);
+                        kernel(kc, ap, lda, panel, cp, ldc, (stored - r).min(2), nc, add, gelu);
+                    }
+                }
+                k0 += kc;
+            }
+        }
+    }
+
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn kernel(
+        k: usize,
+        a0: *const f32,
+        lda: usize,
+        panel: *const f32,
+        cp: *mut f32,
+        ldc: usize,
+        rows: usize,
+        nc: usize,
+        add: bool,
+        gelu: bool,
+    ) {
+        let mut acc = [[_mm256_setzero_ps(); 4]; 2];
+        let mut bp = panel;
+        for kk in 0..k {
+            let bv = [_mm256_loadu_ps(bp), _mm256_loadu_ps(bp.add(8)), _mm256_loadu_ps(bp.add(16)), _mm256_loadu_ps(bp.add(24))];
+            for (r, accr) in acc.iter_mut().enumerate() {
+                let av = _mm256_set1_ps(*a0.add(r * lda + kk));
+                for (x, &bj) in accr.iter_mut().zip(&bv) {
+                    *x = _mm256_fmadd_ps(av, bj, *x);
+                }
+            }
+            bp = bp.add(NR);
+        }
+        for (r, accr) in acc.iter().enumerate().take(rows) {
+            let mut tmp = [0f32; NR];
+            for (q, &x) in accr.iter().enumerate() {
+                _mm256_storeu_ps(tmp.as_mut_ptr().add(8 * q), x);
+            }
+            let dst = std::slice::from_raw_parts_mut(cp.add(r * ldc), nc);
+            if add {
+                for (d, &v) in dst.iter_mut().zip(&tmp) {
+                    *d += v;
+                }
+            } else {
+                dst.copy_from_slice(&tmp[..nc]);
+            }
+            if gelu {
+                crate::tabpfn::model::kernels::gelu_inline(dst);
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -358,6 +441,13 @@ mod tests {
             gemm(&mut c1, n, &a, k, m, &b, ep);
             strips_portable(&mut c2, n, &a, k, 2, MR, &b, ep);
             assert_eq!(c1, c2, "{ep:?}");
+            #[cfg(target_arch = "x86_64")]
+            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+                let mut c3 = rnd(m * n, 7);
+                // SAFETY: AVX2/FMA detected; a has 2 * MR rows of k, c has m rows of n.
+                unsafe { avx2::strips(&mut c3, n, &a, k, 2, MR, &b, ep) };
+                assert_eq!(c1, c3, "avx2 {ep:?}");
+            }
         }
     }
 
