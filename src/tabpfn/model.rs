@@ -881,6 +881,20 @@ pub(crate) mod kernels {
     ) {
         let scale = 1.0 / (d as f32).sqrt();
         let (kt, v) = kvcol[..2 * n * d].split_at(n * d);
+        let blocked = match (d, n.div_ceil(16) * 16) {
+            (32, 16) => item_col_blocked::<32, 16>(q, att, rows, rs, off0, h, kt, v, n, scale),
+            (32, 32) => item_col_blocked::<32, 32>(q, att, rows, rs, off0, h, kt, v, n, scale),
+            (32, 48) => item_col_blocked::<32, 48>(q, att, rows, rs, off0, h, kt, v, n, scale),
+            (32, 64) => item_col_blocked::<32, 64>(q, att, rows, rs, off0, h, kt, v, n, scale),
+            (16, 16) => item_col_blocked::<16, 16>(q, att, rows, rs, off0, h, kt, v, n, scale),
+            (16, 32) => item_col_blocked::<16, 32>(q, att, rows, rs, off0, h, kt, v, n, scale),
+            (16, 48) => item_col_blocked::<16, 48>(q, att, rows, rs, off0, h, kt, v, n, scale),
+            (16, 64) => item_col_blocked::<16, 64>(q, att, rows, rs, off0, h, kt, v, n, scale),
+            _ => false,
+        };
+        if blocked {
+            return;
+        }
         let s = &mut scores[..n];
         for r in 0..rows {
             for hh in 0..h {
@@ -908,6 +922,73 @@ pub(crate) mod kernels {
                 }
             }
         }
+    }
+
+    /// [`item_attention_column_imp`] for head size `D` and `n <= NP` keys (NP a multiple of
+    /// 16): the keys in a zero-padded `D x NP` tile, 4 queries (rows x heads) at a time so
+    /// that the score and output accumulators form independent FMA chains. Returns true.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn item_col_blocked<const D: usize, const NP: usize>(
+        q: &[f32],
+        att: &mut [f32],
+        rows: usize,
+        rs: usize,
+        off0: usize,
+        h: usize,
+        kt: &[f32],
+        v: &[f32],
+        n: usize,
+        scale: f32,
+    ) -> bool {
+        let mut ktile = [[0f32; NP]; D];
+        for (dd, row) in ktile.iter_mut().enumerate() {
+            row[..n].copy_from_slice(&kt[dd * n..(dd + 1) * n]);
+        }
+        let total = rows * h;
+        let at = |qi: usize| (qi / h) * rs + off0 + (qi % h) * D;
+        let mut qi = 0;
+        while qi < total {
+            let nb = (total - qi).min(4);
+            let mut qs = [[0f32; D]; 4];
+            for (j, qj) in qs.iter_mut().enumerate() {
+                let off = at(qi + j.min(nb - 1));
+                for (x, &y) in qj.iter_mut().zip(&q[off..off + D]) {
+                    *x = y * scale;
+                }
+            }
+            let mut acc = [[0f32; NP]; 4];
+            for (dd, k) in ktile.iter().enumerate() {
+                for j in 0..4 {
+                    let qv = qs[j][dd];
+                    for i in 0..NP {
+                        acc[j][i] += qv * k[i];
+                    }
+                }
+            }
+            let mut inv = [0f32; 4];
+            for j in 0..4 {
+                inv[j] = softmax_unnormalized(&mut acc[j][..n]);
+            }
+            let mut o = [[0f32; D]; 4];
+            for u in 0..n {
+                let vv: &[f32; D] = v[u * D..(u + 1) * D].try_into().unwrap();
+                for j in 0..4 {
+                    let p = acc[j][u];
+                    for x in 0..D {
+                        o[j][x] += p * vv[x];
+                    }
+                }
+            }
+            for j in 0..nb {
+                let off = at(qi + j);
+                for (dst, &val) in att[off..off + D].iter_mut().zip(&o[j]) {
+                    *dst = val * inv[j];
+                }
+            }
+            qi += nb;
+        }
+        true
     }
 
     /// Row-wise softmax of a row-major matrix with rows of length `n`.
