@@ -91,6 +91,15 @@ pub(crate) fn gemm(c: &mut [f32], ldc: usize, a: &[f32], lda: usize, m: usize, b
     assert!(lda >= k && ldc >= n, "gemm strides");
     assert!(a.len() >= (m - 1) * lda + k, "gemm: A too short");
     assert!(c.len() >= (m - 1) * ldc + n, "gemm: C too short");
+    if k == 0 {
+        // Empty sum: C = 0 (gelu(0) = 0) or unchanged.
+        if ep != Epilogue::Add {
+            for i in 0..m {
+                c[i * ldc..i * ldc + n].fill(0.0);
+            }
+        }
+        return;
+    }
     let full = m / MR;
     // Full strips of MR rows read A in place.
     if full > 0 {
@@ -241,24 +250,13 @@ mod avx512 {
             _mm_prefetch::<_MM_HINT_T0>(cp.add(r * ldc) as *const i8);
             _mm_prefetch::<_MM_HINT_T0>(cp.add(r * ldc + 16) as *const i8);
         }
-        let mut c0 = [_mm512_setzero_ps(); MR];
-        let mut c1 = [_mm512_setzero_ps(); MR];
-        let mut bp = panel;
-        for kk in 0..k {
-            let b0 = _mm512_loadu_ps(bp);
-            let b1 = _mm512_loadu_ps(bp.add(16));
-            for r in 0..MR {
-                let av = _mm512_set1_ps(*a0.add(r * lda + kk));
-                c0[r] = _mm512_fmadd_ps(av, b0, c0[r]);
-                c1[r] = _mm512_fmadd_ps(av, b1, c1[r]);
-            }
-            bp = bp.add(NR);
-        }
+        let mut tile = [0f32; MR * NR];
+        tile_asm(k, a0, lda, panel, tile.as_mut_ptr());
         let mask = if nc >= NR { u32::MAX } else { (1u32 << nc) - 1 };
         let (m0, m1) = (mask as u16, (mask >> 16) as u16);
         for r in 0..rows {
             let dst = cp.add(r * ldc);
-            let (mut v0, mut v1) = (c0[r], c1[r]);
+            let (mut v0, mut v1) = (_mm512_loadu_ps(tile.as_ptr().add(r * NR)), _mm512_loadu_ps(tile.as_ptr().add(r * NR + 16)));
             if add {
                 v0 = _mm512_add_ps(v0, _mm512_maskz_loadu_ps(m0, dst));
                 v1 = _mm512_add_ps(v1, _mm512_maskz_loadu_ps(m1, dst.add(16)));
@@ -269,6 +267,138 @@ mod avx512 {
                 crate::tabpfn::model::kernels::gelu_inline(std::slice::from_raw_parts_mut(dst, nc));
             }
         }
+    }
+
+    /// The 14 x 32 product of one strip and one panel block over `k >= 1` steps, written
+    /// to `out` (row-major 14 x 32). Hand-scheduled because the compiler's version spent a
+    /// dozen integer instructions per step on the 14 row addresses: here three row
+    /// pointers, `lda` and `3 lda` address all rows, so a step is 2 panel loads,
+    /// 14 broadcasts and 28 FMAs on register accumulators plus 5 loop instructions.
+    ///
+    /// Safety: AVX-512F; `a0` has 14 rows (stride `lda` floats) of `k` readable floats,
+    /// `panel` `k x 32` floats, `out` 448 writable floats.
+    #[inline(always)]
+    unsafe fn tile_asm(k: usize, a0: *const f32, lda: usize, panel: *const f32, out: *mut f32) {
+        let l = lda * 4;
+        std::arch::asm!(
+            "vxorps zmm0, zmm0, zmm0",
+            "vxorps zmm1, zmm1, zmm1",
+            "vxorps zmm2, zmm2, zmm2",
+            "vxorps zmm3, zmm3, zmm3",
+            "vxorps zmm4, zmm4, zmm4",
+            "vxorps zmm5, zmm5, zmm5",
+            "vxorps zmm6, zmm6, zmm6",
+            "vxorps zmm7, zmm7, zmm7",
+            "vxorps zmm8, zmm8, zmm8",
+            "vxorps zmm9, zmm9, zmm9",
+            "vxorps zmm10, zmm10, zmm10",
+            "vxorps zmm11, zmm11, zmm11",
+            "vxorps zmm12, zmm12, zmm12",
+            "vxorps zmm13, zmm13, zmm13",
+            "vxorps zmm14, zmm14, zmm14",
+            "vxorps zmm15, zmm15, zmm15",
+            "vxorps zmm16, zmm16, zmm16",
+            "vxorps zmm17, zmm17, zmm17",
+            "vxorps zmm18, zmm18, zmm18",
+            "vxorps zmm19, zmm19, zmm19",
+            "vxorps zmm20, zmm20, zmm20",
+            "vxorps zmm21, zmm21, zmm21",
+            "vxorps zmm22, zmm22, zmm22",
+            "vxorps zmm23, zmm23, zmm23",
+            "vxorps zmm24, zmm24, zmm24",
+            "vxorps zmm25, zmm25, zmm25",
+            "vxorps zmm26, zmm26, zmm26",
+            "vxorps zmm27, zmm27, zmm27",
+            "2:",
+            "vmovups zmm28, [{bp}]",
+            "vmovups zmm29, [{bp} + 64]",
+            "vbroadcastss zmm30, dword ptr [{p0}]",
+            "vfmadd231ps zmm0, zmm30, zmm28",
+            "vfmadd231ps zmm1, zmm30, zmm29",
+            "vbroadcastss zmm31, dword ptr [{p0} + {l}]",
+            "vfmadd231ps zmm2, zmm31, zmm28",
+            "vfmadd231ps zmm3, zmm31, zmm29",
+            "vbroadcastss zmm30, dword ptr [{p0} + {l}*2]",
+            "vfmadd231ps zmm4, zmm30, zmm28",
+            "vfmadd231ps zmm5, zmm30, zmm29",
+            "vbroadcastss zmm31, dword ptr [{p0} + {l3}]",
+            "vfmadd231ps zmm6, zmm31, zmm28",
+            "vfmadd231ps zmm7, zmm31, zmm29",
+            "vbroadcastss zmm30, dword ptr [{p0} + {l}*4]",
+            "vfmadd231ps zmm8, zmm30, zmm28",
+            "vfmadd231ps zmm9, zmm30, zmm29",
+            "vbroadcastss zmm31, dword ptr [{p5}]",
+            "vfmadd231ps zmm10, zmm31, zmm28",
+            "vfmadd231ps zmm11, zmm31, zmm29",
+            "vbroadcastss zmm30, dword ptr [{p5} + {l}]",
+            "vfmadd231ps zmm12, zmm30, zmm28",
+            "vfmadd231ps zmm13, zmm30, zmm29",
+            "vbroadcastss zmm31, dword ptr [{p5} + {l}*2]",
+            "vfmadd231ps zmm14, zmm31, zmm28",
+            "vfmadd231ps zmm15, zmm31, zmm29",
+            "vbroadcastss zmm30, dword ptr [{p5} + {l3}]",
+            "vfmadd231ps zmm16, zmm30, zmm28",
+            "vfmadd231ps zmm17, zmm30, zmm29",
+            "vbroadcastss zmm31, dword ptr [{p5} + {l}*4]",
+            "vfmadd231ps zmm18, zmm31, zmm28",
+            "vfmadd231ps zmm19, zmm31, zmm29",
+            "vbroadcastss zmm30, dword ptr [{p10}]",
+            "vfmadd231ps zmm20, zmm30, zmm28",
+            "vfmadd231ps zmm21, zmm30, zmm29",
+            "vbroadcastss zmm31, dword ptr [{p10} + {l}]",
+            "vfmadd231ps zmm22, zmm31, zmm28",
+            "vfmadd231ps zmm23, zmm31, zmm29",
+            "vbroadcastss zmm30, dword ptr [{p10} + {l}*2]",
+            "vfmadd231ps zmm24, zmm30, zmm28",
+            "vfmadd231ps zmm25, zmm30, zmm29",
+            "vbroadcastss zmm31, dword ptr [{p10} + {l3}]",
+            "vfmadd231ps zmm26, zmm31, zmm28",
+            "vfmadd231ps zmm27, zmm31, zmm29",
+            "add {p0}, 4",
+            "add {p5}, 4",
+            "add {p10}, 4",
+            "add {bp}, 128",
+            "dec {k}",
+            "jnz 2b",
+            "vmovups [{out} + 0], zmm0",
+            "vmovups [{out} + 64], zmm1",
+            "vmovups [{out} + 128], zmm2",
+            "vmovups [{out} + 192], zmm3",
+            "vmovups [{out} + 256], zmm4",
+            "vmovups [{out} + 320], zmm5",
+            "vmovups [{out} + 384], zmm6",
+            "vmovups [{out} + 448], zmm7",
+            "vmovups [{out} + 512], zmm8",
+            "vmovups [{out} + 576], zmm9",
+            "vmovups [{out} + 640], zmm10",
+            "vmovups [{out} + 704], zmm11",
+            "vmovups [{out} + 768], zmm12",
+            "vmovups [{out} + 832], zmm13",
+            "vmovups [{out} + 896], zmm14",
+            "vmovups [{out} + 960], zmm15",
+            "vmovups [{out} + 1024], zmm16",
+            "vmovups [{out} + 1088], zmm17",
+            "vmovups [{out} + 1152], zmm18",
+            "vmovups [{out} + 1216], zmm19",
+            "vmovups [{out} + 1280], zmm20",
+            "vmovups [{out} + 1344], zmm21",
+            "vmovups [{out} + 1408], zmm22",
+            "vmovups [{out} + 1472], zmm23",
+            "vmovups [{out} + 1536], zmm24",
+            "vmovups [{out} + 1600], zmm25",
+            "vmovups [{out} + 1664], zmm26",
+            "vmovups [{out} + 1728], zmm27",
+            k = inout(reg) k => _,
+            bp = inout(reg) panel => _,
+            p0 = inout(reg) a0 => _,
+            p5 = inout(reg) a0.add(5 * lda) => _,
+            p10 = inout(reg) a0.add(10 * lda) => _,
+            l = in(reg) l,
+            l3 = in(reg) 3 * l,
+            out = in(reg) out,
+            out("zmm0") _, out("zmm1") _, out("zmm2") _, out("zmm3") _, out("zmm4") _, out("zmm5") _, out("zmm6") _, out("zmm7") _, out("zmm8") _, out("zmm9") _, out("zmm10") _, out("zmm11") _, out("zmm12") _, out("zmm13") _, out("zmm14") _, out("zmm15") _, out("zmm16") _, out("zmm17") _, out("zmm18") _, out("zmm19") _, out("zmm20") _, out("zmm21") _, out("zmm22") _, out("zmm23") _, out("zmm24") _, out("zmm25") _, out("zmm26") _, out("zmm27") _, out("zmm28") _, out("zmm29") _, out("zmm30") _, out("zmm31") _,
+            options(nostack),
+        );
     }
 }
 
@@ -461,6 +591,16 @@ mod tests {
         gemm(&mut c1, n, &a, k, 3, &PackedB::in_out(&w, k, n), Epilogue::Store);
         gemm(&mut c2, n, &a, k, 3, &PackedB::linear(&wt, n, k), Epilogue::Store);
         assert_eq!(c1, c2);
+    }
+
+    #[test]
+    fn empty_inner_dimension() {
+        let b = PackedB::linear(&[], 3, 0);
+        let mut c = vec![5f32; 6];
+        gemm(&mut c, 3, &[], 0, 2, &b, Epilogue::Add);
+        assert_eq!(c, vec![5.0; 6]);
+        gemm(&mut c, 3, &[], 0, 2, &b, Epilogue::Store);
+        assert_eq!(c, vec![0.0; 6]);
     }
 
     #[test]
