@@ -250,13 +250,15 @@ mod avx512 {
             _mm_prefetch::<_MM_HINT_T0>(cp.add(r * ldc) as *const i8);
             _mm_prefetch::<_MM_HINT_T0>(cp.add(r * ldc + 16) as *const i8);
         }
-        let mut tile = [0f32; MR * NR];
-        tile_asm(k, a0, lda, panel, tile.as_mut_ptr());
+        // Written in full by `tile_asm` (no need to zero it first).
+        let mut tile = std::mem::MaybeUninit::<[f32; MR * NR]>::uninit();
+        let tile = tile.as_mut_ptr() as *mut f32;
+        tile_asm(k, a0, lda, panel, tile);
         let mask = if nc >= NR { u32::MAX } else { (1u32 << nc) - 1 };
         let (m0, m1) = (mask as u16, (mask >> 16) as u16);
         for r in 0..rows {
             let dst = cp.add(r * ldc);
-            let (mut v0, mut v1) = (_mm512_loadu_ps(tile.as_ptr().add(r * NR)), _mm512_loadu_ps(tile.as_ptr().add(r * NR + 16)));
+            let (mut v0, mut v1) = (_mm512_loadu_ps(tile.add(r * NR)), _mm512_loadu_ps(tile.add(r * NR + 16)));
             if add {
                 v0 = _mm512_add_ps(v0, _mm512_maskz_loadu_ps(m0, dst));
                 v1 = _mm512_add_ps(v1, _mm512_maskz_loadu_ps(m1, dst.add(16)));

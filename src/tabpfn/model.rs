@@ -823,7 +823,8 @@ fn lin(c: &mut [f32], a: &[f32], m: usize, b: &PackedB, ep: Epilogue) {
 }
 
 /// Elementwise and attention kernels. Each public function dispatches once to a copy
-/// compiled for AVX-512 or AVX2+FMA when the CPU supports it (same math, wider vectors).
+/// compiled for AVX-512 or AVX2+FMA when the CPU supports it (same math, wider vectors;
+/// products are accumulated with fused multiply-adds, `mul_add`, on every path).
 pub(crate) mod kernels {
     use super::Dims;
 
@@ -903,7 +904,7 @@ pub(crate) mod kernels {
                 s.fill(0.0);
                 for (dd, &qd) in qh.iter().enumerate() {
                     for (su, &k) in s.iter_mut().zip(&kt[dd * n..(dd + 1) * n]) {
-                        *su += qd * k;
+                        *su = qd.mul_add(k, *su);
                     }
                 }
                 for su in s.iter_mut() {
@@ -914,7 +915,7 @@ pub(crate) mod kernels {
                 o.fill(0.0);
                 for (u, &p) in s.iter().enumerate() {
                     for (oj, &vj) in o.iter_mut().zip(&v[u * d..(u + 1) * d]) {
-                        *oj += p * vj;
+                        *oj = p.mul_add(vj, *oj);
                     }
                 }
                 for oj in o.iter_mut() {
@@ -962,7 +963,7 @@ pub(crate) mod kernels {
                 for j in 0..4 {
                     let qv = qs[j][dd];
                     for i in 0..NP {
-                        acc[j][i] += qv * k[i];
+                        acc[j][i] = qv.mul_add(k[i], acc[j][i]);
                     }
                 }
             }
@@ -976,7 +977,7 @@ pub(crate) mod kernels {
                 for j in 0..4 {
                     let p = acc[j][u];
                     for x in 0..D {
-                        o[j][x] += p * vv[x];
+                        o[j][x] = p.mul_add(vv[x], o[j][x]);
                     }
                 }
             }
@@ -1156,7 +1157,7 @@ pub(crate) mod kernels {
             let mut acc = [0f32; 8];
             for c in 0..D / 8 {
                 for i in 0..8 {
-                    acc[i] += qa[c * 8 + i] * k[c * 8 + i];
+                    acc[i] = qa[c * 8 + i].mul_add(k[c * 8 + i], acc[i]);
                 }
             }
             *su = ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]));
@@ -1166,7 +1167,7 @@ pub(crate) mod kernels {
         for (u, &p) in s.iter().enumerate() {
             let v: &[f32; D] = kv[u * stride + v_off..u * stride + v_off + D].try_into().unwrap();
             for i in 0..D {
-                o[i] += p * v[i];
+                o[i] = p.mul_add(v[i], o[i]);
             }
         }
         for (dst, &v) in out[..D].iter_mut().zip(&o) {
@@ -1199,7 +1200,7 @@ pub(crate) mod kernels {
         for (u, &p) in s.iter().enumerate() {
             let v = &kv[u * stride + v_off..u * stride + v_off + d];
             for (o, &vv) in out.iter_mut().zip(v) {
-                *o += p * vv;
+                *o = p.mul_add(vv, *o);
             }
         }
         for o in out.iter_mut() {
@@ -1283,7 +1284,7 @@ pub(crate) mod kernels {
                     for j in 0..4 {
                         let qv = qs[j][dd];
                         for i in 0..NP {
-                            acc[j][i] += qv * k[i];
+                            acc[j][i] = qv.mul_add(k[i], acc[j][i]);
                         }
                     }
                 }
@@ -1294,7 +1295,7 @@ pub(crate) mod kernels {
                     for (u, &p) in s.iter().enumerate() {
                         let v: &[f32; D] = base[u * 3 * e + 2 * e + hh * D..u * 3 * e + 2 * e + hh * D + D].try_into().unwrap();
                         for dd in 0..D {
-                            o[dd] += p * v[dd];
+                            o[dd] = p.mul_add(v[dd], o[dd]);
                         }
                     }
                     let out = &mut att_row[(qi + j) * e + hh * D..(qi + j) * e + hh * D + D];
