@@ -1010,11 +1010,14 @@ pub(crate) mod kernels {
         let x = x.clamp(-87.0, 88.0);
         let fx = x * std::f32::consts::LOG2_E + 12582912.0; // round-to-nearest trick
         let n = fx - 12582912.0;
+        // The integer n sits in the low mantissa bits of fx (|n| < 2^22); reading it from
+        // the bits instead of `n as i32` (a saturating cast) keeps the loop vectorized.
+        let ni = (fx.to_bits() as i32).wrapping_sub(0x4B40_0000);
         let r = x - n * 0.693_359_4 - n * -2.121_944_4e-4;
         let p = ((((1.987_569_1e-4 * r + 1.398_199_9e-3) * r + 8.333_452e-3) * r + 4.166_579_6e-2) * r + 1.666_666_5e-1) * r
             + 5.000_000_1e-1;
         let y = p * r * r + r + 1.0;
-        y * f32::from_bits(((n as i32 + 127) as u32) << 23)
+        y * f32::from_bits((ni.wrapping_add(127) as u32) << 23)
     }
 
     /// `erf(x)` by a rational approximation on [-4, 4] (max abs error 3.3e-7, tested).
