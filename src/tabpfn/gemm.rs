@@ -139,52 +139,86 @@ fn strips(c: &mut [f32], ldc: usize, a: &[f32], lda: usize, n_strips: usize, row
     strips_portable(c, ldc, a, lda, n_strips, rows, b, ep)
 }
 
-/// Portable kernel: the same tiling, blocking and summation order with array
-/// accumulators (bounds-checked), so every CPU gets the same bits.
+/// One kernel call's worth of work: strip `s` (its first `stored` rows are written)
+/// against the panel block at `(p * k + k0) * NR` (columns `j0..j0 + nc`, steps
+/// `k0..k0 + kc`); `add`: accumulate into C (`Epilogue::Add` or a later k block);
+/// `gelu`: apply GELU after this (last) block.
+#[derive(Clone, Copy)]
+struct Block {
+    s: usize,
+    stored: usize,
+    j0: usize,
+    nc: usize,
+    k0: usize,
+    kc: usize,
+    panel: usize,
+    add: bool,
+    gelu: bool,
+}
+
+/// The loop nest shared by every kernel: panel by panel (a panel is loaded from memory
+/// once and reused from cache for every strip), in blocks of KC steps of k so that a
+/// panel block fits in L1, strip by strip.
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn strips_portable(c: &mut [f32], ldc: usize, a: &[f32], lda: usize, n_strips: usize, rows: usize, b: &PackedB, ep: Epilogue) {
+fn for_each_block(b: &PackedB, n_strips: usize, rows: usize, ep: Epilogue, mut f: impl FnMut(Block)) {
     let k = b.k;
     for p in 0..b.n.div_ceil(NR) {
         let j0 = p * NR;
-        let nc = NR.min(b.n - j0);
         let mut k0 = 0;
         while k0 < k {
             let kc = KC.min(k - k0);
-            let add = k0 > 0 || ep == Epilogue::Add;
-            let gelu = k0 + kc == k && ep == Epilogue::Gelu;
-            let panel = &b.data[(p * k + k0) * NR..(p * k + k0 + kc) * NR];
             for s in 0..n_strips {
-                let stored = if s + 1 == n_strips { rows } else { MR };
-                for r in 0..stored {
-                    let arow = &a[(s * MR + r) * lda + k0..(s * MR + r) * lda + k0 + kc];
-                    let mut acc = [0f32; NR];
-                    for (bv, &av) in panel.chunks_exact(NR).zip(arow) {
-                        for (x, &bj) in acc.iter_mut().zip(bv) {
-                            *x = av.mul_add(bj, *x);
-                        }
-                    }
-                    let dst = &mut c[(s * MR + r) * ldc + j0..(s * MR + r) * ldc + j0 + nc];
-                    if add {
-                        for (d, &v) in dst.iter_mut().zip(&acc) {
-                            *d += v;
-                        }
-                    } else {
-                        dst.copy_from_slice(&acc[..nc]);
-                    }
-                    if gelu {
-                        super::model::kernels::gelu_inline(dst);
-                    }
-                }
+                f(Block {
+                    s,
+                    stored: if s + 1 == n_strips { rows } else { MR },
+                    j0,
+                    nc: NR.min(b.n - j0),
+                    k0,
+                    kc,
+                    panel: (p * k + k0) * NR,
+                    add: k0 > 0 || ep == Epilogue::Add,
+                    gelu: k0 + kc == k && ep == Epilogue::Gelu,
+                });
             }
             k0 += kc;
         }
     }
 }
 
+/// Portable kernel: the same tiling, blocking and summation order with array
+/// accumulators (bounds-checked), so every CPU gets the same bits.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn strips_portable(c: &mut [f32], ldc: usize, a: &[f32], lda: usize, n_strips: usize, rows: usize, b: &PackedB, ep: Epilogue) {
+    for_each_block(b, n_strips, rows, ep, |bl| {
+        let panel = &b.data[bl.panel..bl.panel + bl.kc * NR];
+        for r in 0..bl.stored {
+            let row = bl.s * MR + r;
+            let arow = &a[row * lda + bl.k0..row * lda + bl.k0 + bl.kc];
+            let mut acc = [0f32; NR];
+            for (bv, &av) in panel.chunks_exact(NR).zip(arow) {
+                for (x, &bj) in acc.iter_mut().zip(bv) {
+                    *x = av.mul_add(bj, *x);
+                }
+            }
+            let dst = &mut c[row * ldc + bl.j0..row * ldc + bl.j0 + bl.nc];
+            if bl.add {
+                for (d, &v) in dst.iter_mut().zip(&acc) {
+                    *d += v;
+                }
+            } else {
+                dst.copy_from_slice(&acc[..bl.nc]);
+            }
+            if bl.gelu {
+                super::model::kernels::gelu_inline(dst);
+            }
+        }
+    });
+}
+
 #[cfg(target_arch = "x86_64")]
 mod avx512 {
-    use super::{Epilogue, PackedB, KC, MR, NR};
+    use super::{Epilogue, PackedB, MR, NR};
     use std::arch::x86_64::*;
 
     /// AVX-512 version of `strips_portable`: a 14 x 32 register tile per kernel call.
@@ -204,28 +238,11 @@ mod avx512 {
         b: &PackedB,
         ep: Epilogue,
     ) {
-        let k = b.k;
-        // Panel by panel (a panel is loaded from memory once and reused from cache for
-        // every strip), in blocks of KC steps of k so that a panel block fits in L1.
-        for p in 0..b.n.div_ceil(NR) {
-            let j0 = p * NR;
-            let mut k0 = 0;
-            while k0 < k {
-                let kc = KC.min(k - k0);
-                let first = k0 == 0;
-                let last = k0 + kc == k;
-                let add = !first || ep == Epilogue::Add;
-                let gelu = last && ep == Epilogue::Gelu;
-                let panel = b.data.as_ptr().add((p * k + k0) * NR);
-                for s in 0..n_strips {
-                    let ap = a.as_ptr().add(s * MR * lda + k0);
-                    let stored = if s + 1 == n_strips { rows } else { MR };
-                    let cp = c.as_mut_ptr().add(s * MR * ldc + j0);
-                    kernel(kc, ap, lda, panel, cp, ldc, stored, NR.min(b.n - j0), add, gelu);
-                }
-                k0 += kc;
-            }
-        }
+        super::for_each_block(b, n_strips, rows, ep, |bl| {
+            let ap = a.as_ptr().add(bl.s * MR * lda + bl.k0);
+            let cp = c.as_mut_ptr().add(bl.s * MR * ldc + bl.j0);
+            kernel(bl.kc, ap, lda, b.data.as_ptr().add(bl.panel), cp, ldc, bl.stored, bl.nc, bl.add, bl.gelu);
+        });
     }
 
     /// One `rows x nc` tile of `C` at `cp` (rows <= MR, nc <= NR) from MR rows of `A` at
@@ -406,7 +423,7 @@ mod avx512 {
 
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
-    use super::{Epilogue, PackedB, KC, MR, NR};
+    use super::{Epilogue, PackedB, MR, NR};
     use std::arch::x86_64::*;
 
     /// AVX2/FMA version of `strips_portable` (same blocking and summation order, so the
@@ -425,27 +442,13 @@ mod avx2 {
         b: &PackedB,
         ep: Epilogue,
     ) {
-        let k = b.k;
-        for p in 0..b.n.div_ceil(NR) {
-            let j0 = p * NR;
-            let nc = NR.min(b.n - j0);
-            let mut k0 = 0;
-            while k0 < k {
-                let kc = KC.min(k - k0);
-                let add = k0 > 0 || ep == Epilogue::Add;
-                let gelu = k0 + kc == k && ep == Epilogue::Gelu;
-                let panel = b.data.as_ptr().add((p * k + k0) * NR);
-                for s in 0..n_strips {
-                    let stored = if s + 1 == n_strips { rows } else { MR };
-                    for r in (0..stored).step_by(2) {
-                        let ap = a.as_ptr().add((s * MR + r) * lda + k0);
-                        let cp = c.as_mut_ptr().add((s * MR + r) * ldc + j0);
-                        kernel(kc, ap, lda, panel, cp, ldc, (stored - r).min(2), nc, add, gelu);
-                    }
-                }
-                k0 += kc;
+        super::for_each_block(b, n_strips, rows, ep, |bl| {
+            for r in (0..bl.stored).step_by(2) {
+                let ap = a.as_ptr().add((bl.s * MR + r) * lda + bl.k0);
+                let cp = c.as_mut_ptr().add((bl.s * MR + r) * ldc + bl.j0);
+                kernel(bl.kc, ap, lda, b.data.as_ptr().add(bl.panel), cp, ldc, (bl.stored - r).min(2), bl.nc, bl.add, bl.gelu);
             }
-        }
+        });
     }
 
     #[inline(always)]
