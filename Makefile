@@ -48,6 +48,10 @@ check-header: lib
 	  echo "include/tfms3.h is stale: run 'make header' and commit it"; \
 	  diff -u include/tfms3.h $(LIBDIR)/tfms3.h | head -40; exit 1; \
 	else echo "include/tfms3.h is up to date"; fi
+	@bad=$$(grep -nE '^#define [A-Za-z_]+|^typedef .* [A-Za-z_]+;$$|^typedef struct [A-Za-z_]+ ' include/tfms3.h \
+	  | grep -vE '#define (TFMS3_|tfms3_)|typedef struct tfms3_|typedef .* tfms3_[a-z_]+;$$'); \
+	if [ -n "$$bad" ]; then echo "include/tfms3.h exports names outside tfms3_/TFMS3_ (exclude them in cbindgen.toml):"; \
+	  echo "$$bad"; exit 1; fi
 
 # ---- tests -------------------------------------------------------------------------
 test-rust:

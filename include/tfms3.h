@@ -76,41 +76,6 @@
 #define TFMS3_ACCEPT_VALIDATED 1
 
 /**
- * Number of bytes `Rng::write_to` writes.
- */
-#define RNG_STATE_BYTES (((4 * 8) + 1) + 8)
-
-/**
- * Default window Q (see the module docs for why).
- */
-#define DEFAULT_GRAD_WINDOW 64
-
-/**
- * Upper bound on Q accepted anywhere (the config's bound).
- */
-#define MAX_WINDOW 65536
-
-/**
- * Upper bound on D accepted when reading (2^32 parameters; 16 GiB per snapshot).
- */
-#define MAX_DIM (1 << 32)
-
-/**
- * Paper default sigma.
- */
-#define DEFAULT_SIGMA 0.005
-
-/**
- * Paper default r_local.
- */
-#define DEFAULT_RADIUS 0.01
-
-/**
- * Relative singular-value threshold of the rank rule (see the module docs).
- */
-#define RANK_RTOL 1e-6
-
-/**
  * Status code returned by every fallible C function. `TFMS3_OK` (0) is success;
  * every other value comes with a message from `tfms3_last_error_message()`.
  */
@@ -516,10 +481,9 @@ typedef struct tfms3_search_result {
   uint32_t rank;
 } tfms3_search_result;
 
-/**
- * Quantile levels reported by [`RegressorOutput::quantiles`] (tabpfn's default list).
- */
-#define QUANTILES { 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, }
+
+
+
 
 #ifdef __cplusplus
 extern "C" {
