@@ -94,7 +94,7 @@ test-install: lib
 test: setup
 	$(MAKE) --no-print-directory test-all
 
-# Bounded fuzzing of the TabPFN checkpoint loader (cargo-fuzz when available, else the
+# Bounded fuzzing of the TabPFN checkpoint loader (libFuzzer via cargo-fuzz or stable Rust, else the
 # stable mutation fuzzer in tests/tabpfn_loader_fuzz.rs).
 FUZZ_SECONDS ?= 30
 fuzz-loader:

@@ -1,19 +1,36 @@
 #!/usr/bin/env bash
-# Fuzz the TabPFN checkpoint loader for a bounded time.
+# Fuzz the TabPFN checkpoint loader (fuzz/fuzz_targets/tabpfn_loader.rs) for a bounded time.
 #   scripts/fuzz_tabpfn_loader.sh [SECONDS]   (default 60)
-# Uses cargo-fuzz (libFuzzer, coverage-guided) when `cargo fuzz` and a nightly toolchain
-# are installed; otherwise runs the stable random-mutation fuzzer
-# (tests/tabpfn_loader_fuzz.rs) for SECONDS. Exit status is non-zero on a crash.
+# Exit status is non-zero on a crash (the crashing input is saved under fuzz/artifacts/).
+#
+# 1. cargo-fuzz with a nightly toolchain, when installed: libFuzzer + AddressSanitizer.
+# 2. Otherwise, on stable Rust with a C++ compiler: the same libFuzzer target built with
+#    the flags cargo-fuzz uses for its coverage instrumentation (sancov; no ASan, which
+#    needs nightly), plus overflow checks and debug assertions, so overflows and failed
+#    internal checks crash. Coverage-guided, seeded with the committed tiny checkpoint.
+# 3. Otherwise: the stable random-mutation fuzzer tests/tabpfn_loader_fuzz.rs.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 SECS="${1:-60}"
+CORPUS=fuzz/corpus/tabpfn_loader
+mkdir -p "$CORPUS" fuzz/artifacts
+cp tests/data/tabpfn/tiny.ckpt "$CORPUS/seed_tiny.ckpt"
 if cargo fuzz --version >/dev/null 2>&1 && rustup toolchain list 2>/dev/null | grep -q nightly; then
-  mkdir -p fuzz/corpus/tabpfn_loader
-  cp tests/data/tabpfn/tiny.ckpt fuzz/corpus/tabpfn_loader/ 2>/dev/null || true
   cd fuzz
   exec cargo +nightly fuzz run tabpfn_loader corpus/tabpfn_loader -- -max_total_time="$SECS" -rss_limit_mb=2048
-else
-  echo "cargo-fuzz not available: running the stable mutation fuzzer for ${SECS}s" >&2
-  # Test profile (not --release): keeps integer-overflow checks on, so overflows panic.
-  TABPFN_FUZZ_SECONDS="$SECS" exec cargo test --test tabpfn_loader_fuzz -- --nocapture
 fi
+if command -v c++ >/dev/null 2>&1; then
+  HOST=$(rustc -vV | sed -n 's/^host: //p')
+  # --target keeps these flags off build scripts and proc macros (as cargo-fuzz does).
+  RUSTFLAGS="-Cpasses=sancov-module -Cllvm-args=-sanitizer-coverage-level=4 \
+-Cllvm-args=-sanitizer-coverage-inline-8bit-counters -Cllvm-args=-sanitizer-coverage-pc-table \
+-Cllvm-args=-sanitizer-coverage-trace-compares --cfg fuzzing -Coverflow-checks -Cdebug-assertions" \
+    CARGO_TARGET_DIR="$PWD/target/fuzz" \
+    cargo build --quiet --release --manifest-path fuzz/Cargo.toml --target "$HOST" --bin tabpfn_loader
+  echo "fuzzing the TabPFN loader with libFuzzer (stable, coverage-guided) for ${SECS}s" >&2
+  exec "target/fuzz/$HOST/release/tabpfn_loader" "$CORPUS" -max_total_time="$SECS" -rss_limit_mb=2048 \
+    -max_len=400000 -artifact_prefix=fuzz/artifacts/ -print_final_stats=1
+fi
+echo "no C++ compiler for libFuzzer: running the stable mutation fuzzer for ${SECS}s" >&2
+# Test profile (not --release): keeps integer-overflow checks on, so overflows panic.
+TABPFN_FUZZ_SECONDS="$SECS" exec cargo test --test tabpfn_loader_fuzz -- --nocapture
