@@ -1291,19 +1291,25 @@ pub(crate) mod kernels {
                         }
                     }
                 }
-                for (j, a) in acc.iter_mut().enumerate().take(nblk) {
-                    let s = &mut a[..t];
-                    let inv = softmax_unnormalized(s);
-                    let mut o = [0f32; D];
-                    for (u, &p) in s.iter().enumerate() {
-                        let v: &[f32; D] = base[u * 3 * e + 2 * e + hh * D..u * 3 * e + 2 * e + hh * D + D].try_into().unwrap();
+                let mut inv = [0f32; 4];
+                for (j, a) in acc.iter_mut().enumerate() {
+                    inv[j] = softmax_unnormalized(&mut a[..t]);
+                }
+                // P V for the 4 queries together: independent FMA chains.
+                let mut o = [[0f32; D]; 4];
+                for u in 0..t {
+                    let v: &[f32; D] = base[u * 3 * e + 2 * e + hh * D..u * 3 * e + 2 * e + hh * D + D].try_into().unwrap();
+                    for j in 0..4 {
+                        let p = acc[j][u];
                         for dd in 0..D {
-                            o[dd] = p.mul_add(v[dd], o[dd]);
+                            o[j][dd] = p.mul_add(v[dd], o[j][dd]);
                         }
                     }
+                }
+                for j in 0..nblk {
                     let out = &mut att_row[(qi + j) * e + hh * D..(qi + j) * e + hh * D + D];
                     for dd in 0..D {
-                        out[dd] = o[dd] * inv;
+                        out[dd] = o[j][dd] * inv[j];
                     }
                 }
                 qi += nblk;
