@@ -5,7 +5,8 @@
 //! The weights never change, so packing them once (instead of on every call, as a general
 //! GEMM must) and fixing the panel width lets the inner kernel run at close to the FMA
 //! peak: per step of `k` it loads two vectors of `B` and broadcasts [`MR`] values of `A`
-//! into `2·MR` fused multiply-adds on register accumulators (AVX-512, 14 x 32 tile). The
+//! into `2·MR` fused multiply-adds on register accumulators (AVX-512, 14 x 32 tile, the
+//! inner loop in inline asm). The
 //! activations are read in place (measured faster than re-packing them: the products
 //! here have k = 192 or 768 only). Panels are processed one at a time over all rows, in
 //! blocks of [`KC`] steps of k, so a weight panel is read from memory once per call and
@@ -119,7 +120,7 @@ pub(crate) fn gemm(c: &mut [f32], ldc: usize, a: &[f32], lda: usize, m: usize, b
 }
 
 /// `n_strips` strips of MR rows of `a` (row stride `lda`, at least MR rows readable per
-/// strip) against every panel of `b`; only the first `rows` rows of each strip are stored.
+/// strip) against every panel of `b`; of the last strip only the first `rows` rows are stored.
 #[allow(clippy::too_many_arguments)]
 fn strips(c: &mut [f32], ldc: usize, a: &[f32], lda: usize, n_strips: usize, rows: usize, b: &PackedB, ep: Epilogue) {
     debug_assert!(a.len() >= (n_strips * MR - 1) * lda + b.k);
