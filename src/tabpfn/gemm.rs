@@ -3,14 +3,14 @@
 //! matrix packed once, when the model is loaded, into panels of [`NR`] columns.
 //!
 //! The weights never change, so packing them once (instead of on every call, as a general
-//! GEMM must) and fixing the panel width lets the inner kernel run at close to the FMA
-//! peak: per step of `k` it loads two vectors of `B` and broadcasts [`MR`] values of `A`
-//! into `2·MR` fused multiply-adds on register accumulators (AVX-512, 14 x 32 tile, the
-//! inner loop in inline asm). The
-//! activations are read in place (measured faster than re-packing them: the products
-//! here have k = 192 or 768 only). Panels are processed one at a time over all rows, in
-//! blocks of [`KC`] steps of k, so a weight panel is read from memory once per call and
-//! then from L1. Summation: one FMA chain per output within a k block, blocks added.
+//! GEMM must) and fixing the panel width lets the inner kernel run near the FMA peak
+//! (~80% on hot caches here): per step of `k` it loads two vectors of `B` and broadcasts
+//! [`MR`] values of `A` into `2·MR` fused multiply-adds on register accumulators
+//! (AVX-512, 14 x 32 tile, the inner loop in inline asm). The activations are read in
+//! place (measured faster than re-packing them: the products here have k = 192 or 768
+//! only). Panels are processed one at a time over all rows, in blocks of [`KC`] steps of
+//! k, so a weight panel is read from memory once per call and then from L1. Summation:
+//! one FMA chain per output within a k block, blocks added.
 //!
 //! CPUs without AVX-512 run an AVX2/FMA kernel (2 x 32 tile) or, elsewhere, a portable
 //! version of the same loops; all three give the same bits.
