@@ -28,8 +28,14 @@ if command -v c++ >/dev/null 2>&1; then
     CARGO_TARGET_DIR="$PWD/target/fuzz" \
     cargo build --quiet --release --manifest-path fuzz/Cargo.toml --target "$HOST" --bin tabpfn_loader
   echo "fuzzing the TabPFN loader with libFuzzer (stable, coverage-guided) for ${SECS}s" >&2
-  exec "target/fuzz/$HOST/release/tabpfn_loader" "$CORPUS" -max_total_time="$SECS" -rss_limit_mb=2048 \
-    -max_len=400000 -artifact_prefix=fuzz/artifacts/ -print_final_stats=1
+  # libFuzzer's progress lines go to fuzz/artifacts/libfuzzer.log; its summary (or the
+  # crash report) is printed.
+  rc=0
+  "target/fuzz/$HOST/release/tabpfn_loader" "$CORPUS" -max_total_time="$SECS" -rss_limit_mb=2048 \
+    -max_len=400000 -artifact_prefix=fuzz/artifacts/ -print_final_stats=1 2> fuzz/artifacts/libfuzzer.log || rc=$?
+  grep -vE '^#[0-9]+' fuzz/artifacts/libfuzzer.log | tail -n 40
+  grep -E '^#[0-9]+' fuzz/artifacts/libfuzzer.log | tail -n 1
+  exit "$rc"
 fi
 echo "no C++ compiler for libFuzzer: running the stable mutation fuzzer for ${SECS}s" >&2
 # Test profile (not --release): keeps integer-overflow checks on, so overflows panic.
