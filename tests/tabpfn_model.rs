@@ -338,6 +338,26 @@ fn forward_checks_dimensions() {
     assert!(m.forward(&[1.0; 6], &[1.0, 2.0], &[], 3).unwrap().is_empty());
 }
 
+/// Enough test rows for two chunks of the forward and many attention / MLP sub-chunks with
+/// partial tails: rows at every boundary match the same rows predicted alone.
+#[test]
+fn many_test_rows_across_chunk_and_sub_chunk_boundaries() {
+    let m = TabPfnModel::from_bytes(&tiny_bytes()).unwrap();
+    let (f, n_train, n_test) = (4, 10, 3000);
+    let x: Vec<f32> = (0..(n_train + n_test) * f).map(|i| ((i * 37 % 101) as f32 - 50.0) * 0.03).collect();
+    let y: Vec<f32> = (0..n_train).map(|i| (i as f32 * 0.7).sin()).collect();
+    let (xtr, xte) = x.split_at(n_train * f);
+    let all = m.forward(xtr, &y, xte, f).unwrap();
+    let nb = m.num_buckets();
+    assert_eq!(all.len(), n_test * nb);
+    for r in [0, 1, 83, 84, 125, 126, 127, 251, 252, 2729, 2730, 2731, 2999] {
+        let one = m.forward(xtr, &y, &xte[r * f..(r + 1) * f], f).unwrap();
+        for (a, b) in one.iter().zip(&all[r * nb..(r + 1) * nb]) {
+            assert!((a - b).abs() < 1e-5, "row {r}: {a} vs {b}");
+        }
+    }
+}
+
 #[test]
 fn test_rows_are_independent_and_chunking_does_not_change_results() {
     // Each test row only attends to train rows: predicting rows together or one by one

@@ -372,7 +372,8 @@ impl TabPfnModel {
         // Train rows: full layers, keep head-0 item-attention K/V per layer.
         let kv_layer = dims.t * kv_block(n_train, dims.d);
         let mut kv0 = vec![0f32; self.config.nlayers * kv_layer];
-        let mut ws = Workspace::new(&dims, n_train, n_train, MLP_CHUNK);
+        // (the train rows' item attention needs q/k/v of all train tokens at once)
+        let mut ws = Workspace::new(&dims, n_train * dims.t, n_train, MLP_CHUNK);
         {
             let mut h = vec![0f32; n_train * dims.t * dims.e];
             self.embed_rows(&enc, 0, n_train, &mut h);
@@ -386,7 +387,10 @@ impl TabPfnModel {
         let n_chunks = (n_test * dims.t).div_ceil(TOKEN_BUDGET).max(1);
         let rows_per_chunk = n_test.div_ceil(n_chunks);
         let mut out = vec![0f32; n_test * nb];
-        let mut ws = Workspace::new(&dims, rows_per_chunk, n_train, MLP_CHUNK);
+        // Test rows only ever hold one attention sub-chunk in the workspace (all tokens of a
+        // row, or the target tokens only in the last layer's item attention).
+        let sub_tokens = (rows_per_chunk.min(sub_rows(dims.t)) * dims.t).max(rows_per_chunk.min(sub_rows(1)));
+        let mut ws = Workspace::new(&dims, sub_tokens, n_train, MLP_CHUNK);
         let mut h = vec![0f32; rows_per_chunk * dims.t * dims.e];
         let mut target = vec![0f32; rows_per_chunk * dims.e];
         let mut dec_hid = vec![0f32; rows_per_chunk * dims.hid];
@@ -487,8 +491,9 @@ fn store_kv0(dst: &mut [f32], src: &[f32], n: usize, stride: usize, k_off: usize
 }
 
 impl Workspace {
-    fn new(d: &Dims, rows: usize, keys: usize, budget: usize) -> Workspace {
-        let tokens = rows * d.t;
+    /// Buffers for products over `tokens` tokens at a time, attention over `keys` keys and
+    /// MLP sub-chunks of `budget` tokens.
+    fn new(d: &Dims, tokens: usize, keys: usize, budget: usize) -> Workspace {
         Workspace {
             qkv: vec![0f32; tokens * 3 * d.e],
             att: vec![0f32; tokens * d.e],
