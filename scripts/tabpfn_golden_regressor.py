@@ -368,6 +368,19 @@ def libm_append(out, np, reg):
         w.close()
 
 
+def write_member_file(np, reg, path, xtr, y, xte, rs, nest):
+    """Fit the official regressor and write its inputs and per-member matrices to `path`."""
+    r = reg(n_estimators=nest, random_state=rs)
+    r.fit(xtr, y)
+    w = Writer(path)
+    w.rec("x_train", xtr)
+    w.rec("y_train", y)
+    w.rec("x_test", xte)
+    w.rec("random_state", [rs])
+    dump_members(np, r, w, xte)
+    w.close()
+
+
 def dump_members(np, reg, w, x_test):
     ex = reg.executor_
     w.rec("n_members", [len(ex.X_trains)])
@@ -443,15 +456,7 @@ def main():
 
     # (a) member preprocessing
     for fname, xtr, y, xte, rs, nest in member_files(np)[:-2]:
-        r = reg(n_estimators=nest, random_state=rs)
-        r.fit(xtr, y)
-        w = Writer(out / fname)
-        w.rec("x_train", xtr)
-        w.rec("y_train", y)
-        w.rec("x_test", xte)
-        w.rec("random_state", [rs])
-        dump_members(np, r, w, xte)
-        w.close()
+        write_member_file(np, reg, out / fname, xtr, y, xte, rs, nest)
 
     # fingerprint step on a fixed matrix (with a duplicate row -> collision path, NaNs)
     rng = np.random.default_rng(5)
@@ -502,15 +507,7 @@ def main():
 
     # 500 features (one member) and the post.txt fit's member matrices
     for fname, xtr, y, xte, rs, nest in member_files(np)[-2:]:
-        r = reg(n_estimators=nest, random_state=rs)
-        r.fit(xtr, y)
-        w = Writer(out / fname)
-        w.rec("x_train", xtr)
-        w.rec("y_train", y)
-        w.rec("x_test", xte)
-        w.rec("random_state", [rs])
-        dump_members(np, r, w, xte)
-        w.close()
+        write_member_file(np, reg, out / fname, xtr, y, xte, rs, nest)
 
     # post-processing from official raw member logits (16 test rows, defaults)
     xtr, y, xte = post_case(np)
