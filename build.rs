@@ -1,11 +1,12 @@
-//! Generates the C header with cbindgen into `target/<profile>/tfms3.h`.
+//! Generates the C header with cbindgen into `target/<profile>/tfms3.h`, from src/ffi alone:
+//! every `tfms3_*` type lives there, so nothing internal can leak into the header.
 //! `make header` copies it to `include/tfms3.h` (committed); `make check-header` fails
 //! when the committed header is stale.
 
 use std::path::PathBuf;
 
 fn main() {
-    println!("cargo:rerun-if-changed=src");
+    println!("cargo:rerun-if-changed=src/ffi");
     println!("cargo:rerun-if-changed=cbindgen.toml");
     let crate_dir = std::env::var("CARGO_MANIFEST_DIR").unwrap();
     let out_dir = PathBuf::from(std::env::var("OUT_DIR").unwrap());
@@ -13,7 +14,7 @@ fn main() {
     let profile_dir = out_dir.ancestors().nth(3).map(PathBuf::from).unwrap_or(out_dir.clone());
     let config = cbindgen::Config::from_file(PathBuf::from(&crate_dir).join("cbindgen.toml"))
         .expect("cbindgen.toml");
-    match cbindgen::Builder::new().with_crate(&crate_dir).with_config(config).generate() {
+    match cbindgen::Builder::new().with_src(PathBuf::from(&crate_dir).join("src/ffi/mod.rs")).with_config(config).generate() {
         Ok(b) => {
             b.write_to_file(profile_dir.join("tfms3.h"));
         }

@@ -6,7 +6,7 @@
 
 use std::time::Instant;
 use tfms3::env::{Env, StepOut};
-use tfms3::{Agent, Config, Result};
+use tfms3::{Config, Learner, Result};
 
 struct Synthetic {
     t: u64,
@@ -53,14 +53,13 @@ fn main() {
     let mut cfg = Config::default();
     cfg.set("variant", "td3").unwrap();
     cfg.set("start_steps", "256").unwrap();
-    let mut agent = Agent::new(&cfg, 17, 6, &[-1.0; 6], &[1.0; 6]).unwrap();
+    let mut agent = Learner::new(&cfg, 17, 6, &[-1.0; 6], &[1.0; 6]).unwrap();
     let mut env = Synthetic { t: 0, x: vec![0.0; 17] };
-    let mut no_cb = |_: &tfms3::agent::tfms3_episode_info| true;
-    let mut no_search = |_: &mut Agent, _: &mut dyn Env| Ok(());
-    agent.train(&mut env, 256 + warmup, &mut no_cb, &mut no_search).unwrap();
+    let mut no_cb = |_: &tfms3::agent::EpisodeInfo| true;
+    agent.train(&mut env, 256 + warmup, &mut no_cb).unwrap();
     let t0 = Instant::now();
     let c0 = thread_cpu_s();
-    agent.train(&mut env, steps, &mut no_cb, &mut no_search).unwrap();
+    agent.train(&mut env, steps, &mut no_cb).unwrap();
     let dt = t0.elapsed().as_secs_f64();
     let dc = thread_cpu_s() - c0;
     let sps = steps as f64 / dt;

@@ -1,18 +1,13 @@
-//! The agent: TD3 + replay buffer + the training loop (Algorithm 1 of the paper), in the
-//! two modes the C ABI offers.
+//! The TD3 agent: networks, replay buffer, exploration and the counters, as the pieces the
+//! training loop (Algorithm 1, src/learner.rs) puts together: act, store, update.
+//! The agent knows nothing about the search; the search uses its rollouts.
 //!
-//! * Library-driven (`train`): the library calls the host's env callbacks.
-//! * Co-simulation (`step`): the host calls once per env transition.
-//!
-//! Both go through `observe`, so they train identically: the same seed and the same
-//! transitions give bit-identical networks.
-//!
-//! Training loop (Fujimoto's `main.py`): while `env_steps < start_steps` actions are
+//! Exploration (Fujimoto's `main.py`): while `env_steps < start_steps` actions are
 //! uniform in the bounds, afterwards `pi(s) + N(0, expl_noise * scale)` clipped to the
 //! bounds; after storing transition number `m` (counted from 1) one TD3 iteration runs
 //! when `m > start_steps`.
 
-use crate::config::{Config, TFMS3_VARIANT_TD3};
+use crate::config::Config;
 use crate::env::Env;
 use crate::error::{check_finite, Error, Result};
 use crate::nn::Tape;
@@ -21,9 +16,8 @@ use crate::rng::Rng;
 use crate::td3::Td3;
 
 /// Counters, reported everywhere progress is reported.
-#[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct tfms3_stats {
+pub struct Stats {
     /// Training transitions taken (and stored).
     pub env_steps: u64,
     /// Environment steps spent in search rollouts (held-out checks included).
@@ -53,10 +47,9 @@ pub struct Episode {
     pub len: u64,
 }
 
-/// Information about one finished training episode.
-#[repr(C)]
+/// One finished training episode.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct tfms3_episode_info {
+pub struct EpisodeInfo {
     /// Training env steps after the episode's last transition.
     pub env_step: u64,
     /// Index of the episode (1 = first).
@@ -86,18 +79,17 @@ pub struct Agent {
     pub rng_act: Rng,
     /// Mini-batch sampling and target policy noise.
     pub rng_train: Rng,
-    /// Search candidates.
-    pub rng_search: Rng,
-    pub stats: tfms3_stats,
+    pub stats: Stats,
     pub episode: Option<Episode>,
     /// Episodes started in library-driven mode (their reset seeds are `seed + 1000003 * k`).
     pub episodes_started: u64,
-    /// Set when a search round became due and has not run yet.
-    pub search_due: bool,
-    /// The last Q actor gradients (None for variant td3: recording costs nothing then).
-    pub grad_history: Option<crate::search::GradientHistory>,
     batch: Batch,
     tape: Tape,
+}
+
+/// f64 observations as the f32 the networks and the buffer use.
+pub(crate) fn to_f32(v: &[f64]) -> Vec<f32> {
+    v.iter().map(|&x| x as f32).collect()
 }
 
 impl Agent {
@@ -116,9 +108,8 @@ impl Agent {
         }
         let mut rng_init = Rng::stream(cfg.seed, 1);
         let td3 = Td3::new(cfg, obs_dim, act_dim, low, high, &mut rng_init);
-        let td3_dim = td3.actor_dim();
         Ok(Agent {
-            cfg: *cfg,
+            cfg: cfg.clone(),
             obs_dim,
             act_dim,
             act_low: low.to_vec(),
@@ -127,12 +118,9 @@ impl Agent {
             buffer: ReplayBuffer::new(cfg.buffer_size as usize, obs_dim, act_dim),
             rng_act: Rng::stream(cfg.seed, 2),
             rng_train: Rng::stream(cfg.seed, 3),
-            rng_search: Rng::stream(cfg.seed, 4),
-            stats: tfms3_stats::default(),
+            stats: Stats::default(),
             episode: None,
             episodes_started: 0,
-            search_due: false,
-            grad_history: crate::agent_search::new_history(td3_dim, cfg),
             batch: Batch::default(),
             tape: Tape::default(),
         })
@@ -141,10 +129,8 @@ impl Agent {
     /// Deterministic policy action (no noise, no learning).
     pub fn act(&mut self, obs: &[f64], out: &mut [f64]) -> Result<()> {
         self.check_obs(obs)?;
-        if out.len() != self.act_dim {
-            return Err(Error::dim(format!("action buffer has {} entries, act_dim is {}", out.len(), self.act_dim)));
-        }
-        let o: Vec<f32> = obs.iter().map(|&v| v as f32).collect();
+        self.check_action_len(out.len())?;
+        let o = to_f32(obs);
         let mut a = vec![0.0f32; self.act_dim];
         self.td3.act_with(&self.td3.actor, &o, &mut self.tape, &mut a);
         for (d, s) in out.iter_mut().zip(&a) {
@@ -153,15 +139,27 @@ impl Agent {
         Ok(())
     }
 
-    fn check_obs(&self, obs: &[f64]) -> Result<()> {
+    pub(crate) fn check_obs(&self, obs: &[f64]) -> Result<()> {
         if obs.len() != self.obs_dim {
             return Err(Error::dim(format!("observation has {} entries, obs_dim is {}", obs.len(), self.obs_dim)));
         }
         check_finite(obs, "observation")
     }
 
-    /// The exploration action for the current observation.
-    fn explore(&mut self, obs: &[f32]) -> Vec<f32> {
+    pub(crate) fn check_action_len(&self, n: usize) -> Result<()> {
+        if n != self.act_dim {
+            return Err(Error::dim(format!("action buffer has {n} entries, act_dim is {}", self.act_dim)));
+        }
+        Ok(())
+    }
+
+    /// Start an episode at `obs` (its first action is not chosen yet).
+    pub(crate) fn begin_episode(&mut self, obs: Vec<f32>) {
+        self.episode = Some(Episode { obs, action: vec![0.0; self.act_dim], ret: 0.0, len: 0 });
+    }
+
+    /// The exploration action for `obs` (draws from `rng_act`).
+    pub(crate) fn explore(&mut self, obs: &[f32]) -> Vec<f32> {
         let mut a = vec![0.0f32; self.act_dim];
         if self.stats.env_steps < self.cfg.start_steps {
             for j in 0..self.act_dim {
@@ -178,53 +176,40 @@ impl Agent {
         a
     }
 
-    /// Store one transition of the episode in progress, update counters, run the TD3
-    /// iteration that is due and mark a search round due (Algorithm 1).
-    /// Returns the finished episode's info if this transition ended it.
-    fn observe(&mut self, next_obs: &[f32], reward: f64, terminated: bool, truncated: bool) -> Option<tfms3_episode_info> {
-        let ep = self.episode.as_mut().expect("observe without an episode");
+    /// Store the transition (obs, action) -> (next_obs, reward) of the episode in progress
+    /// and count it.
+    pub(crate) fn store(&mut self, next_obs: &[f32], reward: f64, terminated: bool) {
+        let ep = self.episode.as_mut().expect("store without an episode");
         self.buffer.push(&ep.obs, &ep.action, reward as f32, next_obs, terminated);
         ep.ret += reward;
         ep.len += 1;
         ep.obs.clear();
         ep.obs.extend_from_slice(next_obs);
         self.stats.env_steps += 1;
-        let m = self.stats.env_steps;
-        if m > self.cfg.start_steps {
-            self.buffer.sample(self.cfg.batch_size as usize, &mut self.rng_train, &mut self.batch);
-            let actor_updated = self.td3.train_step(&self.batch, &mut self.rng_train);
-            self.stats.updates += 1;
-            if actor_updated {
-                self.stats.actor_updates += 1;
-                self.on_actor_gradient();
-            }
-        }
-        if self.cfg.variant != TFMS3_VARIANT_TD3
-            && crate::search::schedule::is_due(m, self.cfg.search_start, self.cfg.search_period)
-        {
-            self.search_due = true;
-        }
-        if terminated || truncated {
-            Some(self.end_episode(terminated))
-        } else {
-            None
-        }
     }
 
-    /// Hook called after every actor update with the gradient in `td3.actor_grad`.
-    fn on_actor_gradient(&mut self) {
-        if let Some(h) = self.grad_history.as_mut() {
-            // Same dimension by construction: push cannot fail.
-            let _ = h.push(&self.td3.actor_grad);
+    /// The TD3 iteration that is due after the last stored transition, if any. Returns
+    /// true when it updated the actor (its gradient is then in `td3.actor_grad`).
+    pub(crate) fn update(&mut self) -> bool {
+        if self.stats.env_steps <= self.cfg.start_steps {
+            return false;
         }
+        self.buffer.sample(self.cfg.batch_size as usize, &mut self.rng_train, &mut self.batch);
+        let actor_updated = self.td3.train_step(&self.batch, &mut self.rng_train);
+        self.stats.updates += 1;
+        if actor_updated {
+            self.stats.actor_updates += 1;
+        }
+        actor_updated
     }
 
-    fn end_episode(&mut self, terminated: bool) -> tfms3_episode_info {
+    /// End the episode in progress and report it.
+    pub(crate) fn end_episode(&mut self, terminated: bool) -> EpisodeInfo {
         let ep = self.episode.take().expect("episode");
         self.stats.episodes += 1;
         self.stats.last_episode_return = ep.ret;
         self.stats.last_episode_length = ep.len;
-        tfms3_episode_info {
+        EpisodeInfo {
             env_step: self.stats.env_steps,
             episode: self.stats.episodes,
             episode_return: ep.ret,
@@ -235,115 +220,12 @@ impl Agent {
         }
     }
 
-    /// Co-simulation step. See `tfms3_step` in the header for the exact protocol.
-    /// Validates everything before changing anything.
-    pub fn step(
-        &mut self,
-        obs: &[f64],
-        reward: f64,
-        terminated: bool,
-        truncated: bool,
-        action_out: &mut [f64],
-    ) -> Result<Option<tfms3_episode_info>> {
-        self.check_obs(obs)?;
-        if action_out.len() != self.act_dim {
-            return Err(Error::dim(format!("action buffer has {} entries, act_dim is {}", action_out.len(), self.act_dim)));
-        }
-        if !reward.is_finite() {
-            return Err(Error::non_finite(format!("reward is {reward} (must be finite)")));
-        }
-        let o: Vec<f32> = obs.iter().map(|&v| v as f32).collect();
-        if self.episode.is_none() {
-            if terminated || truncated {
-                return Err(Error::invalid(
-                    "the first call of an episode passes the reset observation with terminated = truncated = false",
-                ));
-            }
-            let a = self.explore(&o);
-            for (d, s) in action_out.iter_mut().zip(&a) {
-                *d = *s as f64;
-            }
-            self.episode = Some(Episode { obs: o, action: a, ret: 0.0, len: 0 });
-            return Ok(None);
-        }
-        let done = self.observe(&o, reward, terminated, truncated);
-        if done.is_some() {
-            action_out.fill(0.0);
-        } else {
-            let a = self.explore(&o);
-            for (d, s) in action_out.iter_mut().zip(&a) {
-                *d = *s as f64;
-            }
-            self.episode.as_mut().unwrap().action = a;
-        }
-        Ok(done)
-    }
-
     /// Abandon the episode in progress (nothing is stored).
     pub fn reset_episode(&mut self) {
         self.episode = None;
     }
 
-    /// Library-driven training for `n_steps` transitions. `on_episode` is called after
-    /// each finished episode; returning false stops early (the stop is reported as
-    /// `TFMS3_INTERRUPTED`). `search` is called when a search round is due.
-    pub fn train(
-        &mut self,
-        env: &mut dyn Env,
-        n_steps: u64,
-        on_episode: &mut dyn FnMut(&tfms3_episode_info) -> bool,
-        search: &mut dyn FnMut(&mut Agent, &mut dyn Env) -> Result<()>,
-    ) -> Result<()> {
-        self.check_env(env)?;
-        let mut obs64 = vec![0.0f64; self.obs_dim];
-        let mut act64 = vec![0.0f64; self.act_dim];
-        for _ in 0..n_steps {
-            if self.episode.is_none() {
-                let seed = self.cfg.seed.wrapping_add(1_000_003u64.wrapping_mul(self.episodes_started));
-                env.reset(seed, &mut obs64)?;
-                self.episodes_started += 1;
-                let o: Vec<f32> = obs64.iter().map(|&v| v as f32).collect();
-                self.episode = Some(Episode { obs: o, action: vec![0.0; self.act_dim], ret: 0.0, len: 0 });
-            }
-            let obs = self.episode.as_ref().unwrap().obs.clone();
-            // Draw the action from a copy of the RNG so that a failing env step leaves the
-            // agent exactly as it was.
-            let saved_rng = self.rng_act.clone();
-            let a = self.explore(&obs);
-            for (d, s) in act64.iter_mut().zip(&a) {
-                *d = *s as f64;
-            }
-            let out = match env.step(&act64, &mut obs64) {
-                Ok(o) => o,
-                Err(e) => {
-                    self.rng_act = saved_rng;
-                    return Err(e);
-                }
-            };
-            self.episode.as_mut().unwrap().action = a;
-            let o: Vec<f32> = obs64.iter().map(|&v| v as f32).collect();
-            let done = self.observe(&o, out.reward, out.terminated, out.truncated);
-            let mut keep_going = true;
-            if let Some(info) = done {
-                keep_going = on_episode(&info);
-            }
-            if self.search_due {
-                // The search's rollouts reset the env: the training episode in progress ends
-                // here (its transitions stay stored) and a new one starts after the round.
-                if self.episode.is_some() {
-                    let info = self.end_episode(false);
-                    keep_going &= on_episode(&info);
-                }
-                search(self, env)?;
-            }
-            if !keep_going {
-                return Err(Error::new(crate::error::tfms3_status::TFMS3_INTERRUPTED, "stopped by the episode callback"));
-            }
-        }
-        Ok(())
-    }
-
-    fn check_env(&self, env: &dyn Env) -> Result<()> {
+    pub(crate) fn check_env(&self, env: &dyn Env) -> Result<()> {
         if env.obs_dim() != self.obs_dim || env.act_dim() != self.act_dim {
             return Err(Error::dim(format!(
                 "env has obs_dim {} / act_dim {}, the agent {} / {}",

@@ -7,8 +7,9 @@
 //! same folder, fsync, rename.
 
 use crate::adam::Adam;
-use crate::agent::{tfms3_stats, Agent, Episode};
-use crate::config::{Config, KEYS};
+use crate::agent::{Episode, Stats};
+use crate::config::Config;
+use crate::learner::Learner;
 use crate::error::{Error, Result};
 use crate::rng::Rng;
 use crate::ser::{Reader, Writer};
@@ -43,12 +44,12 @@ fn r_adam(r: &mut Reader, n: usize, lr_expected: f64) -> Result<Adam> {
     Ok(a)
 }
 
-/// Serialize the agent (without the file framing).
-pub fn to_bytes(agent: &Agent) -> Vec<u8> {
+/// Serialize the learner (without the file framing).
+pub fn to_bytes(learner: &Learner) -> Vec<u8> {
+    let (agent, search) = (&learner.agent, &learner.search);
     let mut w = Writer::default();
     // Config as key=value text: robust to field reordering, validated on load.
-    let cfg_text: String = KEYS.iter().map(|k| format!("{k}={}\n", agent.cfg.get(k).unwrap_or_default())).collect();
-    w.str(&cfg_text);
+    w.str(&agent.cfg.to_text());
     w.u64(agent.obs_dim as u64);
     w.u64(agent.act_dim as u64);
     w.f64s(&agent.act_low);
@@ -73,7 +74,7 @@ pub fn to_bytes(agent: &Agent) -> Vec<u8> {
     w.f32s(&b.not_done);
     w_rng(&mut w, &agent.rng_act);
     w_rng(&mut w, &agent.rng_train);
-    w_rng(&mut w, &agent.rng_search);
+    w_rng(&mut w, &search.rng);
     let s = &agent.stats;
     for v in [s.env_steps, s.search_env_steps, s.episodes, s.updates, s.actor_updates, s.search_rounds, s.last_episode_length]
     {
@@ -91,13 +92,13 @@ pub fn to_bytes(agent: &Agent) -> Vec<u8> {
         }
     }
     w.u64(agent.episodes_started);
-    w.u8(agent.search_due as u8);
-    crate::agent_search::write_state(agent, &mut w);
+    w.u8(search.due as u8);
+    search.write_history(&mut w);
     w.buf
 }
 
-/// Rebuild an agent from `to_bytes` output, validating every size.
-pub fn from_bytes(bytes: &[u8]) -> Result<Agent> {
+/// Rebuild a learner from `to_bytes` output, validating every size.
+pub fn from_bytes(bytes: &[u8]) -> Result<Learner> {
     let mut r = Reader::new(bytes);
     let cfg_text = r.str()?;
     let mut cfg = Config::default();
@@ -111,7 +112,9 @@ pub fn from_bytes(bytes: &[u8]) -> Result<Agent> {
     if obs_dim == 0 || act_dim == 0 || obs_dim > 1 << 20 || act_dim > 1 << 16 || low.len() != act_dim || high.len() != act_dim {
         return Err(Error::corrupt("checkpoint: bad dimensions"));
     }
-    let mut a = Agent::new(&cfg, obs_dim, act_dim, &low, &high).map_err(|e| Error::corrupt(format!("checkpoint: {}", e.message)))?;
+    let mut learner =
+        Learner::new(&cfg, obs_dim, act_dim, &low, &high).map_err(|e| Error::corrupt(format!("checkpoint: {}", e.message)))?;
+    let Learner { agent: a, search } = &mut learner;
     let na = a.td3.actor.len();
     let nc = a.td3.critic.len();
     a.td3.actor = r.f32s_exact(na, "actor")?;
@@ -138,8 +141,8 @@ pub fn from_bytes(bytes: &[u8]) -> Result<Agent> {
     b.not_done = r.f32s_exact(size, "buffer not_done")?;
     a.rng_act = r_rng(&mut r)?;
     a.rng_train = r_rng(&mut r)?;
-    a.rng_search = r_rng(&mut r)?;
-    let mut s = tfms3_stats::default();
+    search.rng = r_rng(&mut r)?;
+    let mut s = Stats::default();
     s.env_steps = r.u64()?;
     s.search_env_steps = r.u64()?;
     s.episodes = r.u64()?;
@@ -157,17 +160,17 @@ pub fn from_bytes(bytes: &[u8]) -> Result<Agent> {
         None
     };
     a.episodes_started = r.u64()?;
-    a.search_due = r.bool()?;
-    crate::agent_search::read_state(&mut a, &mut r)?;
+    search.due = r.bool()?;
+    search.read_history(&mut r, a.td3.actor_dim(), &cfg)?;
     if r.remaining() != 0 {
         return Err(Error::corrupt(format!("checkpoint: {} unexpected trailing bytes", r.remaining())));
     }
-    Ok(a)
+    Ok(learner)
 }
 
 /// Write the checkpoint file atomically.
-pub fn save(agent: &Agent, path: &Path) -> Result<()> {
-    let payload = to_bytes(agent);
+pub fn save(learner: &Learner, path: &Path) -> Result<()> {
+    let payload = to_bytes(learner);
     let mut file = Vec::with_capacity(payload.len() + 24);
     file.extend_from_slice(MAGIC);
     file.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
@@ -190,8 +193,8 @@ pub fn save(agent: &Agent, path: &Path) -> Result<()> {
     Ok(())
 }
 
-/// Read a checkpoint file into a new agent.
-pub fn load(path: &Path) -> Result<Agent> {
+/// Read a checkpoint file into a new learner.
+pub fn load(path: &Path) -> Result<Learner> {
     let data = std::fs::read(path).map_err(|e| {
         if e.kind() == std::io::ErrorKind::NotFound {
             Error::not_found(format!("checkpoint {} not found", path.display()))
@@ -203,7 +206,7 @@ pub fn load(path: &Path) -> Result<Agent> {
 }
 
 /// Check the framing (magic, version, length, checksum) and decode.
-pub fn parse_file(data: &[u8]) -> Result<Agent> {
+pub fn parse_file(data: &[u8]) -> Result<Learner> {
     if data.len() < 24 || &data[..8] != MAGIC {
         return Err(Error::corrupt("not a tfms3 checkpoint (bad magic)"));
     }

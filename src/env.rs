@@ -1,142 +1,25 @@
-//! The environment-callback interface: the host owns the environment, the library calls
-//! it for library-driven training, evaluation and search rollouts.
+//! The environment as the library sees it: the host owns it, the library calls it for
+//! library-driven training, evaluation and search rollouts. The C ABI's `tfms3_env`
+//! (callbacks + user pointer) implements this trait in src/ffi/env.rs; tests implement it
+//! directly.
 
-use crate::error::{check_finite, Error, Result};
-use std::os::raw::{c_int, c_void};
-
-/// `reset(user, seed, obs_out)`: start an episode with the given seed and write the
-/// first observation (`obs_dim` doubles) to `obs_out`. Return 0 on success.
-pub type tfms3_reset_fn = Option<unsafe extern "C" fn(user: *mut c_void, seed: u64, obs_out: *mut f64) -> c_int>;
-
-/// `step(user, action, obs_out, reward_out, terminated_out, truncated_out)`: apply
-/// `action` (`act_dim` doubles), write the next observation, the reward and the two
-/// episode-end flags. `terminated` = a terminal state (no bootstrapping), `truncated` =
-/// a time limit (bootstrapped). Return 0 on success.
-pub type tfms3_step_fn = Option<
-    unsafe extern "C" fn(
-        user: *mut c_void,
-        action: *const f64,
-        obs_out: *mut f64,
-        reward_out: *mut f64,
-        terminated_out: *mut bool,
-        truncated_out: *mut bool,
-    ) -> c_int,
->;
-
-/// An environment provided by the host. The library never frees `user` and never keeps
-/// a pointer to this struct beyond the call it was passed to.
-#[repr(C)]
-#[derive(Clone, Copy)]
-pub struct tfms3_env {
-    /// Opaque host pointer passed back to every callback.
-    pub user: *mut c_void,
-    /// Observation dimension (must equal the agent's).
-    pub obs_dim: u32,
-    /// Action dimension (must equal the agent's).
-    pub act_dim: u32,
-    /// Lower action bounds (`act_dim` doubles), or NULL to skip the bounds check.
-    pub act_low: *const f64,
-    /// Upper action bounds (`act_dim` doubles), or NULL to skip the bounds check.
-    pub act_high: *const f64,
-    /// Reset callback (required).
-    pub reset: tfms3_reset_fn,
-    /// Step callback (required).
-    pub step: tfms3_step_fn,
-}
+use crate::error::Result;
 
 /// One transition returned by `Env::step`.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct StepOut {
     pub reward: f64,
+    /// A terminal state (no bootstrapping).
     pub terminated: bool,
+    /// A time limit (bootstrapped).
     pub truncated: bool,
 }
 
-/// The environment as seen from Rust. `tfms3_env` implements it through its callbacks;
-/// tests implement it directly.
 pub trait Env {
     fn obs_dim(&self) -> usize;
     fn act_dim(&self) -> usize;
+    /// Start an episode with reset seed `seed`; write the first observation.
     fn reset(&mut self, seed: u64, obs: &mut [f64]) -> Result<()>;
+    /// Apply `action`; write the next observation.
     fn step(&mut self, action: &[f64], obs: &mut [f64]) -> Result<StepOut>;
-}
-
-/// A validated `tfms3_env` borrowed for one call.
-pub struct CEnv<'a> {
-    env: &'a tfms3_env,
-    reset: unsafe extern "C" fn(*mut c_void, u64, *mut f64) -> c_int,
-    step: unsafe extern "C" fn(*mut c_void, *const f64, *mut f64, *mut f64, *mut bool, *mut bool) -> c_int,
-}
-
-impl<'a> CEnv<'a> {
-    /// Check the struct against the agent's dimensions and bounds.
-    pub fn new(env: &'a tfms3_env, obs_dim: usize, act_low: &[f64], act_high: &[f64]) -> Result<Self> {
-        let (reset, step) = match (env.reset, env.step) {
-            (Some(r), Some(s)) => (r, s),
-            _ => return Err(Error::new(crate::error::tfms3_status::TFMS3_NULL_POINTER, "env.reset or env.step is NULL")),
-        };
-        if env.obs_dim as usize != obs_dim || env.act_dim as usize != act_low.len() {
-            return Err(Error::dim(format!(
-                "env has obs_dim {} / act_dim {}, the agent {} / {}",
-                env.obs_dim,
-                env.act_dim,
-                obs_dim,
-                act_low.len()
-            )));
-        }
-        let n = act_low.len();
-        if !env.act_low.is_null() && !env.act_high.is_null() {
-            // SAFETY: the header requires act_dim readable doubles when non-NULL.
-            let lo = unsafe { std::slice::from_raw_parts(env.act_low, n) };
-            let hi = unsafe { std::slice::from_raw_parts(env.act_high, n) };
-            check_finite(lo, "env.act_low")?;
-            check_finite(hi, "env.act_high")?;
-            if lo != act_low || hi != act_high {
-                return Err(Error::invalid("env action bounds differ from the agent's"));
-            }
-        }
-        Ok(CEnv { env, reset, step })
-    }
-}
-
-impl Env for CEnv<'_> {
-    fn obs_dim(&self) -> usize {
-        self.env.obs_dim as usize
-    }
-    fn act_dim(&self) -> usize {
-        self.env.act_dim as usize
-    }
-    fn reset(&mut self, seed: u64, obs: &mut [f64]) -> Result<()> {
-        debug_assert_eq!(obs.len(), self.obs_dim());
-        // SAFETY: obs has obs_dim slots; the callback contract is documented in the header.
-        let rc = unsafe { (self.reset)(self.env.user, seed, obs.as_mut_ptr()) };
-        if rc != 0 {
-            return Err(Error::callback(format!("env reset callback returned {rc}")));
-        }
-        check_finite(obs, "observation from env reset")
-    }
-    fn step(&mut self, action: &[f64], obs: &mut [f64]) -> Result<StepOut> {
-        debug_assert_eq!(obs.len(), self.obs_dim());
-        debug_assert_eq!(action.len(), self.act_dim());
-        let mut out = StepOut::default();
-        // SAFETY: as above; the flags are written through valid pointers to bools.
-        let rc = unsafe {
-            (self.step)(
-                self.env.user,
-                action.as_ptr(),
-                obs.as_mut_ptr(),
-                &mut out.reward,
-                &mut out.terminated,
-                &mut out.truncated,
-            )
-        };
-        if rc != 0 {
-            return Err(Error::callback(format!("env step callback returned {rc}")));
-        }
-        check_finite(obs, "observation from env step")?;
-        if !out.reward.is_finite() {
-            return Err(Error::non_finite(format!("reward from env step is {}", out.reward)));
-        }
-        Ok(out)
-    }
 }

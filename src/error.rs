@@ -1,82 +1,82 @@
-//! One error type for the whole library, and the one status enum of the C ABI.
+//! One error type for the whole library. The C ABI maps each [`ErrorKind`] to one
+//! `tfms3_status` value (src/ffi/status.rs); nothing here knows about C.
 
 use std::fmt;
 
-/// Status code returned by every fallible C function. `TFMS3_OK` (0) is success;
-/// every other value comes with a message from `tfms3_last_error_message()`.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-#[allow(non_camel_case_types)]
-pub enum tfms3_status {
-    /// Success.
-    TFMS3_OK = 0,
-    /// A required pointer argument was NULL.
-    TFMS3_NULL_POINTER = 1,
+/// What went wrong, in the categories a caller can act on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum ErrorKind {
+    /// A required argument was missing (the C boundary's NULL pointers).
+    NullPointer,
     /// An argument or configuration value is out of range, or a key is unknown.
-    TFMS3_INVALID_ARGUMENT = 2,
+    InvalidArgument,
     /// An array length / dimension does not match the agent or environment.
-    TFMS3_DIMENSION_MISMATCH = 3,
+    DimensionMismatch,
     /// An observation, reward, action bound or return was NaN or infinite.
-    TFMS3_NON_FINITE = 4,
-    /// An environment callback (reset/step) returned a non-zero status.
-    TFMS3_CALLBACK_FAILED = 5,
+    NonFinite,
+    /// An environment callback (reset/step) failed.
+    CallbackFailed,
     /// A file could not be read or written.
-    TFMS3_IO_ERROR = 6,
+    Io,
     /// A file was read but is corrupt, truncated, of the wrong version or hostile.
-    TFMS3_CORRUPT_FILE = 7,
-    /// The call is not valid in the agent's current state (e.g. a search round before
-    /// enough gradient snapshots exist).
-    TFMS3_INVALID_STATE = 8,
+    CorruptFile,
+    /// The call is not valid in the current state (e.g. a search round before enough
+    /// gradient snapshots exist).
+    InvalidState,
     /// A model file (e.g. the TabPFN checkpoint) was not found.
-    TFMS3_NOT_FOUND = 9,
-    /// A Rust panic was caught at the C boundary (a bug in tfms3; please report it).
-    TFMS3_PANIC = 10,
+    NotFound,
     /// The operation was stopped by a host callback asking to stop.
-    TFMS3_INTERRUPTED = 11,
+    Interrupted,
 }
 
-/// Library error: a status plus a human-readable message.
+/// Library error: a kind plus a human-readable message.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Error {
-    pub status: tfms3_status,
+    pub kind: ErrorKind,
     pub message: String,
 }
 
 pub type Result<T> = std::result::Result<T, Error>;
 
 impl Error {
-    pub fn new(status: tfms3_status, message: impl Into<String>) -> Self {
-        Error { status, message: message.into() }
+    pub fn new(kind: ErrorKind, message: impl Into<String>) -> Self {
+        Error { kind, message: message.into() }
     }
     pub fn invalid(message: impl Into<String>) -> Self {
-        Self::new(tfms3_status::TFMS3_INVALID_ARGUMENT, message)
+        Self::new(ErrorKind::InvalidArgument, message)
     }
     pub fn dim(message: impl Into<String>) -> Self {
-        Self::new(tfms3_status::TFMS3_DIMENSION_MISMATCH, message)
+        Self::new(ErrorKind::DimensionMismatch, message)
     }
     pub fn non_finite(message: impl Into<String>) -> Self {
-        Self::new(tfms3_status::TFMS3_NON_FINITE, message)
+        Self::new(ErrorKind::NonFinite, message)
     }
     pub fn callback(message: impl Into<String>) -> Self {
-        Self::new(tfms3_status::TFMS3_CALLBACK_FAILED, message)
+        Self::new(ErrorKind::CallbackFailed, message)
     }
     pub fn io(message: impl Into<String>) -> Self {
-        Self::new(tfms3_status::TFMS3_IO_ERROR, message)
+        Self::new(ErrorKind::Io, message)
     }
     pub fn corrupt(message: impl Into<String>) -> Self {
-        Self::new(tfms3_status::TFMS3_CORRUPT_FILE, message)
+        Self::new(ErrorKind::CorruptFile, message)
     }
     pub fn state(message: impl Into<String>) -> Self {
-        Self::new(tfms3_status::TFMS3_INVALID_STATE, message)
+        Self::new(ErrorKind::InvalidState, message)
     }
     pub fn not_found(message: impl Into<String>) -> Self {
-        Self::new(tfms3_status::TFMS3_NOT_FOUND, message)
+        Self::new(ErrorKind::NotFound, message)
+    }
+    pub fn interrupted(message: impl Into<String>) -> Self {
+        Self::new(ErrorKind::Interrupted, message)
+    }
+    pub fn null(what: &str) -> Self {
+        Self::new(ErrorKind::NullPointer, format!("{what} is NULL"))
     }
 }
 
 impl fmt::Display for Error {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "{:?}: {}", self.status, self.message)
+        write!(f, "{:?}: {}", self.kind, self.message)
     }
 }
 

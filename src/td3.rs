@@ -75,7 +75,7 @@ fn concat_rows(x: &mut Vec<f32>, obs: &[f32], act: &[f32], n: usize, od: usize, 
 
 impl Td3 {
     pub fn new(cfg: &Config, obs_dim: usize, act_dim: usize, low: &[f64], high: &[f64], rng: &mut Rng) -> Td3 {
-        let hidden: Vec<usize> = cfg.hidden().iter().map(|&h| h as usize).collect();
+        let hidden: Vec<usize> = cfg.hidden_sizes.iter().map(|&h| h as usize).collect();
         let mut a_sizes = vec![obs_dim];
         a_sizes.extend(&hidden);
         a_sizes.push(act_dim);

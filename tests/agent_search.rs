@@ -1,11 +1,9 @@
 //! The search round wired into the agent: schedule in both modes, budgets, applying theta*,
 //! failures mid-round, checkpoints with the gradient history.
 
-use tfms3::agent::tfms3_episode_info;
-use tfms3::agent_search::SearchState;
+use tfms3::agent::EpisodeInfo;
 use tfms3::env::{Env, StepOut};
-use tfms3::error::tfms3_status;
-use tfms3::{Agent, Config, Result};
+use tfms3::{Config, ErrorKind, Learner, Result};
 
 /// One-step episodes: obs is a fixed vector per seed, reward = -||a - target||^2, so
 /// J(theta) is a smooth function of the actor parameters.
@@ -64,8 +62,8 @@ fn cfg(variant: &str) -> Config {
     c
 }
 
-fn agent(c: &Config) -> Agent {
-    Agent::new(c, 3, 2, &[-1.0, -1.0], &[1.0, 1.0]).unwrap()
+fn agent(c: &Config) -> Learner {
+    Learner::new(c, 3, 2, &[-1.0, -1.0], &[1.0, 1.0]).unwrap()
 }
 
 fn bandit() -> Bandit {
@@ -77,19 +75,20 @@ fn schedule_fires_at_the_right_steps_library_driven() {
     let c = cfg("random");
     let mut a = agent(&c);
     let mut env = bandit();
-    let mut search = SearchState::default();
     let mut at = Vec::new();
-    let mut on_ep = |_: &tfms3_episode_info| true;
-    let mut run = |ag: &mut Agent, e: &mut dyn Env| {
-        at.push(ag.stats.env_steps);
-        search.run_due_round(ag, e)
-    };
-    a.train(&mut env, 1000, &mut on_ep, &mut run).unwrap();
+    let mut on_ep = |_: &EpisodeInfo| true;
+    for _ in 0..1000 {
+        let rounds = a.stats().search_rounds;
+        a.train(&mut env, 1, &mut on_ep).unwrap();
+        if a.stats().search_rounds > rounds {
+            at.push(a.stats().env_steps);
+        }
+    }
     assert_eq!(at, vec![400, 700, 1000]);
-    assert_eq!(a.stats.search_rounds, 3);
-    assert_eq!(a.stats.env_steps, 1000);
+    assert_eq!(a.stats().search_rounds, 3);
+    assert_eq!(a.stats().env_steps, 1000);
     // 10 rollouts of one step each per round, counted apart from training steps.
-    assert_eq!(a.stats.search_env_steps, 30);
+    assert_eq!(a.stats().search_env_steps, 30);
 }
 
 #[test]
@@ -98,21 +97,20 @@ fn schedule_in_cosimulation_mode_and_search_before_snapshots() {
     c.set("search_start", "50").unwrap(); // before any actor update (start_steps = 100)
     let mut a = agent(&c);
     let mut env = bandit();
-    let mut search = SearchState::default();
     let mut act = [0.0; 2];
     let mut due_at = Vec::new();
     let obs = [0.1, 0.2, 0.3];
     for i in 0..700u64 {
         a.step(&obs, 0.0, false, false, &mut act).unwrap();
         a.step(&obs, -0.1, false, true, &mut act).unwrap();
-        if a.search_due {
-            due_at.push(a.stats.env_steps);
-            let r = search.run_round(&mut a, &mut env);
+        if a.search_due() {
+            due_at.push(a.stats().env_steps);
+            let r = a.search_round(&mut env);
             if i < 100 {
                 let e = r.unwrap_err();
-                assert_eq!(e.status, tfms3_status::TFMS3_INVALID_STATE);
+                assert_eq!(e.kind, ErrorKind::InvalidState);
                 assert!(e.message.contains("grad_window"), "{}", e.message);
-                assert!(!a.search_due, "an impossible round clears the due flag");
+                assert!(!a.search_due(), "an impossible round clears the due flag");
             } else {
                 let r = r.unwrap();
                 assert_eq!(r.rollouts, 10);
@@ -129,28 +127,29 @@ fn variants_spend_exactly_their_budget_and_apply_theta_star() {
         let mut a = agent(&c);
         let mut env = bandit();
         env.seeded = false;
-        let mut on_ep = |_: &tfms3_episode_info| true;
-        a.train(&mut env, 300, &mut on_ep, &mut |_: &mut Agent, _: &mut dyn Env| Ok(())).unwrap();
-        let target = a.td3.actor_target.clone();
-        let m = a.td3.actor_opt.m.clone();
-        let before = a.td3.actor.clone();
-        let mut search = SearchState::default();
+        let mut on_ep = |_: &EpisodeInfo| true;
+        a.train(&mut env, 300, &mut on_ep).unwrap();
+        let target = a.agent.td3.actor_target.clone();
+        let m = a.agent.td3.actor_opt.m.clone();
+        let before = a.agent.td3.actor.clone();
         let steps = env.steps;
-        let r = search.run_round(&mut a, &mut env).unwrap();
+        let r = a.search_round(&mut env).unwrap();
         assert_eq!(r.rollouts, 10, "{v}");
         assert_eq!(env.steps - steps, 10, "{v}: exactly the budget");
-        assert_eq!(a.stats.search_env_steps, 10);
-        assert!(r.best_return >= r.y0 && r.y0 >= r.base_return, "{v}: {r:?}");
+        assert_eq!(a.stats().search_env_steps, 10);
+        let (best, y0, base) = (r.best_return.unwrap(), r.y0.unwrap(), r.base_return.unwrap());
+        assert!(best >= y0 && y0 >= base, "{v}: {r:?}");
         assert!(r.accepted);
         // The actor took theta*; target and Adam moments are unchanged.
-        assert_eq!(a.td3.actor_target, target);
-        assert_eq!(a.td3.actor_opt.m, m);
+        assert_eq!(a.agent.td3.actor_target, target);
+        assert_eq!(a.agent.td3.actor_opt.m, m);
         let mut probe = bandit();
         probe.seeded = false;
-        let (j, _) = a.rollout(&mut probe, &a.td3.actor.clone(), 0).unwrap();
-        assert!((j - r.best_return).abs() < 1e-9, "{v}: J(actor) {j} = best {}", r.best_return);
-        if r.best_return > r.base_return {
-            assert_ne!(a.td3.actor, before);
+        let actor = a.agent.td3.actor.clone();
+        let (j, _) = a.agent.rollout(&mut probe, &actor, 0).unwrap();
+        assert!((j - best).abs() < 1e-9, "{v}: J(actor) {j} = best {best}");
+        if best > base {
+            assert_ne!(a.agent.td3.actor, before);
         }
     }
 }
@@ -160,12 +159,11 @@ fn guided_search_improves_on_the_center() {
     let c = cfg("tfms3");
     let mut a = agent(&c);
     let mut env = bandit();
-    let mut on_ep = |_: &tfms3_episode_info| true;
-    a.train(&mut env, 300, &mut on_ep, &mut |_: &mut Agent, _: &mut dyn Env| Ok(())).unwrap();
-    let mut search = SearchState::default();
+    let mut on_ep = |_: &EpisodeInfo| true;
+    a.train(&mut env, 300, &mut on_ep).unwrap();
     let mut gains = 0;
     for _ in 0..5 {
-        let r = search.run_round(&mut a, &mut env).unwrap();
+        let r = a.search_round(&mut env).unwrap();
         if r.best_return > r.base_return {
             gains += 1;
         }
@@ -178,18 +176,17 @@ fn failure_mid_round_leaves_the_agent_unchanged() {
     let c = cfg("tfms3");
     let mut a = agent(&c);
     let mut env = bandit();
-    let mut on_ep = |_: &tfms3_episode_info| true;
-    a.train(&mut env, 300, &mut on_ep, &mut |_: &mut Agent, _: &mut dyn Env| Ok(())).unwrap();
-    let actor = a.td3.actor.clone();
-    let rng = a.rng_search.clone();
+    let mut on_ep = |_: &EpisodeInfo| true;
+    a.train(&mut env, 300, &mut on_ep).unwrap();
+    let actor = a.agent.td3.actor.clone();
+    let rng = a.search.rng.clone();
     env.fail_at = Some(env.steps + 8);
-    let mut search = SearchState::default();
-    let e = search.run_round(&mut a, &mut env).unwrap_err();
-    assert_eq!(e.status, tfms3_status::TFMS3_CALLBACK_FAILED);
-    assert_eq!(a.td3.actor, actor);
-    assert_eq!(a.rng_search, rng);
-    assert_eq!(a.stats.search_env_steps, 7, "the steps spent are counted");
-    assert_eq!(a.stats.search_rounds, 0);
+    let e = a.search_round(&mut env).unwrap_err();
+    assert_eq!(e.kind, ErrorKind::CallbackFailed);
+    assert_eq!(a.agent.td3.actor, actor);
+    assert_eq!(a.search.rng, rng);
+    assert_eq!(a.stats().search_env_steps, 7, "the steps spent are counted");
+    assert_eq!(a.stats().search_rounds, 0);
 }
 
 #[test]
@@ -198,19 +195,18 @@ fn holdout_and_validated_accept() {
     c.set("accept", "validated").unwrap();
     let mut a = agent(&c);
     let mut env = bandit();
-    let mut on_ep = |_: &tfms3_episode_info| true;
-    a.train(&mut env, 300, &mut on_ep, &mut |_: &mut Agent, _: &mut dyn Env| Ok(())).unwrap();
-    let mut search = SearchState::default();
-    let e = search.run_round(&mut a, &mut env).unwrap_err();
+    let mut on_ep = |_: &EpisodeInfo| true;
+    a.train(&mut env, 300, &mut on_ep).unwrap();
+    let e = a.search_round(&mut env).unwrap_err();
     assert!(e.message.contains("holdout_episodes"));
-    a.cfg.set("holdout_episodes", "5").unwrap();
-    let before = a.td3.actor.clone();
-    let r = search.run_round(&mut a, &mut env).unwrap();
-    assert!(r.holdout_base.is_finite() && r.holdout_best.is_finite());
+    a.agent.cfg.set("holdout_episodes", "5").unwrap();
+    let before = a.agent.td3.actor.clone();
+    let r = a.search_round(&mut env).unwrap();
+    assert!(r.holdout_base.unwrap().is_finite() && r.holdout_best.unwrap().is_finite());
     assert_eq!(r.env_steps, 10 + 2 * 5);
     assert_eq!(r.accepted, r.holdout_best > r.holdout_base);
     if !r.accepted {
-        assert_eq!(a.td3.actor, before);
+        assert_eq!(a.agent.td3.actor, before);
     }
 }
 
@@ -219,11 +215,11 @@ fn checkpoint_keeps_the_gradient_history() {
     let c = cfg("tfms3");
     let mut a = agent(&c);
     let mut env = bandit();
-    let mut on_ep = |_: &tfms3_episode_info| true;
-    a.train(&mut env, 250, &mut on_ep, &mut |_: &mut Agent, _: &mut dyn Env| Ok(())).unwrap();
+    let mut on_ep = |_: &EpisodeInfo| true;
+    a.train(&mut env, 250, &mut on_ep).unwrap();
     let bytes = tfms3::checkpoint::to_bytes(&a);
     let b = tfms3::checkpoint::from_bytes(&bytes).unwrap();
-    let (ha, hb) = (a.grad_history.as_ref().unwrap(), b.grad_history.as_ref().unwrap());
+    let (ha, hb) = (a.search.grad_history.as_ref().unwrap(), b.search.grad_history.as_ref().unwrap());
     assert_eq!(ha.len(), 16);
     assert_eq!(ha.to_matrix(), hb.to_matrix(), "same snapshots in the same order");
     assert_eq!(ha.pushes(), hb.pushes(), "same stride phase");
@@ -240,13 +236,12 @@ fn tabpfn_surrogate_runs_a_round_from_a_checkpoint_path() {
     c.set("tabpfn_n_estimators", "2").unwrap();
     let mut a = agent(&c);
     let mut env = bandit();
-    let mut on_ep = |_: &tfms3_episode_info| true;
-    a.train(&mut env, 300, &mut on_ep, &mut |_: &mut Agent, _: &mut dyn Env| Ok(())).unwrap();
-    let mut search = SearchState::default();
+    let mut on_ep = |_: &EpisodeInfo| true;
+    a.train(&mut env, 300, &mut on_ep).unwrap();
     let log = std::env::temp_dir().join(format!("tfms3_tabpfn_round_{}.jsonl", std::process::id()));
     let _ = std::fs::remove_file(&log);
-    search.log_path = Some(log.clone());
-    let r = search.run_round(&mut a, &mut env).unwrap();
+    a.search.log_path = Some(log.clone());
+    let r = a.search_round(&mut env).unwrap();
     assert_eq!(r.rollouts, 10);
     let line = std::fs::read_to_string(&log).unwrap();
     let _ = std::fs::remove_file(&log);
@@ -257,8 +252,8 @@ fn tabpfn_surrogate_runs_a_round_from_a_checkpoint_path() {
     c2.set("surrogate", "tabpfn").unwrap();
     c2.set("tabpfn_model", "/nonexistent/tabpfn-v2-regressor.ckpt").unwrap();
     let mut b = agent(&c2);
-    b.train(&mut env, 300, &mut on_ep, &mut |_: &mut Agent, _: &mut dyn Env| Ok(())).unwrap();
-    let e = SearchState::default().run_round(&mut b, &mut env).unwrap_err();
-    assert_eq!(e.status, tfms3_status::TFMS3_NOT_FOUND, "{}", e.message);
+    b.train(&mut env, 300, &mut on_ep).unwrap();
+    let e = b.search_round(&mut env).unwrap_err();
+    assert_eq!(e.kind, ErrorKind::NotFound, "{}", e.message);
     assert!(e.message.contains("/nonexistent/tabpfn-v2-regressor.ckpt"), "{}", e.message);
 }

@@ -1,7 +1,7 @@
 //! Search rounds on synthetic return functions of the parameters: no agent, no environment.
 
-use tfms3::config::{TFMS3_VARIANT_ONESHOT, TFMS3_VARIANT_RANDOM, TFMS3_VARIANT_TD3, TFMS3_VARIANT_TFMS3};
-use tfms3::error::tfms3_status::*;
+use tfms3::config::Variant;
+use tfms3::ErrorKind::*;
 use tfms3::error::{Error, Result};
 use tfms3::rng::Rng;
 use tfms3::search::{run_round, GpSurrogate, GradientHistory, SearchParams, Subspace, SubspaceMethod};
@@ -85,9 +85,9 @@ fn gp_guided_search_beats_random_search_on_a_smooth_function() {
         z_opt.iter_mut().for_each(|v| *v *= 0.03 / n);
         let (theta_base, theta_opt) = problem(&b, &z_opt, 300 + s);
         let mut gp = GpSurrogate::new();
-        let p = SearchParams { variant: TFMS3_VARIANT_TFMS3, ..Default::default() };
+        let p = SearchParams { variant: Variant::Tfms3, ..Default::default() };
         let og = run_round(&p, &b, &theta_base, Some(&mut gp), &mut Rng::new(s), &mut quadratic(theta_opt.clone())).unwrap();
-        let p = SearchParams { variant: TFMS3_VARIANT_RANDOM, ..Default::default() };
+        let p = SearchParams { variant: Variant::Random, ..Default::default() };
         let or = run_round(&p, &b, &theta_base, None, &mut Rng::new(s), &mut quadratic(theta_opt)).unwrap();
         assert_eq!((og.rollouts, or.rollouts), (32, 32));
         assert_eq!(og.base_return, or.base_return);
@@ -108,7 +108,7 @@ fn every_variant_spends_exactly_its_budget() {
     let b = random_basis(100, 10, 4, 5);
     let theta = vec![0.0f32; 100];
     for (k, t) in [(16usize, 16usize), (5, 7), (1, 0), (1, 3), (3, 0)] {
-        for v in [TFMS3_VARIANT_TFMS3, TFMS3_VARIANT_ONESHOT, TFMS3_VARIANT_RANDOM, TFMS3_VARIANT_TD3] {
+        for v in [Variant::Tfms3, Variant::Oneshot, Variant::Random, Variant::Td3] {
             let p = SearchParams { variant: v, context_size: k, inner_iters: t, candidates: 20, ..Default::default() };
             let mut calls = 0usize;
             let mut gp = GpSurrogate::new();
@@ -117,16 +117,16 @@ fn every_variant_spends_exactly_its_budget() {
                 Ok(th.iter().map(|&x| x as f64).sum::<f64>())
             })
             .unwrap();
-            let expect = if v == TFMS3_VARIANT_TD3 { 0 } else { k + t };
-            assert_eq!(calls, expect, "variant {v} K={k} T={t}");
+            let expect = if v == Variant::Td3 { 0 } else { k + t };
+            assert_eq!(calls, expect, "variant {v:?} K={k} T={t}");
             assert_eq!(o.rollouts, expect);
             assert_eq!(o.context_y.len(), expect);
             let guided = match v {
-                TFMS3_VARIANT_TFMS3 => t,
-                TFMS3_VARIANT_ONESHOT => usize::from(k + t > 1),
+                Variant::Tfms3 => t,
+                Variant::Oneshot => usize::from(k + t > 1),
                 _ => 0,
             };
-            assert_eq!(o.iterations.len(), guided, "variant {v} K={k} T={t}");
+            assert_eq!(o.iterations.len(), guided, "variant {v:?} K={k} T={t}");
             assert_eq!(o.initial, expect - guided);
         }
     }
@@ -150,7 +150,7 @@ fn a_failing_rollout_aborts_the_round_with_its_error() {
             }
         })
         .unwrap_err();
-        assert_eq!(e.status, TFMS3_CALLBACK_FAILED);
+        assert_eq!(e.kind, CallbackFailed);
         assert!(e.message.contains(&format!("call {fail_at}")), "{}", e.message);
         assert_eq!(calls, fail_at, "no rollout after the failure");
     }
@@ -161,7 +161,7 @@ fn a_non_finite_return_is_an_error() {
     let b = random_basis(60, 8, 3, 7);
     let theta = vec![0.0f32; 60];
     for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
-        for (variant, at) in [(TFMS3_VARIANT_TFMS3, 2usize), (TFMS3_VARIANT_TFMS3, 7), (TFMS3_VARIANT_RANDOM, 5)] {
+        for (variant, at) in [(Variant::Tfms3, 2usize), (Variant::Tfms3, 7), (Variant::Random, 5)] {
             let p = SearchParams { variant, context_size: 4, inner_iters: 4, candidates: 16, ..Default::default() };
             let mut calls = 0;
             let mut gp = GpSurrogate::new();
@@ -170,7 +170,7 @@ fn a_non_finite_return_is_an_error() {
                 Ok(if calls == at { bad } else { 1.0 + calls as f64 })
             })
             .unwrap_err();
-            assert_eq!(e.status, TFMS3_NON_FINITE, "{}", e.message);
+            assert_eq!(e.kind, NonFinite, "{}", e.message);
             assert_eq!(calls, at);
         }
     }

@@ -27,6 +27,7 @@ USAGE:
     tfms3 tabpfn-predict [--model CKPT] --train TRAIN.csv --test TEST.csv --out PRED.csv
                          [--n-estimators N] [--seed S] [--threads T] [--no-fingerprint]
     tfms3 tabpfn-locate [--model CKPT]
+    tfms3 config-keys
     tfms3 --help
 
 tabpfn-predict
@@ -47,6 +48,10 @@ tabpfn-predict
     --no-fingerprint    disable the row-hash fingerprint feature
 
     Empty cells and `nan` are missing values; infinite values are rejected.
+
+config-keys
+    Print every configuration key (default, type / range, meaning) as a markdown table:
+    the README's key list is this output.
 
 tabpfn-locate
     Print the checkpoint path tabpfn-predict and the search's `surrogate=tabpfn` would
@@ -290,6 +295,10 @@ fn main() -> ExitCode {
                     ExitCode::from(1)
                 }
             }
+        }
+        Some("config-keys") => {
+            print!("{}", tfms3::config::Config::markdown_table());
+            ExitCode::SUCCESS
         }
         Some(other) => {
             eprintln!("tfms3: error: unknown command {other:?} (run `tfms3 --help`)");

@@ -1,6 +1,10 @@
 //! C ABI of the TFM-S3 search round.
 
-use super::*;
+use super::agent::{agent_mut, tfms3_agent};
+use super::env::{env_ref, tfms3_env};
+use super::{cstr, guard, guard_or_default, tfms3_status};
+use crate::search::RoundResult;
+use std::ffi::c_char;
 
 /// Outcome of one search round.
 #[repr(C)]
@@ -26,6 +30,24 @@ pub struct tfms3_search_result {
     pub rank: u32,
 }
 
+impl From<&RoundResult> for tfms3_search_result {
+    /// Values that were not measured are NaN.
+    fn from(r: &RoundResult) -> Self {
+        let nan = |x: Option<f64>| x.unwrap_or(f64::NAN);
+        tfms3_search_result {
+            base_return: nan(r.base_return),
+            y0: nan(r.y0),
+            best_return: nan(r.best_return),
+            accepted: r.accepted,
+            rollouts: r.rollouts as u32,
+            env_steps: r.env_steps,
+            holdout_base: nan(r.holdout_base),
+            holdout_best: nan(r.holdout_best),
+            rank: r.rank as u32,
+        }
+    }
+}
+
 /// Append one JSON line per search round to the file at `path` (e.g. `RUN/search.jsonl`).
 /// NULL stops logging.
 ///
@@ -35,7 +57,7 @@ pub struct tfms3_search_result {
 pub unsafe extern "C" fn tfms3_search_log_path(agent: *mut tfms3_agent, path: *const c_char) -> tfms3_status {
     guard(|| {
         let a = agent_mut(agent)?;
-        a.search.log_path = if path.is_null() { None } else { Some(cstr(path, "path")?.into()) };
+        a.learner.search.log_path = if path.is_null() { None } else { Some(cstr(path, "path")?.into()) };
         Ok(())
     })
 }
@@ -47,7 +69,7 @@ pub unsafe extern "C" fn tfms3_search_log_path(agent: *mut tfms3_agent, path: *c
 /// `agent` valid or NULL (returns false).
 #[no_mangle]
 pub unsafe extern "C" fn tfms3_search_due(agent: *const tfms3_agent) -> bool {
-    catch_unwind(AssertUnwindSafe(|| agent.as_ref().map(|a| a.inner.search_due).unwrap_or(false))).unwrap_or(false)
+    guard_or_default(|| agent.as_ref().is_some_and(|a| a.learner.search_due()))
 }
 
 /// Run one TFM-S3 search round (Algorithm 2) now, with rollouts through `env` (typically
@@ -69,10 +91,10 @@ pub unsafe extern "C" fn tfms3_search_round(
 ) -> tfms3_status {
     guard(|| {
         let a = agent_mut(agent)?;
-        let mut e = env_ref(env, &a.inner)?;
-        let r = a.search.run_round(&mut a.inner, &mut e)?;
+        let mut e = env_ref(env, &a.learner.agent)?;
+        let r = a.learner.search_round(&mut e)?;
         if let Some(out) = result_out.as_mut() {
-            *out = r;
+            *out = tfms3_search_result::from(&r);
         }
         Ok(())
     })

@@ -647,7 +647,7 @@ mod tests {
     #[test]
     fn bad_input_is_an_error() {
         let mut gp = GpSurrogate::new();
-        assert_eq!(gp.predict(&[0.0]).unwrap_err().status, crate::error::tfms3_status::TFMS3_INVALID_STATE);
+        assert_eq!(gp.predict(&[0.0]).unwrap_err().kind, crate::error::ErrorKind::InvalidState);
         assert!(gp.fit(&[], &[], 2).is_err());
         assert!(gp.fit(&[0.0, 1.0, 2.0], &[1.0, 2.0], 2).is_err());
         assert!(gp.fit(&[0.0, 1.0], &[1.0, 2.0], 0).is_err());

@@ -206,7 +206,7 @@ impl GradientHistory {
 
     /// Read a history written by [`GradientHistory::write_to`], advancing `r` past it.
     /// Every size is validated before anything is allocated; truncated, inconsistent or
-    /// non-finite data is a `TFMS3_CORRUPT_FILE` error.
+    /// non-finite data is an `ErrorKind::CorruptFile` error.
     pub fn read_from(r: &mut &[u8]) -> Result<Self> {
         let mut cur: &[u8] = r;
         let take = |cur: &mut &[u8], n: usize, what: &str| -> Result<Vec<u8>> {
@@ -376,7 +376,7 @@ mod tests {
         for cut in 0..bytes.len() {
             let mut r: &[u8] = &bytes[..cut];
             let e = GradientHistory::read_from(&mut r).unwrap_err();
-            assert_eq!(e.status, crate::error::tfms3_status::TFMS3_CORRUPT_FILE);
+            assert_eq!(e.kind, crate::error::ErrorKind::CorruptFile);
         }
         let patch = |off: usize, val: &[u8]| {
             let mut b = bytes.clone();

@@ -1,22 +1,27 @@
-//! The TFM-S3 search (Section III of the paper, Algorithms 1-2) as self-contained parts that
-//! need no agent:
+//! The TFM-S3 search (Section III of the paper, Algorithms 1-2):
 //!
 //! * [`gradient_history`]: ring buffer of the last Q actor-gradient snapshots (G);
 //! * [`subspace`]: the orthonormal basis A of G's top-r left singular vectors, theta_base + A z;
 //! * [`sampler`]: GaussianSample(z_s, P) and the initial context (z = 0 first);
 //! * [`gp`]: a Gaussian-process [`crate::surrogate::Surrogate`] (ARD Matérn-5/2);
-//! * [`search_round`]: one round of Algorithm 2 over a rollout closure, its variants and log;
-//! * [`schedule`]: when rounds happen (Algorithm 1).
+//! * [`tabpfn`]: the TabPFN v2 regressor as a [`crate::surrogate::Surrogate`];
+//! * [`search_round`]: one round of Algorithm 2 over a rollout closure, its variants and log
+//!   (needs no agent and no environment);
+//! * [`schedule`]: when rounds happen (Algorithm 1);
+//! * [`state`]: the learner's search state, and a round run against the agent's rollouts.
 
 pub mod gp;
 pub mod gradient_history;
 pub mod sampler;
 pub mod schedule;
 pub mod search_round;
+pub mod state;
 pub mod subspace;
+pub mod tabpfn;
 
 pub use gp::GpSurrogate;
 pub use gradient_history::GradientHistory;
 pub use sampler::GaussianSampler;
 pub use search_round::{run_round, IterationRecord, RoundOutcome, RoundTimes, SearchParams};
+pub use state::{RoundResult, SearchState};
 pub use subspace::{Subspace, SubspaceMethod};

@@ -28,7 +28,7 @@
 //! `random` is random search: K + T points from the initial-context sampler (z = 0 and
 //! GaussianSample(0, K + T - 1)), best kept.
 //!
-//! Returns: a rollout's non-finite return is an error (`TFMS3_NON_FINITE`), never a
+//! Returns: a rollout's non-finite return is an error (`ErrorKind::NonFinite`), never a
 //! candidate; a rollout that fails aborts the round with its error unchanged (the caller's
 //! parameters are untouched: the round only returns theta*, it never writes the actor).
 //!
@@ -38,9 +38,7 @@
 //! are the caller's: it builds the closure for the round with the seeds it wants, and fills
 //! the `holdout_*` / `accepted` fields of the outcome afterwards.
 
-use crate::config::{
-    json_string, Config, TFMS3_VARIANT_ONESHOT, TFMS3_VARIANT_RANDOM, TFMS3_VARIANT_TD3, TFMS3_VARIANT_TFMS3,
-};
+use crate::config::{json_string, Choice, Config, Variant};
 use crate::error::{Error, Result};
 use crate::rng::Rng;
 use crate::search::sampler::{initial_context, GaussianSampler};
@@ -52,8 +50,7 @@ use std::time::Instant;
 /// The search hyperparameters of one round.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct SearchParams {
-    /// One of `TFMS3_VARIANT_*`.
-    pub variant: u32,
+    pub variant: Variant,
     /// K: initial context size, z = 0 included.
     pub context_size: usize,
     /// T: surrogate-guided iterations.
@@ -88,9 +85,6 @@ impl SearchParams {
 
     /// Check the values (the same rules as the config's).
     pub fn validate(&self) -> Result<()> {
-        if ![TFMS3_VARIANT_TD3, TFMS3_VARIANT_TFMS3, TFMS3_VARIANT_ONESHOT, TFMS3_VARIANT_RANDOM].contains(&self.variant) {
-            return Err(Error::invalid(format!("variant: {} is not a TFMS3_VARIANT_* value", self.variant)));
-        }
         if self.context_size == 0 {
             return Err(Error::invalid("context_size must be >= 1 (it includes the center z = 0)"));
         }
@@ -106,7 +100,7 @@ impl SearchParams {
 
     /// Rollouts per round: K + T for every searching variant, 0 for td3.
     pub fn budget(&self) -> usize {
-        if self.variant == TFMS3_VARIANT_TD3 {
+        if self.variant == Variant::Td3 {
             0
         } else {
             self.context_size + self.inner_iters
@@ -117,33 +111,22 @@ impl SearchParams {
     pub fn split(&self) -> (usize, usize) {
         let b = self.context_size + self.inner_iters;
         match self.variant {
-            TFMS3_VARIANT_TFMS3 => (self.context_size, self.inner_iters),
-            TFMS3_VARIANT_ONESHOT => {
+            Variant::Tfms3 => (self.context_size, self.inner_iters),
+            Variant::Oneshot => {
                 if b <= 1 {
                     (b, 0)
                 } else {
                     (b - 1, 1)
                 }
             }
-            TFMS3_VARIANT_RANDOM => (b, 0),
-            _ => (0, 0),
+            Variant::Random => (b, 0),
+            Variant::Td3 => (0, 0),
         }
     }
 
     /// Whether the variant needs a surrogate.
     pub fn needs_surrogate(&self) -> bool {
         self.split().1 > 0
-    }
-}
-
-/// Name of a variant for logs.
-pub fn variant_name(v: u32) -> &'static str {
-    match v {
-        TFMS3_VARIANT_TD3 => "td3",
-        TFMS3_VARIANT_TFMS3 => "tfms3",
-        TFMS3_VARIANT_ONESHOT => "oneshot",
-        TFMS3_VARIANT_RANDOM => "random",
-        _ => "?",
     }
 }
 
@@ -180,8 +163,8 @@ pub struct RoundTimes {
 /// Everything a round produced (for the agent and the log).
 #[derive(Clone, Debug, PartialEq)]
 pub struct RoundOutcome {
-    /// `TFMS3_VARIANT_*` of the round.
-    pub variant: u32,
+    /// The round's variant.
+    pub variant: Variant,
     /// Surrogate name, when one was used.
     pub surrogate: Option<&'static str>,
     /// Dimension of z (the basis' r_eff).
@@ -274,7 +257,7 @@ pub fn run_round(
         holdout_best: None,
         accepted: None,
     };
-    if params.variant == TFMS3_VARIANT_TD3 {
+    if params.variant == Variant::Td3 {
         out.times.total_s = t_start.elapsed().as_secs_f64() + out.times.svd_s;
         return Ok(out);
     }
@@ -284,7 +267,7 @@ pub fn run_round(
             None => {
                 return Err(Error::invalid(format!(
                     "search round: variant {} needs a surrogate",
-                    variant_name(params.variant)
+                    params.variant.name()
                 )))
             }
         }
@@ -409,7 +392,7 @@ impl RoundOutcome {
             "{{\"env_step\":{env_step},\"variant\":{},\"surrogate\":{},\"rank\":{},\"requested_rank\":{},\
              \"energy_fraction\":{},\"rollouts\":{},\"base_return\":{},\"y0\":{},\"y_best\":{},\"best_index\":{},\
              \"z_best_norm\":{},\"z_best\":{},\"initial_returns\":{},\"iterations\":[",
-            json_string(variant_name(self.variant)),
+            json_string(self.variant.name()),
             self.surrogate.map_or_else(|| "null".into(), json_string),
             self.rank,
             self.requested_rank,
@@ -465,7 +448,7 @@ mod tests {
         Subspace::from_matrix(&g, d, q, r, SubspaceMethod::Gram).unwrap()
     }
 
-    fn params(variant: u32) -> SearchParams {
+    fn params(variant: Variant) -> SearchParams {
         SearchParams { variant, context_size: 6, inner_iters: 4, candidates: 32, ..Default::default() }
     }
 
@@ -474,20 +457,19 @@ mod tests {
         let p = SearchParams::default();
         assert_eq!((p.context_size, p.inner_iters, p.candidates), (16, 16, 256));
         for (v, split) in [
-            (TFMS3_VARIANT_TFMS3, (16, 16)),
-            (TFMS3_VARIANT_ONESHOT, (31, 1)),
-            (TFMS3_VARIANT_RANDOM, (32, 0)),
-            (TFMS3_VARIANT_TD3, (0, 0)),
+            (Variant::Tfms3, (16, 16)),
+            (Variant::Oneshot, (31, 1)),
+            (Variant::Random, (32, 0)),
+            (Variant::Td3, (0, 0)),
         ] {
             let q = SearchParams { variant: v, ..p };
-            assert_eq!(q.split(), split, "{}", variant_name(v));
-            assert_eq!(q.budget(), if v == TFMS3_VARIANT_TD3 { 0 } else { 32 });
+            assert_eq!(q.split(), split, "{}", v.name());
+            assert_eq!(q.budget(), if v == Variant::Td3 { 0 } else { 32 });
         }
-        let tiny = SearchParams { variant: TFMS3_VARIANT_ONESHOT, context_size: 1, inner_iters: 0, ..p };
+        let tiny = SearchParams { variant: Variant::Oneshot, context_size: 1, inner_iters: 0, ..p };
         assert_eq!(tiny.split(), (1, 0));
         assert!(SearchParams { context_size: 0, ..p }.validate().is_err());
         assert!(SearchParams { candidates: 0, ..p }.validate().is_err());
-        assert!(SearchParams { variant: 9, ..p }.validate().is_err());
         assert!(SearchParams { trust_radius: 0.0, ..p }.validate().is_err());
         assert!(SearchParams { sample_sigma: f64::NAN, ..p }.validate().is_err());
     }
@@ -497,7 +479,7 @@ mod tests {
         let b = basis(50, 8, 3, 1);
         let theta: Vec<f32> = (0..50).map(|i| i as f32).collect();
         let mut calls = 0;
-        let o = run_round(&params(TFMS3_VARIANT_TD3), &b, &theta, None, &mut Rng::new(1), &mut |_| {
+        let o = run_round(&params(Variant::Td3), &b, &theta, None, &mut Rng::new(1), &mut |_| {
             calls += 1;
             Ok(0.0)
         })
@@ -514,7 +496,7 @@ mod tests {
     fn json_line_writes_null_for_missing_or_non_finite_and_fills_holdout() {
         let b = basis(20, 5, 2, 9);
         let theta = vec![0.0f32; 20];
-        let mut o = run_round(&params(TFMS3_VARIANT_RANDOM), &b, &theta, None, &mut Rng::new(1), &mut |t| {
+        let mut o = run_round(&params(Variant::Random), &b, &theta, None, &mut Rng::new(1), &mut |t| {
             Ok(t[0] as f64)
         })
         .unwrap();
@@ -551,7 +533,7 @@ mod tests {
         let theta = vec![0.5f32; d];
         let mut seen: Vec<Vec<f32>> = vec![];
         let mut gp = GpSurrogate::new();
-        let o = run_round(&params(TFMS3_VARIANT_TFMS3), &b, &theta, Some(&mut gp), &mut Rng::new(3), &mut |t| {
+        let o = run_round(&params(Variant::Tfms3), &b, &theta, Some(&mut gp), &mut Rng::new(3), &mut |t| {
             seen.push(t.to_vec());
             Ok(-t.iter().map(|&x| (x as f64 - 0.51).powi(2)).sum::<f64>())
         })
@@ -598,7 +580,7 @@ mod tests {
         let theta = vec![0.0f32; 30];
         let run = |seed| {
             let mut gp = GpSurrogate::new();
-            run_round(&params(TFMS3_VARIANT_TFMS3), &b, &theta, Some(&mut gp), &mut Rng::new(seed), &mut |t| {
+            run_round(&params(Variant::Tfms3), &b, &theta, Some(&mut gp), &mut Rng::new(seed), &mut |t| {
                 Ok(t.iter().map(|&x| (x as f64).sin()).sum())
             })
             .unwrap()
@@ -611,14 +593,14 @@ mod tests {
 
     #[test]
     fn errors() {
-        use crate::error::tfms3_status::*;
+        use crate::error::ErrorKind::*;
         let b = basis(20, 5, 2, 5);
         let theta = vec![0.0f32; 20];
         let mut rng = Rng::new(1);
-        let e = run_round(&params(TFMS3_VARIANT_TFMS3), &b, &theta, None, &mut rng, &mut |_| Ok(1.0)).unwrap_err();
-        assert_eq!(e.status, TFMS3_INVALID_ARGUMENT);
-        let e = run_round(&params(TFMS3_VARIANT_RANDOM), &b, &theta[..3], None, &mut rng, &mut |_| Ok(1.0)).unwrap_err();
-        assert_eq!(e.status, TFMS3_DIMENSION_MISMATCH);
+        let e = run_round(&params(Variant::Tfms3), &b, &theta, None, &mut rng, &mut |_| Ok(1.0)).unwrap_err();
+        assert_eq!(e.kind, InvalidArgument);
+        let e = run_round(&params(Variant::Random), &b, &theta[..3], None, &mut rng, &mut |_| Ok(1.0)).unwrap_err();
+        assert_eq!(e.kind, DimensionMismatch);
         // A surrogate that returns the wrong number of predictions.
         struct Bad;
         impl Surrogate for Bad {
@@ -633,8 +615,8 @@ mod tests {
             }
         }
         let mut bad = Bad;
-        let e = run_round(&params(TFMS3_VARIANT_TFMS3), &b, &theta, Some(&mut bad), &mut rng, &mut |_| Ok(1.0)).unwrap_err();
-        assert_eq!(e.status, TFMS3_DIMENSION_MISMATCH);
+        let e = run_round(&params(Variant::Tfms3), &b, &theta, Some(&mut bad), &mut rng, &mut |_| Ok(1.0)).unwrap_err();
+        assert_eq!(e.kind, DimensionMismatch);
         // A surrogate error propagates.
         struct Failing;
         impl Surrogate for Failing {
@@ -648,7 +630,7 @@ mod tests {
                 unreachable!()
             }
         }
-        let e = run_round(&params(TFMS3_VARIANT_ONESHOT), &b, &theta, Some(&mut Failing), &mut rng, &mut |_| Ok(1.0)).unwrap_err();
-        assert_eq!(e.status, TFMS3_NOT_FOUND);
+        let e = run_round(&params(Variant::Oneshot), &b, &theta, Some(&mut Failing), &mut rng, &mut |_| Ok(1.0)).unwrap_err();
+        assert_eq!(e.kind, NotFound);
     }
 }

@@ -519,15 +519,15 @@ mod tests {
 
     #[test]
     fn zero_empty_and_non_finite_are_errors() {
-        use crate::error::tfms3_status::*;
+        use crate::error::ErrorKind::*;
         let z = vec![0.0f32; 100 * 5];
         for method in [SubspaceMethod::Gram, SubspaceMethod::ThinSvd] {
-            assert_eq!(Subspace::from_matrix(&z, 100, 5, 3, method).unwrap_err().status, TFMS3_INVALID_STATE);
+            assert_eq!(Subspace::from_matrix(&z, 100, 5, 3, method).unwrap_err().kind, InvalidState);
             let mut bad = vec![1.0f32; 500];
             bad[77] = f32::NAN;
-            assert_eq!(Subspace::from_matrix(&bad, 100, 5, 3, method).unwrap_err().status, TFMS3_NON_FINITE);
+            assert_eq!(Subspace::from_matrix(&bad, 100, 5, 3, method).unwrap_err().kind, NonFinite);
             bad[77] = f32::INFINITY;
-            assert_eq!(Subspace::from_matrix(&bad, 100, 5, 3, method).unwrap_err().status, TFMS3_NON_FINITE);
+            assert_eq!(Subspace::from_matrix(&bad, 100, 5, 3, method).unwrap_err().kind, NonFinite);
         }
         assert!(Subspace::from_columns(&[], 3, SubspaceMethod::Gram).is_err());
         assert!(Subspace::from_matrix(&z, 100, 4, 3, SubspaceMethod::Gram).is_err());
@@ -536,7 +536,7 @@ mod tests {
         let b = [1.0f32; 5];
         assert!(Subspace::from_columns(&[&a, &b], 1, SubspaceMethod::Gram).is_err());
         let h = GradientHistory::new(4, 3, 1).unwrap();
-        assert_eq!(Subspace::from_history(&h, 2, SubspaceMethod::Gram).unwrap_err().status, TFMS3_INVALID_STATE);
+        assert_eq!(Subspace::from_history(&h, 2, SubspaceMethod::Gram).unwrap_err().kind, InvalidState);
     }
 
     #[test]

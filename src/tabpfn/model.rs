@@ -203,7 +203,7 @@ impl TabPfnModel {
                 Error::io(format!("cannot read TabPFN checkpoint '{}': {e}", path.display()))
             }
         })?;
-        Self::from_bytes(&bytes).map_err(|e| Error::new(e.status, format!("{}: {}", path.display(), e.message)))
+        Self::from_bytes(&bytes).map_err(|e| Error::new(e.kind, format!("{}: {}", path.display(), e.message)))
     }
 
     /// Parses a checkpoint held in memory (see [`TabPfnModel::load`]).

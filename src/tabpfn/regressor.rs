@@ -19,7 +19,6 @@
 use std::sync::Arc;
 
 use crate::error::{check_finite, Error, Result};
-use crate::surrogate::{Prediction, Surrogate};
 use crate::tabpfn::model::TabPfnModel;
 use crate::tabpfn::numpy_rng::NumpyGenerator;
 use crate::tabpfn::preprocess::{FeatureTransform, FittedMember, Matrix, MemberSpec};
@@ -684,24 +683,6 @@ impl TabPfnRegressor {
 
 fn pairwise_mean(y: &[f64]) -> f64 {
     crate::tabpfn::preprocess::pairwise_sum(y) / y.len() as f64
-}
-
-impl Surrogate for TabPfnRegressor {
-    fn name(&self) -> &'static str {
-        "tabpfn"
-    }
-
-    fn fit(&mut self, z: &[f64], y: &[f64], dim: usize) -> Result<()> {
-        TabPfnRegressor::fit(self, z, y, dim)
-    }
-
-    /// Mean, and a spread `(q90 - q10) / 2.563` (the 10-90 % range of a normal is
-    /// 2.563 standard deviations).
-    fn predict(&mut self, z: &[f64]) -> Result<Prediction> {
-        let o = TabPfnRegressor::predict(self, z)?;
-        let std = o.quantiles.iter().map(|q| (q[8] - q[0]) / 2.563).collect();
-        Ok(Prediction { mean: o.mean, std: Some(std) })
-    }
 }
 
 #[cfg(test)]

@@ -1,0 +1,297 @@
+//! The learner's search state and how a round meets the agent: the gradient history G,
+//! the search RNG, the due flag, the surrogates, the rollouts J(theta) through the env,
+//! applying the result, the held-out check and the round log. The algorithm itself is
+//! `search_round` (Algorithm 2); when rounds happen is `schedule`; the loop that calls
+//! them is `crate::learner` (Algorithm 1).
+//!
+//! Decisions documented here:
+//! * J(theta) = mean return of `episodes_per_candidate` deterministic episodes. With
+//!   `common_seed` on (default) every candidate of a round uses the same reset seeds
+//!   (common random numbers), drawn fresh per round from the search RNG; off, each
+//!   rollout draws its own seeds.
+//! * Applying theta*: the actor takes theta*. The target actor and the actor's Adam
+//!   moments are kept: ||theta* - theta_base|| <= trust_radius (0.01 by default) is tiny
+//!   compared with the parameters, the target network keeps averaging towards the new
+//!   actor at rate tau (as it would after a large gradient step), and resetting the
+//!   moments would make the next Adam steps behave like the first ones (full-size steps of
+//!   lr in every coordinate), a bigger disturbance than the jump itself.
+//! * The gradient history is kept across a round (it is refilled long before the next
+//!   round: M = 10000 env steps are 5000 actor updates, Q = 64).
+//! * A failing callback aborts the round: the actor and the search RNG stay as before the
+//!   round; `search_env_steps` counts the steps that were spent.
+
+use crate::agent::Agent;
+use crate::config::{json_string, Accept, Config, SurrogateKind, Variant};
+use crate::env::Env;
+use crate::error::{Error, ErrorKind, Result};
+use crate::rng::Rng;
+use crate::search::{run_round, GpSurrogate, GradientHistory, RoundOutcome, SearchParams, Subspace, SubspaceMethod};
+use crate::ser::{Reader, Writer};
+use crate::surrogate::Surrogate;
+use std::io::Write as _;
+use std::time::Instant;
+
+/// What one round did, for the host.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct RoundResult {
+    /// J(theta_base): return of the center candidate z = 0 (the pre-search policy).
+    pub base_return: Option<f64>,
+    /// y0: best return of the initial context.
+    pub y0: Option<f64>,
+    /// Best evaluated return of the round.
+    pub best_return: Option<f64>,
+    /// Whether the actor took theta* (always with `accept = best`).
+    pub accepted: bool,
+    /// Rollouts (candidates evaluated) in the round.
+    pub rollouts: usize,
+    /// Environment steps spent by the round (held-out checks included).
+    pub env_steps: u64,
+    /// Held-out mean return of theta_base (None when `holdout_episodes` = 0).
+    pub holdout_base: Option<f64>,
+    /// Held-out mean return of theta* (None when `holdout_episodes` = 0).
+    pub holdout_best: Option<f64>,
+    /// Effective subspace rank used (<= subspace_rank when the gradients are rank deficient).
+    pub rank: usize,
+}
+
+/// The search half of a learner. Saved in checkpoints: the RNG, the due flag and the
+/// gradient history; the log destination and the surrogates (re-conditioned from scratch
+/// at every iteration) are not.
+pub struct SearchState {
+    /// Search candidates, the round's reset seeds and the held-out seeds.
+    pub rng: Rng,
+    /// Set when a search round became due and has not run yet.
+    pub due: bool,
+    /// The last Q actor gradients (None for variant td3: recording costs nothing then).
+    pub grad_history: Option<GradientHistory>,
+    /// Where each round appends its JSON line (None: no log).
+    pub log_path: Option<std::path::PathBuf>,
+    gp: GpSurrogate,
+    tabpfn: Option<crate::search::tabpfn::Regressor>,
+}
+
+impl SearchState {
+    /// The search state of an agent with this config and actor dimension.
+    pub fn new(cfg: &Config, actor_dim: usize) -> SearchState {
+        let grad_history = if cfg.variant == Variant::Td3 {
+            None
+        } else {
+            GradientHistory::new(actor_dim, cfg.grad_window as usize, cfg.grad_stride).ok()
+        };
+        SearchState {
+            rng: Rng::stream(cfg.seed, 4),
+            due: false,
+            grad_history,
+            log_path: None,
+            gp: GpSurrogate::default(),
+            tabpfn: None,
+        }
+    }
+
+    /// Record the gradient of the last actor update (Algorithm 1's snapshot).
+    pub fn record_gradient(&mut self, grad: &[f32]) {
+        if let Some(h) = self.grad_history.as_mut() {
+            // Same dimension by construction: push cannot fail.
+            let _ = h.push(grad);
+        }
+    }
+
+    /// Checkpoint part: the gradient history (the RNG and the due flag are written by the
+    /// checkpoint itself, at their historical places in the format).
+    pub fn write_history(&self, w: &mut Writer) {
+        match &self.grad_history {
+            None => w.u8(0),
+            Some(h) => {
+                w.u8(1);
+                let mut b = Vec::new();
+                h.write_to(&mut b);
+                w.bytes(&b);
+            }
+        }
+    }
+
+    pub fn read_history(&mut self, r: &mut Reader, actor_dim: usize, cfg: &Config) -> Result<()> {
+        self.grad_history = if r.bool()? {
+            let mut b = r.bytes()?;
+            let h = GradientHistory::read_from(&mut b).map_err(|e| Error::corrupt(format!("checkpoint: {}", e.message)))?;
+            if h.dim() != actor_dim || h.window() != cfg.grad_window as usize {
+                return Err(Error::corrupt("checkpoint: gradient history does not match the actor / grad_window"));
+            }
+            Some(h)
+        } else {
+            None
+        };
+        Ok(())
+    }
+
+    fn surrogate(&mut self, cfg: &Config) -> Result<&mut dyn Surrogate> {
+        match cfg.surrogate {
+            SurrogateKind::Gp => Ok(&mut self.gp),
+            SurrogateKind::Tabpfn => {
+                if self.tabpfn.is_none() {
+                    self.tabpfn = Some(crate::search::tabpfn::load_regressor(cfg)?);
+                }
+                Ok(self.tabpfn.as_mut().unwrap())
+            }
+        }
+    }
+
+    /// Run one round now (Algorithm 2 with the agent's rollouts as J).
+    pub fn run_round(&mut self, agent: &mut Agent, env: &mut dyn Env) -> Result<RoundResult> {
+        let cfg = agent.cfg.clone();
+        if cfg.variant == Variant::Td3 {
+            return Err(Error::state("variant td3 has no search round (set variant to tfms3, oneshot or random)"));
+        }
+        let q = cfg.grad_window as usize;
+        let have = self.grad_history.as_ref().map_or(0, |h| h.len());
+        if have < q {
+            // Not possible at this step: the due flag is cleared (the next due step sets it).
+            self.due = false;
+            return Err(Error::state(format!(
+                "a search round needs grad_window = {q} actor-gradient snapshots, {have} recorded so far \
+                 (actor updates start after start_steps = {} env steps, one every policy_delay = {} updates)",
+                cfg.start_steps, cfg.policy_delay
+            )));
+        }
+        if cfg.accept == Accept::Validated && cfg.holdout_episodes == 0 {
+            return Err(Error::invalid("accept = validated needs holdout_episodes > 0"));
+        }
+        let t0 = Instant::now();
+        let basis = Subspace::from_history(self.grad_history.as_ref().unwrap(), cfg.subspace_rank as usize, SubspaceMethod::Gram)?;
+        let params = SearchParams::from_config(&cfg);
+        let theta_base = agent.td3.actor.clone();
+        let mut rng = self.rng.clone();
+        let episodes = cfg.episodes_per_candidate as u64;
+        let round_seed = rng.next_u64() >> 1;
+        let mut fresh_seed = rng.next_u64() >> 1;
+        let common = cfg.common_seed;
+        let steps_before = agent.stats.search_env_steps;
+        let sur: Option<&mut dyn Surrogate> = if params.needs_surrogate() { Some(self.surrogate(&cfg)?) } else { None };
+
+        // On failure the search RNG and the actor stay as they were; the steps spent count.
+        let mut spent = 0u64;
+        let fail = |agent: &mut Agent, spent: u64, e: Error| {
+            agent.stats.search_env_steps = steps_before + spent;
+            Err(e)
+        };
+        let result = {
+            let agent_ref: &mut Agent = agent;
+            let mut rollout = |theta: &[f32]| -> Result<f64> {
+                let base = if common {
+                    round_seed
+                } else {
+                    let s = fresh_seed;
+                    fresh_seed = fresh_seed.wrapping_add(episodes);
+                    s
+                };
+                let mut total = 0.0;
+                for e in 0..episodes {
+                    let (ret, steps) = agent_ref.rollout(env, theta, base.wrapping_add(e))?;
+                    spent += steps;
+                    total += ret;
+                }
+                Ok(total / episodes as f64)
+            };
+            run_round(&params, &basis, &theta_base, sur, &mut rng, &mut rollout)
+        };
+        let mut outcome = match result {
+            Ok(o) => o,
+            Err(e) => return fail(agent, spent, e),
+        };
+
+        // Held-out check: theta_base and theta* on the same H fresh reset seeds.
+        let h = cfg.holdout_episodes as u64;
+        if h > 0 {
+            let hold_seed = rng.next_u64() >> 1;
+            let mut mean = |agent: &mut Agent, theta: &[f32], spent: &mut u64| -> Result<f64> {
+                let mut s = 0.0;
+                for e in 0..h {
+                    let (ret, steps) = agent.rollout(env, theta, hold_seed.wrapping_add(e))?;
+                    *spent += steps;
+                    s += ret;
+                }
+                Ok(s / h as f64)
+            };
+            let hb = mean(agent, &theta_base, &mut spent);
+            let hs = hb.and_then(|hb| Ok((hb, mean(agent, &outcome.theta_star.clone(), &mut spent)?)));
+            match hs {
+                Ok((hb, hs)) => {
+                    outcome.holdout_base = Some(hb);
+                    outcome.holdout_best = Some(hs);
+                }
+                Err(e) => return fail(agent, spent, e),
+            }
+        }
+        let accepted = match cfg.accept {
+            Accept::Validated => matches!((outcome.holdout_base, outcome.holdout_best), (Some(b), Some(s)) if s > b),
+            Accept::Best => true,
+        };
+        outcome.accepted = Some(accepted);
+        if accepted {
+            agent.td3.actor.copy_from_slice(&outcome.theta_star);
+        }
+        self.rng = rng;
+        agent.stats.search_env_steps = steps_before + spent;
+        agent.stats.search_rounds += 1;
+        self.due = false;
+        let wall = t0.elapsed().as_secs_f64();
+        self.log(agent, &outcome, spent, wall)?;
+        Ok(RoundResult {
+            base_return: outcome.base_return,
+            y0: outcome.y0,
+            best_return: outcome.y_best,
+            accepted,
+            rollouts: outcome.rollouts,
+            env_steps: spent,
+            holdout_base: outcome.holdout_base,
+            holdout_best: outcome.holdout_best,
+            rank: outcome.rank,
+        })
+    }
+
+    fn append_log(&self, line: &str) -> Result<()> {
+        let Some(path) = &self.log_path else { return Ok(()) };
+        let mut f = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(path)
+            .map_err(|e| Error::io(format!("search log {}: {e}", path.display())))?;
+        f.write_all(line.as_bytes()).map_err(|e| Error::io(format!("search log {}: {e}", path.display())))
+    }
+
+    fn log(&self, agent: &Agent, outcome: &RoundOutcome, spent: u64, wall: f64) -> Result<()> {
+        if self.log_path.is_none() {
+            return Ok(());
+        }
+        let mut line = outcome.to_json_line(agent.stats.env_steps);
+        if line.ends_with('}') {
+            line.pop();
+            line.push_str(&format!(
+                ",\"round\":{},\"round_env_steps\":{spent},\"train_env_steps\":{},\"search_env_steps\":{},\
+                 \"episodes_per_candidate\":{},\"common_seed\":{},\"wall_s\":{wall:?}}}",
+                agent.stats.search_rounds,
+                agent.stats.env_steps,
+                agent.stats.search_env_steps,
+                agent.cfg.episodes_per_candidate,
+                agent.cfg.common_seed
+            ));
+        }
+        line.push('\n');
+        self.append_log(&line)
+    }
+
+    /// Run the round that is due (library-driven mode). Too few gradient snapshots: the
+    /// round is skipped (logged), training goes on.
+    pub fn run_due_round(&mut self, agent: &mut Agent, env: &mut dyn Env) -> Result<()> {
+        match self.run_round(agent, env) {
+            Ok(_) => Ok(()),
+            Err(e) if e.kind == ErrorKind::InvalidState => {
+                self.due = false;
+                let line = format!("{{\"env_step\":{},\"skipped\":{}}}\n", agent.stats.env_steps, json_string(&e.message));
+                let _ = self.append_log(&line);
+                Ok(())
+            }
+            Err(e) => Err(e),
+        }
+    }
+}
