@@ -57,13 +57,13 @@ check-header: lib
 test-rust:
 	$(CARGO) test --release
 
-$(BUILD)/test_core: tests/c/test_core.c tests/c/point_mass.h include/tfms3.h $(STATICLIB)
+$(BUILD)/test_core: tests/c/test_core.c envs/point_mass.h include/tfms3.h $(STATICLIB)
 	@mkdir -p $(BUILD)
-	$(CC) -std=c11 $(CFLAGS) -Iinclude -Itests/c $< $(STATICLIB) $(NATIVE_LIBS) -o $@
+	$(CC) -std=c11 $(CFLAGS) -Iinclude -Ienvs $< $(STATICLIB) $(NATIVE_LIBS) -o $@
 
-$(BUILD)/test_link_cpp: tests/cpp/test_link.cpp include/tfms3.h $(STATICLIB)
+$(BUILD)/test_link_cpp: tests/cpp/test_link.cpp envs/point_mass.h include/tfms3.h $(STATICLIB)
 	@mkdir -p $(BUILD)
-	$(CXX) -std=c++17 -O2 -Wall -Wextra -Werror -Iinclude -Itests/c $< $(STATICLIB) $(NATIVE_LIBS) -o $@
+	$(CXX) -std=c++17 -O2 -Wall -Wextra -Werror -Iinclude -Ienvs $< $(STATICLIB) $(NATIVE_LIBS) -o $@
 
 test-c: check-header $(BUILD)/test_core
 	$(BUILD)/test_core
@@ -86,7 +86,7 @@ main-run: lib tfms3-mujoco
 test-install: lib
 	@rm -rf $(BUILD)/prefix && mkdir -p $(BUILD)/prefix
 	$(MAKE) --no-print-directory install PREFIX=$(abspath $(BUILD)/prefix) >/dev/null
-	$(CC) -std=c11 -O2 tests/cpp/../c/test_core.c -Itests/c \
+	$(CC) -std=c11 -O2 tests/c/test_core.c -Ienvs \
 	  $$(PKG_CONFIG_PATH=$(abspath $(BUILD)/prefix)/lib/pkgconfig pkg-config --cflags --libs --static tfms3) \
 	  -o $(BUILD)/test_core_installed
 	$(BUILD)/test_core_installed | tail -1

@@ -1,6 +1,6 @@
 /*
  * tfms3_mujoco.c - trains a tfms3 agent (TD3 or TFM-S3) on a Gymnasium v5 MuJoCo task through
- * the tfms3 C ABI (include/tfms3.h) and the C hosts in examples_c/envs/.
+ * the tfms3 C ABI (include/tfms3.h) and the C hosts in envs/.
  *
  * usage: tfms3-mujoco --env HalfCheetah-v5 --variant td3 --steps N --seed S --out DIR
  *                     [--eval-every E] [--eval-episodes 10] [--set key=value]... [--resume]

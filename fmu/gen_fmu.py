@@ -16,7 +16,7 @@ Kinds (--kind):
                key names of tfms3_config_set).
   mujoco       a Gymnasium MuJoCo task (--task HalfCheetah-v5, ...): inputs action[j], act_seq;
                outputs obs[i], reward, terminated, truncated, obs_seq, diagnostics.
-  point_mass   the 1-D point mass of tests/c/point_mass.h (known optimum), same interface.
+  point_mass   the 1-D point mass of envs/point_mass.h (known optimum), same interface.
 
 Value references are unique across all variables of an FMU (vr = position in ModelVariables
 minus one). See fmu/README.md for the co-simulation protocol (obs_seq / act_seq handshake).
@@ -242,7 +242,7 @@ def cmd_describe(a):
             raise SystemExit(f"unknown --task {a.task!r}; known: {', '.join(MUJOCO_TASKS)}")
         obs_dim, act_dim, xml, mid = MUJOCO_TASKS[a.task]
         model_id = a.model_id or mid
-        desc = f"Gymnasium {a.task} on the MuJoCo C API (tfms3 examples_c/envs), self-resetting"
+        desc = f"Gymnasium {a.task} on the MuJoCo C API (tfms3 envs/), self-resetting"
         variables = plant_vars(obs_dim, act_dim, "mujoco", 1000, starts)
         extra = {"PLANT_TASK_NAME": c_string(a.task), "PLANT_XML_FILE": c_string(xml)}
         can_state = False

@@ -4,8 +4,8 @@
  * Gymnasium semantics: reset() starts an episode and writes the first observation; step()
  * applies an action and writes the next observation, the reward and the two episode-end
  * flags (terminated = terminal state, truncated = time limit). Two back ends implement it:
- * plant_mujoco.c (examples_c/envs/gym_env.h, real MuJoCo) and plant_point_mass.c
- * (tests/c/point_mass.h). All functions return 0 on success; plant_env_error() says why not.
+ * plant_mujoco.c (envs/gym_env.h, real MuJoCo) and plant_point_mass.c
+ * (envs/point_mass.h). All functions return 0 on success; plant_env_error() says why not.
  */
 #ifndef TFMS3_PLANT_ENV_H
 #define TFMS3_PLANT_ENV_H

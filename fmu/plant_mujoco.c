@@ -1,4 +1,4 @@
-/* plant_mujoco.c: plant_env back end for the Gymnasium MuJoCo tasks of examples_c/envs
+/* plant_mujoco.c: plant_env back end for the Gymnasium MuJoCo tasks of envs/
  * (gym_env.h; HalfCheetah-v5, Ant-v5, Humanoid-v5 on the MuJoCo C API). The task comes from
  * the generated fmu_model.h (PLANT_TASK_NAME, PLANT_XML_FILE). */
 #include <stdio.h>

@@ -1,4 +1,4 @@
-/* plant_point_mass.c: plant_env back end for the 1-D point mass of tests/c/point_mass.h
+/* plant_point_mass.c: plant_env back end for the 1-D point mass of envs/point_mass.h
  * (known optimum; used by the closed-loop learning test). Episode k (0-based) is reset with
  * seed `seed + 1000003 * k`, like tfms3_train. */
 #include <math.h>

@@ -1,5 +1,5 @@
 # make/envs.mk - C hosts for Gymnasium HalfCheetah-v5 / Ant-v5 / Humanoid-v5 on the MuJoCo C API
-# (examples_c/envs/) and their tests (tests/c/test_gym_envs.c). Included from the top-level Makefile.
+# (envs/) and their tests (tests/c/test_gym_envs.c). Included from the top-level Makefile.
 #
 #   make envs             objects + $(BUILD)/envs/<variant>/libgym_envs.a
 #   make test-envs        tests against Debian's MuJoCo 2.2.2 (/usr/include/mujoco, -lmujoco)
@@ -16,7 +16,7 @@ MUJOCO_DIR ?=
 CC ?= cc
 ENVS_VARIANT ?= $(if $(MUJOCO_DIR),wheel,sys)
 ENVS_OUT = $(BUILD)/envs/$(ENVS_VARIANT)
-ENVS_SRCDIR := examples_c/envs
+ENVS_SRCDIR := envs
 ENVS_SRC := $(ENVS_SRCDIR)/gym_env.c $(ENVS_SRCDIR)/half_cheetah.c $(ENVS_SRCDIR)/ant.c $(ENVS_SRCDIR)/humanoid.c
 ENVS_HDR := $(ENVS_SRCDIR)/gym_env.h
 ENVS_OBJ = $(patsubst $(ENVS_SRCDIR)/%.c,$(ENVS_OUT)/%.o,$(ENVS_SRC))

@@ -17,7 +17,7 @@
 #                          the FMU loads it when its `checkpoint` parameter is empty
 #   FMU_STARTS             start-value overrides, e.g. "hidden_sizes=64,64 mode=1"
 #   FMI_INCLUDE            folder with fmi2Functions.h (default: the venv's fmpy/c-code)
-#   ENVS_DIR               the MuJoCo env sources (default examples_c/envs)
+#   ENVS_DIR               the MuJoCo env sources (default envs)
 #   FMU_ASSET_DIR          folder with the MJCF files (default $(BUILD)/assets, else the venv's
 #                          gymnasium assets), copied into the plants' resources/
 #   FMU_MUJOCO_PLANTS      MuJoCo plant FMUs to build: HalfCheetah (default), Ant, Humanoid
@@ -28,7 +28,7 @@ ACT_LOW ?= -1
 ACT_HIGH ?= 1
 CHECKPOINT ?=
 FMU_STARTS ?=
-ENVS_DIR ?= examples_c/envs
+ENVS_DIR ?= envs
 FMU_BUILD := $(BUILD)/fmu
 FMU_STAGE := $(FMU_BUILD)/stage
 FMU_SRC := fmu
@@ -102,9 +102,9 @@ $(eval $(call fmu_mujoco_plant,Humanoid,Humanoid-v5,humanoid.xml))
 
 $(FMU_STAGE)/PointMass/modelDescription.xml: $(FMU_SRC)/gen_fmu.py | fmu-check-deps
 	$(FMU_PY) $(FMU_SRC)/gen_fmu.py describe --kind point_mass --out-dir $(@D)
-$(FMU_STAGE)/PointMass/binaries/linux64/PointMass.so: $(FMU_STAGE)/PointMass/modelDescription.xml $(FMU_SRC)/plant.c $(FMU_SRC)/plant_point_mass.c $(FMU_SRC)/plant_env.h $(FMU_COMMON) tests/c/point_mass.h
+$(FMU_STAGE)/PointMass/binaries/linux64/PointMass.so: $(FMU_STAGE)/PointMass/modelDescription.xml $(FMU_SRC)/plant.c $(FMU_SRC)/plant_point_mass.c $(FMU_SRC)/plant_env.h $(FMU_COMMON) envs/point_mass.h
 	@mkdir -p $(@D)
-	$(CC) $(FMU_CFLAGS) -I$(FMU_STAGE)/PointMass -I$(FMU_SRC) -I$(FMI_INCLUDE) -Iinclude -Itests/c \
+	$(CC) $(FMU_CFLAGS) -I$(FMU_STAGE)/PointMass -I$(FMU_SRC) -I$(FMI_INCLUDE) -Iinclude -Ienvs \
 	  $(FMU_SRC)/plant.c $(FMU_SRC)/plant_point_mass.c $(FMU_SRC)/fmu_common.c $(FMU_LDFLAGS) -lm -o $@
 $(FMU_BUILD)/PointMass.fmu: $(FMU_STAGE)/PointMass/binaries/linux64/PointMass.so
 	$(FMU_PY) $(FMU_SRC)/gen_fmu.py pack --dir $(FMU_STAGE)/PointMass --out $@

@@ -1,6 +1,6 @@
 /*
  * test_gym_envs.c - conformance and behaviour tests for the C Gymnasium v5 MuJoCo hosts
- * (examples_c/envs/). Built by make/envs.mk against Debian's MuJoCo 2.2.2 (default) or the
+ * (envs/). Built by make/envs.mk against Debian's MuJoCo 2.2.2 (default) or the
  * mujoco wheel's C library (MUJOCO_DIR=...).
  *
  * usage: test_gym_envs [ASSETS_DIR [GOLDEN_DIR]]   (defaults: build/assets tests/golden/gym)
@@ -12,7 +12,7 @@
  *   - same MuJoCo major version as the recording (wheel build): all tasks, all steps <= 1e-9;
  *   - MuJoCo 2.2.x: HalfCheetah <= 1e-6 over 50 steps; Ant and Humanoid must match at the first
  *     step (<= FIRST_STEP_TOL_222) and their drift afterwards is printed, not asserted (contact
- *     margins combine differently in 2.2, see docs/gymnasium-v5-envs.md).
+ *     margins combine differently in 2.2, see docs/mujoco-c-envs.md).
  * The output ends with "N passed, N failed"; the exit status is non-zero on any failure.
  */
 #include <math.h>

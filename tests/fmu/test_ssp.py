@@ -78,7 +78,7 @@ def _u01(state):
 
 
 def point_mass_optimal_return(seed):
-    """Return of the optimal policy (full speed toward 0) from the reset seed (tests/c/point_mass.h)."""
+    """Return of the optimal policy (full speed toward 0) from the reset seed (envs/point_mass.h)."""
     x, ret = 2.0 * _u01(seed) - 1.0, 0.0
     for _ in range(50):
         x = min(2.0, max(-2.0, x + 0.1 * min(1.0, max(-1.0, -x / 0.1))))
