@@ -5,7 +5,7 @@
  *
  * usage: test_gym_envs [ASSETS_DIR [GOLDEN_DIR]]   (defaults: build/assets tests/golden/gym)
  *
- * Conformance: each golden file (scripts/record_gym_golden.py, gymnasium 1.4.0 on the wheel's
+ * Conformance: each golden file (tests/golden/gym/record.py, gymnasium 1.4.0 on the wheel's
  * MuJoCo) gives the post-reset state and an action sequence; the C env starts from that state,
  * replays the actions and is compared step by step with error = |c - g| / max(1, |g|) over the
  * observation, reward, x_velocity and x_position, and exactly on terminated/truncated.

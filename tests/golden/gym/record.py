@@ -1,9 +1,11 @@
 #!/usr/bin/env python3
 """Record Gymnasium v5 reference trajectories for the C MuJoCo hosts (tests/c/test_gym_envs.c).
 
+The golden files it writes live next to it (tests/golden/gym/*.txt).
+
 Run by hand in the project venv (scripts/setup.sh creates it):
 
-    .venv/bin/python scripts/record_gym_golden.py [--steps 60] [--out tests/golden/gym]
+    .venv/bin/python tests/golden/gym/record.py [--steps 60] [--out tests/golden/gym]
 
 For each of HalfCheetah-v5, Ant-v5 and Humanoid-v5 (gym.make, default arguments, so the
 TimeLimit wrapper and no action clipping) it resets with a fixed seed, records the post-reset
@@ -46,7 +48,7 @@ def record(env_id, seed, steps, out_dir):
     high = env.action_space.high.astype(np.float64)
     rng = np.random.default_rng(1000 + seed)
     lines = [
-        "# Gymnasium reference trajectory recorded by scripts/record_gym_golden.py",
+        "# Gymnasium reference trajectory recorded by tests/golden/gym/record.py",
         "env %s" % env_id,
         "gymnasium %s" % gym.__version__,
         "mujoco %s" % mujoco.__version__,
@@ -81,7 +83,7 @@ def record(env_id, seed, steps, out_dir):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--steps", type=int, default=60)
-    ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "..", "tests", "golden", "gym"))
+    ap.add_argument("--out", default=os.path.dirname(os.path.abspath(__file__)))
     args = ap.parse_args()
     os.makedirs(args.out, exist_ok=True)
     for env_id, seed in TASKS:
