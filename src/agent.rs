@@ -15,25 +15,24 @@ use crate::replay_buffer::{Batch, ReplayBuffer};
 use crate::rng::Rng;
 use crate::td3::Td3;
 
-/// Counters, reported everywhere progress is reported.
+/// Counters, reported everywhere progress is reported (the C ABI's `tfms3_stats`
+/// documents each): training transitions taken and stored, env steps spent in search
+/// rollouts (held-out checks included), finished episodes, TD3 iterations, actor updates,
+/// completed search rounds, and the return and length of the last finished episode.
+/// Grouped here by topic; the C struct keeps its historical order.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Stats {
-    /// Training transitions taken (and stored).
+    // Training.
     pub env_steps: u64,
-    /// Environment steps spent in search rollouts (held-out checks included).
-    pub search_env_steps: u64,
-    /// Finished training episodes.
-    pub episodes: u64,
-    /// TD3 iterations (critic updates) done.
     pub updates: u64,
-    /// Actor updates done.
     pub actor_updates: u64,
-    /// Search rounds completed.
-    pub search_rounds: u64,
-    /// Return of the last finished training episode (0 before the first).
+    // Episodes.
+    pub episodes: u64,
     pub last_episode_return: f64,
-    /// Length of the last finished training episode.
     pub last_episode_length: u64,
+    // Search.
+    pub search_rounds: u64,
+    pub search_env_steps: u64,
 }
 
 /// The episode in progress.
@@ -47,23 +46,15 @@ pub struct Episode {
     pub len: u64,
 }
 
-/// One finished training episode.
+/// One finished training episode: its return and length, whether it ended by termination
+/// (else by truncation or a search round), and the counters after its last transition
+/// (`stats.episodes` is its index, 1 = first).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct EpisodeInfo {
-    /// Training env steps after the episode's last transition.
-    pub env_step: u64,
-    /// Index of the episode (1 = first).
-    pub episode: u64,
-    /// Undiscounted return.
     pub episode_return: f64,
-    /// Number of transitions.
     pub length: u64,
-    /// Whether it ended by termination (else by truncation or a search round).
     pub terminated: bool,
-    /// Environment steps spent in search rollouts so far.
-    pub search_env_steps: u64,
-    /// Search rounds completed so far.
-    pub search_rounds: u64,
+    pub stats: Stats,
 }
 
 #[derive(Clone, Debug)]
@@ -209,15 +200,7 @@ impl Agent {
         self.stats.episodes += 1;
         self.stats.last_episode_return = ep.ret;
         self.stats.last_episode_length = ep.len;
-        EpisodeInfo {
-            env_step: self.stats.env_steps,
-            episode: self.stats.episodes,
-            episode_return: ep.ret,
-            length: ep.len,
-            terminated,
-            search_env_steps: self.stats.search_env_steps,
-            search_rounds: self.stats.search_rounds,
-        }
+        EpisodeInfo { episode_return: ep.ret, length: ep.len, terminated, stats: self.stats }
     }
 
     /// Abandon the episode in progress (nothing is stored).

@@ -20,7 +20,7 @@ use crate::agent::{to_f32, Agent, Episode, EpisodeInfo, Stats};
 use crate::config::{Config, Variant};
 use crate::env::Env;
 use crate::error::{Error, Result};
-use crate::search::{schedule, RoundResult, SearchState};
+use crate::search::{schedule, RoundOutcome, SearchState};
 
 /// TD3 and its search state: everything a checkpoint holds.
 pub struct Learner {
@@ -154,7 +154,7 @@ impl Learner {
     }
 
     /// Run one search round now (co-simulation mode, or on request) with rollouts in `env`.
-    pub fn search_round(&mut self, env: &mut dyn Env) -> Result<RoundResult> {
+    pub fn search_round(&mut self, env: &mut dyn Env) -> Result<RoundOutcome> {
         self.search.run_round(&mut self.agent, env)
     }
 

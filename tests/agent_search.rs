@@ -137,9 +137,9 @@ fn variants_spend_exactly_their_budget_and_apply_theta_star() {
         assert_eq!(r.rollouts, 10, "{v}");
         assert_eq!(env.steps - steps, 10, "{v}: exactly the budget");
         assert_eq!(a.stats().search_env_steps, 10);
-        let (best, y0, base) = (r.best_return.unwrap(), r.y0.unwrap(), r.base_return.unwrap());
+        let (best, y0, base) = (r.y_best.unwrap(), r.y0.unwrap(), r.base_return.unwrap());
         assert!(best >= y0 && y0 >= base, "{v}: {r:?}");
-        assert!(r.accepted);
+        assert_eq!(r.accepted, Some(true));
         // The actor took theta*; target and Adam moments are unchanged.
         assert_eq!(a.agent.td3.actor_target, target);
         assert_eq!(a.agent.td3.actor_opt.m, m);
@@ -164,7 +164,7 @@ fn guided_search_improves_on_the_center() {
     let mut gains = 0;
     for _ in 0..5 {
         let r = a.search_round(&mut env).unwrap();
-        if r.best_return > r.base_return {
+        if r.y_best > r.base_return {
             gains += 1;
         }
     }
@@ -204,8 +204,8 @@ fn holdout_and_validated_accept() {
     let r = a.search_round(&mut env).unwrap();
     assert!(r.holdout_base.unwrap().is_finite() && r.holdout_best.unwrap().is_finite());
     assert_eq!(r.env_steps, 10 + 2 * 5);
-    assert_eq!(r.accepted, r.holdout_best > r.holdout_base);
-    if !r.accepted {
+    assert_eq!(r.accepted, Some(r.holdout_best > r.holdout_base));
+    if r.accepted != Some(true) {
         assert_eq!(a.agent.td3.actor, before);
     }
 }

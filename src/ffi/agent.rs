@@ -84,13 +84,13 @@ impl From<&Stats> for tfms3_stats {
 impl From<&EpisodeInfo> for tfms3_episode_info {
     fn from(e: &EpisodeInfo) -> Self {
         tfms3_episode_info {
-            env_step: e.env_step,
-            episode: e.episode,
+            env_step: e.stats.env_steps,
+            episode: e.stats.episodes,
             episode_return: e.episode_return,
             length: e.length,
             terminated: e.terminated,
-            search_env_steps: e.search_env_steps,
-            search_rounds: e.search_rounds,
+            search_env_steps: e.stats.search_env_steps,
+            search_rounds: e.stats.search_rounds,
         }
     }
 }

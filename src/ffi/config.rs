@@ -119,6 +119,25 @@ fn choice<T: Choice>(key: &str, v: u32) -> Result<T> {
     T::from_index(v as usize).ok_or_else(|| Error::invalid(format!("{key}: {v} is not one of 0..{} ({})", T::NAMES.len(), T::NAMES.join(", "))))
 }
 
+/// Build `$to` from `$from`: the fields with the same name and type in both structs are
+/// copied, the others are given in braces.
+macro_rules! mirror {
+    ($from:ident => $to:ident { $($rest:tt)* }) => {
+        $to {
+            seed: $from.seed, start_steps: $from.start_steps, batch_size: $from.batch_size, gamma: $from.gamma,
+            tau: $from.tau, lr_actor: $from.lr_actor, lr_critic: $from.lr_critic, policy_noise: $from.policy_noise,
+            noise_clip: $from.noise_clip, policy_delay: $from.policy_delay, expl_noise: $from.expl_noise,
+            buffer_size: $from.buffer_size, search_start: $from.search_start, search_period: $from.search_period,
+            subspace_rank: $from.subspace_rank, grad_window: $from.grad_window, grad_stride: $from.grad_stride,
+            context_size: $from.context_size, inner_iters: $from.inner_iters, candidates: $from.candidates,
+            trust_radius: $from.trust_radius, sample_sigma: $from.sample_sigma,
+            episodes_per_candidate: $from.episodes_per_candidate, holdout_episodes: $from.holdout_episodes,
+            tabpfn_n_estimators: $from.tabpfn_n_estimators, tabpfn_threads: $from.tabpfn_threads,
+            $($rest)*
+        }
+    };
+}
+
 impl TryFrom<&tfms3_config> for Config {
     type Error = Error;
     /// Validates every field (a struct filled in by hand from C may hold anything).
@@ -128,44 +147,18 @@ impl TryFrom<&tfms3_config> for Config {
         }
         let n = c.tabpfn_model.iter().position(|&b| b == 0).ok_or_else(|| Error::invalid("tabpfn_model: path is not NUL-terminated"))?;
         let path: Vec<u8> = c.tabpfn_model[..n].iter().map(|&b| b as u8).collect();
-        let cfg = Config {
-            seed: c.seed,
-            start_steps: c.start_steps,
-            batch_size: c.batch_size,
-            gamma: c.gamma,
-            tau: c.tau,
-            lr_actor: c.lr_actor,
-            lr_critic: c.lr_critic,
-            policy_noise: c.policy_noise,
-            noise_clip: c.noise_clip,
-            policy_delay: c.policy_delay,
-            expl_noise: c.expl_noise,
+        let cfg = mirror!(c => Config {
             hidden_sizes: c.hidden_sizes[..c.num_hidden as usize].to_vec(),
-            buffer_size: c.buffer_size,
             variant: choice::<Variant>("variant", c.variant)?,
             surrogate: choice::<SurrogateKind>("surrogate", c.surrogate)?,
-            search_start: c.search_start,
-            search_period: c.search_period,
-            subspace_rank: c.subspace_rank,
-            grad_window: c.grad_window,
-            grad_stride: c.grad_stride,
-            context_size: c.context_size,
-            inner_iters: c.inner_iters,
-            candidates: c.candidates,
-            trust_radius: c.trust_radius,
-            sample_sigma: c.sample_sigma,
-            episodes_per_candidate: c.episodes_per_candidate,
             common_seed: match c.common_seed {
                 0 => false,
                 1 => true,
                 v => return Err(Error::invalid(format!("common_seed: {v} must be 0 or 1"))),
             },
-            holdout_episodes: c.holdout_episodes,
             accept: choice::<Accept>("accept", c.accept)?,
-            tabpfn_n_estimators: c.tabpfn_n_estimators,
-            tabpfn_threads: c.tabpfn_threads,
             tabpfn_model: String::from_utf8(path).map_err(|_| Error::invalid("tabpfn_model: path is not valid UTF-8"))?,
-        };
+        });
         cfg.validate()?;
         Ok(cfg)
     }
@@ -179,41 +172,15 @@ impl From<&Config> for tfms3_config {
         for (d, s) in tabpfn_model.iter_mut().zip(c.tabpfn_model.as_bytes()) {
             *d = *s as c_char;
         }
-        tfms3_config {
-            seed: c.seed,
-            start_steps: c.start_steps,
-            batch_size: c.batch_size,
-            policy_delay: c.policy_delay,
-            gamma: c.gamma,
-            tau: c.tau,
-            lr_actor: c.lr_actor,
-            lr_critic: c.lr_critic,
-            policy_noise: c.policy_noise,
-            noise_clip: c.noise_clip,
-            expl_noise: c.expl_noise,
+        mirror!(c => tfms3_config {
             hidden_sizes,
             num_hidden: c.hidden_sizes.len() as u32,
-            buffer_size: c.buffer_size,
             variant: c.variant.index() as u32,
             surrogate: c.surrogate.index() as u32,
-            search_start: c.search_start,
-            search_period: c.search_period,
-            subspace_rank: c.subspace_rank,
-            grad_window: c.grad_window,
-            grad_stride: c.grad_stride,
-            context_size: c.context_size,
-            inner_iters: c.inner_iters,
-            candidates: c.candidates,
-            trust_radius: c.trust_radius,
-            sample_sigma: c.sample_sigma,
-            episodes_per_candidate: c.episodes_per_candidate,
             common_seed: c.common_seed as u32,
-            holdout_episodes: c.holdout_episodes,
             accept: c.accept.index() as u32,
-            tabpfn_n_estimators: c.tabpfn_n_estimators,
-            tabpfn_threads: c.tabpfn_threads,
             tabpfn_model,
-        }
+        })
     }
 }
 

@@ -3,7 +3,7 @@
 use super::agent::{agent_mut, tfms3_agent};
 use super::env::{env_ref, tfms3_env};
 use super::{cstr, guard, guard_or_default, tfms3_status};
-use crate::search::RoundResult;
+use crate::search::RoundOutcome;
 use std::ffi::c_char;
 
 /// Outcome of one search round.
@@ -30,15 +30,15 @@ pub struct tfms3_search_result {
     pub rank: u32,
 }
 
-impl From<&RoundResult> for tfms3_search_result {
+impl From<&RoundOutcome> for tfms3_search_result {
     /// Values that were not measured are NaN.
-    fn from(r: &RoundResult) -> Self {
+    fn from(r: &RoundOutcome) -> Self {
         let nan = |x: Option<f64>| x.unwrap_or(f64::NAN);
         tfms3_search_result {
             base_return: nan(r.base_return),
             y0: nan(r.y0),
-            best_return: nan(r.best_return),
-            accepted: r.accepted,
+            best_return: nan(r.y_best),
+            accepted: r.accepted.unwrap_or(false),
             rollouts: r.rollouts as u32,
             env_steps: r.env_steps,
             holdout_base: nan(r.holdout_base),

@@ -23,5 +23,5 @@ pub use gp::GpSurrogate;
 pub use gradient_history::GradientHistory;
 pub use sampler::GaussianSampler;
 pub use search_round::{run_round, IterationRecord, RoundOutcome, RoundTimes, SearchParams};
-pub use state::{RoundResult, SearchState};
+pub use state::SearchState;
 pub use subspace::{Subspace, SubspaceMethod};

@@ -203,6 +203,8 @@ pub struct RoundOutcome {
     pub holdout_best: Option<f64>,
     /// Whether the agent took theta* (filled by the agent, e.g. by the `accept` rule).
     pub accepted: Option<bool>,
+    /// Environment steps the round spent, held-out checks included (filled by the agent).
+    pub env_steps: u64,
 }
 
 fn argmax(v: &[f64]) -> Option<usize> {
@@ -256,6 +258,7 @@ pub fn run_round(
         holdout_base: None,
         holdout_best: None,
         accepted: None,
+        env_steps: 0,
     };
     if params.variant == Variant::Td3 {
         out.times.total_s = t_start.elapsed().as_secs_f64() + out.times.svd_s;

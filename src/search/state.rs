@@ -31,29 +31,6 @@ use crate::surrogate::Surrogate;
 use std::io::Write as _;
 use std::time::Instant;
 
-/// What one round did, for the host.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct RoundResult {
-    /// J(theta_base): return of the center candidate z = 0 (the pre-search policy).
-    pub base_return: Option<f64>,
-    /// y0: best return of the initial context.
-    pub y0: Option<f64>,
-    /// Best evaluated return of the round.
-    pub best_return: Option<f64>,
-    /// Whether the actor took theta* (always with `accept = best`).
-    pub accepted: bool,
-    /// Rollouts (candidates evaluated) in the round.
-    pub rollouts: usize,
-    /// Environment steps spent by the round (held-out checks included).
-    pub env_steps: u64,
-    /// Held-out mean return of theta_base (None when `holdout_episodes` = 0).
-    pub holdout_base: Option<f64>,
-    /// Held-out mean return of theta* (None when `holdout_episodes` = 0).
-    pub holdout_best: Option<f64>,
-    /// Effective subspace rank used (<= subspace_rank when the gradients are rank deficient).
-    pub rank: usize,
-}
-
 /// The search half of a learner. Saved in checkpoints: the RNG, the due flag and the
 /// gradient history; the log destination and the surrogates (re-conditioned from scratch
 /// at every iteration) are not.
@@ -137,7 +114,7 @@ impl SearchState {
     }
 
     /// Run one round now (Algorithm 2 with the agent's rollouts as J).
-    pub fn run_round(&mut self, agent: &mut Agent, env: &mut dyn Env) -> Result<RoundResult> {
+    pub fn run_round(&mut self, agent: &mut Agent, env: &mut dyn Env) -> Result<RoundOutcome> {
         let cfg = agent.cfg.clone();
         if cfg.variant == Variant::Td3 {
             return Err(Error::state("variant td3 has no search round (set variant to tfms3, oneshot or random)"));
@@ -227,6 +204,7 @@ impl SearchState {
             Accept::Best => true,
         };
         outcome.accepted = Some(accepted);
+        outcome.env_steps = spent;
         if accepted {
             agent.td3.actor.copy_from_slice(&outcome.theta_star);
         }
@@ -235,18 +213,8 @@ impl SearchState {
         agent.stats.search_rounds += 1;
         self.due = false;
         let wall = t0.elapsed().as_secs_f64();
-        self.log(agent, &outcome, spent, wall)?;
-        Ok(RoundResult {
-            base_return: outcome.base_return,
-            y0: outcome.y0,
-            best_return: outcome.y_best,
-            accepted,
-            rollouts: outcome.rollouts,
-            env_steps: spent,
-            holdout_base: outcome.holdout_base,
-            holdout_best: outcome.holdout_best,
-            rank: outcome.rank,
-        })
+        self.log(agent, &outcome, wall)?;
+        Ok(outcome)
     }
 
     fn append_log(&self, line: &str) -> Result<()> {
@@ -259,7 +227,7 @@ impl SearchState {
         f.write_all(line.as_bytes()).map_err(|e| Error::io(format!("search log {}: {e}", path.display())))
     }
 
-    fn log(&self, agent: &Agent, outcome: &RoundOutcome, spent: u64, wall: f64) -> Result<()> {
+    fn log(&self, agent: &Agent, outcome: &RoundOutcome, wall: f64) -> Result<()> {
         if self.log_path.is_none() {
             return Ok(());
         }
@@ -267,9 +235,10 @@ impl SearchState {
         if line.ends_with('}') {
             line.pop();
             line.push_str(&format!(
-                ",\"round\":{},\"round_env_steps\":{spent},\"train_env_steps\":{},\"search_env_steps\":{},\
+                ",\"round\":{},\"round_env_steps\":{},\"train_env_steps\":{},\"search_env_steps\":{},\
                  \"episodes_per_candidate\":{},\"common_seed\":{},\"wall_s\":{wall:?}}}",
                 agent.stats.search_rounds,
+                outcome.env_steps,
                 agent.stats.env_steps,
                 agent.stats.search_env_steps,
                 agent.cfg.episodes_per_candidate,
