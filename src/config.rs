@@ -311,8 +311,7 @@ impl Key {
             Field::Bool { set, .. } => set(c, parse_bool(k, value)?),
             Field::Choice { names, set, .. } => set(c, parse_choice(k, value, names)?),
             Field::Widths { max_len, lo, hi, set, .. } => {
-                let parts: Vec<&str> =
-                    value.split(|ch| ch == ',' || ch == 'x' || ch == ' ').filter(|s| !s.is_empty()).collect();
+                let parts: Vec<&str> = value.split(|ch| ch == ',' || ch == 'x' || ch == ' ').filter(|s| !s.is_empty()).collect();
                 if parts.is_empty() || parts.len() > *max_len {
                     return Err(Error::invalid(format!("{k}: '{value}' must list 1 to {max_len} widths, e.g. \"256,256\"")));
                 }
@@ -482,8 +481,16 @@ mod tests {
         }
         // And a non-default value of every key, through set -> get -> set.
         let mut e = Config::default();
-        for (k, v) in [("seed", "7"), ("gamma", "0.5"), ("hidden_sizes", "64,32,16"), ("variant", "random"),
-                       ("common_seed", "false"), ("accept", "validated"), ("tabpfn_model", "/x/y.ckpt"), ("trust_radius", "0.25")] {
+        for (k, v) in [
+            ("seed", "7"),
+            ("gamma", "0.5"),
+            ("hidden_sizes", "64,32,16"),
+            ("variant", "random"),
+            ("common_seed", "false"),
+            ("accept", "validated"),
+            ("tabpfn_model", "/x/y.ckpt"),
+            ("trust_radius", "0.25"),
+        ] {
             e.set(k, v).unwrap();
         }
         let mut f = Config::default();

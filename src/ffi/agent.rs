@@ -65,7 +65,6 @@ pub struct tfms3_episode_info {
     pub search_rounds: u64,
 }
 
-
 impl From<&Stats> for tfms3_stats {
     fn from(s: &Stats) -> Self {
         tfms3_stats {

@@ -2,7 +2,7 @@
 //! both ways and the `tfms3_config_*` functions. The struct is passed by value; a host
 //! may fill it by hand, so every conversion into the core validates.
 
-use super::{cstr, guard, out_ref, write_str, tfms3_status};
+use super::{cstr, guard, out_ref, tfms3_status, write_str};
 use crate::config::{Accept, Choice, Config, SurrogateKind, Variant, MAX_HIDDEN_LAYERS, MAX_PATH_BYTES};
 use crate::error::{Error, Result};
 use std::ffi::c_char;
@@ -116,7 +116,8 @@ const _: () = assert!(TFMS3_MAX_HIDDEN == MAX_HIDDEN_LAYERS && TFMS3_PATH_MAX ==
 /// A C enum value (`TFMS3_VARIANT_*` etc.) as the core enum: the values are the
 /// positions in the core's name list (a test checks the constants).
 fn choice<T: Choice>(key: &str, v: u32) -> Result<T> {
-    T::from_index(v as usize).ok_or_else(|| Error::invalid(format!("{key}: {v} is not one of 0..{} ({})", T::NAMES.len(), T::NAMES.join(", "))))
+    T::from_index(v as usize)
+        .ok_or_else(|| Error::invalid(format!("{key}: {v} is not one of 0..{} ({})", T::NAMES.len(), T::NAMES.join(", "))))
 }
 
 /// Build `$to` from `$from`: the fields with the same name and type in both structs are
@@ -145,7 +146,11 @@ impl TryFrom<&tfms3_config> for Config {
         if c.num_hidden == 0 || c.num_hidden as usize > TFMS3_MAX_HIDDEN {
             return Err(Error::invalid(format!("hidden_sizes: needs 1 to {TFMS3_MAX_HIDDEN} layers, got {}", c.num_hidden)));
         }
-        let n = c.tabpfn_model.iter().position(|&b| b == 0).ok_or_else(|| Error::invalid("tabpfn_model: path is not NUL-terminated"))?;
+        let n = c
+            .tabpfn_model
+            .iter()
+            .position(|&b| b == 0)
+            .ok_or_else(|| Error::invalid("tabpfn_model: path is not NUL-terminated"))?;
         let path: Vec<u8> = c.tabpfn_model[..n].iter().map(|&b| b as u8).collect();
         let cfg = mirror!(c => Config {
             hidden_sizes: c.hidden_sizes[..c.num_hidden as usize].to_vec(),
@@ -272,8 +277,12 @@ mod tests {
 
     #[test]
     fn constants_are_the_core_positions() {
-        for (c, v) in [(TFMS3_VARIANT_TD3, Variant::Td3), (TFMS3_VARIANT_TFMS3, Variant::Tfms3),
-                       (TFMS3_VARIANT_ONESHOT, Variant::Oneshot), (TFMS3_VARIANT_RANDOM, Variant::Random)] {
+        for (c, v) in [
+            (TFMS3_VARIANT_TD3, Variant::Td3),
+            (TFMS3_VARIANT_TFMS3, Variant::Tfms3),
+            (TFMS3_VARIANT_ONESHOT, Variant::Oneshot),
+            (TFMS3_VARIANT_RANDOM, Variant::Random),
+        ] {
             assert_eq!(c as usize, v.index());
         }
         assert_eq!(TFMS3_SURROGATE_TABPFN as usize, SurrogateKind::Tabpfn.index());
@@ -285,7 +294,8 @@ mod tests {
     #[test]
     fn round_trip_through_the_c_struct() {
         let mut core = Config::default();
-        for (k, v) in [("hidden_sizes", "64,32,16"), ("variant", "oneshot"), ("common_seed", "off"), ("tabpfn_model", "/m.ckpt")] {
+        for (k, v) in [("hidden_sizes", "64,32,16"), ("variant", "oneshot"), ("common_seed", "off"), ("tabpfn_model", "/m.ckpt")]
+        {
             core.set(k, v).unwrap();
         }
         let c = tfms3_config::from(&core);

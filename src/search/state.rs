@@ -134,7 +134,8 @@ impl SearchState {
             return Err(Error::invalid("accept = validated needs holdout_episodes > 0"));
         }
         let t0 = Instant::now();
-        let basis = Subspace::from_history(self.grad_history.as_ref().unwrap(), cfg.subspace_rank as usize, SubspaceMethod::Gram)?;
+        let basis =
+            Subspace::from_history(self.grad_history.as_ref().unwrap(), cfg.subspace_rank as usize, SubspaceMethod::Gram)?;
         let params = SearchParams::from_config(&cfg);
         let theta_base = agent.td3.actor.clone();
         let mut rng = self.rng.clone();
