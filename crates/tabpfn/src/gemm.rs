@@ -211,7 +211,7 @@ fn strips_portable(c: &mut [f32], ldc: usize, a: &[f32], lda: usize, n_strips: u
                 dst.copy_from_slice(&acc[..bl.nc]);
             }
             if bl.gelu {
-                super::model::kernels::gelu_inline(dst);
+                crate::simd::gelu_inline(dst);
             }
         }
     });
@@ -284,7 +284,7 @@ mod avx512 {
             _mm512_mask_storeu_ps(dst, m0, v0);
             _mm512_mask_storeu_ps(dst.add(16), m1, v1);
             if gelu {
-                crate::tabpfn::model::kernels::gelu_inline(std::slice::from_raw_parts_mut(dst, nc));
+                crate::simd::gelu_inline(std::slice::from_raw_parts_mut(dst, nc));
             }
         }
     }
@@ -492,7 +492,7 @@ mod avx2 {
                 dst.copy_from_slice(&tmp[..nc]);
             }
             if gelu {
-                crate::tabpfn::model::kernels::gelu_inline(dst);
+                crate::simd::gelu_inline(dst);
             }
         }
     }
@@ -551,7 +551,7 @@ mod tests {
                             Epilogue::Add => x + c0[i * ldc + j] as f64,
                             Epilogue::Gelu => {
                                 let mut v = [x as f32];
-                                crate::tabpfn::model::kernels::gelu_inline(&mut v);
+                                crate::simd::gelu_inline(&mut v);
                                 v[0] as f64
                             }
                         };

@@ -1,17 +1,77 @@
-//! TabPFN v2 regressor in pure Rust: the `torch.save` checkpoint loader (`checkpoint`,
-//! `pickle`), the `PerFeatureTransformer` forward pass (`model`, with `torch_randn` for
-//! the feature positional embedding), the official preprocessing pipeline (`preprocess`,
-//! `numpy_rng`), the ensemble regressor (`regressor`) and where the weights come from
-//! (`weights`). See /work/shared/docs/tabpfn-v2-spec.md for the reference behaviour.
+//! # tabpfn-v2
+//!
+//! A pure-Rust port of the inference of the **TabPFN v2 regressor** as the official
+//! [`tabpfn`](https://github.com/PriorLabs/TabPFN) package 2.2.1 runs it — no libtorch,
+//! no Python, no GPU. It reads the official `tabpfn-v2-regressor.ckpt` (a `torch.save`
+//! archive) and reproduces `TabPFNRegressor.fit` / `.predict` with the package's defaults:
+//!
+//! * the checkpoint loader: the zip archive and an allow-list unpickler in the spirit of
+//!   `torch.load(weights_only=True)`, bounded against hostile input;
+//! * the model forward, [`TabPfnModel::forward`]: `PerFeatureTransformer` ("base"
+//!   architecture) in f32, weights looked up by their official state-dict names, the
+//!   feature positional embedding drawn with a port of `torch.randn` (CPU Mersenne
+//!   Twister);
+//! * the ensemble, [`TabPfnRegressor`]: the member configurations drawn from
+//!   `random_state` with a port of `numpy.random.Generator` (PCG64), each member's
+//!   preprocessing (quantile transformer + truncated SVD or Yeo-Johnson power transform,
+//!   safe standard scaler, fingerprint feature, feature shuffle, target transform) and the
+//!   bar-distribution post-processing (border translation, averaging, mean, median,
+//!   quantiles).
+//!
+//! Bit-faithful where that is possible: the preprocessing follows numpy / scipy /
+//! scikit-learn's floating-point order (pairwise sums, Brent's method), so the member
+//! matrices are bit-identical to the official ones computed with numpy's libm code paths
+//! (the truncated-SVD columns are the correctly rounded exact values, ARPACK's are within
+//! ~3e-14 of them), and the golden tests of this crate check the model forward and the
+//! end-to-end predictions against outputs recorded from tabpfn 2.2.1.
+//!
+//! Not ported: the classifier, categorical-feature inference
+//! ([`official_categorical_columns`] tells when the official package would infer some),
+//! string columns, row subsampling, fine-tuning.
+//!
+//! ```no_run
+//! use std::sync::Arc;
+//! use tabpfn_v2::{weights, RegressorConfig, TabPfnModel, TabPfnRegressor};
+//!
+//! # fn main() -> tabpfn_v2::Result<()> {
+//! let path = weights::resolve_model_path(None)?; // never downloads
+//! let model = Arc::new(TabPfnModel::load(&path)?);
+//! let mut reg = TabPfnRegressor::new(model, RegressorConfig::default());
+//! let (x_train, y_train) = (vec![0.0, 1.0, 1.0, 0.5, 2.0, 0.2], vec![1.0, 2.0, 3.0]);
+//! reg.fit(&x_train, &y_train, 2)?; // 3 rows x 2 features, row-major
+//! let out = reg.predict(&[1.5, 0.3])?;
+//! println!("mean {} median {} q10 {}", out.mean[0], out.median[0], out.quantiles[0][0]);
+//! # Ok(())
+//! # }
+//! ```
 
-pub mod checkpoint;
+mod checkpoint;
+mod error;
 mod gemm;
-pub mod model;
-pub mod numpy_rng;
-pub mod pickle;
-pub mod preprocess;
-pub mod regressor;
-pub mod torch_randn;
+mod model;
+mod numpy_rng;
+mod pickle;
+mod preprocess;
+mod regressor;
+mod simd;
+mod torch_randn;
 pub mod weights;
 
+pub use error::{Error, ErrorKind, Result};
 pub use model::{TabPfnConfig, TabPfnModel};
+pub use regressor::{official_categorical_columns, RegressorConfig, RegressorOutput, TabPfnRegressor, QUANTILES};
+
+/// Not part of the supported API: the ported building blocks that this crate's golden
+/// tests check one by one (archive reader, random number generators, preprocessing steps,
+/// ensemble internals). They may change in any release.
+#[doc(hidden)]
+pub mod internals {
+    pub use crate::checkpoint::ZipArchive;
+    pub use crate::numpy_rng::NumpyGenerator;
+    pub use crate::preprocess::{
+        fingerprint_hash, fingerprint_test, fingerprint_train, ColumnSource, FeatureTransform, FittedMember, Matrix,
+        MemberSpec,
+    };
+    pub use crate::regressor::{ensemble_members, standardize_target, FittedEnsemble, MemberBorders};
+    pub use crate::torch_randn::randn;
+}

@@ -3,7 +3,7 @@
 //! tuple, list, dict), `collections.OrderedDict`, tensors rebuilt by
 //! `torch._utils._rebuild_tensor_v2` and typed storages referenced by persistent id are
 //! accepted. Any other `GLOBAL`, any opcode outside the supported set, and any malformed
-//! input is refused with a `TFMS3_CORRUPT_FILE` error naming the offending item.
+//! input is refused with an `ErrorKind::Corrupt` error naming the offending item.
 //!
 //! Values live in a flat arena ([`Pickle::nodes`]) and containers refer to their children by
 //! index, so the memo (`BINPUT`/`BINGET`) shares structure in O(1), self-referencing or
@@ -32,15 +32,6 @@ pub enum DType {
 }
 
 impl DType {
-    /// Size of one element in bytes.
-    pub fn size(self) -> usize {
-        match self {
-            DType::F64 | DType::I64 => 8,
-            DType::F32 | DType::I32 => 4,
-            DType::F16 | DType::BF16 | DType::I16 => 2,
-            DType::I8 | DType::U8 | DType::Bool => 1,
-        }
-    }
     fn from_storage_class(name: &str) -> Option<DType> {
         Some(match name {
             "FloatStorage" => DType::F32,

@@ -19,10 +19,9 @@
 use std::sync::Arc;
 
 use crate::error::{check_finite, Error, Result};
-use crate::surrogate::{Prediction, Surrogate};
-use crate::tabpfn::model::TabPfnModel;
-use crate::tabpfn::numpy_rng::NumpyGenerator;
-use crate::tabpfn::preprocess::{FeatureTransform, FittedMember, Matrix, MemberSpec};
+use crate::model::TabPfnModel;
+use crate::numpy_rng::NumpyGenerator;
+use crate::preprocess::{FeatureTransform, FittedMember, Matrix, MemberSpec};
 
 /// Quantile levels reported by [`RegressorOutput::quantiles`] (tabpfn's default list).
 pub const QUANTILES: [f64; 9] = [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9];
@@ -196,6 +195,7 @@ pub fn transform_borders(z_borders: &[f32], inverse: impl Fn(f64) -> f64) -> Mem
     MemberBorders { borders: b, cancel }
 }
 
+#[cfg(test)] // used by the unit tests only
 /// Softmax of one logit row (entries at −inf get probability 0).
 fn softmax(logits: &[f64]) -> Vec<f64> {
     let m = logits.iter().copied().fold(f64::NEG_INFINITY, f64::max);
@@ -248,6 +248,7 @@ impl TranslationPlan {
         TranslationPlan { slots, fixed }
     }
 
+    #[cfg(test)] // used by the unit tests only
     /// Bucket probabilities on the target borders given logits on the source borders
     /// (`translate_probs_across_borders`). `so_far` is scratch space of len num_buckets.
     pub fn apply(&self, logits: &[f64], so_far: &mut Vec<f64>) -> Vec<f64> {
@@ -283,6 +284,7 @@ impl TranslationPlan {
     }
 }
 
+#[cfg(test)] // used by the unit tests only
 /// `translate_probs_across_borders(logits, frm, to)`: probabilities of the buckets `to`
 /// under the bar distribution (`logits`, borders `frm`).
 pub fn translate_probs_across_borders(logits: &[f64], frm: &[f64], to: &[f64]) -> Vec<f64> {
@@ -312,6 +314,7 @@ pub fn bar_mean(p: &[f64], borders: &[f64]) -> f64 {
     s
 }
 
+#[cfg(test)] // the unit tests' reference; `combine` works on cumulative sums
 /// Quantile `q` of the bar distribution (`BarDistribution.icdf`, plain bars).
 pub fn bar_icdf(p: &[f64], borders: &[f64], q: f64) -> f64 {
     let mut cum = Vec::with_capacity(p.len());
@@ -338,7 +341,7 @@ pub fn standardize_target(y: &[f64]) -> (f64, f64, Vec<f64>) {
     let n = y.len() as f64;
     let mean = pairwise_mean(y);
     let d: Vec<f64> = y.iter().map(|v| (v - mean) * (v - mean)).collect();
-    let std = (crate::tabpfn::preprocess::pairwise_sum(&d) / n).sqrt() + 1e-20;
+    let std = (crate::preprocess::pairwise_sum(&d) / n).sqrt() + 1e-20;
     let yz = y.iter().map(|v| (v - mean) / std).collect();
     (mean, std, yz)
 }
@@ -541,7 +544,7 @@ impl FittedEnsemble {
                     acc.fill(f64::NAN); // softmax of all -inf / NaN / +inf logits
                     continue;
                 }
-                crate::tabpfn::model::kernels::softmax_rows(&mut row, nb);
+                crate::simd::softmax_rows(&mut row, nb);
                 if let Some(c) = &m.borders.cancel {
                     for (v, &cm) in row.iter_mut().zip(c) {
                         if cm {
@@ -683,25 +686,7 @@ impl TabPfnRegressor {
 }
 
 fn pairwise_mean(y: &[f64]) -> f64 {
-    crate::tabpfn::preprocess::pairwise_sum(y) / y.len() as f64
-}
-
-impl Surrogate for TabPfnRegressor {
-    fn name(&self) -> &'static str {
-        "tabpfn"
-    }
-
-    fn fit(&mut self, z: &[f64], y: &[f64], dim: usize) -> Result<()> {
-        TabPfnRegressor::fit(self, z, y, dim)
-    }
-
-    /// Mean, and a spread `(q90 - q10) / 2.563` (the 10-90 % range of a normal is
-    /// 2.563 standard deviations).
-    fn predict(&mut self, z: &[f64]) -> Result<Prediction> {
-        let o = TabPfnRegressor::predict(self, z)?;
-        let std = o.quantiles.iter().map(|q| (q[8] - q[0]) / 2.563).collect();
-        Ok(Prediction { mean: o.mean, std: Some(std) })
-    }
+    crate::preprocess::pairwise_sum(y) / y.len() as f64
 }
 
 #[cfg(test)]
@@ -711,7 +696,7 @@ mod tests {
     /// Members on several threads give exactly the single-thread result.
     #[test]
     fn threads_do_not_change_predictions() {
-        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/tabpfn_reg/tiny_reg.ckpt");
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/golden/regressor/tiny_reg.ckpt");
         let model = Arc::new(TabPfnModel::load(&path).unwrap());
         let (n, f) = (24, 5);
         let x: Vec<f64> = (0..(n + 9) * f).map(|i| ((i * 37 % 101) as f64 * 0.13).sin()).collect();

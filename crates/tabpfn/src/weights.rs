@@ -5,8 +5,8 @@
 //! cache directory (`model_loading._user_cache_dir` / `settings.tabpfn.model_cache_dir`):
 //! `$TABPFN_MODEL_CACHE_DIR`, else `$XDG_CACHE_HOME/tabpfn`, else `~/.cache/tabpfn`
 //! (`~/Library/Caches/tabpfn` on macOS, `%APPDATA%\tabpfn` on Windows).
-//! A missing file is a `TFMS3_NOT_FOUND` error that says where to put it and where to
-//! get it.
+//! A missing file is an [`ErrorKind::NotFound`](crate::ErrorKind::NotFound) error that
+//! says where to put it and where to get it.
 
 use std::path::{Path, PathBuf};
 
@@ -101,7 +101,7 @@ pub fn resolve_model_path(explicit: Option<&Path>) -> Result<PathBuf> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::error::tfms3_status;
+    use crate::error::ErrorKind;
     use std::collections::HashMap;
 
     fn envf(m: HashMap<&'static str, String>) -> impl Fn(&str) -> Option<String> {
@@ -113,9 +113,9 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("tfms3-weights-test-{}", std::process::id()));
         let env = envf(HashMap::from([("XDG_CACHE_HOME", dir.display().to_string()), ("HOME", "/nonexistent".into())]));
         let e = resolve_model_path_with(None, &env).unwrap_err();
-        assert_eq!(e.status, tfms3_status::TFMS3_NOT_FOUND);
-        assert!(e.message.contains(HF_REPO) && e.message.contains(DEFAULT_FILENAME) && e.message.contains("tabpfn"));
-        assert!(e.message.contains(&dir.join("tabpfn").display().to_string()));
+        assert_eq!(e.kind(), ErrorKind::NotFound);
+        assert!(e.message().contains(HF_REPO) && e.message().contains(DEFAULT_FILENAME) && e.message().contains("tabpfn"));
+        assert!(e.message().contains(&dir.join("tabpfn").display().to_string()));
     }
 
     #[test]
@@ -136,9 +136,9 @@ mod tests {
         assert_eq!(resolve_model_path_with(None, &env2).unwrap(), other);
         assert_eq!(resolve_model_path_with(Some(&cached), &env2).unwrap(), cached);
         let env3 = envf(HashMap::from([("TABPFN_MODEL_CACHE_DIR", dir.display().to_string())]));
-        assert_eq!(resolve_model_path_with(None, &env3).unwrap_err().status, tfms3_status::TFMS3_NOT_FOUND);
+        assert_eq!(resolve_model_path_with(None, &env3).unwrap_err().kind(), ErrorKind::NotFound);
         let e = resolve_model_path_with(Some(&dir.join("nope.ckpt")), &env).unwrap_err();
-        assert_eq!(e.status, tfms3_status::TFMS3_NOT_FOUND);
+        assert_eq!(e.kind(), ErrorKind::NotFound);
         std::fs::remove_dir_all(&dir).ok();
     }
 }

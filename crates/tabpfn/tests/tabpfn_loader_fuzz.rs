@@ -9,7 +9,7 @@
 //! forward without panicking.
 //!
 //! Default budget: 2000 iterations (well under a second). `TABPFN_FUZZ_SECONDS=N` runs for N
-//! seconds instead (see scripts/fuzz_tabpfn_loader.sh); `TABPFN_FUZZ_SEED` picks the seed.
+//! seconds instead (see fuzz/run.sh); `TABPFN_FUZZ_SEED` picks the seed.
 
 mod common;
 
@@ -17,9 +17,8 @@ use common::write_zip;
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::Path;
 use std::time::{Duration, Instant};
-use tfms3::error::tfms3_status;
-use tfms3::tabpfn::checkpoint::ZipArchive;
-use tfms3::tabpfn::TabPfnModel;
+use tabpfn_v2::internals::ZipArchive;
+use tabpfn_v2::{ErrorKind, TabPfnModel};
 
 struct Rng(u64);
 impl Rng {
@@ -69,7 +68,7 @@ fn run_one(input: &[u8]) -> Result<bool, String> {
             let _ = m.forward(&x[..6], &[1.0, 2.0], &x[6..], 3);
             Ok(true)
         }
-        Err(e) if e.status == tfms3_status::TFMS3_CORRUPT_FILE => Ok(false),
+        Err(e) if e.kind() == ErrorKind::Corrupt => Ok(false),
         Err(e) => Err(format!("unexpected status {e}")),
     }));
     match r {
@@ -80,7 +79,7 @@ fn run_one(input: &[u8]) -> Result<bool, String> {
 
 #[test]
 fn fuzz_checkpoint_loader() {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/tabpfn/tiny.ckpt");
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/golden/model/tiny.ckpt");
     let base = std::fs::read(path).unwrap();
     let entries: Vec<(String, Vec<u8>)> = {
         let z = ZipArchive::new(&base).unwrap();

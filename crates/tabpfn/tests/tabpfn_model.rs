@@ -1,20 +1,19 @@
 //! TabPFN v2 loader + model forward against golden data from the official tabpfn 2.2.1
-//! (made by scripts/tabpfn_golden_model.py), and the loader against hostile files.
+//! (made by tests/golden/model/generate.py), and the loader against hostile files.
 
 mod common;
 
 use common::write_zip;
 use std::path::{Path, PathBuf};
-use tfms3::error::tfms3_status;
-use tfms3::tabpfn::checkpoint::ZipArchive;
-use tfms3::tabpfn::{torch_randn, TabPfnModel};
+use tabpfn_v2::internals::{randn, ZipArchive};
+use tabpfn_v2::{ErrorKind, TabPfnModel};
 
 fn data_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/tabpfn")
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/golden/model")
 }
 
 fn tiny_bytes() -> Vec<u8> {
-    std::fs::read(data_dir().join("tiny.ckpt")).expect("tests/data/tabpfn/tiny.ckpt")
+    std::fs::read(data_dir().join("tiny.ckpt")).expect("tests/golden/model/tiny.ckpt")
 }
 
 fn parse_floats(line: &str) -> Vec<f32> {
@@ -89,7 +88,7 @@ fn torch_randn_matches_torch() {
         let dims: Vec<usize> = lines.next().unwrap().split_whitespace().map(|t| t.parse().unwrap()).collect();
         let want = parse_floats(lines.next().unwrap());
         let numel = dims[0] * dims[1];
-        let got = torch_randn::randn(0, numel);
+        let got = randn(0, numel);
         assert_eq!(want.len(), numel);
         let worst = got.iter().zip(&want).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
         let tol = if numel < 16 { 0.0 } else { 1e-5 };
@@ -129,8 +128,8 @@ fn expect_corrupt(bytes: &[u8], needle: &str) {
     match TabPfnModel::from_bytes(bytes) {
         Ok(_) => panic!("hostile checkpoint accepted (expected error containing '{needle}')"),
         Err(e) => {
-            assert_eq!(e.status, tfms3_status::TFMS3_CORRUPT_FILE, "{e}");
-            assert!(e.message.contains(needle), "error '{}' does not mention '{needle}'", e.message);
+            assert_eq!(e.kind(), ErrorKind::Corrupt, "{e}");
+            assert!(e.message().contains(needle), "error '{}' does not mention '{needle}'", e.message());
         }
     }
 }
@@ -154,9 +153,9 @@ fn weights_found_regardless_of_archive_prefix() {
 #[test]
 fn loader_reports_missing_and_unreadable_files() {
     let e = TabPfnModel::load(Path::new("/nonexistent/dir/tabpfn.ckpt")).err().unwrap();
-    assert_eq!(e.status, tfms3_status::TFMS3_NOT_FOUND);
+    assert_eq!(e.kind(), ErrorKind::NotFound);
     let e = TabPfnModel::load(&data_dir()).err().unwrap(); // a directory
-    assert_eq!(e.status, tfms3_status::TFMS3_IO_ERROR);
+    assert_eq!(e.kind(), ErrorKind::Io);
 }
 
 #[test]
@@ -164,7 +163,7 @@ fn loader_refuses_truncated_files() {
     let bytes = tiny_bytes();
     for len in [0, 10, 21, 100, bytes.len() / 3, bytes.len() / 2, bytes.len() - 23, bytes.len() - 1] {
         let e = TabPfnModel::from_bytes(&bytes[..len]).err().unwrap_or_else(|| panic!("truncation to {len} accepted"));
-        assert_eq!(e.status, tfms3_status::TFMS3_CORRUPT_FILE, "{e}");
+        assert_eq!(e.kind(), ErrorKind::Corrupt, "{e}");
     }
 }
 
@@ -294,11 +293,11 @@ fn loader_refuses_wrong_config() {
 fn forward_checks_dimensions() {
     let m = TabPfnModel::from_bytes(&tiny_bytes()).unwrap();
     let e = m.forward(&[1.0; 5], &[1.0, 2.0], &[0.0; 3], 3).err().unwrap();
-    assert_eq!(e.status, tfms3_status::TFMS3_DIMENSION_MISMATCH);
+    assert_eq!(e.kind(), ErrorKind::DimensionMismatch);
     let e = m.forward(&[1.0; 6], &[1.0, 2.0], &[0.0; 4], 3).err().unwrap();
-    assert_eq!(e.status, tfms3_status::TFMS3_DIMENSION_MISMATCH);
+    assert_eq!(e.kind(), ErrorKind::DimensionMismatch);
     let e = m.forward(&[], &[], &[0.0; 3], 3).err().unwrap();
-    assert_eq!(e.status, tfms3_status::TFMS3_DIMENSION_MISMATCH);
+    assert_eq!(e.kind(), ErrorKind::DimensionMismatch);
     assert!(m.forward(&[1.0; 6], &[1.0, 2.0], &[], 3).unwrap().is_empty());
 }
 
@@ -341,10 +340,10 @@ fn test_rows_are_independent_and_chunking_does_not_change_results() {
 }
 
 /// Full-size (E=192, 12 layers, 5000 buckets) random checkpoint, regenerated on demand by
-/// `scripts/tabpfn_golden_model.py full` (44 MB, not committed). Run with
+/// `tests/golden/model/generate.py full` (44 MB, not committed). Run with
 /// `TABPFN_FULL_DIR=build/tabpfn-full cargo test --release --test tabpfn_model -- --ignored`.
 #[test]
-#[ignore = "needs the full-size checkpoint from scripts/tabpfn_golden_model.py full"]
+#[ignore = "needs the full-size checkpoint from tests/golden/model/generate.py full"]
 fn full_model_matches_official_logits() {
     let dir = PathBuf::from(std::env::var("TABPFN_FULL_DIR").unwrap_or_else(|_| "build/tabpfn-full".into()));
     let model = TabPfnModel::load(&dir.join("full.ckpt")).unwrap();
@@ -358,5 +357,5 @@ fn full_model_matches_official_logits() {
 fn forward_rejects_overflowing_dimensions() {
     let m = TabPfnModel::from_bytes(&tiny_bytes()).unwrap();
     let e = m.forward(&[1.0; 6], &[1.0, 2.0], &[0.0; 3], usize::MAX / 2 + 1).err().unwrap();
-    assert_eq!(e.status, tfms3_status::TFMS3_DIMENSION_MISMATCH);
+    assert_eq!(e.kind(), ErrorKind::DimensionMismatch);
 }
