@@ -36,7 +36,7 @@ help:
 
 lib: $(STATICLIB)
 
-$(STATICLIB) $(SHAREDLIB): $(shell find src -name '*.rs') Cargo.toml build.rs cbindgen.toml
+$(STATICLIB) $(SHAREDLIB): $(shell find src crates/tabpfn/src -name '*.rs') Cargo.toml crates/tabpfn/Cargo.toml build.rs cbindgen.toml
 	$(CARGO) build --release --lib
 	@touch $(STATICLIB)
 
@@ -95,10 +95,10 @@ test: setup
 	$(MAKE) --no-print-directory test-all
 
 # Bounded fuzzing of the TabPFN checkpoint loader (libFuzzer via cargo-fuzz or stable Rust, else the
-# stable mutation fuzzer in tests/tabpfn_loader_fuzz.rs).
+# stable mutation fuzzer in crates/tabpfn/tests/tabpfn_loader_fuzz.rs).
 FUZZ_SECONDS ?= 30
 fuzz-loader:
-	bash scripts/fuzz_tabpfn_loader.sh $(FUZZ_SECONDS)
+	bash crates/tabpfn/fuzz/run.sh $(FUZZ_SECONDS)
 
 test-all: check-header test-rust test-c test-cpp test-install test-envs-all test-tfms3-mujoco test-python test-fmu fuzz-loader
 

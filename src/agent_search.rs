@@ -70,7 +70,7 @@ pub fn read_state(agent: &mut Agent, r: &mut Reader) -> Result<()> {
 pub struct SearchState {
     pub log_path: Option<std::path::PathBuf>,
     gp: GpSurrogate,
-    tabpfn: Option<crate::tabpfn::regressor::TabPfnRegressor>,
+    tabpfn: Option<tabpfn_v2::TabPfnRegressor>,
 }
 
 impl SearchState {
@@ -86,14 +86,14 @@ impl SearchState {
                     // Loaded once per agent (about 44 MB); the regressor is re-fitted on the
                     // context at every iteration. random_state = 0 as in the official defaults.
                     let explicit = agent.cfg.tabpfn_model_path().map(std::path::PathBuf::from);
-                    let path = crate::tabpfn::weights::resolve_model_path(explicit.as_deref())?;
-                    let model = std::sync::Arc::new(crate::tabpfn::model::TabPfnModel::load(&path)?);
-                    let rc = crate::tabpfn::regressor::RegressorConfig {
+                    let path = tabpfn_v2::weights::resolve_model_path(explicit.as_deref())?;
+                    let model = std::sync::Arc::new(tabpfn_v2::TabPfnModel::load(&path)?);
+                    let rc = tabpfn_v2::RegressorConfig {
                         n_estimators: agent.cfg.tabpfn_n_estimators as usize,
                         n_threads: agent.cfg.tabpfn_threads as usize,
                         ..Default::default()
                     };
-                    self.tabpfn = Some(crate::tabpfn::regressor::TabPfnRegressor::new(model, rc));
+                    self.tabpfn = Some(tabpfn_v2::TabPfnRegressor::new(model, rc));
                 }
                 Ok(self.tabpfn.as_mut().unwrap())
             }

@@ -17,7 +17,6 @@ pub mod rng;
 pub mod search;
 pub mod ser;
 pub mod surrogate;
-pub mod tabpfn;
 pub mod td3;
 
 pub use agent::Agent;

@@ -2,7 +2,7 @@
 //! pairs, predict the returns of N candidates.
 //!
 //! Implementations: the Gaussian process in `search::gp` (the "classical BO" comparator)
-//! and the TabPFN v2 regressor in `tabpfn::regressor`. The search chooses one by the
+//! and the TabPFN v2 regressor of the `tabpfn-v2` crate in `search::tabpfn`. The search chooses one by the
 //! `surrogate` config key.
 
 use crate::error::Result;

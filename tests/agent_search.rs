@@ -234,7 +234,7 @@ fn tabpfn_surrogate_runs_a_round_from_a_checkpoint_path() {
     let mut c = cfg("tfms3");
     // The committed tiny random-weight checkpoint in the official format: this checks the
     // wiring (lookup, load, fit/predict through the Surrogate trait), not the model quality.
-    let ckpt = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/tabpfn/tiny.ckpt");
+    let ckpt = concat!(env!("CARGO_MANIFEST_DIR"), "/crates/tabpfn/tests/golden/model/tiny.ckpt");
     c.set("surrogate", "tabpfn").unwrap();
     c.set("tabpfn_model", ckpt).unwrap();
     c.set("tabpfn_n_estimators", "2").unwrap();

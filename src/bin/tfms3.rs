@@ -15,9 +15,7 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::Arc;
 
-use tfms3::tabpfn::model::TabPfnModel;
-use tfms3::tabpfn::regressor::{RegressorConfig, TabPfnRegressor};
-use tfms3::tabpfn::weights;
+use tabpfn_v2::{weights, RegressorConfig, TabPfnModel, TabPfnRegressor};
 use tfms3::{Error, Result};
 
 const HELP: &str = "\
@@ -286,7 +284,7 @@ fn main() -> ExitCode {
                     ExitCode::SUCCESS
                 }
                 Err(e) => {
-                    eprintln!("tfms3: error: {}", e.message);
+                    eprintln!("tfms3: error: {}", e.message());
                     ExitCode::from(1)
                 }
             }

@@ -6,7 +6,8 @@
 //! * [`sampler`]: GaussianSample(z_s, P) and the initial context (z = 0 first);
 //! * [`gp`]: a Gaussian-process [`crate::surrogate::Surrogate`] (ARD Matérn-5/2);
 //! * [`search_round`]: one round of Algorithm 2 over a rollout closure, its variants and log;
-//! * [`schedule`]: when rounds happen (Algorithm 1).
+//! * [`schedule`]: when rounds happen (Algorithm 1);
+//! * [`tabpfn`]: the TabPFN v2 regressor (crate `tabpfn-v2`) as a [`crate::surrogate::Surrogate`].
 
 pub mod gp;
 pub mod gradient_history;
@@ -14,6 +15,7 @@ pub mod sampler;
 pub mod schedule;
 pub mod search_round;
 pub mod subspace;
+pub mod tabpfn;
 
 pub use gp::GpSurrogate;
 pub use gradient_history::GradientHistory;

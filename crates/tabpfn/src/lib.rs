@@ -69,8 +69,7 @@ pub mod internals {
     pub use crate::checkpoint::ZipArchive;
     pub use crate::numpy_rng::NumpyGenerator;
     pub use crate::preprocess::{
-        fingerprint_hash, fingerprint_test, fingerprint_train, ColumnSource, FeatureTransform, FittedMember, Matrix,
-        MemberSpec,
+        fingerprint_hash, fingerprint_test, fingerprint_train, ColumnSource, FeatureTransform, FittedMember, Matrix, MemberSpec,
     };
     pub use crate::regressor::{ensemble_members, standardize_target, FittedEnsemble, MemberBorders};
     pub use crate::torch_randn::randn;

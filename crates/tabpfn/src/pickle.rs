@@ -124,9 +124,11 @@ struct Reader<'a> {
 
 impl<'a> Reader<'a> {
     fn take(&mut self, n: usize) -> Result<&'a [u8]> {
-        let end = self.pos.checked_add(n).filter(|&e| e <= self.b.len()).ok_or_else(|| {
-            bad(format!("truncated: {n} bytes wanted at offset {} of {}", self.pos, self.b.len()))
-        })?;
+        let end = self
+            .pos
+            .checked_add(n)
+            .filter(|&e| e <= self.b.len())
+            .ok_or_else(|| bad(format!("truncated: {n} bytes wanted at offset {} of {}", self.pos, self.b.len())))?;
         let s = &self.b[self.pos..end];
         self.pos = end;
         Ok(s)
@@ -183,11 +185,7 @@ impl Machine {
     }
     /// Pops everything above the topmost MARK (and the MARK).
     fn pop_mark(&mut self) -> Result<Vec<Id>> {
-        let m = self
-            .stack
-            .iter()
-            .rposition(|s| matches!(s, Slot::Mark))
-            .ok_or_else(|| bad("no MARK on the stack"))?;
+        let m = self.stack.iter().rposition(|s| matches!(s, Slot::Mark)).ok_or_else(|| bad("no MARK on the stack"))?;
         let items = self.stack[m + 1..]
             .iter()
             .map(|s| match s {

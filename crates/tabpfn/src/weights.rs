@@ -68,10 +68,7 @@ pub fn resolve_model_path_with(explicit: Option<&Path>, env: &dyn Fn(&str) -> Op
         if p.is_file() {
             return Ok(p);
         }
-        return Err(Error::not_found(format!(
-            "{ENV_MODEL}={v} does not name an existing file; {}",
-            how_to_get(&v)
-        )));
+        return Err(Error::not_found(format!("{ENV_MODEL}={v} does not name an existing file; {}", how_to_get(&v))));
     }
     match official_cache_dir_with(env) {
         Some(dir) => {
@@ -129,10 +126,8 @@ mod tests {
         std::fs::write(&other, b"x").unwrap();
         let env = envf(HashMap::from([("XDG_CACHE_HOME", cache.display().to_string())]));
         assert_eq!(resolve_model_path_with(None, &env).unwrap(), cached);
-        let env2 = envf(HashMap::from([
-            ("XDG_CACHE_HOME", cache.display().to_string()),
-            (ENV_MODEL, other.display().to_string()),
-        ]));
+        let env2 =
+            envf(HashMap::from([("XDG_CACHE_HOME", cache.display().to_string()), (ENV_MODEL, other.display().to_string())]));
         assert_eq!(resolve_model_path_with(None, &env2).unwrap(), other);
         assert_eq!(resolve_model_path_with(Some(&cached), &env2).unwrap(), cached);
         let env3 = envf(HashMap::from([("TABPFN_MODEL_CACHE_DIR", dir.display().to_string())]));

@@ -167,9 +167,6 @@ fn fuzz_checkpoint_loader() {
         let _ = std::fs::write(&out, input);
         eprintln!("failure {i}: {why} (input saved to {})", out.display());
     }
-    eprintln!(
-        "fuzz_checkpoint_loader: {iters} inputs in {:.1?}, {loaded} loaded and ran a forward",
-        start.elapsed()
-    );
+    eprintln!("fuzz_checkpoint_loader: {iters} inputs in {:.1?}, {loaded} loaded and ran a forward", start.elapsed());
     assert!(failures.is_empty(), "{} loader failures (see stderr)", failures.len());
 }

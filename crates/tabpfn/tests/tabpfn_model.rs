@@ -56,8 +56,8 @@ fn check_case(model: &TabPfnModel, path: &Path, tol: f32) {
     }
     assert!(worst <= tol, "{}: max |logit - official| = {worst:e} > {tol:e}", path.display());
     // The check is meaningful: logits vary across test rows and buckets.
-    let spread = c.logits.iter().cloned().fold(f32::NEG_INFINITY, f32::max)
-        - c.logits.iter().cloned().fold(f32::INFINITY, f32::min);
+    let spread =
+        c.logits.iter().cloned().fold(f32::NEG_INFINITY, f32::max) - c.logits.iter().cloned().fold(f32::INFINITY, f32::min);
     assert!(spread > 0.1, "{}: golden logits are degenerate", path.display());
 }
 
@@ -98,7 +98,6 @@ fn torch_randn_matches_torch() {
 
 // ---------------------------------------------------------------- archive surgery
 
-
 fn tiny_entries() -> Vec<(String, Vec<u8>)> {
     let bytes = tiny_bytes();
     let z = ZipArchive::new(&bytes).unwrap();
@@ -117,10 +116,8 @@ fn with_prefix(prefix: &str) -> Vec<u8> {
 }
 
 fn replace_pkl(f: impl Fn(&[u8]) -> Vec<u8>) -> Vec<u8> {
-    let entries: Vec<(String, Vec<u8>)> = tiny_entries()
-        .into_iter()
-        .map(|(n, d)| if n.ends_with("data.pkl") { (n, f(&d)) } else { (n, d) })
-        .collect();
+    let entries: Vec<(String, Vec<u8>)> =
+        tiny_entries().into_iter().map(|(n, d)| if n.ends_with("data.pkl") { (n, f(&d)) } else { (n, d) }).collect();
     write_zip(&entries)
 }
 

@@ -15,8 +15,8 @@ use std::collections::HashMap;
 use std::path::PathBuf;
 
 use tabpfn_v2::internals::{
-    ensemble_members, fingerprint_hash, fingerprint_test, fingerprint_train, standardize_target, ColumnSource,
-    FeatureTransform, FittedEnsemble, FittedMember, Matrix, NumpyGenerator,
+    ensemble_members, fingerprint_hash, fingerprint_test, fingerprint_train, standardize_target, ColumnSource, FeatureTransform,
+    FittedEnsemble, FittedMember, Matrix, NumpyGenerator,
 };
 use tabpfn_v2::{RegressorConfig, RegressorOutput, TabPfnModel, TabPfnRegressor};
 
@@ -397,7 +397,7 @@ fn end_to_end_defaults_within_official_ulp_noise() {
 #[test]
 fn end_to_end_defaults_against_official_libm() {
     for (file, n, rs) in [("e2e_search.txt", 8, 0u64), ("e2e_nan.txt", 5, 42)] {
-            let g = load(file);
+        let g = load(file);
         let (xtr, ytr, xte) = (&g["x_train"], &g["y_train"], &g["x_test"]);
         let cfg = RegressorConfig { n_estimators: n, random_state: rs, ..RegressorConfig::default() };
         assert!(cfg.fingerprint, "defaults have the fingerprint feature on");

@@ -23,7 +23,7 @@ fn process_cpu() -> f64 {
     unsafe { libc::clock_gettime(libc::CLOCK_PROCESS_CPUTIME_ID, &mut ts) };
     ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
 }
-use tfms3::tabpfn::TabPfnModel;
+use tabpfn_v2::TabPfnModel;
 
 /// The f32 peak of one core, measured: 24 independent AVX-512 FMA chains (the FMA ports'
 /// throughput; 0 when the CPU has no AVX-512).
@@ -80,7 +80,8 @@ fn main() {
         println!("f32 FMA peak of one core (AVX-512, measured): {:.1} GFLOP/s", fma_peak_gflops());
         return;
     }
-    let ckpt = args.first().cloned().unwrap_or_else(|| "build/tabpfn-full/full.ckpt".into());
+    let ckpt =
+        args.first().cloned().unwrap_or_else(|| concat!(env!("CARGO_MANIFEST_DIR"), "/../../build/tabpfn-full/full.ckpt").into());
     let repeats: usize = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(5);
     if args.get(2).map(String::as_str) == Some("predict") {
         let threads = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(1);
@@ -125,7 +126,7 @@ fn main() {
 /// `threads` threads. Reports wall time and process CPU time (all threads).
 fn predict_bench(ckpt: &str, repeats: usize, threads: usize) {
     use std::sync::Arc;
-    use tfms3::tabpfn::regressor::{RegressorConfig, TabPfnRegressor};
+    use tabpfn_v2::{RegressorConfig, TabPfnRegressor};
     let model = Arc::new(TabPfnModel::load(std::path::Path::new(ckpt)).unwrap_or_else(|e| panic!("{e}")));
     let (n_train, n_test, f) = (32, 256, 15);
     let (x, _) = problem(n_train, n_test, f);

@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
 """Official tabpfn 2.2.1 timing of the problems in main.rs.
 
-    build/venv-tabpfn/bin/python bench/tabpfn_forward/official.py CKPT [REPEATS]                  # member forward, 1 thread
-    build/venv-tabpfn/bin/python bench/tabpfn_forward/official.py CKPT REPEATS predict [THREADS]  # fit + predict
+    build/venv-tabpfn/bin/python crates/tabpfn/bench/forward/official.py CKPT [REPEATS]                  # member forward, 1 thread
+    build/venv-tabpfn/bin/python crates/tabpfn/bench/forward/official.py CKPT REPEATS predict [THREADS]  # fit + predict
 
 THREADS (default 1) sets torch's intra-op threads and the regressor's n_jobs; run.sh also
 sets OMP/OpenBLAS/MKL_NUM_THREADS to it before Python starts.

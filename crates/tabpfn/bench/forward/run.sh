@@ -4,23 +4,23 @@
 # in the official format, 32 context rows, 256 test rows, 15 features, defaults = 8
 # members). Prints each run and a summary with the ratios of the minimum wall times.
 #
-#   bench/tabpfn_forward/run.sh [REPEATS] [THREAD COUNTS...]     (default: 3, "1 2")
-#   ROUNDS=N bench/tabpfn_forward/run.sh ...                       (default 2 rounds)
+#   crates/tabpfn/bench/forward/run.sh [REPEATS] [THREAD COUNTS...]     (default: 3, "1 2")
+#   ROUNDS=N crates/tabpfn/bench/forward/run.sh ...                       (default 2 rounds)
 #
 # Creates build/venv-tabpfn (tabpfn 2.2.1 + torch from PyPI) and the 44 MB checkpoint
 # build/tabpfn-full/full.ckpt when missing. Run it on a quiet machine.
 set -euo pipefail
-cd "$(dirname "$0")/../.."
+cd "$(dirname "$0")/../../../.."  # the repository root
 REPEATS="${1:-3}"
 shift || true
 THREADS="${*:-1 2}"
 ROUNDS="${ROUNDS:-2}"
 VENV=build/venv-tabpfn
-CKPT=build/tabpfn-full/full.ckpt
-[ -x "$VENV/bin/python" ] || scripts/tabpfn_golden_setup.sh "$VENV" >/dev/null
-[ -f "$CKPT" ] || "$VENV/bin/python" scripts/tabpfn_golden_model.py full >/dev/null
-cargo bench -q --bench tabpfn_forward --no-run 2>/dev/null
-bench() { cargo bench -q --bench tabpfn_forward -- "$@" 2>/dev/null; }
+CKPT="$PWD/build/tabpfn-full/full.ckpt"  # absolute: cargo bench runs in crates/tabpfn
+[ -x "$VENV/bin/python" ] || crates/tabpfn/tests/golden/setup.sh "$VENV" >/dev/null
+[ -f "$CKPT" ] || "$VENV/bin/python" crates/tabpfn/tests/golden/model/generate.py full >/dev/null
+cargo bench -q -p tabpfn-v2 --bench forward --no-run 2>/dev/null
+bench() { cargo bench -q -p tabpfn-v2 --bench forward -- "$@" 2>/dev/null; }
 PEAK=$(bench peak | sed -n 's/.*measured): \([0-9.]*\) GFLOP.*/\1/p')
 echo "machine: $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ //'), $(nproc) cores, load $(cut -d' ' -f1-3 /proc/loadavg)"
 echo "f32 FMA peak of one core at the start (measured): $PEAK GFLOP/s"
@@ -34,7 +34,7 @@ for ROUND in $(seq "$ROUNDS"); do
     R=$(bench "$CKPT" "$REPEATS" predict "$T")
     echo "$R"
     O=$(OMP_NUM_THREADS=$T OPENBLAS_NUM_THREADS=$T MKL_NUM_THREADS=$T \
-        "$VENV/bin/python" bench/tabpfn_forward/official.py "$CKPT" "$REPEATS" predict "$T" 2>/dev/null | tail -1)
+        "$VENV/bin/python" crates/tabpfn/bench/forward/official.py "$CKPT" "$REPEATS" predict "$T" 2>/dev/null | tail -1)
     echo "$O"
     RW[$T]=$(min2 "${RW[$T]:-}" "$(echo "$R" | min_wall)")
     OW[$T]=$(min2 "${OW[$T]:-}" "$(echo "$O" | min_wall)")

@@ -14,7 +14,6 @@ dispatch!(item_attention_train, item_attention_train_imp,
 dispatch!(item_attention_column, item_attention_column_imp,
     (q: &[f32], att: &mut [f32], rows: usize, rs: usize, off0: usize, h: usize, d: usize, kvcol: &[f32], n: usize, scores: &mut [f32]));
 
-
 /// Test-row item attention for one token column: for each of `rows` rows (stride `rs`,
 /// the column's E values at `off0`) and head, `softmax(q_h K0^T / sqrt(d)) V0` over the
 /// `n` train rows' head-0 keys (stored transposed, d x n) and values (n x d) in `kvcol`.

@@ -69,7 +69,16 @@ impl TabPfnModel {
     /// One layer for the train rows. Stores head 0's item-attention K/V of every token
     /// column into `kv` (T x n x [k(D), v(D)]). In the last layer only that is computed.
     #[allow(clippy::too_many_arguments)]
-    pub(super) fn train_layer(&self, w: &Layer, dm: &Dims, n: usize, h: &mut [f32], kv: &mut [f32], ws: &mut Workspace, last: bool) {
+    pub(super) fn train_layer(
+        &self,
+        w: &Layer,
+        dm: &Dims,
+        n: usize,
+        h: &mut [f32],
+        kv: &mut [f32],
+        ws: &mut Workspace,
+        last: bool,
+    ) {
         let Dims { e, d, t, .. } = *dm;
         let tok = n * t;
         if last {

@@ -20,7 +20,7 @@
 //! mean, the PowerTransformer constant check) is numpy's pairwise sum of a contiguous
 //! column; 1-d reductions (`np.var` in the Yeo-Johnson likelihood) are pairwise too.
 //!
-//! Bit-exactness against tabpfn 2.2.1 (tests/tabpfn_regressor.rs):
+//! Bit-exactness against tabpfn 2.2.1 (crates/tabpfn/tests/tabpfn_regressor.rs):
 //! * where numpy evaluates log1p / expm1 / exp / log / power with libm (a CPU without
 //!   AVX-512, or `NPY_DISABLE_CPU_FEATURES="X86_V4 AVX512_ICL AVX512_SPR"`), everything
 //!   except the SVD columns is bit-identical: original and quantile columns, the

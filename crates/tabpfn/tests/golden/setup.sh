@@ -1,11 +1,11 @@
 #!/usr/bin/env bash
 # Create the Python venv with the official TabPFN v2.2.1 (and the torch it pulls from PyPI)
-# used by scripts/tabpfn_golden_model.py and bench/tabpfn_forward to make golden data and
+# used by model/generate.py, regressor/generate.py and crates/tabpfn/bench/forward to make golden data and
 # timings. Run by hand, not by CI.
-#   scripts/tabpfn_golden_setup.sh [VENV_DIR]      (default: build/venv-tabpfn)
+#   crates/tabpfn/tests/golden/setup.sh [VENV_DIR]      (default: build/venv-tabpfn)
 # Only PyPI is reachable here, so torch comes as the PyPI (CUDA) build; it runs on CPU.
 set -euo pipefail
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/../../../.."  # the repository root
 VENV="${1:-build/venv-tabpfn}"
 if [ ! -x "$VENV/bin/python" ]; then
   python3 -m venv "$VENV"

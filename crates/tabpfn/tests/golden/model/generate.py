@@ -1,11 +1,11 @@
 #!/usr/bin/env python3
-"""Golden data for the Rust TabPFN v2 checkpoint loader and model forward (src/tabpfn).
+"""Golden data for the Rust TabPFN v2 checkpoint loader and model forward (crate tabpfn-v2, crates/tabpfn).
 
-Run by hand (not by CI) in the venv made by scripts/tabpfn_golden_setup.sh:
+Run by hand (not by CI) in the venv made by crates/tabpfn/tests/golden/setup.sh, from the repository root:
 
-    build/venv-tabpfn/bin/python scripts/tabpfn_golden_model.py tiny  [OUT_DIR]
-        -> OUT_DIR (default tests/data/tabpfn): tiny.ckpt, model_*.txt, randn.txt
-    build/venv-tabpfn/bin/python scripts/tabpfn_golden_model.py full  [OUT_DIR]
+    build/venv-tabpfn/bin/python crates/tabpfn/tests/golden/model/generate.py tiny  [OUT_DIR]
+        -> OUT_DIR (default: this script's directory): tiny.ckpt, model_*.txt, randn.txt
+    build/venv-tabpfn/bin/python crates/tabpfn/tests/golden/model/generate.py full  [OUT_DIR]
         -> OUT_DIR (default build/tabpfn-full): full.ckpt (44 MB, do not commit) and
            full_*.txt golden logits for the ignored full-size test and the benchmark.
 
@@ -154,7 +154,7 @@ def main():
     which = sys.argv[1] if len(sys.argv) > 1 else "tiny"
     rng = np.random.default_rng(12345)
     if which == "tiny":
-        out = sys.argv[2] if len(sys.argv) > 2 else "tests/data/tabpfn"
+        out = sys.argv[2] if len(sys.argv) > 2 else os.path.dirname(os.path.abspath(__file__))
         os.makedirs(out, exist_ok=True)
         ckpt = os.path.join(out, "tiny.ckpt")
         make_checkpoint(ckpt, dict(emsize=32, nhead=2, nlayers=2, nhid_factor=2, num_buckets=24), seed=1)

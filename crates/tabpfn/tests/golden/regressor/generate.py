@@ -1,9 +1,9 @@
 #!/usr/bin/env python3
-"""Golden data for the Rust TabPFN v2 regressor pipeline (src/tabpfn/{numpy_rng,preprocess,regressor}.rs).
+"""Golden data for the Rust TabPFN v2 regressor pipeline (crates/tabpfn/src/{numpy_rng,preprocess,regressor}).
 
 Run by hand (not by CI):
 
-    python3 scripts/tabpfn_golden_regressor.py [--venv build/venv-tabpfn-reg] [--out tests/data/tabpfn_reg]
+    python3 crates/tabpfn/tests/golden/regressor/generate.py [--venv build/venv-tabpfn-reg] [--out DIR (default: this script's directory)]
 
 If the venv does not exist it is created and `pip install tabpfn==2.2.1` is run in it
 (this pulls the PyPI torch build, a few GB; it runs on CPU). The script then re-executes
@@ -70,7 +70,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[5]  # the repository root (for build/)
 
 
 def ensure_venv(venv: Path) -> None:
@@ -406,7 +406,7 @@ def dump_members(np, reg, w, x_test):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--venv", default=str(ROOT / "build" / "venv-tabpfn-reg"))
-    ap.add_argument("--out", default=str(ROOT / "tests" / "data" / "tabpfn_reg"))
+    ap.add_argument("--out", default=str(Path(__file__).resolve().parent))
     ap.add_argument("--libm-append", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     # one BLAS thread: OpenBLAS' threaded kernels may sum in another order
