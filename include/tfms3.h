@@ -481,10 +481,6 @@ typedef struct tfms3_search_result {
   uint32_t rank;
 } tfms3_search_result;
 
-
-
-
-
 #ifdef __cplusplus
 extern "C" {
 #endif // __cplusplus
