@@ -45,28 +45,27 @@ impl Error {
     pub fn message(&self) -> &str {
         &self.message
     }
-    pub(crate) fn invalid(message: impl Into<String>) -> Self {
-        Self::new(ErrorKind::InvalidArgument, message)
-    }
-    pub(crate) fn dim(message: impl Into<String>) -> Self {
-        Self::new(ErrorKind::DimensionMismatch, message)
-    }
-    pub(crate) fn non_finite(message: impl Into<String>) -> Self {
-        Self::new(ErrorKind::NonFinite, message)
-    }
-    pub(crate) fn io(message: impl Into<String>) -> Self {
-        Self::new(ErrorKind::Io, message)
-    }
-    pub(crate) fn corrupt(message: impl Into<String>) -> Self {
-        Self::new(ErrorKind::Corrupt, message)
-    }
-    pub(crate) fn state(message: impl Into<String>) -> Self {
-        Self::new(ErrorKind::InvalidState, message)
-    }
-    pub(crate) fn not_found(message: impl Into<String>) -> Self {
-        Self::new(ErrorKind::NotFound, message)
-    }
 }
+
+/// `Error::invalid(message)` etc.: one constructor per kind, for this crate's code.
+macro_rules! constructors {
+    ($($name:ident => $kind:ident),* $(,)?) => {
+        impl Error {
+            $(pub(crate) fn $name(message: impl Into<String>) -> Self {
+                Self::new(ErrorKind::$kind, message)
+            })*
+        }
+    };
+}
+constructors!(
+    invalid => InvalidArgument,
+    dim => DimensionMismatch,
+    non_finite => NonFinite,
+    io => Io,
+    corrupt => Corrupt,
+    state => InvalidState,
+    not_found => NotFound,
+);
 
 impl fmt::Display for Error {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {

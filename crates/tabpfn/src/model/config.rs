@@ -89,19 +89,24 @@ pub(super) fn parse_config(ck: &Checkpoint, cfg: Id) -> Result<TabPfnConfig> {
     if fpe != "subspace" {
         return Err(corrupt(format!("unsupported feature_positional_embedding '{fpe}' (only 'subspace')")));
     }
-    require("multiquery_item_attention", false, false)?;
-    require("multiquery_item_attention_for_test_set", true, true)?;
-    require("nan_handling_enabled", true, true)?;
-    require("nan_handling_y_encoder", true, true)?;
-    require("normalize_by_used_features", true, true)?;
-    require("normalize_on_train_only", true, true)?;
-    require("normalize_x", true, true)?;
-    require("normalize_to_ranking", false, false)?;
-    require("remove_outliers", false, false)?;
-    require("remove_empty_features", true, true)?;
-    require("use_separate_decoder", false, false)?;
-    require("encoder_use_bias", false, false)?;
-    require("remove_duplicate_features", false, false)?;
+    // Each setting must have its default value (a missing key takes it).
+    for (key, want) in [
+        ("multiquery_item_attention", false),
+        ("multiquery_item_attention_for_test_set", true),
+        ("nan_handling_enabled", true),
+        ("nan_handling_y_encoder", true),
+        ("normalize_by_used_features", true),
+        ("normalize_on_train_only", true),
+        ("normalize_x", true),
+        ("normalize_to_ranking", false),
+        ("remove_outliers", false),
+        ("remove_empty_features", true),
+        ("use_separate_decoder", false),
+        ("encoder_use_bias", false),
+        ("remove_duplicate_features", false),
+    ] {
+        require(key, want, want)?;
+    }
     for bad_key in ["canonical_y_encoder", "bias", "two_sets_of_queries"] {
         require(bad_key, false, false)?;
     }
