@@ -148,7 +148,7 @@ impl Pcg64 {
     }
 }
 
-/// `np.random.Generator` over [`Pcg64`] with the integer methods TabPFN uses.
+/// Port of `numpy.random.Generator(PCG64)` with the integer methods TabPFN uses.
 #[derive(Clone, Debug)]
 pub struct NumpyGenerator {
     bitgen: Pcg64,
