@@ -4,7 +4,7 @@
 //! * [`subspace`]: the orthonormal basis A of G's top-r left singular vectors, theta_base + A z;
 //! * [`sampler`]: GaussianSample(z_s, P) and the initial context (z = 0 first);
 //! * [`gp`]: a Gaussian-process [`crate::surrogate::Surrogate`] (ARD Matérn-5/2);
-//! * [`tabpfn`]: the TabPFN v2 regressor as a [`crate::surrogate::Surrogate`];
+//! * [`tabpfn`]: the TabPFN v2 regressor (crate `tabpfn-v2`) as a [`crate::surrogate::Surrogate`];
 //! * [`search_round`]: one round of Algorithm 2 over a rollout closure, its variants and log
 //!   (needs no agent and no environment);
 //! * [`schedule`]: when rounds happen (Algorithm 1);

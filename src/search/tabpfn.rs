@@ -1,12 +1,31 @@
-//! The TabPFN v2 regressor as the search's surrogate: which checkpoint a config selects,
-//! and the `Surrogate` impl (fit on the context, predict the candidates).
+//! The TabPFN v2 regressor (crate `tabpfn-v2`, a pure-Rust port of tabpfn 2.2.1) as the
+//! search's [`Surrogate`]: which checkpoint a config selects, and the mapping of that
+//! crate's errors onto tfms3's.
 
 use crate::config::Config;
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::surrogate::{Prediction, Surrogate};
 use std::sync::Arc;
+use tabpfn_v2::ErrorKind;
 
-pub use crate::tabpfn::regressor::TabPfnRegressor as Regressor;
+pub use tabpfn_v2::TabPfnRegressor as Regressor;
+
+impl From<tabpfn_v2::Error> for Error {
+    fn from(e: tabpfn_v2::Error) -> Error {
+        let m = e.message().to_owned();
+        match e.kind() {
+            ErrorKind::InvalidArgument => Error::invalid(m),
+            ErrorKind::DimensionMismatch => Error::dim(m),
+            ErrorKind::NonFinite => Error::non_finite(m),
+            ErrorKind::Io => Error::io(m),
+            ErrorKind::Corrupt => Error::corrupt(m),
+            ErrorKind::InvalidState => Error::state(m),
+            ErrorKind::NotFound => Error::not_found(m),
+            // (the kind list is non-exhaustive)
+            _ => Error::invalid(m),
+        }
+    }
+}
 
 /// Load the checkpoint `cfg` selects (`tabpfn_model`, else the usual lookup) into a
 /// regressor with the config's ensemble size and threads. Loaded once per learner (about
@@ -14,9 +33,9 @@ pub use crate::tabpfn::regressor::TabPfnRegressor as Regressor;
 /// random_state = 0 as in the official defaults.
 pub fn load_regressor(cfg: &Config) -> Result<Regressor> {
     let explicit = cfg.tabpfn_model_path().map(std::path::PathBuf::from);
-    let path = crate::tabpfn::weights::resolve_model_path(explicit.as_deref())?;
-    let model = Arc::new(crate::tabpfn::model::TabPfnModel::load(&path)?);
-    let rc = crate::tabpfn::regressor::RegressorConfig {
+    let path = tabpfn_v2::weights::resolve_model_path(explicit.as_deref())?;
+    let model = Arc::new(tabpfn_v2::TabPfnModel::load(&path)?);
+    let rc = tabpfn_v2::RegressorConfig {
         n_estimators: cfg.tabpfn_n_estimators as usize,
         n_threads: cfg.tabpfn_threads as usize,
         ..Default::default()
@@ -30,7 +49,7 @@ impl Surrogate for Regressor {
     }
 
     fn fit(&mut self, z: &[f64], y: &[f64], dim: usize) -> Result<()> {
-        Regressor::fit(self, z, y, dim)
+        Ok(Regressor::fit(self, z, y, dim)?)
     }
 
     /// Mean, and a spread `(q90 - q10) / 2.563` (the 10-90 % range of a normal is
@@ -39,5 +58,20 @@ impl Surrogate for Regressor {
         let o = Regressor::predict(self, z)?;
         let std = o.quantiles.iter().map(|q| (q[8] - q[0]) / 2.563).collect();
         Ok(Prediction { mean: o.mean, std: Some(std) })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::error::ErrorKind;
+
+    #[test]
+    fn errors_keep_kind_and_message() {
+        let e: Error = tabpfn_v2::TabPfnModel::load(std::path::Path::new("/nonexistent/x.ckpt")).err().unwrap().into();
+        assert_eq!(e.kind, ErrorKind::NotFound);
+        assert_eq!(e.message, "TabPFN checkpoint '/nonexistent/x.ckpt' not found");
+        let e: Error = tabpfn_v2::TabPfnModel::from_bytes(b"not a zip").err().unwrap().into();
+        assert_eq!(e.kind, ErrorKind::CorruptFile);
     }
 }
