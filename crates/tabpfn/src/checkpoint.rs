@@ -48,6 +48,9 @@ pub struct ZipArchive<'a> {
 impl<'a> ZipArchive<'a> {
     /// Parses the central directory of `data`. Every entry must be stored (method 0);
     /// every entry's range is checked to lie inside `data` and its CRC-32 is verified.
+    ///
+    /// Counterpart: the zip reader behind `torch.load`, `torch._C.PyTorchFileReader`, i.e. the C++
+    /// `caffe2::serialize::PyTorchStreamReader` constructor (central-directory parse) (torch 2.x, CPU).
     pub fn new(data: &'a [u8]) -> Result<Self> {
         const EOCD: u32 = 0x0605_4b50;
         if data.len() < 22 {
@@ -170,11 +173,15 @@ impl<'a> ZipArchive<'a> {
     }
 
     /// Entry names in central-directory order.
+    ///
+    /// Counterpart: `caffe2::serialize::PyTorchStreamReader::getAllRecords` (torch 2.x, CPU).
     pub fn names(&self) -> &[String] {
         &self.names
     }
 
     /// The bytes of entry `name`.
+    ///
+    /// Counterpart: `caffe2::serialize::PyTorchStreamReader::getRecord` (torch 2.x, CPU).
     pub fn get(&self, name: &str) -> Option<&'a [u8]> {
         self.entries.get(name).map(|&(s, l)| &self.data[s..s + l])
     }
@@ -190,6 +197,10 @@ pub struct Checkpoint<'a> {
 
 impl<'a> Checkpoint<'a> {
     /// Parses the archive in `data`, finds `<prefix>/data.pkl` and unpickles it.
+    ///
+    /// Port of `torch.load(path, map_location="cpu")` as `tabpfn.model_loading.load_model` calls it (tabpfn
+    /// 2.2.1): the zip branch `torch.serialization._load` (record prefix, `byteorder` check, `data.pkl`
+    /// unpickled) (torch 2.x, CPU).
     pub fn parse(data: &'a [u8]) -> Result<Self> {
         let archive = ZipArchive::new(data)?;
         let pkls: Vec<&String> = archive
@@ -217,6 +228,9 @@ impl<'a> Checkpoint<'a> {
 
     /// Copies the elements of a float32 tensor into a new row-major (contiguous) vector,
     /// after checking the dtype and that every addressed element lies in the storage.
+    ///
+    /// Reproduces `torch._utils._rebuild_tensor_v2` (a strided view on a float32 storage loaded by
+    /// `torch.serialization._load`'s `load_tensor`) followed by `torch.Tensor.contiguous` (torch 2.x, CPU).
     pub fn tensor_f32(&self, t: &TensorRef, what: &str) -> Result<Vec<f32>> {
         if t.storage.dtype != DType::F32 {
             return Err(Error::corrupt(format!("tensor '{what}' has dtype {:?}; float32 expected", t.storage.dtype)));

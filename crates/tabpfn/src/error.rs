@@ -76,6 +76,10 @@ impl fmt::Display for Error {
 impl std::error::Error for Error {}
 
 /// Check that every value is finite; `what` names the array in the error.
+///
+/// Reproduces the `y` check of `sklearn.utils.validation._check_y` (`_assert_all_finite`) that
+/// `tabpfn.utils.validate_Xy_fit` reaches through `validate_data` (scikit-learn 1.2-1.6, as tabpfn 2.2.1
+/// requires).
 pub(crate) fn check_finite(values: &[f64], what: &str) -> Result<()> {
     match values.iter().position(|v| !v.is_finite()) {
         None => Ok(()),

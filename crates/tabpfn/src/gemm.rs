@@ -58,12 +58,19 @@ impl PackedB {
     }
 
     /// `B = W^T` for an `nn.Linear` weight `W` (`out x inp`, row-major): `A·B = x W^T`.
+    ///
+    /// Packs a `torch.nn.Linear.weight` (out x in) for `torch.nn.functional.linear` (torch 2.x, CPU); also the
+    /// `_w_qkv` / `_w_q` / `_w_kv` weights of
+    /// `tabpfn.architectures.base.attention.full_attention.MultiHeadAttention` (tabpfn 2.2.1).
     pub(crate) fn linear(w: &[f32], out: usize, inp: usize) -> PackedB {
         assert_eq!(w.len(), out * inp, "weight size");
         PackedB::pack(inp, out, |kk, j| w[j * inp + kk])
     }
 
     /// `B = W` for a weight stored `inp x out` row-major: `A·B = x W`.
+    ///
+    /// Packs the `_w_out` weight (in x out, `h d s`) of
+    /// `tabpfn.architectures.base.attention.full_attention.MultiHeadAttention._compute` (tabpfn 2.2.1).
     pub(crate) fn in_out(w: &[f32], inp: usize, out: usize) -> PackedB {
         assert_eq!(w.len(), out * inp, "weight size");
         PackedB::pack(inp, out, |kk, j| w[kk * out + j])
@@ -84,6 +91,10 @@ impl PackedB {
 ///
 /// Panics (a programming error, never reachable from user input) if a slice is too short
 /// for the given sizes and strides.
+///
+/// Reproduces `torch.nn.functional.linear` (`x @ W.T`, `+=` for the residual `add_input=True`) and the
+/// `torch.einsum` projections of `MultiHeadAttention.compute_qkv` / `._compute` (torch 2.x, CPU), f32; the
+/// summation order is ours, not torch's BLAS (equal to ~1 ulp, not bit-identical).
 pub(crate) fn gemm(c: &mut [f32], ldc: usize, a: &[f32], lda: usize, m: usize, b: &PackedB, ep: Epilogue) {
     let (k, n) = (b.k, b.n);
     if m == 0 || n == 0 {

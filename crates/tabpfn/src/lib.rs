@@ -25,6 +25,31 @@
 //! ~3e-14 of them), and the golden tests of this crate check the model forward and the
 //! end-to-end predictions against outputs recorded from tabpfn 2.2.1.
 //!
+//! ## Map to the official package
+//!
+//! Every ported function names, in its doc comment, the tabpfn 2.2.1 (or torch / numpy / scipy /
+//! scikit-learn) function it reproduces. Per module:
+//!
+//! | this crate | tabpfn 2.2.1 module(s) it ports (sklearn / scipy / numpy / torch code they call: see each function) |
+//! |---|---|
+//! | `checkpoint`, `pickle` | `torch.load` of `tabpfn.model_loading.load_model` (`torch.serialization._load`, weights-only) |
+//! | [`weights`] | `tabpfn.model_loading` (`resolve_model_path`, `_user_cache_dir`), `tabpfn.settings` |
+//! | `model::config`, `model::load` | `tabpfn.architectures.base` (`parse_config`, `config`), `tabpfn.model_loading` |
+//! | `model::encoder`, `model::forward` | `tabpfn.architectures.base.transformer`, `tabpfn.architectures.base.encoders` |
+//! | `model::layer`, `model::kernels` | `tabpfn.architectures.base.layer`, `.mlp`, `.attention.full_attention` |
+//! | `gemm`, `simd` | `torch.nn.functional` (`linear`, `gelu`, `layer_norm`, `scaled_dot_product_attention`), `torch.softmax` |
+//! | `torch_randn` | `torch.manual_seed` + `torch.randn` on CPU (ATen `mt19937`, `normal_fill_16`) |
+//! | `numpy_rng` | `numpy.random` (`default_rng`, `Generator`, `PCG64`, `SeedSequence`) |
+//! | `preprocess::pipeline` | `tabpfn.preprocessing`, `tabpfn.preprocessors.preprocessing_helpers`, `.shuffle_features_step` |
+//! | `preprocess::constant` | `tabpfn.preprocessors.remove_constant_features_step` |
+//! | `preprocess::fingerprint` | `tabpfn.preprocessors.add_fingerprint_features_step` |
+//! | `preprocess::quantile` | `tabpfn.preprocessors.adaptive_quantile_transformer`; `sklearn.preprocessing.QuantileTransformer` |
+//! | `preprocess::scaler` | `tabpfn.preprocessors.reshape_feature_distribution_step`; `StandardScaler`, `SimpleImputer` |
+//! | `preprocess::svd` | `tabpfn.preprocessors.reshape_feature_distribution_step`; `sklearn.decomposition.TruncatedSVD` |
+//! | `preprocess::yeo_johnson` | `tabpfn.preprocessors.safe_power_transformer`; `PowerTransformer`, `scipy.optimize.fminbound` |
+//! | `preprocess::reductions` | numpy's pairwise summation (`numpy.sum`, `numpy.var`), `sklearn.preprocessing._data` |
+//! | `regressor` | `tabpfn.regressor`, `.preprocessing`, `.utils`, `.inference`, `.architectures.base.bar_distribution` |
+//!
 //! Not ported: the classifier, categorical-feature inference
 //! ([`official_categorical_columns`] tells when the official package would infer some),
 //! string columns, row subsampling, fine-tuning.

@@ -32,6 +32,7 @@ const MIX_MULT_L: u32 = 0xca01_f9dd;
 const MIX_MULT_R: u32 = 0x4973_f715;
 const XSHIFT: u32 = 16;
 
+/// Port of numpy's `hashmix` (cdef, numpy/random/bit_generator.pyx) (numpy).
 fn hashmix(value: u32, hash_const: &mut u32) -> u32 {
     let mut v = value ^ *hash_const;
     *hash_const = hash_const.wrapping_mul(MULT_A);
@@ -39,6 +40,7 @@ fn hashmix(value: u32, hash_const: &mut u32) -> u32 {
     v ^ (v >> XSHIFT)
 }
 
+/// Port of numpy's `mix` (cdef, numpy/random/bit_generator.pyx) (numpy).
 fn mix(x: u32, y: u32) -> u32 {
     let r = MIX_MULT_L.wrapping_mul(x).wrapping_sub(MIX_MULT_R.wrapping_mul(y));
     r ^ (r >> XSHIFT)
@@ -47,6 +49,8 @@ fn mix(x: u32, y: u32) -> u32 {
 impl SeedSequence {
     /// `SeedSequence(entropy)` for a non-negative integer entropy (any width; split into
     /// little-endian 32-bit words as numpy does, `0` gives the single word `[0]`).
+    ///
+    /// Port of `numpy.random.SeedSequence(entropy)` (`_coerce_to_uint32_array`, `mix_entropy`) (numpy).
     pub fn new(entropy: u128) -> Self {
         let mut words = Vec::new();
         let mut n = entropy;
@@ -81,6 +85,8 @@ impl SeedSequence {
     }
 
     /// `generate_state(n_words, np.uint64)`.
+    ///
+    /// Port of `numpy.random.SeedSequence.generate_state(n_words, np.uint64)` (numpy).
     pub fn generate_state_u64(&self, n_words: usize) -> Vec<u64> {
         let mut hc = INIT_B;
         let mut w32 = Vec::with_capacity(2 * n_words);
@@ -110,6 +116,9 @@ pub struct Pcg64 {
 
 impl Pcg64 {
     /// `PCG64(SeedSequence(seed))`.
+    ///
+    /// Port of `numpy.random.PCG64(seed)`: `SeedSequence.generate_state(4, np.uint64)` then the C
+    /// `pcg64_set_seed` (numpy/random/src/pcg64/pcg64.c) (numpy).
     pub fn from_seed(seed: u64) -> Self {
         let v = SeedSequence::new(seed as u128).generate_state_u64(4);
         let initstate = ((v[0] as u128) << 64) | v[1] as u128;
@@ -121,12 +130,15 @@ impl Pcg64 {
         g
     }
 
+    /// Port of the C `pcg_setseq_128_step_r` (numpy/random/src/pcg64/pcg64.h) (numpy).
     #[inline]
     fn step(&mut self) {
         self.state = self.state.wrapping_mul(PCG_MULT).wrapping_add(self.inc);
     }
 
     /// One 64-bit output (advance, then XSL-RR).
+    ///
+    /// Port of the C `pcg64_next64` (XSL-RR output, numpy/random/src/pcg64/pcg64.h) (numpy).
     pub fn next_u64(&mut self) -> u64 {
         self.step();
         let hi = (self.state >> 64) as u64;
@@ -136,6 +148,8 @@ impl Pcg64 {
 
     /// 32-bit output: low half of a fresh 64-bit draw, the high half is kept for the next
     /// call (numpy `pcg64_next32`).
+    ///
+    /// Port of the C `pcg64_next32` (numpy/random/src/pcg64/pcg64.h) (numpy).
     pub fn next_u32(&mut self) -> u32 {
         if self.has_u32 {
             self.has_u32 = false;
@@ -156,16 +170,24 @@ pub struct NumpyGenerator {
 
 impl NumpyGenerator {
     /// `np.random.default_rng(seed)`.
+    ///
+    /// Port of `numpy.random.default_rng(seed)` (a `numpy.random.Generator` over `PCG64`) (numpy).
     pub fn new(seed: u64) -> Self {
         NumpyGenerator { bitgen: Pcg64::from_seed(seed) }
     }
 
     /// Direct access to the bit generator.
+    ///
+    /// Counterpart: the `numpy.random.Generator.bit_generator` property (numpy).
     pub fn bit_generator(&mut self) -> &mut Pcg64 {
         &mut self.bitgen
     }
 
     /// numpy `random_bounded_uint64` with Lemire rejection: uniform in `0..=rng`.
+    ///
+    /// Port of the C `random_bounded_uint64(..., use_masked=False)` (Lemire paths
+    /// `buffered_bounded_lemire_uint32` / `bounded_lemire_uint64`,
+    /// numpy/random/src/distributions/distributions.c) (numpy).
     fn bounded_u64(&mut self, rng: u64) -> u64 {
         if rng == 0 {
             0
@@ -204,6 +226,9 @@ impl NumpyGenerator {
 
     /// `Generator.integers(low, high)` (int64, `endpoint=False`); `high > low` required,
     /// `high <= low` returns `low` (numpy raises; callers here never do that).
+    ///
+    /// Port of `numpy.random.Generator.integers(low, high)` (int64 via `_bounded_integers._rand_int64`)
+    /// (numpy).
     pub fn integers(&mut self, low: i64, high: i64) -> i64 {
         if high <= low {
             return low;
@@ -213,11 +238,15 @@ impl NumpyGenerator {
     }
 
     /// `Generator.integers(low, high, size=n)`: n draws (same stream as n scalar calls).
+    ///
+    /// Port of `numpy.random.Generator.integers(low, high, size=n)` (numpy).
     pub fn integers_n(&mut self, low: i64, high: i64, n: usize) -> Vec<i64> {
         (0..n).map(|_| self.integers(low, high)).collect()
     }
 
     /// numpy `random_interval(max)`: uniform in `0..=max` by masked rejection.
+    ///
+    /// Port of the C `random_interval` (numpy/random/src/distributions/distributions.c) (numpy).
     fn interval(&mut self, max: u64) -> u64 {
         if max == 0 {
             return 0;
@@ -245,6 +274,8 @@ impl NumpyGenerator {
 
     /// `Generator.shuffle(x)` for a 1-d array (numpy `_shuffle_raw`: Fisher–Yates from
     /// the end, `j = random_interval(i)`, masked rejection).
+    ///
+    /// Port of `numpy.random.Generator.shuffle` (1-d, `Generator._shuffle_raw`) (numpy).
     pub fn shuffle<T>(&mut self, data: &mut [T]) {
         let mut i = data.len();
         while i > 1 {
@@ -256,6 +287,8 @@ impl NumpyGenerator {
 
     /// numpy `_shuffle_int(n, first, data)` (used inside `choice`): Fisher–Yates from the
     /// end down to `first`, `j` drawn with Lemire's bounded method.
+    ///
+    /// Port of `_shuffle_int` (cdef, numpy/random/_generator.pyx) (numpy).
     fn shuffle_int(&mut self, data: &mut [usize], first: usize) {
         let mut i = data.len();
         while i > first {
@@ -266,6 +299,8 @@ impl NumpyGenerator {
     }
 
     /// `Generator.permutation(n)`.
+    ///
+    /// Port of `numpy.random.Generator.permutation(n)` (numpy).
     pub fn permutation(&mut self, n: usize) -> Vec<usize> {
         let mut v: Vec<usize> = (0..n).collect();
         self.shuffle(&mut v);
@@ -275,6 +310,8 @@ impl NumpyGenerator {
     /// `Generator.choice(pop_size, size, replace=False)` (shuffle=True): indices into the
     /// population; `choice(a, ...)` for an array `a` is `a[indices]`. Returns `None` if
     /// `size > pop_size`.
+    ///
+    /// Port of `numpy.random.Generator.choice(a, size, replace=False)` (`shuffle=True`) (numpy).
     pub fn choice_without_replacement(&mut self, pop_size: usize, size: usize) -> Option<Vec<usize>> {
         if size > pop_size {
             return None;

@@ -32,6 +32,8 @@ pub enum DType {
 }
 
 impl DType {
+    /// Counterpart: the legacy storage classes `torch.FloatStorage`, `torch.DoubleStorage`, ... that
+    /// `torch.serialization._load` resolves to a dtype (torch 2.x, CPU).
     fn from_storage_class(name: &str) -> Option<DType> {
         Some(match name {
             "FloatStorage" => DType::F32,
@@ -184,6 +186,9 @@ impl Machine {
         }
     }
     /// Pops everything above the topmost MARK (and the MARK).
+    ///
+    /// Port of `pickle._Unpickler.pop_mark` (CPython `pickle.py`, as
+    /// `torch._weights_only_unpickler.Unpickler.load` uses it).
     fn pop_mark(&mut self) -> Result<Vec<Id>> {
         let m = self.stack.iter().rposition(|s| matches!(s, Slot::Mark)).ok_or_else(|| bad("no MARK on the stack"))?;
         let items = self.stack[m + 1..]
@@ -226,6 +231,8 @@ impl Machine {
             other => Err(bad(format!("{what}: expected a tuple of ints, found {}", kind(other)))),
         }
     }
+    /// Port of the `SETITEM` / `SETITEMS` opcodes of `torch._weights_only_unpickler.Unpickler.load` (torch 2.x,
+    /// CPU).
     fn set_items(&mut self, dict: Id, items: &[Id]) -> Result<()> {
         if items.len() % 2 != 0 {
             return Err(bad("SETITEMS with an odd number of items"));
@@ -238,6 +245,8 @@ impl Machine {
             other => Err(bad(format!("SETITEM(S) on a {}", kind(other)))),
         }
     }
+    /// Port of the `APPEND` / `APPENDS` opcodes of `torch._weights_only_unpickler.Unpickler.load` (torch 2.x,
+    /// CPU).
     fn append(&mut self, list: Id, items: &[Id]) -> Result<()> {
         match &mut self.nodes[list] {
             Node::List(v) => {
@@ -247,6 +256,8 @@ impl Machine {
             other => Err(bad(format!("APPEND(S) on a {}", kind(other)))),
         }
     }
+    /// Port of the `GLOBAL` allow-list check of `torch._weights_only_unpickler.Unpickler.load` (a subset of
+    /// `torch._weights_only_unpickler._get_allowed_globals`) (torch 2.x, CPU).
     fn global(module: &str, name: &str) -> Result<Global> {
         match (module, name) {
             ("torch._utils", "_rebuild_tensor_v2") => Ok(Global::RebuildTensorV2),
@@ -260,6 +271,8 @@ impl Machine {
             ))),
         }
     }
+    /// Port of the `persistent_load` closure of `torch.serialization._load` (`('storage', cls, key, location,
+    /// numel)` records) (torch 2.x, CPU).
     fn persistent_load(&mut self, pid: Id) -> Result<Node> {
         let items = match &self.nodes[pid] {
             Node::Tuple(items) => items.clone(),
@@ -283,6 +296,8 @@ impl Machine {
         let numel = self.uint(items[4], "storage numel")?;
         Ok(Node::Storage(StorageRef { dtype, key, numel }))
     }
+    /// Port of the `REDUCE` opcode of `torch._weights_only_unpickler.Unpickler.load` for
+    /// `torch._utils._rebuild_tensor_v2` and `collections.OrderedDict` (torch 2.x, CPU).
     fn reduce(&mut self, func: Id, args: Id) -> Result<Node> {
         let args = match &self.nodes[args] {
             Node::Tuple(a) => a.clone(),
@@ -335,6 +350,9 @@ pub fn kind(n: &Node) -> &'static str {
 }
 
 /// Unpickles `bytes` (protocols 2-5 subset) with the allow-list described in the module doc.
+///
+/// Port of `torch._weights_only_unpickler.Unpickler.load` (`torch.load(weights_only=True)`'s opcode loop)
+/// (torch 2.x, CPU).
 pub fn unpickle(bytes: &[u8]) -> Result<Pickle> {
     let mut r = Reader { b: bytes, pos: 0 };
     let mut m = Machine { nodes: Vec::new(), stack: Vec::new(), memo: HashMap::new() };

@@ -47,6 +47,7 @@ pub struct RegressorConfig {
 }
 
 impl Default for RegressorConfig {
+    /// The defaults of `tabpfn.regressor.TabPFNRegressor.__init__` (tabpfn 2.2.1).
     fn default() -> Self {
         RegressorConfig { n_estimators: 8, softmax_temperature: 0.9, random_state: 0, fingerprint: true, n_threads: 1 }
     }
@@ -65,6 +66,9 @@ pub struct RegressorOutput {
 
 /// The ensemble members for `n` estimators and a seed, exactly as
 /// `EnsembleConfig.generate_for_regression` + `fit_preprocessing` draw them.
+///
+/// Port of `tabpfn.preprocessing.EnsembleConfig.generate_for_regression` and of the seeds drawn in
+/// `tabpfn.preprocessing.fit_preprocessing` (`tabpfn.utils.infer_random_state`) (tabpfn 2.2.1).
 pub fn ensemble_members(n: usize, random_state: u64, fingerprint: bool) -> Vec<MemberSpec> {
     const MAXINT: i64 = (1 << 31) - 1;
     let mut rng = NumpyGenerator::new(random_state);
@@ -101,6 +105,8 @@ pub fn ensemble_members(n: usize, random_state: u64, fingerprint: bool) -> Vec<M
 /// encoding, column reordering, per-member one-hot / shuffled ordinal encoding) and treats
 /// such columns as numerical; a non-empty result means its predictions deviate from the
 /// official package on this data.
+///
+/// Port of `tabpfn.utils.infer_categorical_features` with the regressor's defaults (tabpfn 2.2.1).
 pub fn official_categorical_columns(x: &[f64], n_rows: usize, n_features: usize) -> Vec<usize> {
     if n_rows <= 100 || n_features == 0 || x.len() != n_rows * n_features {
         return Vec::new();
@@ -140,6 +146,9 @@ pub struct MemberBorders {
 
 /// `transform_borders_one` with `repair_nan_borders_after_transform=True`, for a
 /// monotone transform given as a closure.
+///
+/// Port of `tabpfn.utils.transform_borders_one` (with `tabpfn.utils._cancel_nan_borders` and
+/// `tabpfn.utils._repair_borders`) (tabpfn 2.2.1).
 pub fn transform_borders(z_borders: &[f32], inverse: impl Fn(f64) -> f64) -> MemberBorders {
     let mut b: Vec<f64> = z_borders.iter().map(|&v| inverse(v as f64)).collect();
     let n = b.len();
@@ -197,6 +206,8 @@ pub fn transform_borders(z_borders: &[f32], inverse: impl Fn(f64) -> f64) -> Mem
 
 #[cfg(test)] // used by the unit tests only
 /// Softmax of one logit row (entries at −inf get probability 0).
+///
+/// Reproduces `torch.softmax(logits, dim=-1)` (torch 2.x, CPU), in f64.
 fn softmax(logits: &[f64]) -> Vec<f64> {
     let m = logits.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     if !m.is_finite() {
@@ -220,6 +231,9 @@ pub struct TranslationPlan {
 
 impl TranslationPlan {
     /// Plan for translating from borders `frm` to borders `to`.
+    ///
+    /// Port of the row-independent part of `tabpfn.utils._cdf` (`tabpfn.utils._map_to_bucket_ix`, the clamped
+    /// bucket share) (tabpfn 2.2.1).
     pub fn new(frm: &[f64], to: &[f64]) -> Self {
         let nb = frm.len() - 1;
         let mut slots = Vec::with_capacity(to.len());
@@ -251,6 +265,8 @@ impl TranslationPlan {
     #[cfg(test)] // used by the unit tests only
     /// Bucket probabilities on the target borders given logits on the source borders
     /// (`translate_probs_across_borders`). `so_far` is scratch space of len num_buckets.
+    ///
+    /// Port of `tabpfn.utils.translate_probs_across_borders` (tabpfn 2.2.1).
     pub fn apply(&self, logits: &[f64], so_far: &mut Vec<f64>) -> Vec<f64> {
         let p = softmax(logits);
         let mut out = vec![0.0; self.slots.len().saturating_sub(1)];
@@ -260,6 +276,9 @@ impl TranslationPlan {
 
     /// Adds the translated bucket probabilities of the source-bucket probabilities `p`
     /// to `out` (len = target buckets). `so_far` is scratch space.
+    ///
+    /// Port of `tabpfn.utils._cdf` + `tabpfn.utils.translate_probs_across_borders` on probabilities, summed as
+    /// the `torch.stack(...).mean(dim=0)` of `TabPFNRegressor.predict` (tabpfn 2.2.1).
     pub fn accumulate<T: Copy + Into<f64>>(&self, p: &[T], so_far: &mut Vec<f64>, out: &mut [f64]) {
         so_far.clear();
         let mut acc = 0.0;
@@ -287,6 +306,8 @@ impl TranslationPlan {
 #[cfg(test)] // used by the unit tests only
 /// `translate_probs_across_borders(logits, frm, to)`: probabilities of the buckets `to`
 /// under the bar distribution (`logits`, borders `frm`).
+///
+/// Port of `tabpfn.utils.translate_probs_across_borders` (tabpfn 2.2.1).
 pub fn translate_probs_across_borders(logits: &[f64], frm: &[f64], to: &[f64]) -> Vec<f64> {
     TranslationPlan::new(frm, to).apply(logits, &mut Vec::new())
 }
@@ -296,6 +317,9 @@ const HALFNORMAL_MEDIAN: f64 = 0.674_489_750_196_081_7;
 
 /// Mean of the full-support bar distribution with probabilities `p` over `borders`
 /// (half-normal tails on the outer buckets).
+///
+/// Port of `tabpfn.architectures.base.bar_distribution.FullSupportBarDistribution.mean` (with
+/// `halfnormal_with_p_weight_before`) (tabpfn 2.2.1).
 pub fn bar_mean(p: &[f64], borders: &[f64]) -> f64 {
     let nb = p.len();
     let c = (2.0 / std::f64::consts::PI).sqrt() / HALFNORMAL_MEDIAN;
@@ -316,6 +340,8 @@ pub fn bar_mean(p: &[f64], borders: &[f64]) -> f64 {
 
 #[cfg(test)] // the unit tests' reference; `combine` works on cumulative sums
 /// Quantile `q` of the bar distribution (`BarDistribution.icdf`, plain bars).
+///
+/// Port of `tabpfn.architectures.base.bar_distribution.BarDistribution.icdf` (tabpfn 2.2.1).
 pub fn bar_icdf(p: &[f64], borders: &[f64], q: f64) -> f64 {
     let mut cum = Vec::with_capacity(p.len());
     let mut acc = 0.0;
@@ -327,6 +353,8 @@ pub fn bar_icdf(p: &[f64], borders: &[f64], q: f64) -> f64 {
 }
 
 /// [`bar_icdf`] with the cumulative sums of `p` precomputed.
+///
+/// Port of `tabpfn.architectures.base.bar_distribution.BarDistribution.icdf` (tabpfn 2.2.1).
 fn bar_icdf_cum(p: &[f64], cum: &[f64], borders: &[f64], q: f64) -> f64 {
     let nb = p.len();
     let idx = cum.partition_point(|&c| c < q).min(nb - 1);
@@ -337,6 +365,9 @@ fn bar_icdf_cum(p: &[f64], cum: &[f64], borders: &[f64], q: f64) -> f64 {
 }
 
 /// `mean(y)`, `std(y, ddof=0) + 1e-20` and the z-scored target, as `TabPFNRegressor.fit`.
+///
+/// Port of the `np.mean(y)`, `np.std(y)` z-scoring in `tabpfn.regressor.TabPFNRegressor.fit` (tabpfn
+/// 2.2.1).
 pub fn standardize_target(y: &[f64]) -> (f64, f64, Vec<f64>) {
     let n = y.len() as f64;
     let mean = pairwise_mean(y);
@@ -378,6 +409,10 @@ impl FittedEnsemble {
     /// Fit the ensemble preprocessing on `n = y.len()` rows (`x` row-major `n x
     /// n_features`, NaN = missing, inf rejected; `y` finite), for a model with the
     /// z-space bucket borders `z_borders`.
+    ///
+    /// Port of `tabpfn.regressor.TabPFNRegressor.fit` (tabpfn 2.2.1) (constant target,
+    /// `_initialize_dataset_preprocessing`, `fit_preprocessing` through
+    /// `InferenceEngineCachePreprocessing.prepare`) plus the per-member borders of `TabPFNRegressor.forward`.
     // negated comparisons are deliberate: they reject NaN too
     #[allow(clippy::neg_cmp_op_on_partial_ord)]
     pub fn fit(x: &[f64], y: &[f64], n_features: usize, cfg: &RegressorConfig, z_borders: &[f32]) -> Result<Self> {
@@ -483,6 +518,8 @@ impl FittedEnsemble {
     }
 
     /// Check raw test rows; returns the row count.
+    ///
+    /// Part of `tabpfn.utils.validate_X_predict` (shape; NaN allowed) (tabpfn 2.2.1).
     fn check_test(&self, x: &[f64]) -> Result<usize> {
         let f = self.n_features;
         if x.len() % f != 0 {
@@ -495,6 +532,9 @@ impl FittedEnsemble {
     }
 
     /// Preprocess raw test rows for member `i` (model-ready `n_test x F` f32).
+    ///
+    /// Port of the `preprocessor.transform(X).X` of
+    /// `tabpfn.inference.InferenceEngineCachePreprocessing.iter_outputs` (tabpfn 2.2.1).
     pub fn member_test(&self, i: usize, x: &[f64]) -> Result<Vec<f32>> {
         let n_test = self.check_test(x)?;
         let m = match &self.state {
@@ -507,6 +547,10 @@ impl FittedEnsemble {
 
     /// Combine per-member raw model logits (`member_logits[i]` is `n_test x num_buckets`,
     /// before the temperature) into the predictive distribution and its summaries.
+    ///
+    /// Port of `tabpfn.regressor.TabPFNRegressor.predict(output_type="main")` after the model calls
+    /// (temperature and logit cancel mask of `TabPFNRegressor.forward`, border translation, ensemble mean,
+    /// `_logits_to_output`, `_handle_constant_target`) (tabpfn 2.2.1).
     pub fn combine(&self, member_logits: &[Vec<f32>], n_test: usize, softmax_temperature: f32) -> Result<RegressorOutput> {
         let (members, z_borders, raw_borders) = match &self.state {
             FitState::Constant(c) => {
@@ -590,6 +634,8 @@ pub struct TabPfnRegressor {
 
 impl TabPfnRegressor {
     /// New unfitted regressor.
+    ///
+    /// Port of `tabpfn.regressor.TabPFNRegressor.__init__` (tabpfn 2.2.1).
     pub fn new(model: Arc<TabPfnModel>, cfg: RegressorConfig) -> Self {
         TabPfnRegressor { model, cfg, fitted: None }
     }
@@ -606,6 +652,8 @@ impl TabPfnRegressor {
 
     /// Fit on `n = y.len()` rows: `x` is `n x n_features` row-major (NaN allowed = missing),
     /// `y` finite. Runs every member's preprocessing once; nothing is sent to the model.
+    ///
+    /// Port of `tabpfn.regressor.TabPFNRegressor.fit` (tabpfn 2.2.1).
     pub fn fit(&mut self, x: &[f64], y: &[f64], n_features: usize) -> Result<()> {
         self.fitted = None;
         let nb = self.model.num_buckets();
@@ -620,6 +668,9 @@ impl TabPfnRegressor {
     /// One member's raw logits for its preprocessed test rows. The member's train block is
     /// the cached one from `fit` (the same for every predict call, so a model that caches
     /// its train-row representation can key on it).
+    ///
+    /// Port of the model call of `tabpfn.inference.InferenceEngineCachePreprocessing._call_model` (tabpfn
+    /// 2.2.1).
     fn member_logits(&self, ens: &FittedEnsemble, i: usize, x_test: &[f32]) -> Result<Vec<f32>> {
         let (xtr, ytr, f) = ens.member_train(i).ok_or_else(|| Error::invalid(format!("no member {i}")))?;
         self.model.forward(xtr, ytr, x_test, f)
@@ -638,6 +689,9 @@ impl TabPfnRegressor {
     }
 
     /// Predict for `m = x.len() / n_features` rows.
+    ///
+    /// Port of `tabpfn.regressor.TabPFNRegressor.predict(output_type="main")` (mean, median, quantiles) (tabpfn
+    /// 2.2.1).
     pub fn predict(&self, x: &[f64]) -> Result<RegressorOutput> {
         let ens = self.fitted.as_ref().ok_or_else(|| Error::state("predict called before fit"))?;
         let n_test = ens.check_test(x)?;
@@ -685,6 +739,7 @@ impl TabPfnRegressor {
     }
 }
 
+/// Port of `numpy.mean` on a 1-d float64 array (numpy).
 fn pairwise_mean(y: &[f64]) -> f64 {
     crate::preprocess::pairwise_sum(y) / y.len() as f64
 }

@@ -34,6 +34,8 @@ dispatch!(gelu, gelu_inline, (x: &mut [f32]));
 dispatch!(softmax_rows, softmax_rows_imp, (p: &mut [f32], n: usize));
 
 /// Row-wise softmax of a row-major matrix with rows of length `n`.
+///
+/// Reproduces `torch.softmax(logits, dim=-1)` (torch 2.x, CPU), f32, as `tabpfn.utils._cdf` applies it.
 #[inline(always)]
 fn softmax_rows_imp(p: &mut [f32], n: usize) {
     for row in p.chunks_exact_mut(n) {
@@ -46,6 +48,8 @@ fn softmax_rows_imp(p: &mut [f32], n: usize) {
 
 /// `exp(x)` for `x <= ~88`, Cephes-style polynomial (relative error ~1e-7),
 /// branch-free so that loops over it vectorize.
+///
+/// Stands in for `torch.exp` inside `torch.softmax` (torch 2.x, CPU) (an approximation, not torch's code).
 #[inline(always)]
 pub(crate) fn exp(x: f32) -> f32 {
     let x = x.clamp(-87.0, 88.0);
@@ -62,6 +66,8 @@ pub(crate) fn exp(x: f32) -> f32 {
 }
 
 /// `erf(x)` by a rational approximation on [-4, 4] (max abs error 3.3e-7, tested).
+///
+/// Stands in for `torch.erf` (torch 2.x, CPU) (an approximation, not torch's code).
 #[inline(always)]
 pub(crate) fn erf(x: f32) -> f32 {
     let x = x.clamp(-4.0, 4.0);
@@ -82,6 +88,9 @@ pub(crate) fn erf(x: f32) -> f32 {
 }
 
 /// Exact-erf GELU in place (inlined into the caller's target-feature context).
+///
+/// Reproduces `torch.nn.functional.gelu` (`approximate="none"`) (torch 2.x, CPU), as
+/// `tabpfn.architectures.base.mlp.MLP._compute` and the decoder call it.
 #[inline(always)]
 pub(crate) fn gelu_inline(x: &mut [f32]) {
     for v in x.iter_mut() {
@@ -107,6 +116,8 @@ pub(crate) fn sum8(x: &[f32]) -> f32 {
 }
 
 /// Softmax of `s` in place; returns 1 / sum of the exponentials.
+///
+/// The softmax of `torch.nn.functional.scaled_dot_product_attention` / `torch.softmax` (torch 2.x, CPU).
 #[inline(always)]
 pub(crate) fn softmax_unnormalized(s: &mut [f32]) -> f32 {
     let mut mx = [f32::NEG_INFINITY; 8];

@@ -19,6 +19,9 @@ pub struct Mt19937 {
 impl Mt19937 {
     /// Seeds the generator like `std::mt19937(seed)` / torch's `manual_seed` (the seed
     /// is truncated to 32 bits as torch's CPU generator does).
+    ///
+    /// Port of `at::mt19937_engine::init_with_uint32` (aten/src/ATen/core/MT19937RNGEngine.h), as
+    /// `torch.manual_seed` seeds `at::CPUGeneratorImpl` (torch 2.x, CPU).
     pub fn new(seed: u64) -> Self {
         let mut state = [0u32; 624];
         state[0] = seed as u32;
@@ -29,6 +32,7 @@ impl Mt19937 {
         Mt19937 { state, index: 624 }
     }
 
+    /// Port of `at::mt19937_engine::next_state` (torch 2.x, CPU).
     fn twist(&mut self) {
         for i in 0..624 {
             let y = (self.state[i] & 0x8000_0000) | (self.state[(i + 1) % 624] & 0x7fff_ffff);
@@ -42,6 +46,8 @@ impl Mt19937 {
     }
 
     /// Next tempered 32-bit output.
+    ///
+    /// Port of `at::mt19937_engine::operator()` / `at::CPUGeneratorImpl::random` (torch 2.x, CPU).
     pub fn next_u32(&mut self) -> u32 {
         if self.index >= 624 {
             self.twist();
@@ -56,6 +62,8 @@ impl Mt19937 {
     }
 
     /// torch's `random64()`: two outputs, the first as the high word.
+    ///
+    /// Port of `at::CPUGeneratorImpl::random64` (torch 2.x, CPU).
     pub fn next_u64(&mut self) -> u64 {
         let hi = self.next_u32() as u64;
         let lo = self.next_u32() as u64;
@@ -64,6 +72,8 @@ impl Mt19937 {
 }
 
 /// Box-Muller on one block of 16 uniforms, in place (torch's `normal_fill_16`).
+///
+/// Port of `normal_fill_16` (aten/src/ATen/native/cpu/DistributionTemplates.h) (torch 2.x, CPU).
 fn normal_fill_16(d: &mut [f32]) {
     for j in 0..8 {
         let u1 = 1.0 - d[j] as f64;
@@ -76,6 +86,10 @@ fn normal_fill_16(d: &mut [f32]) {
 }
 
 /// `torch.manual_seed(seed); torch.randn(n, dtype=float32)` on CPU, flattened.
+///
+/// Reproduces `torch.randn(n)` on CPU under `torch.manual_seed(seed)` (torch 2.x, CPU): `normal_fill` for
+/// `n >= 16`, else one `at::normal_distribution<double>` sample per element; as
+/// `PerFeatureTransformer.add_embeddings` draws it inside `isolate_torch_rng` (tabpfn 2.2.1).
 pub fn randn(seed: u64, n: usize) -> Vec<f32> {
     let mut g = Mt19937::new(seed);
     let mut d = vec![0f32; n];

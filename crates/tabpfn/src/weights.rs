@@ -20,6 +20,9 @@ pub const HF_REPO: &str = "Prior-Labs/TabPFN-v2-reg";
 pub const ENV_MODEL: &str = "TFMS3_TABPFN_MODEL";
 
 /// The official package's model cache directory, given an environment lookup.
+///
+/// Port of `tabpfn.model_loading._user_cache_dir` with `settings.tabpfn.model_cache_dir`
+/// (`TABPFN_MODEL_CACHE_DIR`) (tabpfn 2.2.1).
 pub fn official_cache_dir_with(env: &dyn Fn(&str) -> Option<String>) -> Option<PathBuf> {
     let nonempty = |k: &str| env(k).filter(|v| !v.trim().is_empty());
     if let Some(d) = nonempty("TABPFN_MODEL_CACHE_DIR") {
@@ -39,6 +42,8 @@ pub fn official_cache_dir_with(env: &dyn Fn(&str) -> Option<String>) -> Option<P
 }
 
 /// [`official_cache_dir_with`] on the process environment.
+///
+/// Port of `tabpfn.model_loading._user_cache_dir` (tabpfn 2.2.1).
 pub fn official_cache_dir() -> Option<PathBuf> {
     official_cache_dir_with(&|k| std::env::var(k).ok())
 }
@@ -52,6 +57,9 @@ fn how_to_get(target: &str) -> String {
 }
 
 /// Resolve the checkpoint path with an explicit environment lookup (testable).
+///
+/// Port of `tabpfn.model_loading.resolve_model_path(model_path, "regressor")` (tabpfn 2.2.1), plus
+/// `TFMS3_TABPFN_MODEL`; never downloads.
 pub fn resolve_model_path_with(explicit: Option<&Path>, env: &dyn Fn(&str) -> Option<String>) -> Result<PathBuf> {
     if let Some(p) = explicit {
         if p.is_file() {
@@ -91,6 +99,8 @@ pub fn resolve_model_path_with(explicit: Option<&Path>, env: &dyn Fn(&str) -> Op
 }
 
 /// Resolve the checkpoint path from an explicit path or the process environment.
+///
+/// Port of `tabpfn.model_loading.resolve_model_path` (tabpfn 2.2.1).
 pub fn resolve_model_path(explicit: Option<&Path>) -> Result<PathBuf> {
     resolve_model_path_with(explicit, &|k| std::env::var(k).ok())
 }

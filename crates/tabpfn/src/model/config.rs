@@ -28,6 +28,9 @@ pub struct TabPfnConfig {
 
 /// Reads the config dict. Unknown keys are ignored (as the official `parse_config` does);
 /// settings this implementation does not support are refused.
+///
+/// Port of `tabpfn.architectures.base.parse_config` (with `ModelConfig.upgrade_config` and the
+/// `tabpfn.architectures.base.config.ModelConfig` defaults) (tabpfn 2.2.1).
 pub(super) fn parse_config(ck: &Checkpoint, cfg: Id) -> Result<TabPfnConfig> {
     let p = &ck.pickle;
     let pairs = p.dict(cfg).ok_or_else(|| corrupt("checkpoint 'config' is not a dict"))?;

@@ -19,6 +19,8 @@ pub(super) struct Encoded {
     pe: Vec<f32>,
 }
 
+/// The indicator of `tabpfn.architectures.base.encoders.NanHandlingEncoderStep._transform` (NaN -2, +inf 2,
+/// -inf 4) (tabpfn 2.2.1).
 fn nan_indicator(v: f32) -> f32 {
     if v.is_nan() {
         -2.0
@@ -32,6 +34,9 @@ fn nan_indicator(v: f32) -> f32 {
 }
 
 /// Mean over the finite values (0 if none), as `torch_nanmean(include_inf=True)`.
+///
+/// Port of `tabpfn.architectures.base.encoders.torch_nanmean(include_inf=True)` as
+/// `NanHandlingEncoderStep._fit` calls it (tabpfn 2.2.1).
 fn finite_mean(vals: impl Iterator<Item = f32>) -> f32 {
     let (mut s, mut n) = (0f64, 0usize);
     for v in vals.filter(|v| v.is_finite()) {
@@ -42,6 +47,12 @@ fn finite_mean(vals: impl Iterator<Item = f32>) -> f32 {
 }
 
 impl TabPfnModel {
+    /// Port of the encoder part of `tabpfn.architectures.base.transformer.PerFeatureTransformer.forward`
+    /// (tabpfn 2.2.1): `SequentialEncoder.forward` of the steps `get_encoder` builds
+    /// (`RemoveEmptyFeaturesEncoderStep`, `NanHandlingEncoderStep`, `InputNormalizationEncoderStep` with
+    /// `normalize_data`, `VariableNumFeaturesEncoderStep`) and of `get_y_encoder` (`NanHandlingEncoderStep`),
+    /// up to the final linear layers, plus the "subspace" embedding of `PerFeatureTransformer.add_embeddings`
+    /// (`torch.randn` under `isolate_torch_rng(seed)`).
     pub(super) fn encode_inputs(&self, x_train: &[f32], y_train: &[f32], x_test: &[f32], f: usize) -> Encoded {
         let fpg = self.config.features_per_group;
         let n_train = y_train.len();
@@ -132,6 +143,9 @@ impl TabPfnModel {
     }
 
     /// Token embeddings for rows `r0..r0+n` into `h` (n x T x E).
+    ///
+    /// Port of `tabpfn.architectures.base.encoders.LinearInputEncoderStep._transform` (x and y encoders) and
+    /// the `x += embs[None, None]` of `PerFeatureTransformer.add_embeddings` (tabpfn 2.2.1).
     pub(super) fn embed_rows(&self, enc: &Encoded, r0: usize, n: usize, h: &mut [f32]) {
         let e = self.config.emsize;
         let k = 2 * self.config.features_per_group;

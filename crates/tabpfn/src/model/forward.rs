@@ -41,6 +41,10 @@ impl TabPfnModel {
     /// `x_train`: `n_train x n_features` row-major (NaN/inf allowed), `y_train`: `n_train`,
     /// `x_test`: `n_test x n_features`. Returns the decoder logits, `n_test x num_buckets`
     /// row-major (before any softmax temperature).
+    ///
+    /// Port of `tabpfn.architectures.base.transformer.PerFeatureTransformer.forward` (tabpfn 2.2.1, inference,
+    /// `only_return_standard_out=True`): encoders, `LayerStack.forward` over the `PerFeatureEncoderLayer`s,
+    /// then `decoder_dict["standard"]` (Linear, GELU, Linear) on the test rows' target tokens.
     pub fn forward(&self, x_train: &[f32], y_train: &[f32], x_test: &[f32], n_features: usize) -> Result<Vec<f32>> {
         let n_train = y_train.len();
         if n_features == 0 {

@@ -19,6 +19,10 @@ dispatch!(item_attention_column, item_attention_column_imp,
 /// `n` train rows' head-0 keys (stored transposed, d x n) and values (n x d) in `kvcol`.
 /// Scores for all keys are accumulated at once (vectors over the keys), so no
 /// horizontal sums are needed.
+///
+/// Reproduces `torch.nn.functional.scaled_dot_product_attention` as
+/// `MultiHeadAttention.compute_attention_heads` calls it for the test rows, keys/values of head 0 broadcast
+/// to all heads (tabpfn 2.2.1, torch 2.x CPU; f32, not bit-identical to torch's kernel).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn item_attention_column_imp(
@@ -81,6 +85,8 @@ fn item_attention_column_imp(
 /// [`item_attention_column_imp`] for head size `D` and `n <= NP` keys (NP a multiple of
 /// 16): the keys in a zero-padded `D x NP` tile, 4 queries (rows x heads) at a time so
 /// that the score and output accumulators form independent FMA chains. Returns true.
+///
+/// Reproduces `torch.nn.functional.scaled_dot_product_attention` (see [`item_attention_column_imp`]).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn item_col_blocked<const D: usize, const NP: usize>(
@@ -145,6 +151,8 @@ fn item_col_blocked<const D: usize, const NP: usize>(
     true
 }
 
+/// Reproduces `torch.nn.functional.layer_norm` (eps 1e-5, no affine) as
+/// `tabpfn.architectures.base.layer.LayerNorm.forward` runs it (tabpfn 2.2.1, torch 2.x CPU).
 #[inline(always)]
 fn layer_norm_imp(x: &mut [f32], e: usize) {
     let inv = 1.0 / e as f32;
@@ -173,6 +181,8 @@ fn layer_norm_imp(x: &mut [f32], e: usize) {
 /// values `kv[u*stride + v_off..][..d]`; writes `d` outputs. Head sizes that are a
 /// multiple of 8 up to 64 use a copy with the size fixed at compile time, so the query,
 /// the dot products and the output accumulator stay in vector registers.
+///
+/// Reproduces `torch.nn.functional.scaled_dot_product_attention` for one query (torch 2.x, CPU).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn attend(
@@ -198,6 +208,8 @@ fn attend(
     }
 }
 
+/// Reproduces `torch.nn.functional.scaled_dot_product_attention` for one query, head size `D` (torch 2.x,
+/// CPU).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn attend_c<const D: usize>(
@@ -239,6 +251,8 @@ fn attend_c<const D: usize>(
     }
 }
 
+/// Reproduces `torch.nn.functional.scaled_dot_product_attention` for one query, any head size (torch 2.x,
+/// CPU).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn attend_generic(
@@ -274,6 +288,10 @@ fn attend_generic(
 
 /// Feature attention within each row: queries are tokens `q0..q0+nq` of each row
 /// (outputs written compactly, row-major rows x nq x E), keys/values all T tokens.
+///
+/// Reproduces `torch.nn.functional.scaled_dot_product_attention` as
+/// `MultiHeadAttention.compute_attention_heads` calls it for `self_attn_between_features` (tabpfn 2.2.1,
+/// torch 2.x CPU).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn feature_attention_imp(qkv: &[f32], att: &mut [f32], dm: &Dims, rows: usize, q0: usize, nq: usize, scores: &mut [f32]) {
@@ -311,6 +329,9 @@ fn feature_attention_imp(qkv: &[f32], att: &mut [f32], dm: &Dims, rows: usize, q
 /// of 8): keys transposed into a zero-padded `D x NP` tile, scores of 4 queries at a
 /// time accumulated in registers (independent FMA chains), then softmax and `P V`.
 /// Returns true (handled).
+///
+/// Reproduces `torch.nn.functional.scaled_dot_product_attention` for one row's feature attention (see
+/// [`feature_attention_imp`]).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn fa_row<const D: usize, const NP: usize>(
@@ -380,6 +401,10 @@ fn fa_row<const D: usize, const NP: usize>(
 }
 
 /// Item attention among the `n` train rows, per token column and head.
+///
+/// Reproduces `torch.nn.functional.scaled_dot_product_attention` as
+/// `MultiHeadAttention.compute_attention_heads` calls it for `self_attn_between_items` on the train rows
+/// (tabpfn 2.2.1, torch 2.x CPU).
 #[inline(always)]
 fn item_attention_train_imp(qkv: &[f32], att: &mut [f32], dm: &Dims, n: usize, scores: &mut [f32]) {
     let Dims { e, h, d, t, .. } = *dm;

@@ -41,6 +41,9 @@ pub(super) fn kv_block(n: usize, d: usize) -> usize {
 
 /// Stores head 0's keys/values of `n` train tokens (token `u` at `src[u*stride..]`, key at
 /// `k_off`, value at `v_off`) in the [`kv_block`] layout.
+///
+/// Keeps what `MultiHeadAttention.compute_qkv(reuse_first_head_kv=True)` reads of the train rows: head 0's
+/// keys and values (`tabpfn.architectures.base.attention.full_attention`, tabpfn 2.2.1).
 fn store_kv0(dst: &mut [f32], src: &[f32], n: usize, stride: usize, k_off: usize, v_off: usize, d: usize) {
     let (kt, v) = dst[..2 * n * d].split_at_mut(n * d);
     for u in 0..n {
@@ -68,6 +71,10 @@ impl Workspace {
 impl TabPfnModel {
     /// One layer for the train rows. Stores head 0's item-attention K/V of every token
     /// column into `kv` (T x n x [k(D), v(D)]). In the last layer only that is computed.
+    ///
+    /// Port of `tabpfn.architectures.base.layer.PerFeatureEncoderLayer.forward` for the train rows (tabpfn
+    /// 2.2.1; the `new_x_train` branch of `attn_between_items` with
+    /// `multiquery_item_attention_for_test_set=True`).
     #[allow(clippy::too_many_arguments)]
     pub(super) fn train_layer(
         &self,
@@ -108,6 +115,9 @@ impl TabPfnModel {
 
     /// One layer for a chunk of `r` test rows, attending to the train K/V in `kv`.
     /// In the last layer only the target token is computed and written to `target`.
+    ///
+    /// Port of `tabpfn.architectures.base.layer.PerFeatureEncoderLayer.forward` for the test rows (tabpfn
+    /// 2.2.1; the `new_x_test` branch of `attn_between_items`, `reuse_first_head_kv=True`).
     #[allow(clippy::too_many_arguments)]
     pub(super) fn test_layer(
         &self,
@@ -140,6 +150,10 @@ impl TabPfnModel {
 /// `h = LN(h + FeatAttn(h))` for `rows` rows of T tokens. With `target_only`, only the
 /// target token of each row is updated and the result is compacted to the front of `h`
 /// (rows x E).
+///
+/// Port of the `attn_between_features` sublayer of `PerFeatureEncoderLayer.forward`:
+/// `MultiHeadAttention.forward(add_input=True)` then `tabpfn.architectures.base.layer.LayerNorm.forward`
+/// (tabpfn 2.2.1).
 fn feature_attention(w: &Layer, dm: &Dims, rows: usize, h: &mut [f32], ws: &mut Workspace, target_only: bool) {
     let Dims { e, t, .. } = *dm;
     // Sub-chunks of rows keep q/k/v, the attention output and the weights in cache.
@@ -175,6 +189,9 @@ fn feature_attention(w: &Layer, dm: &Dims, rows: usize, h: &mut [f32], ws: &mut 
 
 /// `h = LN(h + ItemAttn(h))` for `r` test rows whose `tq` tokens per row are the token
 /// columns `col0..col0+tq`, attending to the train rows' K/V, in sub-chunks of rows.
+///
+/// Port of the test-row `attn_between_items` sublayer of `PerFeatureEncoderLayer.forward` and its
+/// `LayerNorm.forward` (tabpfn 2.2.1).
 #[allow(clippy::too_many_arguments)]
 fn item_attention_test_block(
     w: &Layer,
@@ -208,6 +225,9 @@ fn item_attention_test_block(
 /// attends to head 0's keys and values): `att_h = softmax(q_h K0^T / sqrt(D)) V0`.
 /// `q`: r rows x tq tokens x E (token `i` of a row is column `col0 + i`); `kv`: the
 /// [`kv_block`] layout; `att` like `q`.
+///
+/// Port of `MultiHeadAttention.compute_attention_heads` with the head-0 K/V broadcast by
+/// `MultiHeadAttention.broadcast_kv_across_heads` (tabpfn 2.2.1).
 #[allow(clippy::too_many_arguments)]
 fn item_attention_test(
     q: &[f32],
@@ -228,6 +248,9 @@ fn item_attention_test(
 }
 
 /// `h = LN(h + MLP(h))`, in sub-chunks of the hidden buffer.
+///
+/// Port of `tabpfn.architectures.base.mlp.MLP.forward(add_input=True)` (`linear1`, exact GELU, `linear2`)
+/// and the following `LayerNorm.forward` of `PerFeatureEncoderLayer.forward` (tabpfn 2.2.1).
 fn mlp(w: &Layer, dm: &Dims, tok: usize, h: &mut [f32], hid_buf: &mut [f32]) {
     let Dims { e, hid, .. } = *dm;
     let chunk = (hid_buf.len() / hid).max(1);
@@ -244,6 +267,8 @@ fn mlp(w: &Layer, dm: &Dims, tok: usize, h: &mut [f32], hid_buf: &mut [f32]) {
 }
 
 /// `c (op)= a · B` for `m` contiguous rows of `a` and `c`.
+///
+/// Reproduces `torch.nn.functional.linear` (torch 2.x, CPU) through [`gemm`].
 pub(super) fn lin(c: &mut [f32], a: &[f32], m: usize, b: &PackedB, ep: Epilogue) {
     gemm(c, b.n(), a, b.k(), m, b, ep);
 }

@@ -15,6 +15,10 @@ impl TabPfnModel {
     /// if the file does not exist, [`ErrorKind::Io`](crate::ErrorKind::Io) if it cannot be
     /// read, [`ErrorKind::Corrupt`](crate::ErrorKind::Corrupt) if it is not a valid TabPFN v2
     /// regressor checkpoint.
+    ///
+    /// Port of `tabpfn.model_loading.load_model` (tabpfn 2.2.1): `torch.load`, `parse_config`, the criterion
+    /// borders and a strict `load_state_dict`; never downloads (unlike
+    /// `tabpfn.model_loading.load_model_criterion_config`).
     pub fn load(path: &Path) -> Result<TabPfnModel> {
         let bytes = std::fs::read(path).map_err(|e| {
             if e.kind() == std::io::ErrorKind::NotFound {
@@ -27,6 +31,8 @@ impl TabPfnModel {
     }
 
     /// Parses a checkpoint held in memory (see [`TabPfnModel::load`]).
+    ///
+    /// Port of `tabpfn.model_loading.load_model` (tabpfn 2.2.1) on an in-memory file.
     pub fn from_bytes(bytes: &[u8]) -> Result<TabPfnModel> {
         let ck = Checkpoint::parse(bytes)?;
         let p = &ck.pickle;

@@ -1,6 +1,7 @@
 //! TabPFN v2 `PerFeatureTransformer` inference (tabpfn 2.2.1, "base" architecture), in f32.
 //!
-//! Port of `tabpfn.model.transformer.PerFeatureTransformer` (tabpfn 2.2.1) at inference:
+//! Port of `tabpfn.architectures.base.transformer.PerFeatureTransformer` (tabpfn 2.2.1; importable
+//! under its deprecated alias `tabpfn.model.transformer`) at inference:
 //! a config read from the checkpoint's `config` dict ([`config`]), weights looked up by
 //! their official state-dict names ([`load`]), and a forward pass ([`forward`]) whose steps
 //! are named like the official modules:
@@ -92,11 +93,16 @@ impl Dims {
 
 impl TabPfnModel {
     /// `criterion.borders`: bucket edges in z-space, `num_buckets + 1` values.
+    ///
+    /// Counterpart: the `borders` buffer of the `FullSupportBarDistribution` criterion that
+    /// `tabpfn.model_loading.load_model` loads from the `criterion.*` state-dict keys (tabpfn 2.2.1).
     pub fn borders(&self) -> &[f32] {
         &self.borders
     }
 
     /// Number of output buckets.
+    ///
+    /// Counterpart: `tabpfn.architectures.base.bar_distribution.BarDistribution.num_bars` (tabpfn 2.2.1).
     pub fn num_buckets(&self) -> usize {
         self.config.num_buckets
     }

@@ -6,6 +6,9 @@ use crate::error::{Error, Result};
 /// Indices of the columns that are *not* constant over the rows of `x`
 /// (`(X[0:1] == X).mean(0) < 1`; a NaN makes a column non-constant). Errors if every
 /// column is constant, as the official code does.
+///
+/// Port of `tabpfn.preprocessors.remove_constant_features_step.RemoveConstantFeaturesStep._fit` (tabpfn
+/// 2.2.1).
 pub fn constant_feature_mask(x: &Matrix) -> Result<Vec<usize>> {
     let keep: Vec<usize> = (0..x.cols).filter(|&j| (0..x.rows).any(|i| !(x.at(i, j) == x.at(0, j)))).collect();
     if keep.is_empty() {

@@ -5,6 +5,8 @@ use sha2::{Digest, Sha256};
 
 /// tabpfn `_float_hash_arr`: `int(sha256(row.tobytes()).hexdigest(), 16) % 10**12 / 10**12`
 /// over the float64 little-endian bytes of `row`.
+///
+/// Port of `tabpfn.preprocessors.add_fingerprint_features_step._float_hash_arr` (tabpfn 2.2.1).
 pub fn fingerprint_hash(row: &[f64]) -> f64 {
     let mut h = Sha256::new();
     for v in row {
@@ -20,6 +22,10 @@ pub fn fingerprint_hash(row: &[f64]) -> f64 {
 }
 
 /// Fingerprint column of train rows (collision handling by counting up).
+///
+/// Port of
+/// `tabpfn.preprocessors.add_fingerprint_features_step.AddFingerprintFeaturesStep._transform(is_test=False)`
+/// (tabpfn 2.2.1).
 pub fn fingerprint_train(x: &Matrix, salt: f64) -> Vec<f64> {
     let mut seen = std::collections::HashSet::new();
     let mut out = Vec::with_capacity(x.rows);
@@ -41,6 +47,10 @@ pub fn fingerprint_train(x: &Matrix, salt: f64) -> Vec<f64> {
 
 /// Fingerprint column of test rows: `hash((row + salt) + salt)` (the salt is added twice
 /// in tabpfn 2.2.1's test branch).
+///
+/// Port of
+/// `tabpfn.preprocessors.add_fingerprint_features_step.AddFingerprintFeaturesStep._transform(is_test=True)`
+/// (tabpfn 2.2.1).
 pub fn fingerprint_test(x: &Matrix, salt: f64) -> Vec<f64> {
     (0..x.rows)
         .map(|i| {
@@ -50,6 +60,9 @@ pub fn fingerprint_test(x: &Matrix, salt: f64) -> Vec<f64> {
         .collect()
 }
 
+/// The `np.concatenate([X, X_h.reshape(-1, 1)], axis=1)` of
+/// `tabpfn.preprocessors.add_fingerprint_features_step.AddFingerprintFeaturesStep._transform` (tabpfn
+/// 2.2.1).
 pub(super) fn append_col(x: &Matrix, c: &[f64]) -> Matrix {
     let cm = Matrix { rows: x.rows, cols: 1, data: c.to_vec() };
     x.hstack(&cm)

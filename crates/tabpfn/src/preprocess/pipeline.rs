@@ -73,6 +73,12 @@ pub struct FittedMember {
 
 impl FittedMember {
     /// Fit the member's pipeline on `x` (train rows) and the z-scored target `y_z`.
+    ///
+    /// Port of `tabpfn.preprocessing.fit_preprocessing_one` (tabpfn 2.2.1): the pipeline of
+    /// `EnsembleConfig.to_pipeline` fitted by
+    /// `tabpfn.preprocessors.preprocessing_helpers.SequentialFeatureTransformer.fit_transform`
+    /// (`RemoveConstantFeaturesStep`, `ReshapeFeatureDistributionsStep`, `AddFingerprintFeaturesStep._fit`
+    /// salt, `ShuffleFeaturesStep._fit` permutation), then `transform_labels_one` for the target.
     pub fn fit(x: &Matrix, y_z: &[f64], spec: &MemberSpec) -> Result<Self> {
         if y_z.len() != x.rows {
             return Err(Error::dim(format!("{} targets for {} rows", y_z.len(), x.rows)));
@@ -121,6 +127,10 @@ impl FittedMember {
 
     /// `[original ; quantile]` columns; the original columns are only kept
     /// (`append_to_original="auto"`) when there are fewer than 500 features.
+    ///
+    /// Port of the `ColumnTransformer` that
+    /// `tabpfn.preprocessors.reshape_feature_distribution_step.ReshapeFeatureDistributionsStep._set_transformer_and_cat_ix`
+    /// builds ("original" passthrough + "feat_transform") (tabpfn 2.2.1).
     fn quantile_block(xk: &Matrix, qt: &QuantileUniform) -> Matrix {
         let q = qt.transform(xk);
         if xk.cols < APPEND_TO_ORIGINAL_THRESHOLD {
@@ -171,6 +181,9 @@ impl FittedMember {
     }
 
     /// Preprocess test rows (same column count as the train input).
+    ///
+    /// Port of `tabpfn.preprocessors.preprocessing_helpers.SequentialFeatureTransformer.transform` (tabpfn
+    /// 2.2.1).
     pub fn transform(&self, x: &Matrix) -> Result<Matrix> {
         let xk = x.select_cols(&self.keep);
         let mut xt = match &self.reshape {
@@ -192,6 +205,9 @@ impl FittedMember {
 
     /// The member's bucket borders in the z-space of the ensemble (inverse target
     /// transform of the model's borders); `None` for the identity target transform.
+    ///
+    /// Port of `target_transform.inverse_transform` as `tabpfn.utils.transform_borders_one` calls it
+    /// (`sklearn.pipeline.Pipeline.inverse_transform` of the "safepower" pipeline) (tabpfn 2.2.1).
     pub fn inverse_target(&self, z: f64) -> f64 {
         match &self.target {
             Some(sp) => sp.inverse_value(0, z),

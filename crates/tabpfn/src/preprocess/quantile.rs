@@ -3,6 +3,8 @@
 use super::Matrix;
 
 /// `np.linspace(0, 1, n)`.
+///
+/// Port of `numpy.linspace(0, 1, n)` (numpy).
 fn linspace01(n: usize) -> Vec<f64> {
     if n == 1 {
         return vec![0.0];
@@ -15,6 +17,9 @@ fn linspace01(n: usize) -> Vec<f64> {
 
 /// `np.nanpercentile(col, q * 100)` with the default linear method, for sorted-ascending
 /// evaluation points `q` in [0, 1] (already divided back by 100 as numpy does).
+///
+/// Port of `numpy.nanpercentile` (`method="linear"`, `numpy.lib._function_base_impl._lerp` in numpy 2.x)
+/// (numpy).
 fn nanquantiles_linear(col: &[f64], q: &[f64]) -> Vec<f64> {
     let mut v: Vec<f64> = col.iter().copied().filter(|x| !x.is_nan()).collect();
     if v.is_empty() {
@@ -46,6 +51,8 @@ fn nanquantiles_linear(col: &[f64], q: &[f64]) -> Vec<f64> {
 }
 
 /// `np.interp(x, xp, fp)` (xp ascending, NaN passes through).
+///
+/// Port of `numpy.interp` (numpy).
 fn np_interp(x: f64, xp: &[f64], fp: &[f64]) -> f64 {
     let n = xp.len();
     if x.is_nan() {
@@ -95,6 +102,10 @@ pub struct QuantileUniform {
 
 impl QuantileUniform {
     /// Fit on the train rows; `user_n_quantiles` is `max(n_train // 5, 2)` in TabPFN.
+    ///
+    /// Port of `tabpfn.preprocessors.adaptive_quantile_transformer.AdaptiveQuantileTransformer.fit` (tabpfn
+    /// 2.2.1) and `sklearn.preprocessing.QuantileTransformer._dense_fit` (scikit-learn 1.2-1.6, as tabpfn 2.2.1
+    /// requires).
     pub fn fit(x: &Matrix, user_n_quantiles: usize) -> Self {
         let nq = user_n_quantiles.min(x.rows).min(20000).max(1);
         let references = linspace01(nq);
@@ -114,6 +125,9 @@ impl QuantileUniform {
     }
 
     /// Transform rows (train or test).
+    ///
+    /// Port of `sklearn.preprocessing.QuantileTransformer.transform` (`_transform_col`, uniform output)
+    /// (scikit-learn 1.2-1.6, as tabpfn 2.2.1 requires).
     pub fn transform(&self, x: &Matrix) -> Matrix {
         let mut out = x.clone();
         let rref: Vec<f64> = self.references.iter().rev().map(|v| -v).collect();

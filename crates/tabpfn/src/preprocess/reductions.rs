@@ -2,6 +2,9 @@
 //! match the official pipeline to the bit.
 
 /// numpy's pairwise summation of a contiguous 1-d float64 array (`np.sum`, `np.mean`).
+///
+/// Port of numpy's C `DOUBLE_pairwise_sum` (`@TYPE@_pairwise_sum`,
+/// numpy/_core/src/umath/loops_utils.h.src), the inner loop of `numpy.add.reduce` (numpy).
 pub fn pairwise_sum(a: &[f64]) -> f64 {
     let n = a.len();
     if n < 8 {
@@ -34,6 +37,8 @@ pub fn pairwise_sum(a: &[f64]) -> f64 {
 }
 
 /// `np.var(x)` (ddof 0) of a 1-d array: two-pass with pairwise sums.
+///
+/// Port of `numpy.var` (`numpy._core._methods._var` in numpy 2.x) on a 1-d float64 array (numpy).
 pub(super) fn np_var_1d(x: &[f64]) -> f64 {
     let n = x.len() as f64;
     let mean = pairwise_sum(x) / n;
@@ -46,11 +51,16 @@ pub(super) fn np_var_1d(x: &[f64]) -> f64 {
 /// output, observed for every step and every golden case), so each column is contiguous and
 /// numpy sums it with its pairwise summation. (A C-ordered array would be summed row after
 /// row, i.e. sequentially per column — a different rounding.)
+///
+/// Reproduces `numpy.sum(X, axis=0)` on a Fortran-ordered float64 array (numpy).
 pub(super) fn col_sum(col: &[f64]) -> f64 {
     pairwise_sum(col)
 }
 
 /// sklearn `_is_constant_feature(var, mean, n)`.
+///
+/// Port of `sklearn.preprocessing._data._is_constant_feature` (scikit-learn 1.2-1.6, as tabpfn 2.2.1
+/// requires).
 pub(super) fn is_constant_feature(var: f64, mean: f64, n: f64) -> bool {
     let eps = f64::EPSILON;
     let ub = n * eps * var + (n * mean * eps) * (n * mean * eps);

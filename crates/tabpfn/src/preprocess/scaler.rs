@@ -15,6 +15,7 @@ pub struct SafeStandardScaler {
     impute_post: Vec<f64>,
 }
 
+/// Port of `tabpfn.preprocessors.reshape_feature_distribution_step._inf_to_nan_func` (tabpfn 2.2.1).
 fn inf_to_nan(m: &mut Matrix) {
     for v in m.data.iter_mut() {
         if v.is_infinite() {
@@ -26,6 +27,9 @@ fn inf_to_nan(m: &mut Matrix) {
 /// SimpleImputer(strategy="mean", keep_empty_features=True) statistics: a masked mean,
 /// i.e. the column with its NaNs replaced by 0 summed as [`col_sum`] does, times 1.0, divided
 /// by the count of non-NaN values (0 for an all-NaN column).
+///
+/// Port of `sklearn.impute.SimpleImputer._dense_fit` (`strategy="mean"`, `numpy.ma.mean`) (scikit-learn
+/// 1.2-1.6, as tabpfn 2.2.1 requires).
 fn impute_stats(m: &Matrix) -> Vec<f64> {
     (0..m.cols)
         .map(|j| {
@@ -50,6 +54,8 @@ fn impute_stats(m: &Matrix) -> Vec<f64> {
         .collect()
 }
 
+/// Port of `sklearn.impute.SimpleImputer.transform` (mean strategy, dense) (scikit-learn 1.2-1.6, as tabpfn
+/// 2.2.1 requires).
 fn impute_apply(m: &mut Matrix, stats: &[f64]) {
     for i in 0..m.rows {
         for (j, &s) in stats.iter().enumerate() {
@@ -62,6 +68,12 @@ fn impute_apply(m: &mut Matrix, stats: &[f64]) {
 
 impl SafeStandardScaler {
     /// Fit on train rows and return the transformed train rows.
+    ///
+    /// Port of `fit_transform` of the `sklearn.pipeline.Pipeline` that
+    /// `tabpfn.preprocessors.reshape_feature_distribution_step._make_standard_scaler_safe` builds (tabpfn
+    /// 2.2.1); the scaler is `sklearn.preprocessing.StandardScaler.partial_fit`
+    /// (`sklearn.utils.extmath._incremental_mean_and_var`, `_handle_zeros_in_scale`) (scikit-learn 1.2-1.6, as
+    /// tabpfn 2.2.1 requires).
     pub fn fit_transform(x: &Matrix, with_mean: bool) -> (Self, Matrix) {
         let mut m = x.clone();
         inf_to_nan(&mut m);
@@ -96,6 +108,8 @@ impl SafeStandardScaler {
         (sc, out)
     }
 
+    /// Port of `sklearn.preprocessing.StandardScaler.transform` (scikit-learn 1.2-1.6, as tabpfn 2.2.1
+    /// requires).
     fn scale_only(&self, m: &Matrix) -> Matrix {
         let mut out = m.clone();
         for i in 0..m.rows {
@@ -112,6 +126,8 @@ impl SafeStandardScaler {
     }
 
     /// Transform new rows with the fitted statistics.
+    ///
+    /// Port of `transform` of the `_make_standard_scaler_safe` `sklearn.pipeline.Pipeline` (tabpfn 2.2.1).
     pub fn transform(&self, x: &Matrix) -> Matrix {
         let mut m = x.clone();
         inf_to_nan(&mut m);
@@ -124,6 +140,9 @@ impl SafeStandardScaler {
 
     /// Inverse of the scaler (the imputation / inf steps are identity in the inverse,
     /// as in TabPFN).
+    ///
+    /// Port of `sklearn.preprocessing.StandardScaler.inverse_transform` (scikit-learn 1.2-1.6, as tabpfn 2.2.1
+    /// requires) (the pipeline's `inf_to_nan` / `nan_impute` inverses are tabpfn's `_identity`).
     pub fn inverse_value(&self, j: usize, v: f64) -> f64 {
         let mut v = v * self.scale[j];
         if self.with_mean {

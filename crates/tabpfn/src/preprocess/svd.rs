@@ -32,6 +32,12 @@ pub const SVD_REFINE_MAX_DIM: usize = 96;
 
 impl TruncSvd {
     /// Fit on train rows; returns the train output `U Σ` (= `X V`).
+    ///
+    /// Port of the "svd" branch of
+    /// `tabpfn.preprocessors.reshape_feature_distribution_step.get_all_global_transformers` (tabpfn 2.2.1): the
+    /// safe `StandardScaler(with_mean=False)` then
+    /// `sklearn.decomposition.TruncatedSVD(algorithm="arpack").fit_transform` (scikit-learn 1.2-1.6, as tabpfn
+    /// 2.2.1 requires).
     pub fn fit_transform(x: &Matrix, k: usize) -> Result<(Self, Matrix)> {
         let (scaler, xs) = SafeStandardScaler::fit_transform(x, false);
         let k = k.min(xs.rows.min(xs.cols));
@@ -43,6 +49,10 @@ impl TruncSvd {
 
     /// The first `k` (<= min(rows, cols)) right singular vectors of `xs` (`cols x k`,
     /// row-major), sign-flipped as sklearn's `svd_flip(u_based_decision=False)`.
+    ///
+    /// Stands in for `scipy.sparse.linalg.svds` (ARPACK) + `sklearn.utils.extmath.svd_flip` as
+    /// `sklearn.decomposition.TruncatedSVD.fit_transform` calls them (scikit-learn 1.2-1.6, as tabpfn 2.2.1
+    /// requires); exact values, not ARPACK's bits.
     fn components(xs: &Matrix, k: usize) -> Result<Vec<dd::Dd>> {
         if k > xs.rows.min(xs.cols) {
             return Err(Error::dim(format!("{k} SVD components of a {}x{} matrix", xs.rows, xs.cols)));
@@ -87,6 +97,9 @@ impl TruncSvd {
     }
 
     /// Test output `X_s V`.
+    ///
+    /// Port of `transform` of the svd `sklearn.pipeline.Pipeline` (safe scaler, then
+    /// `sklearn.decomposition.TruncatedSVD.transform`) (scikit-learn 1.2-1.6, as tabpfn 2.2.1 requires).
     pub fn transform(&self, x: &Matrix) -> Matrix {
         let xs = self.scaler.transform(x);
         project(&self.v, self.k, &xs)
@@ -95,6 +108,9 @@ impl TruncSvd {
 
 /// `X V` for `V` (`cols x k`, double-double), each entry a compensated dot product rounded
 /// once.
+///
+/// Reproduces `sklearn.utils.extmath.safe_sparse_dot(X, components_.T)` of `TruncatedSVD.transform`
+/// (scikit-learn 1.2-1.6, as tabpfn 2.2.1 requires), correctly rounded.
 fn project(v: &[dd::Dd], k: usize, xs: &Matrix) -> Matrix {
     let mut out = Matrix::zeros(xs.rows, k);
     for i in 0..xs.rows {
@@ -377,6 +393,8 @@ mod dd {
     /// from faer's thin SVD (`u`, `v`), as `cols x k` row-major; `None` if the refinement
     /// cannot be trusted (non-finite values, or a wanted singular value that is not
     /// positive), in which case the caller keeps faer's vectors.
+    ///
+    /// No tabpfn counterpart: replaces ARPACK (`scipy.sparse.linalg.svds`) by an exact reference.
     pub fn refined_right_vectors(xs: &Matrix, u: &faer::MatRef<'_, f64>, v: &faer::MatRef<'_, f64>, k: usize) -> Option<Vec<Dd>> {
         let (n, m) = (xs.rows, xs.cols);
         let tall = n >= m;

@@ -7,6 +7,9 @@ use super::Matrix;
 use crate::error::{Error, Result};
 
 /// Yeo-Johnson transform of one value (tabpfn `_yeojohnson_transform`).
+///
+/// Port of `tabpfn.preprocessors.safe_power_transformer._yeojohnson_transform` (via
+/// `SafePowerTransformer._yeo_johnson_transform`) (tabpfn 2.2.1).
 pub fn yeo_johnson(x: f64, lmbda: f64) -> f64 {
     let eps = f64::EPSILON;
     if x >= 0.0 {
@@ -23,6 +26,9 @@ pub fn yeo_johnson(x: f64, lmbda: f64) -> f64 {
 }
 
 /// Inverse Yeo-Johnson (tabpfn `_yeojohnson_inverse_transform`).
+///
+/// Port of `tabpfn.preprocessors.safe_power_transformer._yeojohnson_inverse_transform` (via
+/// `SafePowerTransformer._yeo_johnson_inverse_transform`) (tabpfn 2.2.1).
 pub fn yeo_johnson_inverse(x: f64, lmbda: f64) -> f64 {
     let eps = f64::EPSILON;
     if x >= 0.0 {
@@ -40,6 +46,10 @@ pub fn yeo_johnson_inverse(x: f64, lmbda: f64) -> f64 {
 
 /// Negative Yeo-Johnson log-likelihood (scipy `_yeojohnson_llf`, inf mapped as in
 /// tabpfn's `_neg_llf`).
+///
+/// Port of the `_neg_llf` closure of `tabpfn.preprocessors.safe_power_transformer._yeojohnson_normmax` over
+/// `tabpfn.preprocessors.safe_power_transformer._yeojohnson_llf` (tabpfn 2.2.1) (itself scipy's
+/// `scipy.stats.yeojohnson_llf`).
 fn yj_neg_llf(lmbda: f64, data: &[f64], sum_sign_log1p: f64) -> f64 {
     let n = data.len();
     if n == 0 {
@@ -58,6 +68,9 @@ fn yj_neg_llf(lmbda: f64, data: &[f64], sum_sign_log1p: f64) -> f64 {
 /// scipy `optimize.fminbound(func, x1, x2, xtol)` (`_minimize_scalar_bounded`, Brent's
 /// method with golden-section fallback, maxfun 500), ported from its documented
 /// algorithm. Returns the final `xf`.
+///
+/// Port of `scipy.optimize.fminbound` (`scipy.optimize._optimize._minimize_scalar_bounded`; scipy 1.11-1.x,
+/// the range tabpfn 2.2.1 requires).
 pub fn fminbound(mut func: impl FnMut(f64) -> f64, x1: f64, x2: f64, xatol: f64) -> f64 {
     let maxfun = 500usize;
     let sqrt_eps = (2.2e-16f64).sqrt();
@@ -160,6 +173,9 @@ pub fn fminbound(mut func: impl FnMut(f64) -> f64, x1: f64, x2: f64, xatol: f64)
 
 /// Optimal Yeo-Johnson λ for one column (NaNs removed first), as tabpfn's
 /// `SafePowerTransformer._yeo_johnson_optimize`.
+///
+/// Port of `tabpfn.preprocessors.safe_power_transformer.SafePowerTransformer._yeo_johnson_optimize`
+/// (`_yeojohnson` and `_yeojohnson_normmax`) (tabpfn 2.2.1).
 pub fn yeo_johnson_lambda(col: &[f64]) -> Result<f64> {
     let x: Vec<f64> = col.iter().copied().filter(|v| !v.is_nan()).collect();
     if x.is_empty() {
@@ -216,6 +232,11 @@ pub struct SafePower {
 
 impl SafePower {
     /// Fit on the train rows and return the transformed train rows.
+    ///
+    /// Port of `fit_transform` of the "safepower" pipeline of
+    /// `tabpfn.preprocessors.reshape_feature_distribution_step._add_safe_standard_to_safe_power_without_standard`
+    /// (tabpfn 2.2.1): `sklearn.preprocessing.PowerTransformer._fit(force_transform=True)` (scikit-learn
+    /// 1.2-1.6, as tabpfn 2.2.1 requires) with `SafePowerTransformer`'s λ, then the safe `StandardScaler`.
     pub fn fit_transform(x: &Matrix) -> Result<(Self, Matrix)> {
         let n = x.rows as f64;
         let mut lambdas = Vec::with_capacity(x.cols);
@@ -236,6 +257,8 @@ impl SafePower {
         Ok((SafePower { lambdas, scaler }, out))
     }
 
+    /// Port of `sklearn.preprocessing.PowerTransformer.transform` (`standardize=False`) (scikit-learn 1.2-1.6,
+    /// as tabpfn 2.2.1 requires).
     fn apply_yj(lambdas: &[f64], x: &Matrix) -> Matrix {
         let mut out = x.clone();
         for i in 0..x.rows {
@@ -248,16 +271,25 @@ impl SafePower {
     }
 
     /// Transform new rows.
+    ///
+    /// Port of `transform` of the "safepower" `sklearn.pipeline.Pipeline` (tabpfn 2.2.1).
     pub fn transform(&self, x: &Matrix) -> Matrix {
         self.scaler.transform(&Self::apply_yj(&self.lambdas, x))
     }
 
     /// Inverse transform of one value of column `j` (scaler inverse, then YJ inverse).
+    ///
+    /// Port of `inverse_transform` of the "safepower" `sklearn.pipeline.Pipeline`:
+    /// `StandardScaler.inverse_transform`, then `PowerTransformer.inverse_transform` (scikit-learn 1.2-1.6, as
+    /// tabpfn 2.2.1 requires).
     pub fn inverse_value(&self, j: usize, v: f64) -> f64 {
         yeo_johnson_inverse(self.scaler.inverse_value(j, v), self.lambdas[j])
     }
 
     /// The fitted λ per column.
+    ///
+    /// Counterpart: the `sklearn.preprocessing.PowerTransformer.lambdas_` attribute (scikit-learn 1.2-1.6, as
+    /// tabpfn 2.2.1 requires).
     pub fn lambdas(&self) -> &[f64] {
         &self.lambdas
     }
