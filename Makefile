@@ -15,7 +15,7 @@ NATIVE_LIBS := -lgcc_s -lutil -lrt -lpthread -lm -ldl -lc
 CFLAGS ?= -O2 -g -Wall -Wextra -Werror=implicit-function-declaration
 VERSION := $(shell sed -n 's/^version = "\(.*\)"/\1/p' Cargo.toml | head -1)
 
-.PHONY: all lib header check-header fuzz-loader test test-all main-run test-rust test-c test-cpp test-install install uninstall clean help setup main
+.PHONY: all lib header check-header fuzz-loader test-tch test test-all main-run test-rust test-c test-cpp test-install install uninstall clean help setup main
 
 # Sections: MuJoCo C hosts + training CLI, Python bindings, FMUs.
 include make/envs.mk
@@ -32,6 +32,7 @@ help:
 	@echo "make main          the README's main job (short TFM-S3 training run + plot)"
 	@echo "make fmu           build/fmu/TFMS3Controller.fmu and the plant FMUs; make test-fmu"
 	@echo "make test-envs-all MuJoCo conformance (2.2.2, wheel, ASan+UBSan); make test-python"
+	@echo "make test-tch      the libtorch backend (feature tch): installs libtorch once, parity + interop tests"
 	@echo "make install PREFIX=/usr/local  header, libs, pkg-config file"
 
 lib: $(STATICLIB)
@@ -100,7 +101,17 @@ FUZZ_SECONDS ?= 30
 fuzz-loader:
 	bash crates/tabpfn/fuzz/run.sh $(FUZZ_SECONDS)
 
-test-all: check-header test-rust test-c test-cpp test-install test-envs-all test-tfms3-mujoco test-python test-fmu fuzz-loader
+# ---- libtorch backend (optional cargo feature `tch`) ----------------------------------
+# scripts/setup_libtorch.sh installs libtorch 2.15.0 (the PyPI torch wheel, with the official
+# tabpfn 2.2.1 for the interop checks) into ~/.cache/tfms3/torch-venv once; the feature build
+# has its own target folder so that target/release keeps the libtorch-free libraries.
+TCH_TARGET ?= target/tch
+TCH_TEST_ARGS ?=
+test-tch:
+	@LIBTORCH="$$(bash scripts/setup_libtorch.sh "" tabpfn)" && export LIBTORCH LIBTORCH_CXX11_ABI=1 && \
+	  CARGO_TARGET_DIR=$(TCH_TARGET) $(CARGO) test --release -p tabpfn-v2 -p tfms3 --features tabpfn-v2/tch,tfms3/tch $(TCH_TEST_ARGS)
+
+test-all: check-header test-rust test-c test-cpp test-install test-envs-all test-tfms3-mujoco test-python test-fmu fuzz-loader test-tch
 
 # ---- install -----------------------------------------------------------------------
 install: lib

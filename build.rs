@@ -6,6 +6,14 @@
 use std::path::PathBuf;
 
 fn main() {
+    // Feature `tch`: libtorch's folder as an rpath (see crates/tabpfn/build.rs).
+    if let Some(lib) = std::env::var_os("DEP_TCH_LIBTORCH_LIB") {
+        println!("cargo:rustc-link-arg=-Wl,-rpath,{}", lib.to_string_lossy());
+        if std::env::var_os("TCH_LINK_CUDA").is_some() {
+            println!("cargo:rustc-link-arg=-Wl,--no-as-needed,-ltorch,--as-needed");
+        }
+    }
+    println!("cargo:rerun-if-env-changed=TCH_LINK_CUDA");
     println!("cargo:rerun-if-changed=src/ffi");
     println!("cargo:rerun-if-changed=cbindgen.toml");
     let crate_dir = std::env::var("CARGO_MANIFEST_DIR").unwrap();

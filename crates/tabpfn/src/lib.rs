@@ -81,6 +81,8 @@ mod regressor;
 mod simd;
 mod torch_randn;
 pub mod weights;
+#[cfg(feature = "tch")]
+pub mod torch;
 
 pub use error::{Error, ErrorKind, Result};
 pub use model::{TabPfnConfig, TabPfnModel};
