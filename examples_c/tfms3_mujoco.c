@@ -41,7 +41,7 @@
 #define MAX_SETS 64
 
 typedef struct args {
-    const char *env_name, *variant, *surrogate, *out, *assets;
+    const char *env_name, *variant, *surrogate, *device, *out, *assets;
     uint64_t steps, seed, eval_every, checkpoint_every;
     uint32_t eval_episodes;
     const char *sets[MAX_SETS];
@@ -82,7 +82,7 @@ static double now_s(void) {
 static void usage(FILE *f) {
     fprintf(f,
             "usage: tfms3-mujoco --env {HalfCheetah-v5|Ant-v5|Humanoid-v5} --variant {td3|tfms3|oneshot|random}\n"
-            "                    [--surrogate {tabpfn|gp}]\n"
+            "                    [--surrogate {tabpfn|gp}] [--device {cpu|cuda|cuda:N}]\n"
             "                    --steps N --seed S --out DIR [--eval-every E] [--eval-episodes 10]\n"
             "                    [--set key=value]... [--resume] [--assets DIR] [--checkpoint-every C]\n"
             "                    [--margin-compat on|off] [--quiet]\n");
@@ -131,6 +131,7 @@ static int parse_args(int argc, char **argv, args *a) {
         if (!strcmp(k, "--env")) { NEED_VALUE(); a->env_name = v; }
         else if (!strcmp(k, "--variant")) { NEED_VALUE(); a->variant = v; }
         else if (!strcmp(k, "--surrogate")) { NEED_VALUE(); a->surrogate = v; }
+        else if (!strcmp(k, "--device")) { NEED_VALUE(); a->device = v; }
         else if (!strcmp(k, "--out")) { NEED_VALUE(); a->out = v; }
         else if (!strcmp(k, "--assets")) { NEED_VALUE(); a->assets = v; }
         else if (!strcmp(k, "--steps")) { NEED_U64(a->steps); have_steps = true; }
@@ -445,7 +446,8 @@ int main(int argc, char **argv) {
         snprintf(seed_s, sizeof seed_s, "%" PRIu64, a.seed);
         if ((st = tfms3_config_set(&cfg, "variant", a.variant)) != TFMS3_OK ||
             (st = tfms3_config_set(&cfg, "seed", seed_s)) != TFMS3_OK ||
-            (a.surrogate && (st = tfms3_config_set(&cfg, "surrogate", a.surrogate)) != TFMS3_OK)) {
+            (a.surrogate && (st = tfms3_config_set(&cfg, "surrogate", a.surrogate)) != TFMS3_OK) ||
+            (a.device && (st = tfms3_config_set(&cfg, "tabpfn_device", a.device)) != TFMS3_OK)) {
             fail_tfms3("tfms3_config_set", st);
             goto out;
         }

@@ -76,6 +76,16 @@
 #define TFMS3_ACCEPT_VALIDATED 1
 
 /**
+ * `tabpfn_device`: the pure-Rust forward on the CPU.
+ */
+#define TFMS3_DEVICE_CPU 0
+
+/**
+ * `tabpfn_device`: CUDA device 0; `TFMS3_DEVICE_CUDA0 + N` is `cuda:N`.
+ */
+#define TFMS3_DEVICE_CUDA0 1
+
+/**
  * Status code returned by every fallible C function. `TFMS3_OK` (0) is success;
  * every other value comes with a message from `tfms3_last_error_message()`.
  */
@@ -277,6 +287,12 @@ typedef struct tfms3_config {
    * `TFMS3_TABPFN_MODEL`, then the official package's cache folder.
    */
   char tabpfn_model[TFMS3_PATH_MAX];
+  /**
+   * `tabpfn_device`: `TFMS3_DEVICE_CPU` (0, the pure-Rust forward) or
+   * `TFMS3_DEVICE_CUDA0 + N` for `cuda:N` (libtorch; needs a build with the `tch`
+   * feature and a GPU, checked at agent creation). Text: "cpu", "cuda", "cuda:N".
+   */
+  uint32_t tabpfn_device;
 } tfms3_config;
 
 /**

@@ -76,6 +76,41 @@ choice_enum! {
     }
 }
 
+/// `tabpfn_device`: where the TabPFN screening runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Device {
+    /// The pure-Rust forward (no libtorch).
+    Cpu,
+    /// CUDA device N through libtorch (needs the `tch` cargo feature and a GPU).
+    Cuda(u32),
+}
+
+impl Device {
+    /// Most CUDA device index accepted.
+    pub const MAX_CUDA_INDEX: u32 = 255;
+
+    /// "cpu", "cuda" (= cuda:0) or "cuda:N".
+    pub fn parse(key: &str, v: &str) -> Result<Device> {
+        let t = v.trim().to_ascii_lowercase();
+        let bad = || Error::invalid(format!("{key}: '{v}' is not cpu, cuda or cuda:N (N in 0..={})", Device::MAX_CUDA_INDEX));
+        match t.as_str() {
+            "cpu" => Ok(Device::Cpu),
+            "cuda" => Ok(Device::Cuda(0)),
+            _ => match t.strip_prefix("cuda:").map(|n| n.parse::<u32>()) {
+                Some(Ok(n)) if n <= Device::MAX_CUDA_INDEX => Ok(Device::Cuda(n)),
+                _ => Err(bad()),
+            },
+        }
+    }
+
+    pub fn name(self) -> String {
+        match self {
+            Device::Cpu => "cpu".into(),
+            Device::Cuda(n) => format!("cuda:{n}"),
+        }
+    }
+}
+
 /// Most hidden layers `hidden_sizes` may list.
 pub const MAX_HIDDEN_LAYERS: usize = 8;
 /// Longest `tabpfn_model` path in bytes (the C struct's buffer holds one more, the NUL).
@@ -93,6 +128,8 @@ pub enum Field {
     Choice { names: &'static [&'static str], get: fn(&Config) -> usize, set: fn(&mut Config, usize) },
     /// 1 to `max_len` integers in `[lo, hi]` (text: "256,256").
     Widths { max_len: usize, lo: u64, hi: u64, get: fn(&Config) -> &[u32], set: fn(&mut Config, Vec<u32>) },
+    /// `cpu`, `cuda` or `cuda:N`.
+    Device { get: fn(&Config) -> Device, set: fn(&mut Config, Device) },
     /// A file path of at most `max_bytes` bytes without NUL; empty = not set.
     Path { max_bytes: usize, get: fn(&Config) -> &str, set: fn(&mut Config, String) },
 }
@@ -127,6 +164,9 @@ macro_rules! field {
     };
     (Widths, $name:ident, $max:expr, $lo:expr, $hi:expr) => {
         Field::Widths { max_len: $max, lo: $lo, hi: $hi, get: |c| &c.$name[..], set: |c, v| c.$name = v }
+    };
+    (Device, $name:ident,) => {
+        Field::Device { get: |c| c.$name, set: |c, v| c.$name = v }
     };
     (Path, $name:ident, $max:expr) => {
         Field::Path { max_bytes: $max, get: |c| c.$name.as_str(), set: |c, v| c.$name = v }
@@ -219,6 +259,8 @@ config_table! {
     tabpfn_threads: u32 = 1, Int(1, 256);
     /// path of tabpfn-v2-regressor.ckpt; empty = $TFMS3_TABPFN_MODEL, then the official cache
     tabpfn_model: String = String::new(), Path(MAX_PATH_BYTES);
+    /// where the TabPFN screening runs: cpu (pure Rust) or cuda / cuda:N (libtorch, feature tch)
+    tabpfn_device: Device = Device::Cpu, Device();
 }
 
 fn parse_int(key: &str, v: &str, lo: u64, hi: u64) -> Result<u64> {
@@ -309,6 +351,7 @@ impl Key {
                 set(c, x)
             }
             Field::Bool { set, .. } => set(c, parse_bool(k, value)?),
+            Field::Device { set, .. } => set(c, Device::parse(k, value)?),
             Field::Choice { names, set, .. } => set(c, parse_choice(k, value, names)?),
             Field::Widths { max_len, lo, hi, set, .. } => {
                 let parts: Vec<&str> = value.split(|ch| ch == ',' || ch == 'x' || ch == ' ').filter(|s| !s.is_empty()).collect();
@@ -333,6 +376,10 @@ impl Key {
             Field::Int { lo, hi, get, .. } => check_int(k, get(c), *lo, *hi),
             Field::Float { lo, hi, lo_open, get, .. } => check_float(k, get(c), *lo, *hi, *lo_open),
             Field::Bool { .. } | Field::Choice { .. } => Ok(()),
+            Field::Device { get, .. } => match get(c) {
+                Device::Cuda(n) if n > Device::MAX_CUDA_INDEX => Err(Error::invalid(format!("{k}: cuda:{n} is out of range"))),
+                _ => Ok(()),
+            },
             Field::Widths { max_len, lo, hi, get, .. } => check_widths(k, get(c), *max_len, *lo, *hi),
             Field::Path { max_bytes, get, .. } => check_path(k, get(c), *max_bytes),
         }
@@ -345,6 +392,7 @@ impl Key {
             // Shortest representation that round-trips.
             Field::Float { get, .. } => format!("{:?}", get(c)),
             Field::Bool { get, .. } => get(c).to_string(),
+            Field::Device { get, .. } => get(c).name(),
             Field::Choice { names, get, .. } => names[get(c)].to_string(),
             Field::Widths { get, .. } => get(c).iter().map(|h| h.to_string()).collect::<Vec<_>>().join(","),
             Field::Path { get, .. } => get(c).to_string(),
@@ -356,7 +404,7 @@ impl Key {
         match &self.field {
             Field::Int { .. } | Field::Float { .. } | Field::Bool { .. } => self.text(c),
             Field::Widths { .. } => format!("[{}]", self.text(c)),
-            Field::Choice { .. } | Field::Path { .. } => json_string(&self.text(c)),
+            Field::Choice { .. } | Field::Path { .. } | Field::Device { .. } => json_string(&self.text(c)),
         }
     }
 
@@ -366,7 +414,8 @@ impl Key {
             Field::Int { lo, hi, .. } => format!("integer in [{lo}, {hi}]"),
             Field::Float { lo, hi, lo_open, .. } => format!("number in {}{lo:?}, {hi:?}]", if *lo_open { "(" } else { "[" }),
             Field::Bool { .. } => "true / false".into(),
-            Field::Choice { names, .. } => names.join(" | "),
+            Field::Device { .. } => "cpu / cuda / cuda:N".into(),
+            Field::Choice { names, .. } => names.join(" / "),
             Field::Widths { max_len, lo, hi, .. } => format!("1 to {max_len} integers in [{lo}, {hi}]"),
             Field::Path { max_bytes, .. } => format!("path of at most {max_bytes} bytes"),
         }

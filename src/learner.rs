@@ -32,6 +32,7 @@ impl Learner {
     /// A learner for observations of `obs_dim` values and actions of `act_dim` values in
     /// `[low[i], high[i]]` (finite, low < high).
     pub fn new(cfg: &Config, obs_dim: usize, act_dim: usize, low: &[f64], high: &[f64]) -> Result<Learner> {
+        crate::search::tabpfn::check_device(cfg.tabpfn_device)?;
         let agent = Agent::new(cfg, obs_dim, act_dim, low, high)?;
         let search = SearchState::new(cfg, agent.td3.actor_dim());
         Ok(Learner { agent, search })

@@ -257,3 +257,14 @@ fn tabpfn_surrogate_runs_a_round_from_a_checkpoint_path() {
     assert_eq!(e.kind, ErrorKind::NotFound, "{}", e.message);
     assert!(e.message.contains("/nonexistent/tabpfn-v2-regressor.ckpt"), "{}", e.message);
 }
+
+#[test]
+fn a_device_that_cannot_run_fails_at_creation() {
+    let mut c = cfg("tfms3");
+    c.set("surrogate", "tabpfn").unwrap();
+    c.set("tabpfn_device", "cuda:1").unwrap();
+    let e = Learner::new(&c, 3, 2, &[-1.0, -1.0], &[1.0, 1.0]).err().expect("cuda must be refused here");
+    assert_eq!(e.kind, ErrorKind::InvalidArgument);
+    assert!(e.message.contains("tabpfn_device = cuda:1"), "{}", e.message);
+    assert!(c.set("tabpfn_device", "gpu").unwrap_err().message.contains("tabpfn_device"));
+}

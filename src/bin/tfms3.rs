@@ -13,9 +13,8 @@
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
-use std::sync::Arc;
 
-use tabpfn_v2::{weights, RegressorConfig, TabPfnModel, TabPfnRegressor};
+use tabpfn_v2::{weights, RegressorConfig};
 use tfms3::{Error, Result};
 
 const HELP: &str = "\
@@ -23,7 +22,7 @@ tfms3 — TFM-S3 tools
 
 USAGE:
     tfms3 tabpfn-predict [--model CKPT] --train TRAIN.csv --test TEST.csv --out PRED.csv
-                         [--n-estimators N] [--seed S] [--threads T] [--no-fingerprint]
+                         [--n-estimators N] [--seed S] [--threads T] [--device D] [--no-fingerprint]
     tfms3 tabpfn-locate [--model CKPT]
     tfms3 config-keys
     tfms3 --help
@@ -43,6 +42,8 @@ tabpfn-predict
     --n-estimators N    ensemble size (default 8)
     --seed S            random_state of the ensemble configuration (default 0)
     --threads T         run the ensemble members on T threads (default 1; same result)
+    --device D          cpu (default: the pure-Rust forward), cuda or cuda:N (libtorch;
+                        needs a build with the `tch` cargo feature and a GPU)
     --no-fingerprint    disable the row-hash fingerprint feature
 
     Empty cells and `nan` are missing values; infinite values are rejected.
@@ -63,6 +64,7 @@ struct PredictArgs {
     test: PathBuf,
     out: PathBuf,
     cfg: RegressorConfig,
+    device: tfms3::config::Device,
 }
 
 fn usage(msg: impl Into<String>) -> Error {
@@ -73,6 +75,7 @@ fn parse_predict(args: &[String]) -> Result<PredictArgs> {
     let mut model = None;
     let (mut train, mut test, mut out) = (None, None, None);
     let mut cfg = RegressorConfig::default();
+    let mut device = tfms3::config::Device::Cpu;
     let mut i = 0;
     let value = |i: usize, flag: &str| -> Result<String> {
         args.get(i + 1).cloned().ok_or_else(|| usage(format!("{flag} needs a value")))
@@ -110,6 +113,11 @@ fn parse_predict(args: &[String]) -> Result<PredictArgs> {
                 cfg.random_state = v.parse().map_err(|_| usage(format!("--seed must be a non-negative integer, got {v:?}")))?;
                 i += 1;
             }
+            "--device" => {
+                device = tfms3::config::Device::parse("--device", &value(i, a)?).map_err(|e| usage(e.message))?;
+                tfms3::search::tabpfn::check_device(device)?;
+                i += 1;
+            }
             "--threads" => {
                 let v = value(i, a)?;
                 cfg.n_threads = v
@@ -130,6 +138,7 @@ fn parse_predict(args: &[String]) -> Result<PredictArgs> {
         test: test.ok_or_else(|| usage("--test is required"))?,
         out: out.ok_or_else(|| usage("--out is required"))?,
         cfg,
+        device,
     })
 }
 
@@ -230,8 +239,7 @@ fn run_predict(a: &PredictArgs) -> Result<()> {
         }
     }
     let path = weights::resolve_model_path(a.model.as_deref())?;
-    let model = Arc::new(TabPfnModel::load(&path)?);
-    let mut reg = TabPfnRegressor::new(model, a.cfg.clone());
+    let mut reg = tfms3::search::tabpfn::regressor_on(&path, a.device, a.cfg.clone())?;
     reg.fit(&x, &y, f)?;
     let o = reg.predict(&test.values)?;
     let mut s = String::from("mean,median,q10,q20,q30,q40,q50,q60,q70,q80,q90\n");

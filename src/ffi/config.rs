@@ -3,7 +3,7 @@
 //! may fill it by hand, so every conversion into the core validates.
 
 use super::{cstr, guard, out_ref, tfms3_status, write_str};
-use crate::config::{Accept, Choice, Config, SurrogateKind, Variant, MAX_HIDDEN_LAYERS, MAX_PATH_BYTES};
+use crate::config::{Accept, Choice, Config, Device, SurrogateKind, Variant, MAX_HIDDEN_LAYERS, MAX_PATH_BYTES};
 use crate::error::{Error, Result};
 use std::ffi::c_char;
 
@@ -30,6 +30,11 @@ pub const TFMS3_SURROGATE_GP: u32 = 1;
 pub const TFMS3_ACCEPT_BEST: u32 = 0;
 /// `accept`: take it only if its held-out mean beats the base policy's.
 pub const TFMS3_ACCEPT_VALIDATED: u32 = 1;
+
+/// `tabpfn_device`: the pure-Rust forward on the CPU.
+pub const TFMS3_DEVICE_CPU: u32 = 0;
+/// `tabpfn_device`: CUDA device 0; `TFMS3_DEVICE_CUDA0 + N` is `cuda:N`.
+pub const TFMS3_DEVICE_CUDA0: u32 = 1;
 
 /// Every hyperparameter of TD3 and of the TFM-S3 search.
 ///
@@ -109,6 +114,10 @@ pub struct tfms3_config {
     /// `tabpfn_model`: path of `tabpfn-v2-regressor.ckpt`, NUL-terminated; empty = look up
     /// `TFMS3_TABPFN_MODEL`, then the official package's cache folder.
     pub tabpfn_model: [c_char; TFMS3_PATH_MAX],
+    /// `tabpfn_device`: `TFMS3_DEVICE_CPU` (0, the pure-Rust forward) or
+    /// `TFMS3_DEVICE_CUDA0 + N` for `cuda:N` (libtorch; needs a build with the `tch`
+    /// feature and a GPU, checked at agent creation). Text: "cpu", "cuda", "cuda:N".
+    pub tabpfn_device: u32,
 }
 
 const _: () = assert!(TFMS3_MAX_HIDDEN == MAX_HIDDEN_LAYERS && TFMS3_PATH_MAX == MAX_PATH_BYTES + 1);
@@ -163,6 +172,10 @@ impl TryFrom<&tfms3_config> for Config {
             },
             accept: choice::<Accept>("accept", c.accept)?,
             tabpfn_model: String::from_utf8(path).map_err(|_| Error::invalid("tabpfn_model: path is not valid UTF-8"))?,
+            tabpfn_device: match c.tabpfn_device {
+                TFMS3_DEVICE_CPU => Device::Cpu,
+                d => Device::Cuda(d - TFMS3_DEVICE_CUDA0),
+            },
         });
         cfg.validate()?;
         Ok(cfg)
@@ -185,6 +198,10 @@ impl From<&Config> for tfms3_config {
             common_seed: c.common_seed as u32,
             accept: c.accept.index() as u32,
             tabpfn_model,
+            tabpfn_device: match c.tabpfn_device {
+                Device::Cpu => TFMS3_DEVICE_CPU,
+                Device::Cuda(n) => TFMS3_DEVICE_CUDA0 + n,
+            },
         })
     }
 }
@@ -294,12 +311,16 @@ mod tests {
     #[test]
     fn round_trip_through_the_c_struct() {
         let mut core = Config::default();
-        for (k, v) in [("hidden_sizes", "64,32,16"), ("variant", "oneshot"), ("common_seed", "off"), ("tabpfn_model", "/m.ckpt")]
+        for (k, v) in [("hidden_sizes", "64,32,16"), ("variant", "oneshot"), ("common_seed", "off"), ("tabpfn_model", "/m.ckpt"), ("tabpfn_device", "cuda:3")]
         {
             core.set(k, v).unwrap();
         }
         let c = tfms3_config::from(&core);
         assert_eq!(Config::try_from(&c).unwrap(), core);
+        assert_eq!(c.tabpfn_device, TFMS3_DEVICE_CUDA0 + 3);
+        let mut bad = c;
+        bad.tabpfn_device = u32::MAX;
+        assert!(Config::try_from(&bad).unwrap_err().message.contains("tabpfn_device"));
         let mut bad = c;
         bad.variant = 9;
         assert!(Config::try_from(&bad).unwrap_err().message.contains("variant"));

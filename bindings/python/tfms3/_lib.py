@@ -93,6 +93,7 @@ class Config(Structure):
         ("tabpfn_n_estimators", c_uint32),
         ("tabpfn_threads", c_uint32),
         ("tabpfn_model", c_char * TFMS3_PATH_MAX),
+        ("tabpfn_device", c_uint32),
     ]
 
 
@@ -271,8 +272,10 @@ def _check_layout(lib: ctypes.CDLL) -> None:
     cfg.seed = 123456789
     cfg.tabpfn_n_estimators = 77
     cfg.trust_radius = 0.125
+    cfg.tabpfn_device = 3  # TFMS3_DEVICE_CUDA0 + 2: the last field, so a size change shows
     buf = ctypes.create_string_buffer(64)
-    for key, want in (("seed", "123456789"), ("tabpfn_n_estimators", "77"), ("trust_radius", "0.125")):
+    for key, want in (("seed", "123456789"), ("tabpfn_n_estimators", "77"), ("trust_radius", "0.125"),
+                      ("tabpfn_device", "cuda:2")):
         if lib.tfms3_config_get(ctypes.byref(cfg), key.encode(), buf, len(buf)) != 0:
             raise LibraryError(f"{lib._name}: tfms3_config_get('{key}') failed")
         if buf.value.decode() != want:
