@@ -48,6 +48,7 @@
 //! | `preprocess::svd` | `tabpfn.preprocessors.reshape_feature_distribution_step`; `sklearn.decomposition.TruncatedSVD` |
 //! | `preprocess::yeo_johnson` | `tabpfn.preprocessors.safe_power_transformer`; `PowerTransformer`, `scipy.optimize.fminbound` |
 //! | `preprocess::reductions` | numpy's pairwise summation (`numpy.sum`, `numpy.var`), `sklearn.preprocessing._data` |
+//! | [`writer`] | `torch.save` (`PyTorchStreamWriter`, pickle protocol 2) of `tabpfn.model_loading.save_tabpfn_model` |
 //! | `regressor` | `tabpfn.regressor`, `.preprocessing`, `.utils`, `.inference`, `.architectures.base.bar_distribution` |
 //!
 //! Not ported: the classifier, categorical-feature inference
@@ -81,11 +82,13 @@ mod regressor;
 mod simd;
 mod torch_randn;
 pub mod weights;
+pub mod writer;
 #[cfg(feature = "tch")]
 pub mod torch;
 
 pub use error::{Error, ErrorKind, Result};
 pub use model::{TabPfnConfig, TabPfnModel};
+pub use writer::{read_checkpoint, write_checkpoint, CheckpointConfig, ConfigValue};
 pub use regressor::{official_categorical_columns, RegressorConfig, RegressorOutput, TabPfnRegressor, QUANTILES};
 
 /// Not part of the supported API: the ported building blocks that this crate's golden
