@@ -5,8 +5,10 @@
 //!   not there;
 //! * `model`: the module tree with the official state-dict names, loaded from the same
 //!   checkpoints as [`crate::TabPfnModel`], and its forward;
-//! * `train`: what the PFN trainer needs (bar-distribution loss, AdamW with warmup and a
+//! * [`train`]: what the PFN trainer needs (bar-distribution loss, AdamW with warmup and a
 //!   cosine schedule, gradient clipping, the prior hook).
+
+pub mod train;
 
 use crate::{Error, ErrorKind, Result};
 
