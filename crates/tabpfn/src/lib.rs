@@ -86,7 +86,7 @@ pub mod torch;
 
 pub use error::{Error, ErrorKind, Result};
 pub use model::{TabPfnConfig, TabPfnModel};
-pub use regressor::{official_categorical_columns, RegressorConfig, RegressorOutput, TabPfnRegressor, QUANTILES};
+pub use regressor::{official_categorical_columns, Forward, ForwardInput, RegressorConfig, RegressorOutput, TabPfnRegressor, QUANTILES};
 
 /// Not part of the supported API: the ported building blocks that this crate's golden
 /// tests check one by one (archive reader, random number generators, preprocessing steps,

@@ -625,9 +625,58 @@ impl FittedEnsemble {
     }
 }
 
+/// One model call's inputs, in the layout of [`TabPfnModel::forward`].
+#[derive(Clone, Copy, Debug)]
+pub struct ForwardInput<'a> {
+    pub x_train: &'a [f32],
+    pub y_train: &'a [f32],
+    pub x_test: &'a [f32],
+    pub n_features: usize,
+}
+
+/// A model backend the regressor runs its members on: the pure-Rust [`TabPfnModel`] or
+/// (feature `tch`) `tabpfn_v2::torch::model::TchModel`. Both compute the same
+/// `PerFeatureTransformer` forward with the same input/output layout.
+pub trait Forward: Send + Sync {
+    /// Decoder logits (`n_test x num_buckets` row-major) for one problem; see
+    /// [`TabPfnModel::forward`] for the layout and the errors.
+    fn forward(&self, x_train: &[f32], y_train: &[f32], x_test: &[f32], n_features: usize) -> Result<Vec<f32>>;
+    /// `criterion.borders` (z-space bucket edges, `num_buckets + 1` values).
+    fn borders(&self) -> &[f32];
+    /// Number of output buckets.
+    fn num_buckets(&self) -> usize;
+    /// Floating-point operations of one forward (see [`TabPfnModel::forward_flops`]).
+    fn forward_flops(&self, n_train: usize, n_test: usize, n_features: usize) -> f64;
+    /// Several problems at once (one result per input, in order). Default: one by one.
+    fn forward_many(&self, inputs: &[ForwardInput<'_>]) -> Result<Vec<Vec<f32>>> {
+        inputs.iter().map(|p| self.forward(p.x_train, p.y_train, p.x_test, p.n_features)).collect()
+    }
+    /// Whether `predict` should hand all members to [`forward_many`](Self::forward_many) in
+    /// one call (on the calling thread, whatever `n_threads` says) instead of calling
+    /// [`forward`](Self::forward) per member. Default false (the pure-Rust path).
+    fn prefers_batches(&self) -> bool {
+        false
+    }
+}
+
+impl Forward for TabPfnModel {
+    fn forward(&self, x_train: &[f32], y_train: &[f32], x_test: &[f32], n_features: usize) -> Result<Vec<f32>> {
+        TabPfnModel::forward(self, x_train, y_train, x_test, n_features)
+    }
+    fn borders(&self) -> &[f32] {
+        TabPfnModel::borders(self)
+    }
+    fn num_buckets(&self) -> usize {
+        TabPfnModel::num_buckets(self)
+    }
+    fn forward_flops(&self, n_train: usize, n_test: usize, n_features: usize) -> f64 {
+        TabPfnModel::forward_flops(self, n_train, n_test, n_features)
+    }
+}
+
 /// TabPFN v2 regressor over a shared model.
 pub struct TabPfnRegressor {
-    model: Arc<TabPfnModel>,
+    model: Arc<dyn Forward>,
     cfg: RegressorConfig,
     fitted: Option<FittedEnsemble>,
 }
@@ -637,6 +686,11 @@ impl TabPfnRegressor {
     ///
     /// Port of `tabpfn.regressor.TabPFNRegressor.__init__` (tabpfn 2.2.1).
     pub fn new(model: Arc<TabPfnModel>, cfg: RegressorConfig) -> Self {
+        Self::with_forward(model, cfg)
+    }
+
+    /// New unfitted regressor on any [`Forward`] backend (e.g. the libtorch model).
+    pub fn with_forward(model: Arc<dyn Forward>, cfg: RegressorConfig) -> Self {
         TabPfnRegressor { model, cfg, fitted: None }
     }
 
@@ -702,6 +756,17 @@ impl TabPfnRegressor {
             return ens.combine(&[], n_test, self.cfg.softmax_temperature);
         }
         let n_members = ens.members().len();
+        if self.model.prefers_batches() {
+            let tests: Vec<Vec<f32>> = (0..n_members).map(|i| ens.member_test(i, x)).collect::<Result<_>>()?;
+            let mut inputs = Vec::with_capacity(n_members);
+            for (i, xt) in tests.iter().enumerate() {
+                let (x_train, y_train, n_features) =
+                    ens.member_train(i).ok_or_else(|| Error::invalid(format!("no member {i}")))?;
+                inputs.push(ForwardInput { x_train, y_train, x_test: xt, n_features });
+            }
+            let logits = self.model.forward_many(&inputs)?;
+            return ens.combine(&logits, n_test, self.cfg.softmax_temperature);
+        }
         let member = |i: usize| -> Result<Vec<f32>> {
             let xt = ens.member_test(i, x)?;
             self.member_logits(ens, i, &xt)

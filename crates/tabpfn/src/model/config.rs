@@ -26,6 +26,31 @@ pub struct TabPfnConfig {
     pub seed: u64,
 }
 
+impl TabPfnConfig {
+    /// A config for a model built in code (e.g. trained from scratch) rather than read from
+    /// a checkpoint: `features_per_group` 2 and `seed` 0 (the released models' values), the
+    /// other sizes as given. Every other architecture setting is the one this crate
+    /// supports (the `ModelConfig` defaults). Errors (`InvalidArgument`) when a size is 0 or
+    /// `emsize` is not divisible by `nhead` and by 4.
+    pub fn small(
+        emsize: usize,
+        nlayers: usize,
+        nhead: usize,
+        nhid_factor: usize,
+        num_buckets: usize,
+    ) -> crate::Result<TabPfnConfig> {
+        if emsize == 0 || nlayers == 0 || nhead == 0 || nhid_factor == 0 || num_buckets == 0 {
+            return Err(crate::Error::invalid("TabPfnConfig::small: every size must be at least 1"));
+        }
+        if emsize % nhead != 0 || emsize % 4 != 0 {
+            return Err(crate::Error::invalid(format!(
+                "TabPfnConfig::small: emsize {emsize} must be divisible by nhead {nhead} and by 4"
+            )));
+        }
+        Ok(TabPfnConfig { emsize, nhead, nlayers, nhid_factor, features_per_group: 2, num_buckets, seed: 0 })
+    }
+}
+
 /// Reads the config dict. Unknown keys are ignored (as the official `parse_config` does);
 /// settings this implementation does not support are refused.
 ///

@@ -13,27 +13,7 @@ impl TabPfnModel {
     /// implementation computes them (no K/V for test rows, last layer only for the target
     /// token). For benchmark reports.
     pub fn forward_flops(&self, n_train: usize, n_test: usize, n_features: usize) -> f64 {
-        let c = &self.config;
-        let (e, hid, nb, l) = (c.emsize as f64, (c.emsize * c.nhid_factor) as f64, c.num_buckets as f64, c.nlayers as f64);
-        let t = (n_features.div_ceil(c.features_per_group) + 1) as f64;
-        let (n, m) = (n_train as f64, n_test as f64);
-        // Full layer for `rows` rows of t tokens, item attention over `keys` rows; `kv`
-        // whether the rows' item-attention keys/values are computed.
-        let full = |rows: f64, keys: f64, kv: bool| {
-            let tok = rows * t;
-            2.0 * tok * e * 3.0 * e
-                + 4.0 * rows * t * t * e
-                + 2.0 * tok * e * e
-                + 2.0 * tok * e * e * if kv { 3.0 } else { 1.0 }
-                + 4.0 * tok * keys * e
-                + 2.0 * tok * e * e
-                + 4.0 * tok * e * hid
-        };
-        let train =
-            (l - 1.0) * full(n, n, true) + 2.0 * n * t * 3.0 * e * e + 4.0 * n * t * e + 2.0 * n * e * e + 4.0 * n * e * e;
-        let test_last = 2.0 * m * t * 3.0 * e * e + 4.0 * m * t * e + 2.0 * m * e * e * 3.0 + 4.0 * m * n * e + 4.0 * m * e * hid;
-        let decoder = 2.0 * m * e * hid + 2.0 * m * hid * nb;
-        train + (l - 1.0) * full(m, n, false) + test_last + decoder
+        forward_flops(&self.config, n_train, n_test, n_features)
     }
 
     /// Runs the model on one problem (the official `model(x, y)` with batch 1).
@@ -133,3 +113,27 @@ const TOKEN_BUDGET: usize = 8192;
 /// Tokens per MLP sub-chunk: the hidden activations (252 x 4E floats, 0.8 MB for E=192)
 /// stay in cache between the two GEMMs; a multiple of the GEMM's row strip.
 const MLP_CHUNK: usize = 18 * crate::gemm::MR;
+
+/// [`TabPfnModel::forward_flops`] for a config (also used by the libtorch backend's report).
+pub(crate) fn forward_flops(c: &super::TabPfnConfig, n_train: usize, n_test: usize, n_features: usize) -> f64 {
+    let (e, hid, nb, l) = (c.emsize as f64, (c.emsize * c.nhid_factor) as f64, c.num_buckets as f64, c.nlayers as f64);
+    let t = (n_features.div_ceil(c.features_per_group) + 1) as f64;
+    let (n, m) = (n_train as f64, n_test as f64);
+    // Full layer for `rows` rows of t tokens, item attention over `keys` rows; `kv`
+    // whether the rows' item-attention keys/values are computed.
+    let full = |rows: f64, keys: f64, kv: bool| {
+        let tok = rows * t;
+        2.0 * tok * e * 3.0 * e
+            + 4.0 * rows * t * t * e
+            + 2.0 * tok * e * e
+            + 2.0 * tok * e * e * if kv { 3.0 } else { 1.0 }
+            + 4.0 * tok * keys * e
+            + 2.0 * tok * e * e
+            + 4.0 * tok * e * hid
+    };
+    let train =
+        (l - 1.0) * full(n, n, true) + 2.0 * n * t * 3.0 * e * e + 4.0 * n * t * e + 2.0 * n * e * e + 4.0 * n * e * e;
+    let test_last = 2.0 * m * t * 3.0 * e * e + 4.0 * m * t * e + 2.0 * m * e * e * 3.0 + 4.0 * m * n * e + 4.0 * m * e * hid;
+    let decoder = 2.0 * m * e * hid + 2.0 * m * hid * nb;
+    train + (l - 1.0) * full(m, n, false) + test_last + decoder
+}

@@ -24,7 +24,7 @@
 
 mod config;
 mod encoder;
-mod forward;
+pub(crate) mod forward;
 mod kernels;
 mod layer;
 mod load;

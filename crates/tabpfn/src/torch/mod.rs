@@ -10,6 +10,9 @@
 
 use crate::{Error, ErrorKind, Result};
 
+pub mod model;
+pub use model::TchModel;
+
 /// Parse a device name: `cpu`, `cuda` (= `cuda:0`) or `cuda:N`. CUDA must be available
 /// with at least N + 1 devices.
 pub fn device(name: &str) -> Result<tch::Device> {
