@@ -87,6 +87,12 @@ fn main() {
         let threads = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(1);
         return predict_bench(&ckpt, repeats, threads);
     }
+    if args.get(2).map(String::as_str) == Some("tch") {
+        #[cfg(feature = "tch")]
+        return tch_bench(&ckpt, repeats, args.get(3).map(String::as_str).unwrap_or("cpu"));
+        #[cfg(not(feature = "tch"))]
+        panic!("the tch mode needs --features tch");
+    }
     let t0 = Instant::now();
     let model = TabPfnModel::load(std::path::Path::new(&ckpt)).unwrap_or_else(|e| panic!("{e}"));
     let load = t0.elapsed();
@@ -165,4 +171,55 @@ fn predict_bench(ckpt: &str, repeats: usize, threads: usize) {
         gflop / wall[0],
         fit_wall * 1e3
     );
+}
+
+/// `predict` (after one `fit`) of the default 8-member regressor, 15 raw features, 32 train
+/// + 256 test rows: the pure-Rust backend (1 thread) and the libtorch one (`device`, 1
+/// libtorch thread on CPU), in the same run; plus the largest difference of their means.
+#[cfg(feature = "tch")]
+fn tch_bench(ckpt: &str, repeats: usize, device: &str) {
+    use std::sync::Arc;
+    use tabpfn_v2::torch::TchModel;
+    use tabpfn_v2::{Forward, RegressorConfig, TabPfnRegressor};
+    tch::set_num_threads(1);
+    let dev = tabpfn_v2::torch::device(device).unwrap_or_else(|e| panic!("{e}"));
+    let path = std::path::Path::new(ckpt);
+    let pure: Arc<dyn Forward> = Arc::new(TabPfnModel::load(path).unwrap_or_else(|e| panic!("{e}")));
+    let t0 = Instant::now();
+    let tm: Arc<dyn Forward> = Arc::new(TchModel::load(path, dev).unwrap_or_else(|e| panic!("{e}")));
+    let load_ms = t0.elapsed().as_secs_f64() * 1e3;
+    let (n_train, n_test, f) = (32, 256, 15);
+    let (x, _) = problem(n_train, n_test, f);
+    let x: Vec<f64> = x.iter().map(|&v| v as f64).collect();
+    let y: Vec<f64> = (0..n_train).map(|i| (0.11 * i as f64).cos() + 0.5 * (0.05 * i as f64)).collect();
+    let (xtr, xte) = x.split_at(n_train * f);
+    let mut means = Vec::new();
+    for (name, model) in [("pure-rust", pure), ("tch", tm)] {
+        let mut reg = TabPfnRegressor::with_forward(model, RegressorConfig::default());
+        reg.fit(xtr, &y, f).unwrap();
+        let _ = reg.predict(xte).unwrap(); // warm-up
+        let (mut wall, mut cpu) = (Vec::new(), Vec::new());
+        let mut out = None;
+        for _ in 0..repeats {
+            let t = Instant::now();
+            let c = process_cpu();
+            out = Some(reg.predict(xte).unwrap());
+            cpu.push(process_cpu() - c);
+            wall.push(t.elapsed().as_secs_f64());
+        }
+        wall.sort_by(|a, b| a.partial_cmp(b).unwrap());
+        cpu.sort_by(|a, b| a.partial_cmp(b).unwrap());
+        let dev_name = if name == "tch" { format!("{dev:?}, 1 libtorch thread") } else { "1 thread".into() };
+        println!(
+            "{name} predict, 8 members, 15 features, 32+256 rows ({dev_name}): wall median {:.1} ms, min {:.1} ms; \
+             process CPU median {:.1} ms ({repeats} runs{})",
+            wall[wall.len() / 2] * 1e3,
+            wall[0] * 1e3,
+            cpu[cpu.len() / 2] * 1e3,
+            if name == "tch" { format!("; load {load_ms:.0} ms") } else { String::new() }
+        );
+        means.push(out.unwrap().mean);
+    }
+    let worst = means[0].iter().zip(&means[1]).map(|(a, b)| (a - b).abs() / a.abs().max(1e-6)).fold(0f64, f64::max);
+    println!("max relative difference of the means (tch vs pure): {worst:.3e}");
 }
