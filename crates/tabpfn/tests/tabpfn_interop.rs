@@ -14,7 +14,7 @@
 #[path = "common/golden.rs"]
 mod golden;
 
-use golden::rel_err;
+use golden::{rel_err, spearman};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use tabpfn_v2::internals::randn;
@@ -86,25 +86,6 @@ fn write_data(path: &Path, d: &Data) {
         + &rec("y_train", 1, d.y_train.len(), &d.y_train)
         + &rec("x_test", d.x_test.len() / f, f, &d.x_test);
     std::fs::write(path, text).unwrap();
-}
-
-fn spearman(a: &[f64], b: &[f64]) -> f64 {
-    fn ranks(v: &[f64]) -> Vec<f64> {
-        let mut idx: Vec<usize> = (0..v.len()).collect();
-        idx.sort_by(|&i, &j| v[i].partial_cmp(&v[j]).unwrap());
-        let mut r = vec![0.0; v.len()];
-        for (k, &i) in idx.iter().enumerate() {
-            r[i] = k as f64;
-        }
-        r
-    }
-    let (ra, rb) = (ranks(a), ranks(b));
-    let n = a.len() as f64;
-    let (ma, mb) = (ra.iter().sum::<f64>() / n, rb.iter().sum::<f64>() / n);
-    let cov: f64 = ra.iter().zip(&rb).map(|(x, y)| (x - ma) * (y - mb)).sum();
-    let va: f64 = ra.iter().map(|x| (x - ma).powi(2)).sum();
-    let vb: f64 = rb.iter().map(|y| (y - mb).powi(2)).sum();
-    cov / (va * vb).sqrt()
 }
 
 fn check(tag: &str, config: &CheckpointConfig, tensors: &[NamedTensor]) {

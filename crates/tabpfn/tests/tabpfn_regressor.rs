@@ -22,7 +22,7 @@ use tabpfn_v2::{RegressorConfig, RegressorOutput, TabPfnModel, TabPfnRegressor};
 
 #[path = "common/golden.rs"]
 mod golden;
-use golden::{rel_err, Rec};
+use golden::{rel_err, spearman, Rec};
 
 fn data_dir() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/golden/regressor")
@@ -279,26 +279,6 @@ fn post_processing_from_official_member_logits() {
     let eq = rel_err(&q_ours, &q_off);
     eprintln!("post-processing: mean {em:.2e} median {ed:.2e} quantiles {eq:.2e}");
     assert!(em < 1e-5 && ed < 1e-5 && eq < 1e-5, "mean {em} median {ed} quantiles {eq}");
-}
-
-fn spearman(a: &[f64], b: &[f64]) -> f64 {
-    fn ranks(v: &[f64]) -> Vec<f64> {
-        let mut idx: Vec<usize> = (0..v.len()).collect();
-        idx.sort_by(|&i, &j| v[i].partial_cmp(&v[j]).unwrap());
-        let mut r = vec![0.0; v.len()];
-        for (k, &i) in idx.iter().enumerate() {
-            r[i] = k as f64;
-        }
-        r
-    }
-    let (ra, rb) = (ranks(a), ranks(b));
-    let n = a.len() as f64;
-    let ma = ra.iter().sum::<f64>() / n;
-    let mb = rb.iter().sum::<f64>() / n;
-    let cov: f64 = ra.iter().zip(&rb).map(|(x, y)| (x - ma) * (y - mb)).sum();
-    let va: f64 = ra.iter().map(|x| (x - ma).powi(2)).sum();
-    let vb: f64 = rb.iter().map(|y| (y - mb).powi(2)).sum();
-    cov / (va * vb).sqrt()
 }
 
 fn tiny_model() -> std::sync::Arc<TabPfnModel> {

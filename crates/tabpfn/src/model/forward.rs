@@ -27,28 +27,7 @@ impl TabPfnModel {
     /// then `decoder_dict["standard"]` (Linear, GELU, Linear) on the test rows' target tokens.
     pub fn forward(&self, x_train: &[f32], y_train: &[f32], x_test: &[f32], n_features: usize) -> Result<Vec<f32>> {
         let n_train = y_train.len();
-        if n_features == 0 {
-            return Err(Error::dim("TabPFN forward: n_features must be at least 1"));
-        }
-        if n_train == 0 {
-            return Err(Error::dim("TabPFN forward: at least one training row is required"));
-        }
-        if n_train.checked_mul(n_features) != Some(x_train.len()) {
-            return Err(Error::dim(format!(
-                "TabPFN forward: x_train has {} values, expected n_train {} x n_features {}",
-                x_train.len(),
-                n_train,
-                n_features
-            )));
-        }
-        if x_test.len() % n_features != 0 {
-            return Err(Error::dim(format!(
-                "TabPFN forward: x_test has {} values, not a multiple of n_features {}",
-                x_test.len(),
-                n_features
-            )));
-        }
-        let n_test = x_test.len() / n_features;
+        let n_test = check_inputs(x_train, y_train, x_test, n_features)?;
         let nb = self.config.num_buckets;
         if n_test == 0 {
             return Ok(Vec::new());
@@ -136,4 +115,32 @@ pub(crate) fn forward_flops(c: &super::TabPfnConfig, n_train: usize, n_test: usi
     let test_last = 2.0 * m * t * 3.0 * e * e + 4.0 * m * t * e + 2.0 * m * e * e * 3.0 + 4.0 * m * n * e + 4.0 * m * e * hid;
     let decoder = 2.0 * m * e * hid + 2.0 * m * hid * nb;
     train + (l - 1.0) * full(m, n, false) + test_last + decoder
+}
+
+/// The input checks of [`TabPfnModel::forward`], shared with the libtorch forward (same
+/// messages); returns the number of test rows.
+pub(crate) fn check_inputs(x_train: &[f32], y_train: &[f32], x_test: &[f32], n_features: usize) -> Result<usize> {
+    let n_train = y_train.len();
+    if n_features == 0 {
+        return Err(Error::dim("TabPFN forward: n_features must be at least 1"));
+    }
+    if n_train == 0 {
+        return Err(Error::dim("TabPFN forward: at least one training row is required"));
+    }
+    if n_train.checked_mul(n_features) != Some(x_train.len()) {
+        return Err(Error::dim(format!(
+            "TabPFN forward: x_train has {} values, expected n_train {} x n_features {}",
+            x_train.len(),
+            n_train,
+            n_features
+        )));
+    }
+    if x_test.len() % n_features != 0 {
+        return Err(Error::dim(format!(
+            "TabPFN forward: x_test has {} values, not a multiple of n_features {}",
+            x_test.len(),
+            n_features
+        )));
+    }
+    Ok(x_test.len() / n_features)
 }

@@ -20,14 +20,7 @@ impl TabPfnModel {
     /// borders and a strict `load_state_dict`; never downloads (unlike
     /// `tabpfn.model_loading.load_model_criterion_config`).
     pub fn load(path: &Path) -> Result<TabPfnModel> {
-        let bytes = std::fs::read(path).map_err(|e| {
-            if e.kind() == std::io::ErrorKind::NotFound {
-                Error::not_found(format!("TabPFN checkpoint '{}' not found", path.display()))
-            } else {
-                Error::io(format!("cannot read TabPFN checkpoint '{}': {e}", path.display()))
-            }
-        })?;
-        Self::from_bytes(&bytes).map_err(|e| Error::new(e.kind(), format!("{}: {}", path.display(), e.message())))
+        load_file(path, Self::from_bytes)
     }
 
     /// Parses a checkpoint held in memory (see [`TabPfnModel::load`]).
@@ -121,4 +114,17 @@ impl TabPfnModel {
         }
         Ok(TabPfnModel { config, enc_w, y_w, y_b, pe_w, pe_b, layers, dec1_w, dec1_b, dec2_w, dec2_b, borders })
     }
+}
+
+/// Read the checkpoint file at `path` and parse it with `parse`; errors name the file. Shared by
+/// the pure-Rust and the libtorch model.
+pub(crate) fn load_file<T>(path: &Path, parse: impl FnOnce(&[u8]) -> Result<T>) -> Result<T> {
+    let bytes = std::fs::read(path).map_err(|e| {
+        if e.kind() == std::io::ErrorKind::NotFound {
+            Error::not_found(format!("TabPFN checkpoint '{}' not found", path.display()))
+        } else {
+            Error::io(format!("cannot read TabPFN checkpoint '{}': {e}", path.display()))
+        }
+    })?;
+    parse(&bytes).map_err(|e| Error::new(e.kind(), format!("{}: {}", path.display(), e.message())))
 }

@@ -27,7 +27,7 @@ mod encoder;
 pub(crate) mod forward;
 mod kernels;
 mod layer;
-mod load;
+pub(crate) mod load;
 
 pub use config::TabPfnConfig;
 

@@ -2,36 +2,9 @@
 //! [`crate::TabPfnModel::forward`] ([`TchModel::forward`]) and the regressor backend.
 
 use super::TchModel;
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::regressor::{Forward, ForwardInput};
 use tch::{Device, Kind, Tensor};
-
-/// The input checks of [`crate::TabPfnModel::forward`] (same messages); returns n_test.
-fn check(x_train: &[f32], y_train: &[f32], x_test: &[f32], n_features: usize) -> Result<usize> {
-    let n_train = y_train.len();
-    if n_features == 0 {
-        return Err(Error::dim("TabPFN forward: n_features must be at least 1"));
-    }
-    if n_train == 0 {
-        return Err(Error::dim("TabPFN forward: at least one training row is required"));
-    }
-    if n_train.checked_mul(n_features) != Some(x_train.len()) {
-        return Err(Error::dim(format!(
-            "TabPFN forward: x_train has {} values, expected n_train {} x n_features {}",
-            x_train.len(),
-            n_train,
-            n_features
-        )));
-    }
-    if x_test.len() % n_features != 0 {
-        return Err(Error::dim(format!(
-            "TabPFN forward: x_test has {} values, not a multiple of n_features {}",
-            x_test.len(),
-            n_features
-        )));
-    }
-    Ok(x_test.len() / n_features)
-}
 
 fn to_vec(t: &Tensor) -> Vec<f32> {
     let t = t.to_device(Device::Cpu).to_kind(Kind::Float).contiguous().view(-1);
@@ -71,7 +44,7 @@ impl TchModel {
     /// allowed), `y_train` `n_train`, `x_test` `n_test x n_features`; returns the logits
     /// `n_test x num_buckets` row-major. No autograd.
     pub fn forward(&self, x_train: &[f32], y_train: &[f32], x_test: &[f32], n_features: usize) -> Result<Vec<f32>> {
-        let n_test = check(x_train, y_train, x_test, n_features)?;
+        let n_test = crate::model::forward::check_inputs(x_train, y_train, x_test, n_features)?;
         if n_test == 0 {
             return Ok(Vec::new());
         }
@@ -85,7 +58,7 @@ impl TchModel {
         let mut out: Vec<Option<Vec<f32>>> = vec![None; inputs.len()];
         let mut shapes = Vec::with_capacity(inputs.len());
         for p in inputs {
-            let m = check(p.x_train, p.y_train, p.x_test, p.n_features)?;
+            let m = crate::model::forward::check_inputs(p.x_train, p.y_train, p.x_test, p.n_features)?;
             shapes.push((p.y_train.len(), m, p.n_features));
         }
         for i in 0..inputs.len() {

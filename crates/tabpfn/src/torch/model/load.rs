@@ -10,50 +10,11 @@ use std::collections::HashMap;
 use std::path::Path;
 use tch::{nn, Device, Kind, Tensor};
 
-/// The official state-dict keys of a regressor with this config and their shapes, in the
-/// order `PerFeatureTransformer.state_dict()` lists them (tabpfn 2.2.1), `criterion.*` last.
-pub(super) fn official_keys(c: &TabPfnConfig) -> Vec<(String, Vec<usize>)> {
-    let (e, h, nb, fpg) = (c.emsize, c.nhead, c.num_buckets, c.features_per_group);
-    let (d, hid) = (e / h, e * c.nhid_factor);
-    let mut v: Vec<(String, Vec<usize>)> = vec![
-        ("encoder.5.layer.weight".into(), vec![e, 2 * fpg]),
-        ("y_encoder.1.layer.weight".into(), vec![e, 2]),
-        ("y_encoder.1.layer.bias".into(), vec![e]),
-    ];
-    for l in 0..c.nlayers {
-        let p = format!("transformer_encoder.layers.{l}.");
-        for att in ["self_attn_between_features", "self_attn_between_items"] {
-            v.push((format!("{p}{att}._w_out"), vec![h, d, e]));
-            v.push((format!("{p}{att}._w_qkv"), vec![3, h, d, e]));
-        }
-        v.push((format!("{p}mlp.linear1.weight"), vec![hid, e]));
-        v.push((format!("{p}mlp.linear2.weight"), vec![e, hid]));
-    }
-    v.extend([
-        ("decoder_dict.standard.0.weight".into(), vec![hid, e]),
-        ("decoder_dict.standard.0.bias".into(), vec![hid]),
-        ("decoder_dict.standard.2.weight".into(), vec![nb, hid]),
-        ("decoder_dict.standard.2.bias".into(), vec![nb]),
-        ("feature_positional_embedding_embeddings.weight".into(), vec![e, e / 4]),
-        ("feature_positional_embedding_embeddings.bias".into(), vec![e]),
-        ("criterion.borders".into(), vec![nb + 1]),
-        ("criterion.losses_per_bucket".into(), vec![nb]),
-    ]);
-    v
-}
-
 impl TchModel {
     /// Loads a checkpoint file (the official `tabpfn-v2-regressor.ckpt` format, or one this
     /// project wrote) onto `device`. Same errors as [`TabPfnModel::load`].
     pub fn load(path: &Path, device: Device) -> Result<TchModel> {
-        let bytes = std::fs::read(path).map_err(|e| {
-            if e.kind() == std::io::ErrorKind::NotFound {
-                Error::not_found(format!("TabPFN checkpoint '{}' not found", path.display()))
-            } else {
-                Error::io(format!("cannot read TabPFN checkpoint '{}': {e}", path.display()))
-            }
-        })?;
-        Self::from_bytes(&bytes, device).map_err(|e| Error::new(e.kind(), format!("{}: {}", path.display(), e.message())))
+        crate::model::load::load_file(path, |b| Self::from_bytes(b, device))
     }
 
     /// Parses a checkpoint held in memory (see [`TchModel::load`]). The file is validated by
@@ -104,7 +65,7 @@ impl TchModel {
         let nb = c.num_buckets;
         let mut entries = Vec::new();
         let borders: Vec<f32> = (0..=nb).map(|i| (-3.0 + 6.0 * i as f64 / nb as f64) as f32).collect();
-        for (name, shape) in official_keys(c) {
+        for (name, shape) in crate::writer::state_dict_shapes(c) {
             let n: usize = shape.iter().product();
             let bound = if name.ends_with("._w_qkv") {
                 3f64.sqrt() * (2.0 / (c.nhead as f64 * d + e)).sqrt()
