@@ -99,8 +99,9 @@ fn matern52(r: f64) -> f64 {
     (1.0 + SQRT5 * r + 5.0 / 3.0 * r * r) * (-SQRT5 * r).exp()
 }
 
-/// In-place Cholesky of the row-major lower triangle of `a` (n x n). False if not PD.
-fn cholesky(a: &mut [f64], n: usize) -> bool {
+/// In-place Cholesky of the row-major lower triangle of `a` (n x n); the upper triangle
+/// is zeroed. False if not positive definite. (Also used by tfms3-pfn's prior.)
+pub fn cholesky(a: &mut [f64], n: usize) -> bool {
     for j in 0..n {
         let mut d = a[j * n + j];
         for k in 0..j {

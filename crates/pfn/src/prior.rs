@@ -20,6 +20,7 @@
 //! latent so that evaluations can score against it.
 
 use tfms3::rng::Rng;
+use tfms3::search::gp::cholesky;
 use tfms3::search::sampler::{initial_context, GaussianSampler};
 
 /// The prior's ranges. Defaults: the paper's round (K = 16 context points of 15 dims, N =
@@ -138,8 +139,9 @@ impl Kernel {
 
 /// A zero-mean GP at the rows of `z` (`n x d`) from standard normals `u`: `L u` with
 /// `L L^T = K + jitter I`. Row i of L depends only on rows 0..=i, so the values at a leading
-/// block of rows are the same whatever rows follow: drawing the context first and the
-/// queries later is a draw of the GP conditioned on the context.
+/// block of rows are the same whatever rows follow (for the same jitter, which is 1e-6 but
+/// for near-singular kernels): drawing the context first and the queries later is a draw
+/// of the GP conditioned on the context.
 fn gp_values(z: &[f64], n: usize, d: usize, kernel: Kernel, ls: &[f64], u: &[f64]) -> Vec<f64> {
     let mut k = vec![0.0; n * n];
     for i in 0..n {
@@ -149,23 +151,20 @@ fn gp_values(z: &[f64], n: usize, d: usize, kernel: Kernel, ls: &[f64], u: &[f64
             k[i * n + j] = v;
             k[j * n + i] = v;
         }
-        k[i * n + i] += 1e-6;
     }
-    // In-place Cholesky (lower); the jitter keeps it positive definite for these kernels.
-    for j in 0..n {
-        let mut s = k[j * n + j];
-        for p in 0..j {
-            s -= k[j * n + p] * k[j * n + p];
+    // The jitter keeps K positive definite for these kernels; near-duplicate rows under long
+    // lengthscales may need more.
+    let mut jitter = 1e-6;
+    loop {
+        let mut l = k.clone();
+        for i in 0..n {
+            l[i * n + i] += jitter;
         }
-        let djj = s.max(1e-12).sqrt();
-        k[j * n + j] = djj;
-        for i in j + 1..n {
-            let mut s = k[i * n + j];
-            for p in 0..j {
-                s -= k[i * n + p] * k[j * n + p];
-            }
-            k[i * n + j] = s / djj;
+        if cholesky(&mut l, n) {
+            k = l;
+            break;
         }
+        jitter *= 10.0;
     }
     (0..n).map(|i| (0..=i).map(|p| k[i * n + p] * u[p]).sum()).collect()
 }
