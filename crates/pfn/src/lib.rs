@@ -3,5 +3,12 @@
 //! * [`prior`]: synthetic regression tasks shaped like search rounds (the z of a round's
 //!   context and candidates, returns from random local landscapes with the noise of chaotic
 //!   closed loops).
+//! * [`batch`]: those tasks through the regressor's own member preprocessing, batched in the
+//!   model's layout, with the curriculum and the bucket borders.
+//! * `train` (feature `tch`): the trainer (AdamW with its own, saved moments, so that a run
+//!   resumes exactly; checkpoints in the official TabPFN format).
 
+pub mod batch;
 pub mod prior;
+#[cfg(feature = "tch")]
+pub mod train;

@@ -203,6 +203,16 @@ impl FittedMember {
         Ok(xt.select_cols(&self.perm))
     }
 
+    /// The member's target transform applied to more z-scored targets (e.g. the test rows'
+    /// targets of a training task, to score the model in the space it predicts in): the fitted
+    /// "safepower" pipeline, or the identity.
+    pub fn transform_target(&self, y_z: &[f64]) -> Vec<f64> {
+        match &self.target {
+            Some(sp) => sp.transform(&Matrix { rows: y_z.len(), cols: 1, data: y_z.to_vec() }).data,
+            None => y_z.to_vec(),
+        }
+    }
+
     /// The member's bucket borders in the z-space of the ensemble (inverse target
     /// transform of the model's borders); `None` for the identity target transform.
     ///
