@@ -82,7 +82,7 @@ static double now_s(void) {
 static void usage(FILE *f) {
     fprintf(f,
             "usage: tfms3-mujoco --env {HalfCheetah-v5|Ant-v5|Humanoid-v5} --variant {td3|tfms3|oneshot|random}\n"
-            "                    [--surrogate {tabpfn|gp}] [--device {cpu|cuda|cuda:N}]\n"
+            "                    [--surrogate {tabpfn|pfn|gp}] [--device {cpu|cuda|cuda:N}]\n"
             "                    --steps N --seed S --out DIR [--eval-every E] [--eval-episodes 10]\n"
             "                    [--set key=value]... [--resume] [--assets DIR] [--checkpoint-every C]\n"
             "                    [--margin-compat on|off] [--quiet]\n");
@@ -296,7 +296,13 @@ static int on_episode(void *user, const tfms3_episode_info *info) {
     return 0;
 }
 
-static int write_config_json(const char *path, const args *a, const tfms3_config *cfg) {
+/* The surrogate's weights as JSON ("null" without a TabPFN-architecture surrogate); the
+ * library loaded them in tfms3_agent_new. */
+static void surrogate_weights(const tfms3_agent *agent, char *out, size_t cap) {
+    if (tfms3_surrogate_weights(agent, out, cap, NULL) != TFMS3_OK) snprintf(out, cap, "null");
+}
+
+static int write_config_json(const char *path, const args *a, const tfms3_config *cfg, const tfms3_agent *agent) {
     size_t need = 0, cap = 1 << 16;
     char *buf = malloc(cap);
     if (!buf) return -1;
@@ -312,6 +318,8 @@ static int write_config_json(const char *path, const args *a, const tfms3_config
         free(buf);
         return fail_tfms3("tfms3_config_to_json", st);
     }
+    char weights[2048];
+    surrogate_weights(agent, weights, sizeof weights);
     char tmp[4200];
     snprintf(tmp, sizeof tmp, "%s.tmp", path);
     FILE *f = fopen(tmp, "w");
@@ -323,9 +331,9 @@ static int write_config_json(const char *path, const args *a, const tfms3_config
             "{\n  \"env\": \"%s\",\n  \"variant\": \"%s\",\n  \"steps\": %" PRIu64 ",\n  \"seed\": %" PRIu64
             ",\n  \"eval_every\": %" PRIu64 ",\n  \"eval_episodes\": %u,\n  \"eval_seed\": %" PRIu64
             ",\n  \"checkpoint_every\": %" PRIu64 ",\n  \"margin_compat\": %s,\n  \"tfms3_version\": \"%s\",\n"
-            "  \"mujoco_version\": \"%s\",\n  \"config\": %s\n}\n",
+            "  \"mujoco_version\": \"%s\",\n  \"surrogate_weights\": %s,\n  \"config\": %s\n}\n",
             a->env_name, a->variant, a->steps, a->seed, a->eval_every, a->eval_episodes, a->seed + 100,
-            a->checkpoint_every, a->margin_compat ? "true" : "false", tfms3_version(), mj_versionString(), buf);
+            a->checkpoint_every, a->margin_compat ? "true" : "false", tfms3_version(), mj_versionString(), weights, buf);
     free(buf);
     int bad = ferror(f);
     bad |= fclose(f);
@@ -467,10 +475,15 @@ int main(int argc, char **argv) {
             fail_tfms3("tfms3_agent_new", st);
             goto out;
         }
-        if (write_config_json(p_cfg, &a, &cfg) != 0) {
+        if (write_config_json(p_cfg, &a, &cfg, agent) != 0) {
             fprintf(stderr, "tfms3-mujoco: cannot write %s\n", p_cfg);
             goto out;
         }
+    }
+    if (!a.quiet) {
+        char weights[2048];
+        surrogate_weights(agent, weights, sizeof weights);
+        if (strcmp(weights, "null") != 0) printf("surrogate weights: %s\n", weights);
     }
     if ((st = tfms3_search_log_path(agent, p_search)) != TFMS3_OK) {
         fail_tfms3("tfms3_search_log_path", st);

@@ -66,6 +66,11 @@
 #define TFMS3_SURROGATE_GP 1
 
 /**
+ * `surrogate = "pfn"`: the PFN that ships with tfms3 (`models/`).
+ */
+#define TFMS3_SURROGATE_PFN 2
+
+/**
  * `accept`: always take the best evaluated candidate (the paper).
  */
 #define TFMS3_ACCEPT_BEST 0
@@ -214,7 +219,8 @@ typedef struct tfms3_config {
    */
   uint32_t variant;
   /**
-   * `surrogate`: one of `TFMS3_SURROGATE_*` ("tabpfn", "gp"); default tabpfn.
+   * `surrogate`: one of `TFMS3_SURROGATE_*` ("tabpfn", "gp", "pfn"); default tabpfn (the
+   * official weights when found, else the shipped PFN).
    */
   uint32_t surrogate;
   /**
@@ -293,6 +299,23 @@ typedef struct tfms3_config {
    * feature and a GPU, checked at agent creation). Text: "cpu", "cuda", "cuda:N".
    */
   uint32_t tabpfn_device;
+  /**
+   * `pfn_n_estimators`: ensemble members of the shipped PFN (2).
+   */
+  uint32_t pfn_n_estimators;
+  /**
+   * `diag_every`: ground-truth pool diagnostic every k-th round (0 = off); outside every
+   * budget (own RNG stream, own counter `diagnostic_env_steps`).
+   */
+  uint32_t diag_every;
+  /**
+   * `diag_pool`: how many of the N screened candidates the diagnostic rolls out (256).
+   */
+  uint32_t diag_pool;
+  /**
+   * `diag_episodes`: E fresh reset seeds each pool candidate is also averaged over (0).
+   */
+  uint32_t diag_episodes;
 } tfms3_config;
 
 /**
@@ -331,6 +354,11 @@ typedef struct tfms3_stats {
    * Length of the last finished training episode.
    */
   uint64_t last_episode_length;
+  /**
+   * Environment steps spent by the pool diagnostic (`diag_every`): outside
+   * `search_env_steps` and every budget.
+   */
+  uint64_t diagnostic_env_steps;
 } tfms3_stats;
 
 /**
@@ -542,6 +570,23 @@ void tfms3_agent_free(struct tfms3_agent *agent);
  * `agent` valid; `cfg_out` writable.
  */
 enum tfms3_status tfms3_agent_config(const struct tfms3_agent *agent, struct tfms3_config *cfg_out);
+
+/**
+ * Which weights the agent's TabPFN-architecture surrogate runs on, as one JSON object
+ * (NUL-terminated) in `buf`: `{"surrogate":"pfn","source":"shipped","path":"embedded:models/...",
+ * "sha256":"..."}` (`source` "official" with the checkpoint's path when the official weights
+ * were found), or `null` when the agent has no such surrogate (`surrogate = gp`, variants
+ * `td3` / `random`). The weights are loaded by `tfms3_agent_new`, so this is what every
+ * round will use. `needed_out` (may be NULL) receives the size needed; call with
+ * `buf_len = 0` to ask.
+ *
+ * # Safety
+ * `agent` valid; `buf` writable for `buf_len` bytes (may be NULL when `buf_len` is 0).
+ */
+enum tfms3_status tfms3_surrogate_weights(const struct tfms3_agent *agent,
+                                          char *buf,
+                                          size_t buf_len,
+                                          size_t *needed_out);
 
 /**
  * The agent's dimensions and action bounds. Any output pointer may be NULL;

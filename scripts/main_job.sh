@@ -2,21 +2,15 @@
 # The README's main job: a short TFM-S3 training run on HalfCheetah-v5 (a few minutes on
 # 2 cores) with the search starting early, then its learning-curve plot.
 # Environment overrides: STEPS (default 50000), SEED (0), OUT (runs/main), SURROGATE
-# (tabpfn when its weights are found, else gp).
+# (tabpfn: the official weights when found, else the shipped PFN; pfn; gp).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 STEPS="${STEPS:-50000}"
 SEED="${SEED:-0}"
 OUT="${OUT:-runs/main}"
-if [ -z "${SURROGATE:-}" ]; then
-    if target/release/tfms3 tabpfn-locate >/dev/null 2>&1; then
-        SURROGATE=tabpfn
-    else
-        SURROGATE=gp
-        echo "main: TabPFN v2 weights not found ($(target/release/tfms3 tabpfn-locate 2>&1 | head -1 || true));"
-        echo "main: using the GP surrogate. Put tabpfn-v2-regressor.ckpt where that message says to use TabPFN."
-    fi
-fi
+# tabpfn: the official TabPFN v2 weights when `tfms3 tabpfn-locate` finds them, else the PFN
+# that ships with tfms3 (embedded in the library); the run prints which ("surrogate weights").
+SURROGATE="${SURROGATE:-tabpfn}"
 rm -rf "$OUT"
 mkdir -p "$(dirname "$OUT")"
 echo "main: TFM-S3 ($SURROGATE surrogate) on HalfCheetah-v5, $STEPS steps, seed $SEED -> $OUT"
@@ -31,7 +25,8 @@ for line in open(sys.argv[1]):
     r = json.loads(line)
     if "skipped" in r:
         print(f"  step {r['env_step']}: skipped ({r['skipped']})"); continue
-    print(f"  step {r['env_step']}: base {r['base_return']:.1f}  y0 {r['y0']:.1f}  best {r['y_best']:.1f}"
+    w = r.get("weights") or {}
+    print(f"  step {r['env_step']}: [{r.get('surrogate')}{' ' + w['sha256'][:12] if w else ''}] base {r['base_return']:.1f}  y0 {r['y0']:.1f}  best {r['y_best']:.1f}"
           f"  (best - y0 = {r['y_best'] - r['y0']:+.1f}, {r['rollouts']} rollouts, {r['time_s']['total']:.1f} s)")
 PY
 echo "main: done. Run folder: $OUT  plot: $OUT/curves.png"

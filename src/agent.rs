@@ -33,6 +33,8 @@ pub struct Stats {
     // Search.
     pub search_rounds: u64,
     pub search_env_steps: u64,
+    // Diagnostics (outside every budget).
+    pub diagnostic_env_steps: u64,
 }
 
 /// The episode in progress.

@@ -17,7 +17,9 @@ use std::io::Write;
 use std::path::Path;
 
 const MAGIC: &[u8; 8] = b"TFMS3CKP";
-pub(crate) const FORMAT_VERSION: u32 = 1;
+pub(crate) const FORMAT_VERSION: u32 = 2;
+/// Version 1 files (before `diagnostic_env_steps`) still load, with that counter at 0.
+const OLDEST_READABLE: u32 = 1;
 
 fn w_rng(w: &mut Writer, r: &Rng) {
     let mut b = Vec::new();
@@ -94,11 +96,17 @@ pub fn to_bytes(learner: &Learner) -> Vec<u8> {
     w.u64(agent.episodes_started);
     w.u8(search.due as u8);
     search.write_history(&mut w);
+    // version 2
+    w.u64(agent.stats.diagnostic_env_steps);
     w.buf
 }
 
 /// Rebuild a learner from `to_bytes` output, validating every size.
 pub fn from_bytes(bytes: &[u8]) -> Result<Learner> {
+    from_bytes_v(bytes, FORMAT_VERSION)
+}
+
+fn from_bytes_v(bytes: &[u8], version: u32) -> Result<Learner> {
     let mut r = Reader::new(bytes);
     let cfg_text = r.str()?;
     let mut cfg = Config::default();
@@ -162,6 +170,9 @@ pub fn from_bytes(bytes: &[u8]) -> Result<Learner> {
     a.episodes_started = r.u64()?;
     search.due = r.bool()?;
     search.read_history(&mut r, a.td3.actor_dim(), &cfg)?;
+    if version >= 2 {
+        a.stats.diagnostic_env_steps = r.u64()?;
+    }
     if r.remaining() != 0 {
         return Err(Error::corrupt(format!("checkpoint: {} unexpected trailing bytes", r.remaining())));
     }
@@ -211,8 +222,10 @@ pub fn parse_file(data: &[u8]) -> Result<Learner> {
         return Err(Error::corrupt("not a tfms3 checkpoint (bad magic)"));
     }
     let version = u32::from_le_bytes(data[8..12].try_into().unwrap());
-    if version != FORMAT_VERSION {
-        return Err(Error::corrupt(format!("checkpoint format version {version}, this library reads {FORMAT_VERSION}")));
+    if !(OLDEST_READABLE..=FORMAT_VERSION).contains(&version) {
+        return Err(Error::corrupt(format!(
+            "checkpoint format version {version}, this library reads {OLDEST_READABLE}..={FORMAT_VERSION}"
+        )));
     }
     let len = u64::from_le_bytes(data[12..20].try_into().unwrap());
     if len != (data.len() - 24) as u64 {
@@ -223,5 +236,5 @@ pub fn parse_file(data: &[u8]) -> Result<Learner> {
     if crc32fast::hash(payload) != crc {
         return Err(Error::corrupt("checkpoint checksum mismatch (file corrupt)"));
     }
-    from_bytes(payload)
+    from_bytes_v(payload, version)
 }

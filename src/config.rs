@@ -63,6 +63,10 @@ choice_enum! {
         Tabpfn = "tabpfn",
         /// A Gaussian process (ARD Matern-5/2, marginal-likelihood hyperparameters).
         Gp = "gp",
+        /// The PFN that ships with tfms3 (`models/`, TabPFN v2 architecture, trained on a
+        /// prior of search rounds); `tabpfn` falls back to it when the official weights are
+        /// not found.
+        Pfn = "pfn",
     }
 }
 
@@ -223,7 +227,7 @@ config_table! {
     // ---- TFM-S3 search (paper, Section IV) ----
     /// td3 (no search), tfms3, oneshot or random
     variant: Variant = Variant::Tfms3, Choice(Variant);
-    /// tabpfn or gp
+    /// tabpfn (official weights if found, else the shipped PFN), pfn (the shipped PFN) or gp
     surrogate: SurrogateKind = SurrogateKind::Tabpfn, Choice(SurrogateKind);
     /// M_start, env step of the first search round
     search_start: u64 = 150_000, Int(0, u64::MAX / 2);
@@ -253,7 +257,9 @@ config_table! {
     holdout_episodes: u32 = 0, Int(0, 100_000);
     /// best (always take the best candidate) or validated (only if its held-out mean wins)
     accept: Accept = Accept::Best, Choice(Accept);
-    /// TabPFN ensemble members
+    /// ensemble members of the shipped PFN (surrogate pfn, or tabpfn without official weights)
+    pfn_n_estimators: u32 = 1, Int(1, 256);
+    /// TabPFN ensemble members (official weights)
     tabpfn_n_estimators: u32 = 8, Int(1, 256);
     /// threads the TabPFN screening runs its ensemble members on (same predictions)
     tabpfn_threads: u32 = 1, Int(1, 256);
@@ -261,6 +267,13 @@ config_table! {
     tabpfn_model: String = String::new(), Path(MAX_PATH_BYTES);
     /// where the TabPFN screening runs: cpu (pure Rust) or cuda / cuda:N (libtorch, feature tch)
     tabpfn_device: Device = Device::Cpu, Device();
+    // ---- diagnostics (outside every budget: own RNG stream, own counter) ----
+    /// ground-truth pool diagnostic every k-th round (0 = off): roll out the first guided iteration's screened candidates
+    diag_every: u32 = 0, Int(0, u32::MAX as u64);
+    /// how many of the N screened candidates the diagnostic rolls out (all N when larger)
+    diag_pool: u32 = 256, Int(1, 1 << 20);
+    /// E: the diagnostic also averages each candidate over E fresh reset seeds (0 = only the round's seed)
+    diag_episodes: u32 = 0, Int(0, 10_000);
 }
 
 fn parse_int(key: &str, v: &str, lo: u64, hi: u64) -> Result<u64> {
@@ -453,7 +466,19 @@ impl Config {
 
     /// Check every field against its table row.
     pub fn validate(&self) -> Result<()> {
-        KEYS.iter().try_for_each(|k| k.check(self))
+        KEYS.iter().try_for_each(|k| k.check(self))?;
+        // Rules across keys: a configuration that cannot work fails here, not at a round.
+        if self.diag_every > 0 {
+            if !matches!(self.variant, Variant::Tfms3 | Variant::Oneshot) || (self.variant == Variant::Tfms3 && self.inner_iters == 0) {
+                return Err(Error::invalid(format!(
+                    "diag_every = {}: the pool diagnostic rolls out the candidates a surrogate screened, so it needs \
+                     variant tfms3 (with inner_iters >= 1) or oneshot, not {}",
+                    self.diag_every,
+                    self.variant.name()
+                )));
+            }
+        }
+        Ok(())
     }
 
     /// All keys as one JSON object (numbers as numbers, names as strings).

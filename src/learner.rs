@@ -34,7 +34,8 @@ impl Learner {
     pub fn new(cfg: &Config, obs_dim: usize, act_dim: usize, low: &[f64], high: &[f64]) -> Result<Learner> {
         crate::search::tabpfn::check_device(cfg.tabpfn_device)?;
         let agent = Agent::new(cfg, obs_dim, act_dim, low, high)?;
-        let search = SearchState::new(cfg, agent.td3.actor_dim());
+        let mut search = SearchState::new(cfg, agent.td3.actor_dim());
+        search.prepare_surrogate(cfg)?;
         Ok(Learner { agent, search })
     }
 

@@ -223,6 +223,29 @@ fn checkpoint_keeps_the_gradient_history() {
     assert_eq!(ha.len(), 16);
     assert_eq!(ha.to_matrix(), hb.to_matrix(), "same snapshots in the same order");
     assert_eq!(ha.pushes(), hb.pushes(), "same stride phase");
+
+    // The diagnostic counter travels in format version 2; version 1 files (without it)
+    // still load, with the counter at 0.
+    let mut a2 = a;
+    a2.agent.stats.diagnostic_env_steps = 1234;
+    let dir = std::env::temp_dir().join(format!("tfms3_ckpt_v_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let p2 = dir.join("v2.tfms3");
+    tfms3::checkpoint::save(&a2, &p2).unwrap();
+    assert_eq!(tfms3::checkpoint::load(&p2).unwrap().stats().diagnostic_env_steps, 1234);
+    let f = std::fs::read(&p2).unwrap();
+    let payload = &f[20..f.len() - 4 - 8]; // a version 1 payload: no trailing counter
+    let mut v1 = b"TFMS3CKP".to_vec();
+    v1.extend_from_slice(&1u32.to_le_bytes());
+    v1.extend_from_slice(&(payload.len() as u64).to_le_bytes());
+    v1.extend_from_slice(payload);
+    v1.extend_from_slice(&crc32fast::hash(payload).to_le_bytes());
+    let b1 = tfms3::checkpoint::parse_file(&v1).unwrap();
+    assert_eq!(b1.stats().diagnostic_env_steps, 0);
+    assert_eq!(b1.agent.td3.actor, a2.agent.td3.actor);
+    v1[8] = 3; // a version from the future is refused
+    assert!(tfms3::checkpoint::parse_file(&v1).err().unwrap().message.contains("version 3"));
+    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]
@@ -246,16 +269,59 @@ fn tabpfn_surrogate_runs_a_round_from_a_checkpoint_path() {
     let line = std::fs::read_to_string(&log).unwrap();
     let _ = std::fs::remove_file(&log);
     assert!(line.contains("\"surrogate\":\"tabpfn\""), "{line}");
+    let w = a.search.weights().expect("weights are known");
+    assert_eq!((w.source, w.path.as_str()), ("official", ckpt));
+    assert!(line.contains(&format!("\"weights\":{{\"source\":\"official\",\"path\":\"{ckpt}\",\"sha256\":\"{}\"}}", w.sha256)), "{line}");
 
-    // A missing checkpoint is a clear NOT_FOUND that names the path.
+    // A checkpoint that was named but is missing fails at agent creation (not 150k steps
+    // later at the first round), with a NOT_FOUND that names the path and says what to do.
     let mut c2 = cfg("tfms3");
     c2.set("surrogate", "tabpfn").unwrap();
     c2.set("tabpfn_model", "/nonexistent/tabpfn-v2-regressor.ckpt").unwrap();
-    let mut b = agent(&c2);
-    b.train(&mut env, 300, &mut on_ep).unwrap();
-    let e = b.search_round(&mut env).unwrap_err();
+    let e = Learner::new(&c2, 3, 2, &[-1.0, -1.0], &[1.0, 1.0]).err().expect("a missing named checkpoint is refused");
     assert_eq!(e.kind, ErrorKind::NotFound, "{}", e.message);
     assert!(e.message.contains("/nonexistent/tabpfn-v2-regressor.ckpt"), "{}", e.message);
+    assert!(e.message.contains("surrogate = pfn"), "{}", e.message);
+    // Variants without a surrogate load nothing, so the same setting is fine there.
+    c2.set("variant", "random").unwrap();
+    assert!(Learner::new(&c2, 3, 2, &[-1.0, -1.0], &[1.0, 1.0]).is_ok());
+}
+
+#[test]
+fn the_shipped_pfn_runs_rounds_and_the_log_says_so() {
+    let mut env = bandit();
+    let mut on_ep = |_: &EpisodeInfo| true;
+    for surrogate in ["pfn", "tabpfn"] {
+        let mut c = cfg("tfms3");
+        c.set("surrogate", surrogate).unwrap();
+        if surrogate == "tabpfn" {
+            // No official weights anywhere: tabpfn falls back to the shipped PFN. (The test
+            // controls the lookup through the official cache variables; a named path would
+            // be an error instead, see above.)
+            if std::env::var_os("TFMS3_TABPFN_MODEL").is_some() || tfms3::search::tabpfn::load_regressor(&c).map(|r| r.1.source) != Ok("shipped") {
+                continue; // official weights are installed on this machine: nothing to fall back from
+            }
+        }
+        let mut a = agent(&c);
+        let w = a.search.weights().expect("a TabPFN-architecture surrogate").clone();
+        assert_eq!(w.source, "shipped");
+        assert_eq!(w.path, "embedded:models/tfms3-pfn-v1.ckpt");
+        let file = std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/models/tfms3-pfn-v1.ckpt")).unwrap();
+        use sha2::Digest;
+        let hex: String = sha2::Sha256::digest(&file).iter().map(|b| format!("{b:02x}")).collect();
+        assert_eq!(w.sha256, hex, "the embedded bytes are the committed model");
+        a.train(&mut env, 300, &mut on_ep).unwrap();
+        let log = std::env::temp_dir().join(format!("tfms3_pfn_round_{surrogate}_{}.jsonl", std::process::id()));
+        let _ = std::fs::remove_file(&log);
+        a.search.log_path = Some(log.clone());
+        let r = a.search_round(&mut env).unwrap();
+        assert_eq!(r.rollouts, 10);
+        assert_eq!(r.surrogate, Some("pfn"));
+        let line = std::fs::read_to_string(&log).unwrap();
+        let _ = std::fs::remove_file(&log);
+        assert!(line.contains("\"surrogate\":\"pfn\""), "{line}");
+        assert!(line.contains(&w.sha256), "{line}");
+    }
 }
 
 #[test]
@@ -267,4 +333,61 @@ fn a_device_that_cannot_run_fails_at_creation() {
     assert_eq!(e.kind, ErrorKind::InvalidArgument);
     assert!(e.message.contains("tabpfn_device = cuda:1"), "{}", e.message);
     assert!(c.set("tabpfn_device", "gpu").unwrap_err().message.contains("tabpfn_device"));
+}
+
+/// The pool diagnostic (`diag_every`) rolls out screened candidates outside every budget: the
+/// training (actor, critics, counters, later rounds) is bit-identical with it on or off, its
+/// steps go to their own counter, and the log carries every prediction with its true return.
+#[test]
+fn pool_diagnostic_changes_nothing_it_measures() {
+    let run = |diag: bool| {
+        let mut c = cfg("tfms3");
+        if diag {
+            c.set("diag_every", "2").unwrap();
+            c.set("diag_pool", "16").unwrap();
+            c.set("diag_episodes", "2").unwrap();
+        }
+        let mut a = agent(&c);
+        let log = std::env::temp_dir().join(format!("tfms3_diag_{diag}_{}.jsonl", std::process::id()));
+        let _ = std::fs::remove_file(&log);
+        a.search.log_path = Some(log.clone());
+        let mut env = bandit();
+        let mut on_ep = |_: &EpisodeInfo| true;
+        a.train(&mut env, 1300, &mut on_ep).unwrap();
+        let text = std::fs::read_to_string(&log).unwrap();
+        let _ = std::fs::remove_file(&log);
+        (a, text)
+    };
+    let (off, log_off) = run(false);
+    let (on, log_on) = run(true);
+    assert_eq!(off.agent.td3.actor, on.agent.td3.actor);
+    assert_eq!(off.agent.td3.critic, on.agent.td3.critic);
+    let (so, sn) = (off.stats().clone(), on.stats().clone());
+    assert_eq!(so.search_rounds, 4);
+    assert_eq!((so.env_steps, so.search_env_steps, so.updates), (sn.env_steps, sn.search_env_steps, sn.updates));
+    assert_eq!(so.diagnostic_env_steps, 0);
+    // Rounds 2 and 4: 16 candidates x (1 round-seed + 2 fresh) episodes + theta_base x 2, one step each.
+    assert_eq!(sn.diagnostic_env_steps, 2 * (16 * 3 + 2));
+    let lines: Vec<&str> = log_on.lines().collect();
+    assert_eq!(lines.len(), 4);
+    for (i, (a, b)) in log_off.lines().zip(&lines).enumerate() {
+        let has = b.contains("\"diagnostic\":{");
+        assert_eq!(has, i % 2 == 1, "round {}: {b}", i + 1);
+        // Same round otherwise: the same context, the same picks.
+        let cut = |l: &str| l[..l.find("\"time_s\"").unwrap()].to_string();
+        assert_eq!(cut(a), cut(b));
+        if has {
+            let d = &b[b.find("\"diagnostic\":{").unwrap()..];
+            for key in ["\"pool\":16", "\"episodes\":2", "\"true_single\":[", "\"true_mean\":[", "\"pred_mean\":[", "\"pred_std\":[", "\"candidates\":["] {
+                assert!(d.contains(key), "{key} in {d}");
+            }
+            let count = |k: &str| d[d.find(k).unwrap() + k.len()..].split(']').next().unwrap().split(',').count();
+            assert_eq!((count("\"true_single\":["), count("\"pred_mean\":[")), (16, 16));
+            assert_eq!(count("\"candidates\":["), 16 * 4, "16 candidates of rank 4");
+        }
+    }
+    // A configuration where the diagnostic cannot work fails when it is given.
+    let mut c = cfg("random");
+    c.diag_every = 1;
+    assert!(c.validate().unwrap_err().message.contains("diag_every"));
 }

@@ -23,6 +23,7 @@ tfms3 — TFM-S3 tools
 USAGE:
     tfms3 tabpfn-predict [--model CKPT] --train TRAIN.csv --test TEST.csv --out PRED.csv
                          [--n-estimators N] [--seed S] [--threads T] [--device D] [--no-fingerprint]
+                         [--members official|safepower]
     tfms3 tabpfn-locate [--model CKPT]
     tfms3 config-keys
     tfms3 --help
@@ -36,6 +37,8 @@ tabpfn-predict
                         file named by $TFMS3_TABPFN_MODEL, else the official tabpfn cache
                         ($TABPFN_MODEL_CACHE_DIR, $XDG_CACHE_HOME/tabpfn or
                         ~/.cache/tabpfn)/tabpfn-v2-regressor.ckpt. Never downloaded.
+                        The PFN shipped with tfms3: --model models/tfms3-pfn-v1.ckpt
+                        (with --members safepower --n-estimators 1, as the search runs it).
     --train TRAIN.csv   header line; feature columns and the target column `y`
     --test TEST.csv     header line; the same feature columns in the same order
     --out PRED.csv      written with header mean,median,q10,q20,...,q90
@@ -45,6 +48,8 @@ tabpfn-predict
     --device D          cpu (default: the pure-Rust forward), cuda or cuda:N (libtorch;
                         needs a build with the `tch` cargo feature and a GPU)
     --no-fingerprint    disable the row-hash fingerprint feature
+    --members M         the members' feature transforms: official (default: quantile + SVD
+                        and safepower, as tabpfn 2.2.1) or safepower (only safepower members)
 
     Empty cells and `nan` are missing values; infinite values are rejected.
 
@@ -53,8 +58,9 @@ config-keys
     the README's key list is this output.
 
 tabpfn-locate
-    Print the checkpoint path tabpfn-predict and the search's `surrogate=tabpfn` would
-    use (same lookup as --model above); exit 1 with where to put the file if none.
+    Print the official checkpoint path tabpfn-predict and the search's `surrogate=tabpfn`
+    would use (same lookup as --model above); exit 1 with where to put the file if none
+    (the search then runs the PFN shipped with tfms3, models/tfms3-pfn-v1.ckpt).
 ";
 
 /// Parsed `tabpfn-predict` arguments.
@@ -128,6 +134,15 @@ fn parse_predict(args: &[String]) -> Result<PredictArgs> {
                 i += 1;
             }
             "--no-fingerprint" => cfg.fingerprint = false,
+            "--members" => {
+                let v = value(i, "--members")?;
+                cfg.members = match v.as_str() {
+                    "official" => tabpfn_v2::MemberKinds::Official,
+                    "safepower" => tabpfn_v2::MemberKinds::SafePower,
+                    _ => return Err(usage(format!("--members: '{v}' is not official or safepower"))),
+                };
+                i += 1;
+            }
             other => return Err(usage(format!("unknown argument {other:?}"))),
         }
         i += 1;

@@ -4,7 +4,7 @@
 
 use super::config::tfms3_config;
 use super::env::{env_ref, tfms3_env};
-use super::{cstr, guard, guard_or_default, out_ref, slice, slice_mut, tfms3_status};
+use super::{cstr, guard, guard_or_default, out_ref, slice, slice_mut, tfms3_status, write_str};
 use crate::agent::{EpisodeInfo, Stats};
 use crate::config::Config;
 use crate::error::{Error, Result};
@@ -43,6 +43,9 @@ pub struct tfms3_stats {
     pub last_episode_return: f64,
     /// Length of the last finished training episode.
     pub last_episode_length: u64,
+    /// Environment steps spent by the pool diagnostic (`diag_every`): outside
+    /// `search_env_steps` and every budget.
+    pub diagnostic_env_steps: u64,
 }
 
 /// Information about one finished training episode.
@@ -76,6 +79,7 @@ impl From<&Stats> for tfms3_stats {
             search_rounds: s.search_rounds,
             last_episode_return: s.last_episode_return,
             last_episode_length: s.last_episode_length,
+            diagnostic_env_steps: s.diagnostic_env_steps,
         }
     }
 }
@@ -151,6 +155,42 @@ pub unsafe extern "C" fn tfms3_agent_config(agent: *const tfms3_agent, cfg_out: 
         let a = agent_ref(agent)?;
         *out_ref(cfg_out, "cfg_out")? = tfms3_config::from(a.learner.config());
         Ok(())
+    })
+}
+
+/// Which weights the agent's TabPFN-architecture surrogate runs on, as one JSON object
+/// (NUL-terminated) in `buf`: `{"surrogate":"pfn","source":"shipped","path":"embedded:models/...",
+/// "sha256":"..."}` (`source` "official" with the checkpoint's path when the official weights
+/// were found), or `null` when the agent has no such surrogate (`surrogate = gp`, variants
+/// `td3` / `random`). The weights are loaded by `tfms3_agent_new`, so this is what every
+/// round will use. `needed_out` (may be NULL) receives the size needed; call with
+/// `buf_len = 0` to ask.
+///
+/// # Safety
+/// `agent` valid; `buf` writable for `buf_len` bytes (may be NULL when `buf_len` is 0).
+#[no_mangle]
+pub unsafe extern "C" fn tfms3_surrogate_weights(
+    agent: *const tfms3_agent,
+    buf: *mut c_char,
+    buf_len: usize,
+    needed_out: *mut usize,
+) -> tfms3_status {
+    guard(|| {
+        let a = agent_ref(agent)?;
+        let s = match a.learner.search.weights() {
+            None => "null".to_string(),
+            Some(w) => {
+                let mut j = w.to_json();
+                let name = if w.source == "shipped" { "pfn" } else { "tabpfn" };
+                j.insert_str(1, &format!("\"surrogate\":\"{name}\","));
+                j
+            }
+        };
+        if buf_len == 0 && !needed_out.is_null() {
+            *needed_out = s.len() + 1;
+            return Ok(());
+        }
+        write_str(&s, buf, buf_len, needed_out)
     })
 }
 

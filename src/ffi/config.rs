@@ -25,6 +25,8 @@ pub const TFMS3_VARIANT_RANDOM: u32 = 3;
 pub const TFMS3_SURROGATE_TABPFN: u32 = 0;
 /// `surrogate`: a Gaussian process (ARD Matern-5/2, marginal-likelihood hyperparameters).
 pub const TFMS3_SURROGATE_GP: u32 = 1;
+/// `surrogate = "pfn"`: the PFN that ships with tfms3 (`models/`).
+pub const TFMS3_SURROGATE_PFN: u32 = 2;
 
 /// `accept`: always take the best evaluated candidate (the paper).
 pub const TFMS3_ACCEPT_BEST: u32 = 0;
@@ -76,7 +78,8 @@ pub struct tfms3_config {
     // ---- TFM-S3 search (paper, Section IV) ----
     /// `variant`: one of `TFMS3_VARIANT_*` ("td3", "tfms3", "oneshot", "random"); default tfms3.
     pub variant: u32,
-    /// `surrogate`: one of `TFMS3_SURROGATE_*` ("tabpfn", "gp"); default tabpfn.
+    /// `surrogate`: one of `TFMS3_SURROGATE_*` ("tabpfn", "gp", "pfn"); default tabpfn (the
+    /// official weights when found, else the shipped PFN).
     pub surrogate: u32,
     /// `search_start`: M_start, env step of the first search round (150000).
     pub search_start: u64,
@@ -118,6 +121,15 @@ pub struct tfms3_config {
     /// `TFMS3_DEVICE_CUDA0 + N` for `cuda:N` (libtorch; needs a build with the `tch`
     /// feature and a GPU, checked at agent creation). Text: "cpu", "cuda", "cuda:N".
     pub tabpfn_device: u32,
+    /// `pfn_n_estimators`: ensemble members of the shipped PFN (1).
+    pub pfn_n_estimators: u32,
+    /// `diag_every`: ground-truth pool diagnostic every k-th round (0 = off); outside every
+    /// budget (own RNG stream, own counter `diagnostic_env_steps`).
+    pub diag_every: u32,
+    /// `diag_pool`: how many of the N screened candidates the diagnostic rolls out (256).
+    pub diag_pool: u32,
+    /// `diag_episodes`: E fresh reset seeds each pool candidate is also averaged over (0).
+    pub diag_episodes: u32,
 }
 
 const _: () = assert!(TFMS3_MAX_HIDDEN == MAX_HIDDEN_LAYERS && TFMS3_PATH_MAX == MAX_PATH_BYTES + 1);
@@ -143,6 +155,7 @@ macro_rules! mirror {
             trust_radius: $from.trust_radius, sample_sigma: $from.sample_sigma,
             episodes_per_candidate: $from.episodes_per_candidate, holdout_episodes: $from.holdout_episodes,
             tabpfn_n_estimators: $from.tabpfn_n_estimators, tabpfn_threads: $from.tabpfn_threads,
+            pfn_n_estimators: $from.pfn_n_estimators, diag_every: $from.diag_every, diag_pool: $from.diag_pool, diag_episodes: $from.diag_episodes,
             $($rest)*
         }
     };
@@ -304,6 +317,7 @@ mod tests {
         }
         assert_eq!(TFMS3_SURROGATE_TABPFN as usize, SurrogateKind::Tabpfn.index());
         assert_eq!(TFMS3_SURROGATE_GP as usize, SurrogateKind::Gp.index());
+        assert_eq!(TFMS3_SURROGATE_PFN as usize, SurrogateKind::Pfn.index());
         assert_eq!(TFMS3_ACCEPT_BEST as usize, Accept::Best.index());
         assert_eq!(TFMS3_ACCEPT_VALIDATED as usize, Accept::Validated.index());
     }

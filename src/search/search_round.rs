@@ -147,6 +147,23 @@ pub struct IterationRecord {
     pub delta_y: f64,
 }
 
+/// The candidates one guided iteration screened, with the surrogate's predictions: kept for the
+/// first guided iteration of a round (the pool diagnostic rolls them out; the offline analyses
+/// refit surrogates on the same context).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Screened {
+    /// Which guided iteration (0 = the first, conditioned on the initial context).
+    pub iteration: usize,
+    /// Size of the context the surrogate was fitted on (its first rows of `context_z`).
+    pub context_rows: usize,
+    /// The N candidates, row-major (N x rank).
+    pub candidates: Vec<f64>,
+    /// Predicted mean per candidate.
+    pub mean: Vec<f64>,
+    /// Predictive spread per candidate, when the surrogate gives one.
+    pub std: Option<Vec<f64>>,
+}
+
 /// Wall time of a round, in seconds.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct RoundTimes {
@@ -205,6 +222,8 @@ pub struct RoundOutcome {
     pub accepted: Option<bool>,
     /// Environment steps the round spent, held-out checks included (filled by the agent).
     pub env_steps: u64,
+    /// The first guided iteration's screened candidates and predictions (None without one).
+    pub screened: Option<Screened>,
 }
 
 fn argmax(v: &[f64]) -> Option<usize> {
@@ -259,6 +278,7 @@ pub fn run_round(
         holdout_best: None,
         accepted: None,
         env_steps: 0,
+        screened: None,
     };
     if params.variant == Variant::Td3 {
         out.times.total_s = t_start.elapsed().as_secs_f64() + out.times.svd_s;
@@ -326,6 +346,15 @@ pub fn run_round(
             }
             crate::error::check_finite(&pred.mean, "surrogate prediction")?;
             let i = argmax(&pred.mean).expect("candidates >= 1");
+            if out.screened.is_none() {
+                out.screened = Some(Screened {
+                    iteration: out.iterations.len(),
+                    context_rows: out.context_y.len(),
+                    candidates: cand.clone(),
+                    mean: pred.mean.clone(),
+                    std: pred.std.clone(),
+                });
+            }
             let z = cand[i * r..(i + 1) * r].to_vec();
             let y = evaluate(&z, &mut out.times, &mut out.rollouts)?;
             out.context_z.extend_from_slice(&z);
@@ -386,8 +415,10 @@ impl RoundOutcome {
     /// `rollouts`, `base_return` (pre-search, z = 0), `y0`, `y_best`, `best_index`,
     /// `z_best_norm`, `z_best`, `initial_returns` (the initial context's returns),
     /// `iterations` (per guided rollout: `z`, `predicted`, `predicted_std`, `actual`,
-    /// `delta_y`), `time_s` {`rollouts`, `surrogate`, `svd`, `total`}, `holdout_base`,
-    /// `holdout_best`, `accepted`. Unknown / not measured values are `null`.
+    /// `delta_y`, and the `center` its candidates were drawn around), `time_s` {`rollouts`,
+    /// `surrogate`, `svd`, `total`}, `holdout_base`, `holdout_best`, `accepted`, `context_z`
+    /// (every evaluated z, row-major, rollout order: with `initial_returns` and the iterations'
+    /// `actual` this is the whole context). Unknown / not measured values are `null`.
     pub fn to_json_line(&self, env_step: u64) -> String {
         let mut s = String::with_capacity(1024 + 400 * self.iterations.len());
         let _ = write!(
@@ -415,7 +446,8 @@ impl RoundOutcome {
             }
             let _ = write!(
                 s,
-                "{{\"z\":{},\"predicted\":{},\"predicted_std\":{},\"actual\":{},\"delta_y\":{}}}",
+                "{{\"center\":{},\"z\":{},\"predicted\":{},\"predicted_std\":{},\"actual\":{},\"delta_y\":{}}}",
+                arr(&it.center),
                 arr(&it.z),
                 num(it.predicted),
                 opt(it.predicted_std),
@@ -426,7 +458,7 @@ impl RoundOutcome {
         let _ = write!(
             s,
             "],\"time_s\":{{\"rollouts\":{},\"surrogate\":{},\"svd\":{},\"total\":{}}},\
-             \"holdout_base\":{},\"holdout_best\":{},\"accepted\":{}}}",
+             \"holdout_base\":{},\"holdout_best\":{},\"accepted\":{},\"context_z\":{}}}",
             num(self.times.rollouts_s),
             num(self.times.surrogate_s),
             num(self.times.svd_s),
@@ -434,6 +466,7 @@ impl RoundOutcome {
             opt(self.holdout_base),
             opt(self.holdout_best),
             self.accepted.map_or_else(|| "null".into(), |a| a.to_string()),
+            arr(&self.context_z),
         );
         s
     }
@@ -517,7 +550,8 @@ mod tests {
         let line = o.to_json_line(7);
         assert!(!line.contains("NaN") && !line.contains("inf"), "{line}");
         assert!(line.contains("\"z\":[0.0,null],\"predicted\":null,\"predicted_std\":null,\"actual\":1.0,\"delta_y\":0.5"), "{line}");
-        assert!(line.contains("\"holdout_base\":10.0,\"holdout_best\":12.5,\"accepted\":true}"), "{line}");
+        assert!(line.contains("\"holdout_base\":10.0,\"holdout_best\":12.5,\"accepted\":true,\"context_z\":"), "{line}");
+        assert!(line.contains("\"center\":[0.0,0.0],\"z\":[0.0,null]"), "{line}");
         assert!(line.contains("\"surrogate\":null"));
         // Balanced brackets.
         let depth = line.chars().fold(0i32, |d, c| match c {
@@ -571,10 +605,19 @@ mod tests {
         // The log line is one line of JSON-ish text with the fields.
         let line = o.to_json_line(150_000);
         assert!(!line.contains('\n'));
-        for key in ["\"env_step\":150000", "\"base_return\":", "\"y0\":", "\"iterations\":[{\"z\":[", "\"delta_y\":", "\"time_s\":{\"rollouts\":", "\"svd\":", "\"holdout_best\":null", "\"surrogate\":\"gp\""] {
+        for key in ["\"env_step\":150000", "\"base_return\":", "\"y0\":", "\"iterations\":[{\"center\":[", "\"delta_y\":", "\"time_s\":{\"rollouts\":", "\"svd\":", "\"holdout_best\":null", "\"surrogate\":\"gp\""] {
             assert!(line.contains(key), "{key} missing in {line}");
         }
         assert_eq!(line.matches("\"predicted\":").count(), 4);
+        // The whole context is in the line: every evaluated z, in rollout order.
+        assert_eq!(o.context_z.len(), o.rollouts * o.rank);
+        assert!(line.contains(&format!("\"context_z\":[{:?},", o.context_z[0])), "{line}");
+        // The first guided iteration's screened candidates are kept with their predictions.
+        let sc = o.screened.as_ref().expect("a tfms3 round screens");
+        assert_eq!((sc.iteration, sc.context_rows), (0, o.initial));
+        assert_eq!(sc.candidates.len(), sc.mean.len() * o.rank);
+        let best = sc.mean.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+        assert_eq!(best, o.iterations[0].predicted, "the first pick is the argmax of the screened predictions");
     }
 
     #[test]

@@ -21,7 +21,7 @@
 //!   round; `search_env_steps` counts the steps that were spent.
 
 use crate::agent::Agent;
-use crate::config::{json_string, Accept, Config, SurrogateKind, Variant};
+use crate::config::{json_string, Accept, Choice, Config, SurrogateKind, Variant};
 use crate::env::Env;
 use crate::error::{Error, ErrorKind, Result};
 use crate::rng::Rng;
@@ -30,6 +30,14 @@ use crate::ser::{Reader, Writer};
 use crate::surrogate::Surrogate;
 use std::io::Write as _;
 use std::time::Instant;
+
+/// What the round log adds to a `RoundOutcome`: the round's reset seed (the first of its common
+/// seeds), every singular value of G (the basis' energy: `energy_fraction`), the diagnostic.
+struct RoundExtra {
+    round_seed: u64,
+    singular_values: Vec<f64>,
+    diagnostic: Option<String>,
+}
 
 /// The search half of a learner. Saved in checkpoints: the RNG, the due flag and the
 /// gradient history; the log destination and the surrogates (re-conditioned from scratch
@@ -44,7 +52,7 @@ pub struct SearchState {
     /// Where each round appends its JSON line (None: no log).
     pub log_path: Option<std::path::PathBuf>,
     gp: GpSurrogate,
-    tabpfn: Option<crate::search::tabpfn::Regressor>,
+    tabpfn: Option<crate::search::tabpfn::TabpfnSurrogate>,
 }
 
 impl SearchState {
@@ -101,14 +109,37 @@ impl SearchState {
         Ok(())
     }
 
+    /// Load the configured surrogate's weights now (at agent creation), so that a surrogate
+    /// that cannot load fails there and not at the first round, 150k steps later. Nothing to
+    /// load for the GP or for variants without a surrogate.
+    pub fn prepare_surrogate(&mut self, cfg: &Config) -> Result<()> {
+        let needs = SearchParams::from_config(cfg).needs_surrogate();
+        if needs && cfg.surrogate != SurrogateKind::Gp && self.tabpfn.is_none() {
+            self.tabpfn = Some(crate::search::tabpfn::TabpfnSurrogate::load(cfg).map_err(|e| {
+                Error::new(
+                    e.kind,
+                    format!(
+                        "surrogate = {}: {} (or set surrogate = pfn for the PFN shipped with tfms3, or gp)",
+                        cfg.surrogate.name(),
+                        e.message
+                    ),
+                )
+            })?);
+        }
+        Ok(())
+    }
+
+    /// The weights the TabPFN-architecture surrogate runs on (None for the GP / no surrogate).
+    pub fn weights(&self) -> Option<&crate::search::tabpfn::WeightsInfo> {
+        self.tabpfn.as_ref().map(|t| &t.weights)
+    }
+
     fn surrogate(&mut self, cfg: &Config) -> Result<&mut dyn Surrogate> {
         match cfg.surrogate {
             SurrogateKind::Gp => Ok(&mut self.gp),
-            SurrogateKind::Tabpfn => {
-                if self.tabpfn.is_none() {
-                    self.tabpfn = Some(crate::search::tabpfn::load_regressor(cfg)?);
-                }
-                Ok(self.tabpfn.as_mut().unwrap())
+            SurrogateKind::Tabpfn | SurrogateKind::Pfn => {
+                self.prepare_surrogate(cfg)?;
+                Ok(self.tabpfn.as_mut().expect("prepared"))
             }
         }
     }
@@ -200,6 +231,20 @@ impl SearchState {
                 Err(e) => return fail(agent, spent, e),
             }
         }
+        // Pool diagnostic (diag_every): the screened candidates' true returns. Its reset seeds
+        // come from a stream of its own keyed by the round index (no state to save, no draw from
+        // the search RNG) and its steps go to their own counter, so training is the same with it
+        // on or off.
+        let round_index = agent.stats.search_rounds + 1;
+        let diagnostic = match (&outcome.screened, cfg.diag_every) {
+            (Some(sc), k) if k > 0 && round_index % k as u64 == 0 => {
+                match Self::diagnostic(agent, env, &cfg, &basis, &theta_base, sc, round_seed, round_index) {
+                    Ok(d) => Some(d),
+                    Err(e) => return fail(agent, spent, e),
+                }
+            }
+            _ => None,
+        };
         let accepted = match cfg.accept {
             Accept::Validated => matches!((outcome.holdout_base, outcome.holdout_best), (Some(b), Some(s)) if s > b),
             Accept::Best => true,
@@ -214,8 +259,80 @@ impl SearchState {
         agent.stats.search_rounds += 1;
         self.due = false;
         let wall = t0.elapsed().as_secs_f64();
-        self.log(agent, &outcome, wall)?;
+        let extra = RoundExtra { round_seed, singular_values: basis.all_singular_values().to_vec(), diagnostic };
+        self.log(agent, &outcome, wall, &extra)?;
         Ok(outcome)
+    }
+
+    /// Roll out the first `diag_pool` screened candidates of `sc`: one episode on the round's
+    /// reset seed (the first of its common seeds) and, with `diag_episodes` = E > 0, E episodes
+    /// on fresh seeds shared by every candidate (and by theta_base, for reference). Returns the
+    /// JSON object for the round log.
+    #[allow(clippy::too_many_arguments)]
+    fn diagnostic(
+        agent: &mut Agent,
+        env: &mut dyn Env,
+        cfg: &Config,
+        basis: &Subspace,
+        theta_base: &[f32],
+        sc: &crate::search::search_round::Screened,
+        round_seed: u64,
+        round_index: u64,
+    ) -> Result<String> {
+        const DIAG_STREAM: u64 = 0x6469_6167_706f_6f6c; // "diagpool"
+        let mut rng = Rng::stream(cfg.seed ^ DIAG_STREAM, round_index);
+        let fresh = rng.next_u64() >> 1;
+        let r = basis.rank();
+        let n = (cfg.diag_pool as usize).min(sc.mean.len());
+        let e = cfg.diag_episodes as u64;
+        let t0 = Instant::now();
+        let mut theta = vec![0.0f32; theta_base.len()];
+        let (mut single, mut means) = (Vec::with_capacity(n), Vec::with_capacity(n));
+        let mut steps_total = 0u64;
+        let mut run = |agent: &mut Agent, theta: &[f32], seed: u64| -> Result<f64> {
+            let (ret, steps) = agent.rollout(env, theta, seed)?;
+            agent.stats.diagnostic_env_steps += steps;
+            steps_total += steps;
+            Ok(ret)
+        };
+        let mut base_mean = None;
+        if e > 0 {
+            let mut s = 0.0;
+            for k in 0..e {
+                s += run(agent, theta_base, fresh.wrapping_add(k))?;
+            }
+            base_mean = Some(s / e as f64);
+        }
+        for z in sc.candidates.chunks_exact(r).take(n) {
+            basis.apply(theta_base, z, &mut theta)?;
+            single.push(run(agent, &theta, round_seed)?);
+            if e > 0 {
+                let mut s = 0.0;
+                for k in 0..e {
+                    s += run(agent, &theta, fresh.wrapping_add(k))?;
+                }
+                means.push(s / e as f64);
+            }
+        }
+        let arr = |v: &[f64]| -> String {
+            let parts: Vec<String> = v.iter().map(|x| if x.is_finite() { format!("{x:?}") } else { "null".into() }).collect();
+            format!("[{}]", parts.join(","))
+        };
+        let opt = |x: Option<f64>| x.filter(|v| v.is_finite()).map_or_else(|| "null".to_string(), |v| format!("{v:?}"));
+        Ok(format!(
+            "{{\"iteration\":{},\"context_rows\":{},\"pool\":{n},\"episodes\":{e},\"fresh_seed\":{fresh},\
+             \"candidates\":{},\"pred_mean\":{},\"pred_std\":{},\"true_single\":{},\"true_mean\":{},\
+             \"base_mean\":{},\"env_steps\":{steps_total},\"wall_s\":{:?}}}",
+            sc.iteration,
+            sc.context_rows,
+            arr(&sc.candidates[..n * r]),
+            arr(&sc.mean[..n]),
+            sc.std.as_ref().map_or_else(|| "null".to_string(), |s| arr(&s[..n])),
+            arr(&single),
+            if e > 0 { arr(&means) } else { "null".into() },
+            opt(base_mean),
+            t0.elapsed().as_secs_f64()
+        ))
     }
 
     fn append_log(&self, line: &str) -> Result<()> {
@@ -228,7 +345,7 @@ impl SearchState {
         f.write_all(line.as_bytes()).map_err(|e| Error::io(format!("search log {}: {e}", path.display())))
     }
 
-    fn log(&self, agent: &Agent, outcome: &RoundOutcome, wall: f64) -> Result<()> {
+    fn log(&self, agent: &Agent, outcome: &RoundOutcome, wall: f64, extra: &RoundExtra) -> Result<()> {
         if self.log_path.is_none() {
             return Ok(());
         }
@@ -237,13 +354,19 @@ impl SearchState {
             line.pop();
             line.push_str(&format!(
                 ",\"round\":{},\"round_env_steps\":{},\"train_env_steps\":{},\"search_env_steps\":{},\
-                 \"episodes_per_candidate\":{},\"common_seed\":{},\"wall_s\":{wall:?}}}",
+                 \"episodes_per_candidate\":{},\"common_seed\":{},\"wall_s\":{wall:?},\"round_seed\":{},\
+                 \"singular_values\":[{}],\"diagnostic_env_steps\":{},\"weights\":{},\"diagnostic\":{}}}",
                 agent.stats.search_rounds,
                 outcome.env_steps,
                 agent.stats.env_steps,
                 agent.stats.search_env_steps,
                 agent.cfg.episodes_per_candidate,
-                agent.cfg.common_seed
+                agent.cfg.common_seed,
+                extra.round_seed,
+                extra.singular_values.iter().map(|v| format!("{v:?}")).collect::<Vec<_>>().join(","),
+                agent.stats.diagnostic_env_steps,
+                self.weights().map_or_else(|| "null".to_string(), |w| w.to_json()),
+                extra.diagnostic.as_deref().unwrap_or("null"),
             ));
         }
         line.push('\n');

@@ -27,19 +27,95 @@ impl From<tabpfn_v2::Error> for Error {
     }
 }
 
-/// Load the checkpoint `cfg` selects (`tabpfn_model`, else the usual lookup) into a
-/// regressor with the config's ensemble size, threads and device. Loaded once per learner
-/// (about 44 MB for the official weights); it is re-fitted on the context at every
-/// iteration. random_state = 0 as in the official defaults.
-pub fn load_regressor(cfg: &Config) -> Result<Regressor> {
+/// The PFN that ships with tfms3 (models/, see its model card), embedded in the library so
+/// that every host (a C controller, an FMU, a fresh clone) has a tabular foundation model
+/// without any file or download.
+pub const SHIPPED_PFN: &[u8] = include_bytes!("../../models/tfms3-pfn-v1.ckpt");
+/// Where the embedded bytes come from in the source tree.
+pub const SHIPPED_PFN_PATH: &str = "models/tfms3-pfn-v1.ckpt";
+
+/// Which weights a surrogate runs on (for config.json, the progress output and the round log).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct WeightsInfo {
+    /// "official" (a tabpfn-v2-regressor checkpoint found on disk) or "shipped" (the embedded PFN).
+    pub source: &'static str,
+    /// The file path, or `embedded:models/tfms3-pfn-v1.ckpt`.
+    pub path: String,
+    /// SHA-256 of the checkpoint bytes, hex.
+    pub sha256: String,
+}
+
+impl WeightsInfo {
+    /// `{"source":...,"path":...,"sha256":...}`.
+    pub fn to_json(&self) -> String {
+        format!(
+            "{{\"source\":{},\"path\":{},\"sha256\":{}}}",
+            crate::config::json_string(self.source),
+            crate::config::json_string(&self.path),
+            crate::config::json_string(&self.sha256)
+        )
+    }
+}
+
+fn sha256_hex(bytes: &[u8]) -> String {
+    use sha2::Digest;
+    sha2::Sha256::digest(bytes).iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// The shipped PFN's inference settings: `pfn_n_estimators` members, the config's threads.
+fn shipped_regressor(cfg: &Config) -> Result<(Regressor, WeightsInfo)> {
+    let rc = tabpfn_v2::RegressorConfig {
+        n_estimators: cfg.pfn_n_estimators as usize,
+        n_threads: cfg.tabpfn_threads as usize,
+        members: tabpfn_v2::MemberKinds::SafePower,
+        ..Default::default()
+    };
+    let info = WeightsInfo { source: "shipped", path: format!("embedded:{SHIPPED_PFN_PATH}"), sha256: sha256_hex(SHIPPED_PFN) };
+    let reg = match cfg.tabpfn_device {
+        Device::Cpu => Regressor::new(Arc::new(tabpfn_v2::TabPfnModel::from_bytes(SHIPPED_PFN)?), rc),
+        #[cfg(feature = "tch")]
+        Device::Cuda(_) => {
+            let dev = tabpfn_v2::torch::device(&cfg.tabpfn_device.name())?;
+            Regressor::with_forward(Arc::new(tabpfn_v2::torch::TchModel::from_bytes(SHIPPED_PFN, dev)?), rc)
+        }
+        #[cfg(not(feature = "tch"))]
+        Device::Cuda(_) => return Err(check_device(cfg.tabpfn_device).expect_err("cuda needs the tch feature")),
+    };
+    Ok((reg, info))
+}
+
+/// The regressor a config selects, loaded once per learner and re-fitted on the context at
+/// every iteration (random_state = 0 as in the official defaults):
+///
+/// * `surrogate = pfn`: the shipped PFN;
+/// * `surrogate = tabpfn`: the official checkpoint when one is found (`tabpfn_model`, else
+///   `TFMS3_TABPFN_MODEL`, else the official package's cache), with `tabpfn_n_estimators`
+///   members; else the shipped PFN. A path that was given (key or variable) but does not exist
+///   is an error, not a fallback: the user asked for those weights.
+pub fn load_regressor(cfg: &Config) -> Result<(Regressor, WeightsInfo)> {
+    if cfg.surrogate == crate::config::SurrogateKind::Pfn {
+        return shipped_regressor(cfg);
+    }
     let explicit = cfg.tabpfn_model_path().map(std::path::PathBuf::from);
-    let path = tabpfn_v2::weights::resolve_model_path(explicit.as_deref())?;
+    let named = explicit.is_some()
+        || std::env::var(tabpfn_v2::weights::ENV_MODEL).is_ok_and(|v| !v.trim().is_empty());
+    let path = match tabpfn_v2::weights::resolve_model_path(explicit.as_deref()) {
+        Ok(p) => p,
+        Err(e) if !named && e.kind() == ErrorKind::NotFound => return shipped_regressor(cfg),
+        Err(e) => return Err(e.into()),
+    };
+    let bytes = std::fs::read(&path).map_err(|e| Error::io(format!("reading {}: {e}", path.display())))?;
+    let info = WeightsInfo { source: "official", path: path.display().to_string(), sha256: sha256_hex(&bytes) };
     let rc = tabpfn_v2::RegressorConfig {
         n_estimators: cfg.tabpfn_n_estimators as usize,
         n_threads: cfg.tabpfn_threads as usize,
         ..Default::default()
     };
-    regressor_on(&path, cfg.tabpfn_device, rc)
+    let reg = match cfg.tabpfn_device {
+        Device::Cpu => Regressor::new(Arc::new(tabpfn_v2::TabPfnModel::from_bytes(&bytes)?), rc),
+        _ => regressor_on(&path, cfg.tabpfn_device, rc)?,
+    };
+    Ok((reg, info))
 }
 
 /// A regressor over the checkpoint at `path`, its members' forward on `device`: the
@@ -73,6 +149,38 @@ pub fn check_device(device: Device) -> Result<()> {
              (see the README's accelerator section) or set tabpfn_device = cpu",
             device.name()
         ))),
+    }
+}
+
+/// A regressor with the weights it runs on: the search's TabPFN-architecture surrogate. Its
+/// log name is "tabpfn" on the official weights and "pfn" on the shipped ones.
+pub struct TabpfnSurrogate {
+    pub regressor: Regressor,
+    pub weights: WeightsInfo,
+}
+
+impl TabpfnSurrogate {
+    pub fn load(cfg: &Config) -> Result<TabpfnSurrogate> {
+        let (regressor, weights) = load_regressor(cfg)?;
+        Ok(TabpfnSurrogate { regressor, weights })
+    }
+}
+
+impl Surrogate for TabpfnSurrogate {
+    fn name(&self) -> &'static str {
+        if self.weights.source == "shipped" {
+            "pfn"
+        } else {
+            "tabpfn"
+        }
+    }
+
+    fn fit(&mut self, z: &[f64], y: &[f64], dim: usize) -> Result<()> {
+        Surrogate::fit(&mut self.regressor, z, y, dim)
+    }
+
+    fn predict(&mut self, z: &[f64]) -> Result<Prediction> {
+        Surrogate::predict(&mut self.regressor, z)
     }
 }
 

@@ -115,7 +115,29 @@ static void test_agent_new_bad_input(void) {
     CHECK(a == NULL, "no agent");
     CHECK_STATUS(tfms3_agent_new(NULL, 3, 2, lo, hi, &a), TFMS3_OK); /* NULL cfg = defaults */
     CHECK(tfms3_actor_param_count(a) == 3 * 256 + 256 + 256 * 256 + 256 + 256 * 2 + 2, "D");
+    /* The defaults (tfms3, surrogate tabpfn) screen with a TabPFN-architecture model from the
+     * start: the official weights if installed, else the PFN embedded in the library. */
+    size_t need = 0;
+    CHECK_STATUS(tfms3_surrogate_weights(a, NULL, 0, &need), TFMS3_OK);
+    char w[1024] = {0};
+    CHECK(need > 0 && need < sizeof w, "weights JSON size %zu", need);
+    CHECK_STATUS(tfms3_surrogate_weights(a, w, sizeof w, NULL), TFMS3_OK);
+    CHECK(strstr(w, "\"sha256\":\"") != NULL && (strstr(w, "\"source\":\"shipped\"") || strstr(w, "\"source\":\"official\"")), "%s", w);
+    CHECK_STATUS(tfms3_surrogate_weights(NULL, w, sizeof w, NULL), TFMS3_NULL_POINTER);
     tfms3_agent_free(a);
+    /* surrogate = gp: no weights; a named checkpoint that is missing fails at creation. */
+    tfms3_config g = small_config(0);
+    CHECK_STATUS(tfms3_config_set(&g, "surrogate", "gp"), TFMS3_OK);
+    CHECK_STATUS(tfms3_agent_new(&g, 3, 2, lo, hi, &a), TFMS3_OK);
+    CHECK_STATUS(tfms3_surrogate_weights(a, w, sizeof w, NULL), TFMS3_OK);
+    CHECK(strcmp(w, "null") == 0, "gp has no weights: %s", w);
+    tfms3_agent_free(a);
+    a = NULL;
+    CHECK_STATUS(tfms3_config_set(&g, "surrogate", "tabpfn"), TFMS3_OK);
+    CHECK_STATUS(tfms3_config_set(&g, "variant", "tfms3"), TFMS3_OK);
+    CHECK_STATUS(tfms3_config_set(&g, "tabpfn_model", "/nonexistent/x.ckpt"), TFMS3_OK);
+    CHECK_STATUS(tfms3_agent_new(&g, 3, 2, lo, hi, &a), TFMS3_NOT_FOUND);
+    CHECK(a == NULL && strstr(tfms3_last_error_message(), "surrogate = pfn") != NULL, "%s", tfms3_last_error_message());
     tfms3_agent_free(NULL);
 }
 

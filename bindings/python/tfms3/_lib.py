@@ -94,6 +94,10 @@ class Config(Structure):
         ("tabpfn_threads", c_uint32),
         ("tabpfn_model", c_char * TFMS3_PATH_MAX),
         ("tabpfn_device", c_uint32),
+        ("pfn_n_estimators", c_uint32),
+        ("diag_every", c_uint32),
+        ("diag_pool", c_uint32),
+        ("diag_episodes", c_uint32),
     ]
 
 
@@ -109,6 +113,7 @@ class CStats(Structure):
         ("search_rounds", c_uint64),
         ("last_episode_return", c_double),
         ("last_episode_length", c_uint64),
+        ("diagnostic_env_steps", c_uint64),
     ]
 
 

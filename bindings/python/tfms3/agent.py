@@ -41,6 +41,8 @@ class Stats:
     search_rounds: int
     last_episode_return: float
     last_episode_length: int
+    #: Steps of the pool diagnostic (``diag_every``), outside every budget.
+    diagnostic_env_steps: int = 0
 
     @property
     def total_env_steps(self) -> int:
@@ -397,7 +399,7 @@ class Agent:
         s = _lib.CStats()
         _lib.check(self._L.tfms3_agent_stats(self._h(), byref(s)))
         return Stats(s.env_steps, s.search_env_steps, s.episodes, s.updates, s.actor_updates, s.search_rounds,
-                     s.last_episode_return, s.last_episode_length)
+                     s.last_episode_return, s.last_episode_length, s.diagnostic_env_steps)
 
     @property
     def config(self) -> Dict[str, Any]:

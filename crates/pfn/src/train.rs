@@ -22,6 +22,7 @@
 //! `model.ckpt`.
 
 use crate::batch::{fit_borders, sample_batch, sample_batch_at, BatchConfig, ModelBatch};
+use crate::eval::spearman;
 use crate::prior::PriorConfig;
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -260,38 +261,6 @@ pub fn tensors(b: &ModelBatch, device: Device) -> (Tensor, Tensor, Tensor, Tenso
     let (bs, n, m, f) = (b.batch as i64, b.n_train as i64, b.n_test as i64, b.n_features as i64);
     let t = |v: &[f32], shape: &[i64]| Tensor::from_slice(v).reshape(shape).to_device(device);
     (t(&b.x_train, &[bs, n, f]), t(&b.y_train, &[bs, n]), t(&b.x_test, &[bs, m, f]), t(&b.y_test, &[bs, m]))
-}
-
-/// Spearman rank correlation (average ranks for ties).
-pub fn spearman(a: &[f64], b: &[f64]) -> f64 {
-    fn ranks(v: &[f64]) -> Vec<f64> {
-        let mut idx: Vec<usize> = (0..v.len()).collect();
-        idx.sort_by(|&i, &j| v[i].total_cmp(&v[j]));
-        let mut r = vec![0.0; v.len()];
-        let mut i = 0;
-        while i < idx.len() {
-            let mut j = i;
-            while j + 1 < idx.len() && v[idx[j + 1]] == v[idx[i]] {
-                j += 1;
-            }
-            for k in i..=j {
-                r[idx[k]] = (i + j) as f64 / 2.0;
-            }
-            i = j + 1;
-        }
-        r
-    }
-    let (ra, rb) = (ranks(a), ranks(b));
-    let n = a.len() as f64;
-    let (ma, mb) = (ra.iter().sum::<f64>() / n, rb.iter().sum::<f64>() / n);
-    let cov: f64 = ra.iter().zip(&rb).map(|(x, y)| (x - ma) * (y - mb)).sum();
-    let va: f64 = ra.iter().map(|x| (x - ma).powi(2)).sum();
-    let vb: f64 = rb.iter().map(|y| (y - mb).powi(2)).sum();
-    if va == 0.0 || vb == 0.0 {
-        0.0
-    } else {
-        cov / (va * vb).sqrt()
-    }
 }
 
 /// Held-out measurement: mean NLL and mean per-task Spearman of the predicted mean against

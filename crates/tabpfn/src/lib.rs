@@ -89,7 +89,7 @@ pub mod torch;
 pub use error::{Error, ErrorKind, Result};
 pub use model::{TabPfnConfig, TabPfnModel};
 pub use regressor::{
-    official_categorical_columns, Forward, ForwardInput, RegressorConfig, RegressorOutput, TabPfnRegressor, QUANTILES,
+    official_categorical_columns, Forward, ForwardInput, MemberKinds, RegressorConfig, RegressorOutput, TabPfnRegressor, QUANTILES,
 };
 pub use writer::{read_checkpoint, write_checkpoint, CheckpointConfig, ConfigValue};
 

@@ -44,12 +44,35 @@ pub struct RegressorConfig {
     /// parallel, each member's computation is unchanged, so the result does not depend
     /// on it. Default 1.
     pub n_threads: usize,
+    /// Which feature transforms the members use (not an official setting): the official
+    /// ensemble (default), or only "safepower" members (cheaper: r + 1 model features instead of
+    /// about 2r + 5; what the shipped tfms3 PFN runs).
+    pub members: MemberKinds,
+}
+
+/// The members' feature transforms (see [`RegressorConfig::members`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum MemberKinds {
+    /// `EnsembleConfig.generate_for_regression` of tabpfn 2.2.1: quantile + SVD and safepower
+    /// members, each with and without the target power transform.
+    #[default]
+    Official,
+    /// Only safepower members, alternating without / with the target power transform; the
+    /// seeds are drawn exactly as the official ensemble draws them.
+    SafePower,
 }
 
 impl Default for RegressorConfig {
     /// The defaults of `tabpfn.regressor.TabPFNRegressor.__init__` (tabpfn 2.2.1).
     fn default() -> Self {
-        RegressorConfig { n_estimators: 8, softmax_temperature: 0.9, random_state: 0, fingerprint: true, n_threads: 1 }
+        RegressorConfig {
+            n_estimators: 8,
+            softmax_temperature: 0.9,
+            random_state: 0,
+            fingerprint: true,
+            n_threads: 1,
+            members: MemberKinds::Official,
+        }
     }
 }
 
@@ -460,7 +483,13 @@ impl FittedEnsemble {
         // raw-space borders, computed in f32 as torch does (borders * std + mean)
         let (std32, mean32) = (std as f32, mean as f32);
         let raw_borders: Vec<f64> = z_borders.iter().map(|&b| (b * std32 + mean32) as f64).collect();
-        let specs = ensemble_members(cfg.n_estimators, cfg.random_state, cfg.fingerprint);
+        let mut specs = ensemble_members(cfg.n_estimators, cfg.random_state, cfg.fingerprint);
+        if cfg.members == MemberKinds::SafePower {
+            for (i, s) in specs.iter_mut().enumerate() {
+                s.transform = FeatureTransform::SafePower;
+                s.target_power = i % 2 == 1;
+            }
+        }
         let mut members = Vec::with_capacity(specs.len());
         for spec in &specs {
             let member = FittedMember::fit(&xm, &yz, spec)?;
@@ -552,10 +581,37 @@ impl FittedEnsemble {
     /// (temperature and logit cancel mask of `TabPFNRegressor.forward`, border translation, ensemble mean,
     /// `_logits_to_output`, `_handle_constant_target`) (tabpfn 2.2.1).
     pub fn combine(&self, member_logits: &[Vec<f32>], n_test: usize, softmax_temperature: f32) -> Result<RegressorOutput> {
-        let (members, z_borders, raw_borders) = match &self.state {
-            FitState::Constant(c) => {
-                return Ok(RegressorOutput { mean: vec![*c; n_test], median: vec![*c; n_test], quantiles: vec![[*c; 9]; n_test] })
+        if let FitState::Constant(c) = &self.state {
+            let c = *c;
+            return Ok(RegressorOutput { mean: vec![c; n_test], median: vec![c; n_test], quantiles: vec![[c; 9]; n_test] });
+        }
+        let (mut probs, raw_borders) = self.probabilities(member_logits, n_test, softmax_temperature)?;
+        let nb = raw_borders.len() - 1;
+        let mut scratch = Vec::with_capacity(nb);
+        let mut out = RegressorOutput::default();
+        for p in probs.chunks_exact_mut(nb) {
+            out.mean.push(bar_mean(p, raw_borders));
+            scratch.clear();
+            let mut acc = 0.0;
+            for &v in p.iter() {
+                acc += v;
+                scratch.push(acc);
             }
+            let mut qs = [0.0; 9];
+            for (k, &q) in QUANTILES.iter().enumerate() {
+                qs[k] = bar_icdf_cum(p, &scratch, raw_borders, q);
+            }
+            out.median.push(bar_icdf_cum(p, &scratch, raw_borders, 0.5));
+            out.quantiles.push(qs);
+        }
+        Ok(out)
+    }
+
+    /// The ensemble's predictive probabilities (`n_test x nb`, each row normalized) over the
+    /// raw-space borders (also returned), from per-member raw logits.
+    fn probabilities<'a>(&'a self, member_logits: &[Vec<f32>], n_test: usize, softmax_temperature: f32) -> Result<(Vec<f64>, &'a [f64])> {
+        let (members, z_borders, raw_borders) = match &self.state {
+            FitState::Constant(_) => return Err(Error::state("constant target: there are no members")),
             FitState::Members { members, z_borders, raw_borders } => (members, z_borders, raw_borders),
         };
         if member_logits.len() != members.len() {
@@ -599,7 +655,6 @@ impl FittedEnsemble {
                 m.plan.accumulate(&row, &mut scratch, acc);
             }
         }
-        let mut out = RegressorOutput::default();
         for p in probs.chunks_exact_mut(nb) {
             // The official code takes logits = log(mean of the member probabilities) and
             // the bar distribution softmax(logits), which is the mean renormalized.
@@ -607,21 +662,8 @@ impl FittedEnsemble {
             for v in p.iter_mut() {
                 *v /= s;
             }
-            out.mean.push(bar_mean(p, raw_borders));
-            scratch.clear();
-            let mut acc = 0.0;
-            for &v in p.iter() {
-                acc += v;
-                scratch.push(acc);
-            }
-            let mut qs = [0.0; 9];
-            for (k, &q) in QUANTILES.iter().enumerate() {
-                qs[k] = bar_icdf_cum(p, &scratch, raw_borders, q);
-            }
-            out.median.push(bar_icdf_cum(p, &scratch, raw_borders, 0.5));
-            out.quantiles.push(qs);
         }
-        Ok(out)
+        Ok((probs, raw_borders))
     }
 }
 
@@ -755,6 +797,30 @@ impl TabPfnRegressor {
         if ens.constant().is_some() {
             return ens.combine(&[], n_test, self.cfg.softmax_temperature);
         }
+        let logits = self.all_member_logits(ens, x)?;
+        ens.combine(&logits, n_test, self.cfg.softmax_temperature)
+    }
+
+    /// Log density of `y[i]` under the predictive distribution of row `i` of `x` (the
+    /// ensemble's bar distribution in raw target units, half-normal tails), e.g. for a
+    /// held-out negative log-likelihood. A constant train target has no density: error.
+    pub fn predict_log_density(&self, x: &[f64], y: &[f64]) -> Result<Vec<f64>> {
+        let ens = self.fitted.as_ref().ok_or_else(|| Error::state("predict called before fit"))?;
+        let n_test = ens.check_test(x)?;
+        if y.len() != n_test {
+            return Err(Error::dim(format!("{} targets for {n_test} rows", y.len())));
+        }
+        if ens.constant().is_some() {
+            return Err(Error::state("the train target was constant: the prediction is a point mass"));
+        }
+        let logits = self.all_member_logits(ens, x)?;
+        let (probs, borders) = ens.probabilities(&logits, n_test, self.cfg.softmax_temperature)?;
+        let nb = borders.len() - 1;
+        Ok(probs.chunks_exact(nb).zip(y).map(|(p, &v)| bar_log_density(p, borders, v)).collect())
+    }
+
+    /// Every member's raw logits for the test rows `x` (checked by the caller).
+    fn all_member_logits(&self, ens: &FittedEnsemble, x: &[f64]) -> Result<Vec<Vec<f32>>> {
         let n_members = ens.members().len();
         if self.model.prefers_batches() {
             let tests: Vec<Vec<f32>> = (0..n_members).map(|i| ens.member_test(i, x)).collect::<Result<_>>()?;
@@ -764,8 +830,7 @@ impl TabPfnRegressor {
                     ens.member_train(i).ok_or_else(|| Error::invalid(format!("no member {i}")))?;
                 inputs.push(ForwardInput { x_train, y_train, x_test: xt, n_features });
             }
-            let logits = self.model.forward_many(&inputs)?;
-            return ens.combine(&logits, n_test, self.cfg.softmax_temperature);
+            return self.model.forward_many(&inputs);
         }
         let member = |i: usize| -> Result<Vec<f32>> {
             let xt = ens.member_test(i, x)?;
@@ -800,7 +865,29 @@ impl TabPfnRegressor {
             }
             done.into_iter().map(|(_, r)| r).collect::<Result<_>>()?
         };
-        ens.combine(&logits, n_test, self.cfg.softmax_temperature)
+        Ok(logits)
+    }
+}
+
+/// Log density of `y` under the bar distribution `p` over `borders` with half-normal tails
+/// (`FullSupportBarDistribution`): inside an inner bucket `p_k / width_k`; in the first / last
+/// bucket (and beyond the outer borders) the bucket's mass spread as a half-normal that puts
+/// half of it within the bucket's width, as the training loss scores it.
+pub fn bar_log_density(p: &[f64], borders: &[f64], y: f64) -> f64 {
+    let nb = p.len();
+    let k = (borders.partition_point(|&b| b < y).max(1) - 1).min(nb - 1);
+    let w = borders[k + 1] - borders[k];
+    let tail = |dist: f64| {
+        let s = w / HALFNORMAL_MEDIAN;
+        let d = dist.max(1e-8);
+        (2.0 / (2.0 * std::f64::consts::PI).sqrt() / s).ln() - d * d / (2.0 * s * s)
+    };
+    if nb > 1 && k == 0 {
+        p[0].ln() + tail(borders[1] - y)
+    } else if nb > 1 && k == nb - 1 {
+        p[nb - 1].ln() + tail(y - borders[nb - 1])
+    } else {
+        (p[k] / w).ln()
     }
 }
 

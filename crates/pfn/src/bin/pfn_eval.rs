@@ -1,0 +1,226 @@
+//! `pfn-eval`: how well the PFN, the GP, ridge and a random pick screen candidates.
+//!
+//! ```text
+//! pfn-eval prior --model models/tfms3-pfn-v1.ckpt [--tasks 200] [--seed 1000] [--full-random CKPT]
+//! pfn-eval pools --model models/tfms3-pfn-v1.ckpt runs/pools/*/search.jsonl [--context 32] [--splits 3]
+//! ```
+//!
+//! `prior`: held-out tasks of the training prior (15 dimensions, 32 context rows, 256
+//! candidates, as a paper round sees them; `--mixed` draws the full prior's sizes).
+//! `pools`: the ground-truth pools the diagnostic logs (`diag_every`): every candidate of a
+//! round rolled out; each pool is split into `--context` context rows and the rest as test
+//! rows, `--splits` times, for the single-episode and (when logged) the multi-episode targets.
+//! Prints markdown tables (mean ± standard error over tasks) and writes per-task CSV with `--csv`.
+
+use clap::{Parser, Subcommand};
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::sync::Arc;
+use tabpfn_v2::{MemberKinds, RegressorConfig, TabPfnModel};
+use tfms3::rng::Rng;
+use tfms3_pfn::eval::{mean_se, prior_tasks, score, EvalTask, GpMethod, Method, PfnMethod, RandomMethod, RidgeMethod, Scores};
+use tfms3_pfn::prior::PriorConfig;
+
+#[derive(Parser)]
+#[command(name = "pfn-eval", version, about = "Screening quality of the PFN against the GP, ridge and a random pick")]
+struct Args {
+    #[command(subcommand)]
+    cmd: Cmd,
+    /// The PFN checkpoint (official TabPFN v2 format).
+    #[arg(long, global = true, default_value = "models/tfms3-pfn-v1.ckpt")]
+    model: PathBuf,
+    /// Ensemble members of the PFN (tfms3's pfn_n_estimators default).
+    #[arg(long, global = true, default_value_t = 1)]
+    members: usize,
+    /// Run the PFN with the official ensemble's member transforms (quantile + SVD and
+    /// safepower) instead of tfms3's safepower members.
+    #[arg(long, global = true)]
+    official_members: bool,
+    /// Also score this checkpoint (e.g. the full-size architecture with random weights,
+    /// build/tabpfn-full/full.ckpt) with one member, as a sanity floor.
+    #[arg(long, global = true)]
+    full_random: Option<PathBuf>,
+    /// Per-task scores as CSV.
+    #[arg(long, global = true)]
+    csv: Option<PathBuf>,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Held-out tasks of the training prior.
+    Prior {
+        #[arg(long, default_value_t = 200)]
+        tasks: usize,
+        #[arg(long, default_value_t = 1000)]
+        seed: u64,
+        /// Draw dimensions and context sizes from the full prior instead of 15 x 32.
+        #[arg(long)]
+        mixed: bool,
+    },
+    /// Real candidate pools from search.jsonl round logs (diag_every).
+    Pools {
+        logs: Vec<PathBuf>,
+        #[arg(long, default_value_t = 32)]
+        context: usize,
+        #[arg(long, default_value_t = 3)]
+        splits: usize,
+    },
+}
+
+fn methods(a: &Args) -> Result<Vec<Box<dyn Method>>, String> {
+    let model = Arc::new(TabPfnModel::load(&a.model).map_err(|e| e.to_string())?);
+    let mut m: Vec<Box<dyn Method>> = vec![Box::new(PfnMethod {
+        label: "pfn".into(),
+        model,
+        cfg: RegressorConfig {
+            n_estimators: a.members,
+            members: if a.official_members { MemberKinds::Official } else { MemberKinds::SafePower },
+            ..Default::default()
+        },
+    })];
+    m.push(Box::new(GpMethod(Default::default())));
+    m.push(Box::new(RidgeMethod));
+    m.push(Box::new(RandomMethod(Rng::new(77))));
+    if let Some(p) = &a.full_random {
+        let model = Arc::new(TabPfnModel::load(p).map_err(|e| e.to_string())?);
+        m.push(Box::new(PfnMethod { label: "full-size random".into(), model, cfg: RegressorConfig { n_estimators: 1, ..Default::default() } }));
+    }
+    Ok(m)
+}
+
+/// A group of tasks (one row of a table) and its tasks.
+type Groups = BTreeMap<String, Vec<EvalTask>>;
+
+fn pools(logs: &[PathBuf], context: usize, splits: usize) -> Result<Groups, String> {
+    let mut g = Groups::new();
+    for path in logs {
+        let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        let env = path.parent().and_then(|d| std::fs::read_to_string(d.join("config.json")).ok())
+            .and_then(|c| serde_json::from_str::<serde_json::Value>(&c).ok())
+            .and_then(|v| v["env"].as_str().map(str::to_owned))
+            .unwrap_or_else(|| path.display().to_string());
+        for (ln, line) in text.lines().enumerate() {
+            let v: serde_json::Value = serde_json::from_str(line).map_err(|e| format!("{}:{}: {e}", path.display(), ln + 1))?;
+            let d = &v["diagnostic"];
+            if d.is_null() {
+                continue;
+            }
+            let nums = |k: &str| -> Option<Vec<f64>> { d[k].as_array().map(|a| a.iter().map(|x| x.as_f64().unwrap_or(f64::NAN)).collect()) };
+            let cand = nums("candidates").ok_or("diagnostic without candidates")?;
+            let rank = v["rank"].as_u64().ok_or("round without rank")? as usize;
+            let n = cand.len() / rank;
+            let step = v["env_step"].as_u64().unwrap_or(0);
+            for (target, y) in [("1 episode", nums("true_single")), (&format!("{}-episode mean", d["episodes"]), nums("true_mean"))] {
+                let Some(y) = y else { continue };
+                if y.len() != n || n <= context + 1 {
+                    continue;
+                }
+                for s in 0..splits {
+                    let mut idx: Vec<usize> = (0..n).collect();
+                    let mut rng = Rng::stream(step ^ 0x706f_6f6c, s as u64);
+                    for i in (1..n).rev() {
+                        idx.swap(i, rng.below(i as u64 + 1) as usize);
+                    }
+                    let rows = |ix: &[usize]| -> Vec<f64> { ix.iter().flat_map(|&i| cand[i * rank..(i + 1) * rank].to_vec()).collect() };
+                    let t = EvalTask {
+                        dim: rank,
+                        x_ctx: rows(&idx[..context]),
+                        y_ctx: idx[..context].iter().map(|&i| y[i]).collect(),
+                        x_test: rows(&idx[context..]),
+                        y_test: idx[context..].iter().map(|&i| y[i]).collect(),
+                        y_test_alt: None,
+                    };
+                    g.entry(format!("{env} @ {}k, {target}", step / 1000)).or_default().push(t);
+                }
+            }
+        }
+    }
+    if g.is_empty() {
+        return Err("no diagnostic pools in the logs (run with diag_every > 0)".into());
+    }
+    Ok(g)
+}
+
+fn fmt(v: &[f64], digits: usize) -> String {
+    let (m, se) = mean_se(v);
+    if m.is_nan() {
+        "-".into()
+    } else {
+        format!("{m:.digits$} ± {se:.digits$}")
+    }
+}
+
+fn main() {
+    let a = Args::parse();
+    let groups = match &a.cmd {
+        Cmd::Prior { tasks, seed, mixed } => {
+            let prior = if *mixed { PriorConfig::default() } else { PriorConfig { dims: (15, 15), context: (32, 32), ..Default::default() } };
+            let label = if *mixed { "prior, full sizes (1-32 dims, 8-64 rows)" } else { "prior, 15 dims, 32 context rows" };
+            Ok(Groups::from([(label.to_string(), prior_tasks(&prior, *tasks, *seed))]))
+        }
+        Cmd::Pools { logs, context, splits } => pools(logs, *context, *splits),
+    };
+    let groups = groups.unwrap_or_else(|e| {
+        eprintln!("pfn-eval: {e}");
+        std::process::exit(1)
+    });
+    let mut ms = methods(&a).unwrap_or_else(|e| {
+        eprintln!("pfn-eval: {e}");
+        std::process::exit(1)
+    });
+    let mut csv = String::from("group,task,method,spearman,top1_percentile,nll,spearman_latent,top1_latent,seconds\n");
+    let mut table = String::new();
+    let prior_mode = matches!(a.cmd, Cmd::Prior { .. });
+    table += if prior_mode {
+        "| tasks | method | Spearman (y) | top-1 pct (y) | Spearman (latent) | top-1 pct (latent) | NLL / std(y_ctx) | ms per fit+predict |\n|---|---|---|---|---|---|---|---|\n"
+    } else {
+        "| pools | method | Spearman | top-1 percentile | NLL / std(y_ctx) | ms per fit+predict |\n|---|---|---|---|---|---|\n"
+    };
+    let mut overall: BTreeMap<String, (Vec<f64>, Vec<f64>)> = BTreeMap::new();
+    for (gname, tasks) in &groups {
+        for m in ms.iter_mut() {
+            let mut all: Vec<Scores> = Vec::new();
+            for (i, t) in tasks.iter().enumerate() {
+                match score(m.as_mut(), t) {
+                    Ok(s) => {
+                        let o = |x: Option<f64>| x.map_or(String::new(), |v| format!("{v:.5}"));
+                        csv += &format!("\"{gname}\",{i},{},{:.5},{:.3},{},{},{},{:.5}\n", m.name(), s.spearman, s.top1, o(s.nll), o(s.spearman_alt), o(s.top1_alt), s.seconds);
+                        all.push(s);
+                    }
+                    Err(e) => eprintln!("pfn-eval: {gname} task {i} {}: {e}", m.name()),
+                }
+            }
+            let col = |f: &dyn Fn(&Scores) -> Option<f64>| -> Vec<f64> { all.iter().filter_map(f).collect() };
+            let sp = col(&|s| Some(s.spearman));
+            let t1 = col(&|s| Some(s.top1));
+            let nll = col(&|s| s.nll);
+            let ms_ = col(&|s| Some(s.seconds * 1e3));
+            let e = overall.entry(m.name()).or_default();
+            e.0.push(mean_se(&sp).0);
+            e.1.push(mean_se(&t1).0);
+            if prior_mode {
+                table += &format!(
+                    "| {gname} ({}) | {} | {} | {} | {} | {} | {} | {:.1} |\n",
+                    tasks.len(), m.name(), fmt(&sp, 3), fmt(&t1, 1),
+                    fmt(&col(&|s| s.spearman_alt), 3), fmt(&col(&|s| s.top1_alt), 1), fmt(&nll, 3), mean_se(&ms_).0
+                );
+            } else {
+                table += &format!("| {gname} ({}) | {} | {} | {} | {} | {:.1} |\n", tasks.len(), m.name(), fmt(&sp, 3), fmt(&t1, 1), fmt(&nll, 3), mean_se(&ms_).0);
+            }
+            eprintln!("pfn-eval: {gname}: {} done", m.name());
+        }
+    }
+    if !prior_mode {
+        table += "\nAveraged over the pool groups above (each group weighs the same):\n\n| method | mean Spearman | mean top-1 percentile |\n|---|---|---|\n";
+        for (name, (sp, t1)) in &overall {
+            table += &format!("| {name} | {:.3} | {:.1} |\n", mean_se(sp).0, mean_se(t1).0);
+        }
+    }
+    println!("{table}");
+    if let Some(p) = &a.csv {
+        if let Err(e) = std::fs::write(p, csv) {
+            eprintln!("pfn-eval: {}: {e}", p.display());
+            std::process::exit(1);
+        }
+    }
+}
