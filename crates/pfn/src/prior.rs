@@ -66,12 +66,17 @@ impl Default for PriorConfig {
             p_gp: 0.8,
             p_linear: 0.6,
             p_quadratic: 0.4,
-            noise: (0.02, 1.5),
+            // Calibrated against real pools (docs/pfn-prior-calibration.md): a single episode of
+            // HalfCheetah at 100k steps follows its 4-episode mean with Spearman 0.08 and has a
+            // few returns 9 standard deviations below the rest, so the prior reaches far noisier
+            // landscapes (noise up to 5x the latent's std) and deeper, more frequent drops
+            // than a smooth-regression prior would.
+            noise: (0.05, 5.0),
             p_hetero: 0.3,
-            p_heavy: 0.3,
-            p_outliers: 0.3,
-            outlier_fraction: (0.02, 0.12),
-            outlier_drop: (2.0, 6.0),
+            p_heavy: 0.4,
+            p_outliers: 0.5,
+            outlier_fraction: (0.01, 0.08),
+            outlier_drop: (3.0, 12.0),
         }
     }
 }
@@ -288,7 +293,7 @@ mod tests {
             with_outliers += t.outlier.iter().any(|&o| o) as usize;
         }
         assert!(dims.len() > 20, "dimensions are spread over the range");
-        assert!((30..=100).contains(&with_outliers), "about 30% of tasks have outliers: {with_outliers}/200");
+        assert!((60..=140).contains(&with_outliers), "about half of the tasks have outliers: {with_outliers}/200");
         let a = sample_task(&cfg, &mut Rng::new(7));
         let b = sample_task(&cfg, &mut Rng::new(7));
         assert_eq!(a, b);

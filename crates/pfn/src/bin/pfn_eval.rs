@@ -57,6 +57,14 @@ enum Cmd {
         #[arg(long)]
         mixed: bool,
     },
+    /// Calibration: shape statistics of the prior's tasks next to those of real pools.
+    Calibrate {
+        logs: Vec<PathBuf>,
+        #[arg(long, default_value_t = 300)]
+        tasks: usize,
+        #[arg(long, default_value_t = 2000)]
+        seed: u64,
+    },
     /// Real candidate pools from search.jsonl round logs (diag_every).
     Pools {
         logs: Vec<PathBuf>,
@@ -150,8 +158,96 @@ fn fmt(v: &[f64], digits: usize) -> String {
     }
 }
 
+/// Shape statistics of one set of returns (all rows of a task or a pool): skewness and excess
+/// kurtosis of the returns, the share of rows more than 5 robust standard deviations
+/// (1.4826 MAD) below the median, and how far the returns follow a cleaner version of
+/// themselves (`reference`: the latent for prior tasks, the multi-episode mean for pools).
+fn shape(y: &[f64], reference: Option<&[f64]>) -> [f64; 4] {
+    let n = y.len() as f64;
+    let m = y.iter().sum::<f64>() / n;
+    let s = (y.iter().map(|v| (v - m).powi(2)).sum::<f64>() / n).sqrt().max(1e-300);
+    let skew = y.iter().map(|v| ((v - m) / s).powi(3)).sum::<f64>() / n;
+    let kurt = y.iter().map(|v| ((v - m) / s).powi(4)).sum::<f64>() / n - 3.0;
+    let mut sorted = y.to_vec();
+    sorted.sort_by(|a, b| a.total_cmp(b));
+    let med = sorted[sorted.len() / 2];
+    let mut dev: Vec<f64> = y.iter().map(|v| (v - med).abs()).collect();
+    dev.sort_by(|a, b| a.total_cmp(b));
+    let rsd = 1.4826 * dev[dev.len() / 2];
+    let low = y.iter().filter(|&&v| v < med - 5.0 * rsd).count() as f64 / n;
+    let rel = reference.map_or(f64::NAN, |r| tfms3_pfn::eval::spearman(y, r));
+    [skew, kurt, low, rel]
+}
+
+fn calibrate(logs: &[PathBuf], tasks: usize, seed: u64) -> Result<String, String> {
+    let mut rows: Vec<(String, Vec<[f64; 4]>, Vec<f64>)> = Vec::new();
+    let prior = PriorConfig { dims: (15, 15), context: (32, 32), ..Default::default() };
+    let mut st = Vec::new();
+    let mut ridge = Vec::new();
+    for t in prior_tasks(&prior, tasks, seed) {
+        let y: Vec<f64> = t.y_ctx.iter().chain(&t.y_test).copied().collect();
+        let f: Vec<f64> = t.y_ctx.iter().map(|_| f64::NAN).chain(t.y_test_alt.clone().unwrap()).collect();
+        // the latent is only kept for the test rows: compare on those
+        let n = t.y_ctx.len();
+        st.push(shape(&y, None));
+        let last = st.last_mut().unwrap();
+        last[3] = tfms3_pfn::eval::spearman(&y[n..], &f[n..]);
+        ridge.push(score(&mut RidgeMethod, &t)?.spearman);
+    }
+    rows.push(("prior (15 dims, 32 + 256 rows)".into(), st, ridge));
+    let groups = pools(logs, 32, 3)?;
+    for (name, tasks) in &groups {
+        let mut st = Vec::new();
+        let mut ridge = Vec::new();
+        for (i, t) in tasks.iter().enumerate() {
+            if i % 3 == 0 {
+                // one shape row per pool (the splits share the returns)
+                let y: Vec<f64> = t.y_ctx.iter().chain(&t.y_test).copied().collect();
+                st.push(shape(&y, None));
+            }
+            ridge.push(score(&mut RidgeMethod, t)?.spearman);
+        }
+        rows.push((name.clone(), st, ridge));
+    }
+    let med = |v: Vec<f64>| -> f64 {
+        let mut v: Vec<f64> = v.into_iter().filter(|x| x.is_finite()).collect();
+        if v.is_empty() {
+            return f64::NAN;
+        }
+        v.sort_by(|a, b| a.total_cmp(b));
+        v[v.len() / 2]
+    };
+    let mut s = String::from(
+        "| tasks | n | skewness (median) | excess kurtosis (median) | share > 5 robust sd below the median (mean) | Spearman(y, latent) (median) | ridge Spearman, 32 context rows (mean) |\n|---|---|---|---|---|---|---|\n",
+    );
+    for (name, st, ridge) in rows {
+        let col = |k: usize| st.iter().map(|r| r[k]).collect::<Vec<f64>>();
+        let low = col(2);
+        s += &format!(
+            "| {name} | {} | {:.2} | {:.1} | {:.3} | {:.2} | {:.3} |\n",
+            st.len(),
+            med(col(0)),
+            med(col(1)),
+            low.iter().sum::<f64>() / low.len().max(1) as f64,
+            med(col(3)),
+            mean_se(&ridge).0
+        );
+    }
+    Ok(s)
+}
+
 fn main() {
     let a = Args::parse();
+    if let Cmd::Calibrate { logs, tasks, seed } = &a.cmd {
+        match calibrate(logs, *tasks, *seed) {
+            Ok(s) => println!("{s}"),
+            Err(e) => {
+                eprintln!("pfn-eval: {e}");
+                std::process::exit(1)
+            }
+        }
+        return;
+    }
     let groups = match &a.cmd {
         Cmd::Prior { tasks, seed, mixed } => {
             let prior = if *mixed { PriorConfig::default() } else { PriorConfig { dims: (15, 15), context: (32, 32), ..Default::default() } };
@@ -159,6 +255,7 @@ fn main() {
             Ok(Groups::from([(label.to_string(), prior_tasks(&prior, *tasks, *seed))]))
         }
         Cmd::Pools { logs, context, splits } => pools(logs, *context, *splits),
+        Cmd::Calibrate { .. } => unreachable!("handled above"),
     };
     let groups = groups.unwrap_or_else(|e| {
         eprintln!("pfn-eval: {e}");
