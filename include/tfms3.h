@@ -300,7 +300,7 @@ typedef struct tfms3_config {
    */
   uint32_t tabpfn_device;
   /**
-   * `pfn_n_estimators`: ensemble members of the shipped PFN (2).
+   * `pfn_n_estimators`: ensemble members of the shipped PFN (1).
    */
   uint32_t pfn_n_estimators;
   /**

@@ -116,6 +116,19 @@ def test_config_round_trip():
         np.testing.assert_array_equal(a.act_high, [1.0, 2.0])
 
 
+def test_surrogate_weights_and_the_shipped_pfn():
+    # pfn: the PFN embedded in the library, loaded at creation, with its sha256.
+    with tfms3.Agent(4, 2, [-1, -2], [1, 2], variant="tfms3", surrogate="pfn") as a:
+        w = a.surrogate_weights
+        assert w["surrogate"] == "pfn" and w["source"] == "shipped"
+        assert w["path"] == "embedded:models/tfms3-pfn-v1.ckpt" and len(w["sha256"]) == 64
+    with tfms3.Agent(4, 2, [-1, -2], [1, 2], variant="tfms3", surrogate="gp") as a:
+        assert a.surrogate_weights is None
+    # A named checkpoint that does not exist fails at creation, saying what to do.
+    with pytest.raises(tfms3.NotFoundError, match="surrogate = pfn"):
+        tfms3.Agent(4, 2, [-1, -2], [1, 2], variant="tfms3", surrogate="tabpfn", tabpfn_model="/nonexistent/x.ckpt")
+
+
 def test_bad_config_raises_with_key_name():
     with pytest.raises(tfms3.InvalidArgumentError, match="no_such_key"):
         tfms3.Agent(1, 1, -1, 1, no_such_key=3)

@@ -215,6 +215,7 @@ _PROTOTYPES = {
     "tfms3_get_actor_params": (c_int, [AGENT_P, _FP, c_uint64]),
     "tfms3_set_actor_params": (c_int, [AGENT_P, _FP, c_uint64]),
     "tfms3_search_log_path": (c_int, [AGENT_P, c_char_p]),
+    "tfms3_surrogate_weights": (c_int, [AGENT_P, POINTER(c_char), c_size_t, POINTER(c_size_t)]),
     "tfms3_search_due": (c_bool, [AGENT_P]),
     "tfms3_search_round": (c_int, [AGENT_P, POINTER(CEnv), POINTER(CSearchResult)]),
 }
@@ -277,10 +278,11 @@ def _check_layout(lib: ctypes.CDLL) -> None:
     cfg.seed = 123456789
     cfg.tabpfn_n_estimators = 77
     cfg.trust_radius = 0.125
-    cfg.tabpfn_device = 3  # TFMS3_DEVICE_CUDA0 + 2: the last field, so a size change shows
+    cfg.tabpfn_device = 3  # TFMS3_DEVICE_CUDA0 + 2
+    cfg.diag_episodes = 7  # the last field, so a size change shows
     buf = ctypes.create_string_buffer(64)
     for key, want in (("seed", "123456789"), ("tabpfn_n_estimators", "77"), ("trust_radius", "0.125"),
-                      ("tabpfn_device", "cuda:2")):
+                      ("tabpfn_device", "cuda:2"), ("diag_episodes", "7")):
         if lib.tfms3_config_get(ctypes.byref(cfg), key.encode(), buf, len(buf)) != 0:
             raise LibraryError(f"{lib._name}: tfms3_config_get('{key}') failed")
         if buf.value.decode() != want:

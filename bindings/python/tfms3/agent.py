@@ -409,6 +409,17 @@ class Agent:
         return _config_json(cfg)
 
     @property
+    def surrogate_weights(self) -> Optional[Dict[str, Any]]:
+        """Which weights the TabPFN-architecture surrogate runs on (``source`` "official" or
+        "shipped", ``path``, ``sha256``), or ``None`` without one (``surrogate="gp"``, variants
+        td3 / random). Loaded when the agent was created."""
+        need = c_size_t(0)
+        _lib.check(self._L.tfms3_surrogate_weights(self._h(), None, 0, byref(need)))
+        buf = ctypes.create_string_buffer(need.value)
+        _lib.check(self._L.tfms3_surrogate_weights(self._h(), buf, need.value, None))
+        return json.loads(buf.value.decode())
+
+    @property
     def actor_param_count(self) -> int:
         """D, the number of actor parameters."""
         return int(self._L.tfms3_actor_param_count(self._h()))

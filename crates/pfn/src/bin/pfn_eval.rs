@@ -118,8 +118,11 @@ fn pools(logs: &[PathBuf], context: usize, splits: usize) -> Result<Groups, Stri
             let rank = v["rank"].as_u64().ok_or("round without rank")? as usize;
             let n = cand.len() / rank;
             let step = v["env_step"].as_u64().unwrap_or(0);
-            for (target, y) in [("1 episode", nums("true_single")), (&format!("{}-episode mean", d["episodes"]), nums("true_mean"))] {
+            let means = nums("true_mean");
+            for (target, y) in [("1 episode", nums("true_single")), (&format!("{}-episode mean", d["episodes"]), means.clone())] {
                 let Some(y) = y else { continue };
+                // The single-episode target's cleaner reference: the multi-episode mean.
+                let alt = if target == "1 episode" { means.clone().filter(|m| m.len() == y.len()) } else { None };
                 if y.len() != n || n <= context + 1 {
                     continue;
                 }
@@ -136,7 +139,7 @@ fn pools(logs: &[PathBuf], context: usize, splits: usize) -> Result<Groups, Stri
                         y_ctx: idx[..context].iter().map(|&i| y[i]).collect(),
                         x_test: rows(&idx[context..]),
                         y_test: idx[context..].iter().map(|&i| y[i]).collect(),
-                        y_test_alt: None,
+                        y_test_alt: alt.as_ref().map(|m| idx[context..].iter().map(|&i| m[i]).collect()),
                     };
                     g.entry(format!("{env} @ {}k, {target}", step / 1000)).or_default().push(t);
                 }
@@ -204,6 +207,9 @@ fn calibrate(logs: &[PathBuf], tasks: usize, seed: u64) -> Result<String, String
                 // one shape row per pool (the splits share the returns)
                 let y: Vec<f64> = t.y_ctx.iter().chain(&t.y_test).copied().collect();
                 st.push(shape(&y, None));
+                if let Some(alt) = &t.y_test_alt {
+                    st.last_mut().unwrap()[3] = tfms3_pfn::eval::spearman(&t.y_test, alt);
+                }
             }
             ridge.push(score(&mut RidgeMethod, t)?.spearman);
         }
@@ -218,7 +224,7 @@ fn calibrate(logs: &[PathBuf], tasks: usize, seed: u64) -> Result<String, String
         v[v.len() / 2]
     };
     let mut s = String::from(
-        "| tasks | n | skewness (median) | excess kurtosis (median) | share > 5 robust sd below the median (mean) | Spearman(y, latent) (median) | ridge Spearman, 32 context rows (mean) |\n|---|---|---|---|---|---|---|\n",
+        "| tasks | n | skewness (median) | excess kurtosis (median) | share > 5 robust sd below the median (mean) | Spearman(y, latent or multi-episode mean) (median) | ridge Spearman, 32 context rows (mean) |\n|---|---|---|---|---|---|---|\n",
     );
     for (name, st, ridge) in rows {
         let col = |k: usize| st.iter().map(|r| r[k]).collect::<Vec<f64>>();
