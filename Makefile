@@ -113,7 +113,7 @@ test-tch:
 	    echo "making build/tabpfn-full/full.ckpt (full-size random-weight checkpoint, official tabpfn 2.2.1)"; \
 	    "$$(dirname "$$LIBTORCH")/../../../bin/python" crates/tabpfn/tests/golden/model/generate.py full || exit 1; \
 	  fi && \
-	  CARGO_TARGET_DIR=$(TCH_TARGET) $(CARGO) test --release -p tabpfn-v2 -p tfms3 --features tabpfn-v2/tch,tfms3/tch $(TCH_TEST_ARGS)
+	  CARGO_TARGET_DIR=$(TCH_TARGET) $(CARGO) test --release -p tabpfn-v2 -p tfms3 -p tfms3-pfn --features tabpfn-v2/tch,tfms3/tch,tfms3-pfn/tch $(TCH_TEST_ARGS)
 
 test-all: check-header test-rust test-c test-cpp test-install test-envs-all test-tfms3-mujoco test-python test-fmu fuzz-loader test-tch
 
