@@ -169,3 +169,33 @@ fn cli_end_to_end_no_fingerprint() {
     assert!(err < 1e-3, "cli mean rel err {err}");
     std::fs::remove_dir_all(&d).ok();
 }
+
+/// `tfms3 tabpfn-predict --model <shipped PFN>` runs, with the members the search uses
+/// (`--members safepower --n-estimators 1`) and with the official ensemble.
+#[test]
+fn cli_predicts_with_the_shipped_pfn() {
+    let d = tmpdir("shipped");
+    let (n, m, f) = (32, 6, 4);
+    let x: Vec<f64> = (0..(n + m) * f).map(|i| ((i * 29 % 53) as f64 * 0.07).sin()).collect();
+    let y: Vec<f64> = (0..n).map(|i| 3000.0 + 50.0 * x[i * f] - 20.0 * x[i * f + 1] * x[i * f + 1]).collect();
+    write_csv(&d.join("train.csv"), "a,b,c,d,y", n, f, &x[..n * f], Some(&y));
+    write_csv(&d.join("test.csv"), "a,b,c,d", m, f, &x[n * f..], None);
+    let model = concat!(env!("CARGO_MANIFEST_DIR"), "/models/tfms3-pfn-v1.ckpt");
+    for extra in [&["--members", "safepower", "--n-estimators", "1"][..], &[][..]] {
+        let out = d.join("pred.csv");
+        let mut args = vec!["tabpfn-predict", "--model", model, "--train"];
+        let (tr, te, o) = (d.join("train.csv"), d.join("test.csv"), out.clone());
+        args.extend([tr.to_str().unwrap(), "--test", te.to_str().unwrap(), "--out", o.to_str().unwrap()]);
+        args.extend(extra);
+        let r = tfms3(&args);
+        assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+        let text = std::fs::read_to_string(&out).unwrap();
+        let means: Vec<f64> = text.lines().skip(1).map(|l| l.split(',').next().unwrap().parse().unwrap()).collect();
+        assert_eq!(means.len(), m);
+        assert!(means.iter().all(|v| v.is_finite() && (2800.0..3200.0).contains(v)), "{means:?}");
+    }
+    let r = tfms3(&["tabpfn-predict", "--model", model, "--members", "bogus", "--train", "a", "--test", "b", "--out", "c"]);
+    assert_eq!(r.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&r.stderr).contains("--members"));
+    std::fs::remove_dir_all(&d).ok();
+}
