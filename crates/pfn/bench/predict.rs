@@ -33,33 +33,46 @@ fn cpu_line() -> String {
     format!("{model} [{}]", feats.join(" "))
 }
 
-/// Median and minimum of `repeats` timed calls of (fit, predict), after one warm-up.
-fn time(model: &Arc<TabPfnModel>, members: usize, kinds: MemberKinds, repeats: usize) -> ([f64; 2], [f64; 2], [f64; 2]) {
+/// CPU time of the calling thread, in ms (robust against other processes on a busy machine;
+/// the wall time is the figure on a quiet one).
+fn thread_cpu_ms() -> f64 {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: a valid out pointer.
+    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    ts.tv_sec as f64 * 1e3 + ts.tv_nsec as f64 * 1e-6
+}
+
+/// Median and minimum of `repeats` timed calls of (fit, predict, fit + predict, fit + predict
+/// thread CPU), after one warm-up.
+fn time(model: &Arc<TabPfnModel>, members: usize, kinds: MemberKinds, repeats: usize) -> ([f64; 2], [f64; 2], [f64; 2], [f64; 2]) {
     let (n, m, f) = (32, 256, 15);
     let mut rng = Rng::new(3);
     let x: Vec<f64> = (0..(n + m) * f).map(|_| rng.normal() * 0.005).collect();
     let y: Vec<f64> = (0..n).map(|i| 3000.0 + 100.0 * (x[i * f] * 300.0).sin() + 10.0 * rng.normal()).collect();
     let cfg = RegressorConfig { n_estimators: members, n_threads: 1, members: kinds, ..Default::default() };
-    let (mut tf, mut tp, mut tt) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut tf, mut tp, mut tt, mut tc) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for i in 0..=repeats {
+        let c0 = thread_cpu_ms();
         let t0 = Instant::now();
         let mut r = TabPfnRegressor::new(model.clone(), cfg.clone());
         r.fit(&x[..n * f], &y, f).unwrap();
         let t1 = Instant::now();
         let out = r.predict(&x[n * f..]).unwrap();
         let t2 = Instant::now();
+        let c1 = thread_cpu_ms();
         assert_eq!(out.mean.len(), m);
         if i > 0 {
             tf.push((t1 - t0).as_secs_f64() * 1e3);
             tp.push((t2 - t1).as_secs_f64() * 1e3);
             tt.push((t2 - t0).as_secs_f64() * 1e3);
+            tc.push(c1 - c0);
         }
     }
     let mm = |mut v: Vec<f64>| {
         v.sort_by(|a, b| a.total_cmp(b));
         [v[v.len() / 2], v[0]]
     };
-    (mm(tf), mm(tp), mm(tt))
+    (mm(tf), mm(tp), mm(tt), mm(tc))
 }
 
 fn main() {
@@ -70,20 +83,20 @@ fn main() {
     let members: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(1);
     println!("cpu: {}", cpu_line());
     let model = Arc::new(TabPfnModel::load(&model_path).unwrap_or_else(|e| panic!("{e}")));
-    let (f, p, t) = time(&model, members, MemberKinds::SafePower, repeats);
+    let (f, p, t, c) = time(&model, members, MemberKinds::SafePower, repeats);
     println!(
         "shipped PFN ({}), {members} safepower member(s), 32 + 256 rows, 15 features, 1 thread: fit {:.2} ms, predict {:.2} ms, \
-         fit+predict median {:.2} ms (min {:.2}) over {repeats} runs",
-        model_path.display(), f[0], p[0], t[0], t[1]
+         fit+predict wall median {:.2} ms (min {:.2}), thread CPU median {:.2} ms (min {:.2}) over {repeats} runs",
+        model_path.display(), f[0], p[0], t[0], t[1], c[0], c[1]
     );
     let full = root.join("build/tabpfn-full/full.ckpt");
     if full.is_file() {
         let big = Arc::new(TabPfnModel::load(&full).unwrap());
-        let (_, _, tb) = time(&big, 8, MemberKinds::Official, 3.min(repeats));
+        let (_, _, tb, cb) = time(&big, 8, MemberKinds::Official, 3.min(repeats));
         println!(
-            "full-size TabPFN v2 architecture (random weights), 8 members, same problem, 1 thread: fit+predict median {:.1} ms \
-             (min {:.1}); ratio full / shipped (medians) {:.0}x",
-            tb[0], tb[1], tb[0] / t[0]
+            "full-size TabPFN v2 architecture (random weights), 8 members, same problem, 1 thread: fit+predict wall median {:.1} ms \
+             (min {:.1}), thread CPU median {:.1} ms; ratio full / shipped: {:.0}x (wall medians), {:.0}x (thread CPU medians)",
+            tb[0], tb[1], cb[0], tb[0] / t[0], cb[0] / c[0]
         );
     } else {
         println!("full-size comparison skipped: {} not found (make test-tch creates it)", full.display());
