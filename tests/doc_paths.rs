@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-const DOCS: &[&str] = &["README.md", "docs", "bench", "envs/README.md", "fmu/README.md", "bindings/python/README.md", "crates/tabpfn/README.md"];
+const DOCS: &[&str] = &["README.md", "docs", "models", "bench", "envs/README.md", "fmu/README.md", "bindings/python/README.md", "crates/tabpfn/README.md"];
 /// Generated or outside the repository.
 const SKIP: &[&str] = &["runs/", "build/", "target/", "/", "~", "$", ".venv", "RUN/", "PREFIX", "<", "http", "fuzz/corpus", "fuzz/artifacts"];
 
