@@ -20,6 +20,10 @@ Model: \`$MODEL\` (sha256 \`$(sha256sum "$MODEL" | cut -d' ' -f1)\`), 1 safepowe
 \`surrogate = pfn\` runs it. Compared with tfms3's GP (ARD Matérn-5/2, marginal likelihood),
 ridge regression (penalty by leave-one-out), a random pick$([ ${#FULL[@]} -gt 0 ] && echo ", and the full-size TabPFN v2 architecture with random weights (1 member) as a sanity floor").
 
+The "ms per fit+predict" column is the evaluation's own timing (the PFN's includes a second
+forward for the log densities) on whatever else the machine runs; the speed figure is the
+benchmark's (bench/RESULTS.md).
+
 Measures per task, then mean ± standard error over tasks:
 - **Spearman** of the predicted means with the true returns of the test rows;
 - **top-1 percentile**: where the true return of the argmax prediction (the candidate a
@@ -41,7 +45,7 @@ pfn-eval prior --model $MODEL --tasks 300 --mixed ${FULL[*]}
 
 $($E prior --model "$MODEL" --tasks 300 "${FULL[@]}" 2>/dev/null)
 
-$($E prior --model "$MODEL" --tasks 300 --mixed "${FULL[@]}" 2>/dev/null | tail -n +3)
+$($E prior --model "$MODEL" --tasks 300 --mixed "${FULL[@]}" 2>/dev/null)
 
 ## Real candidate pools
 

@@ -78,7 +78,11 @@ fn time(model: &Arc<TabPfnModel>, members: usize, kinds: MemberKinds, repeats: u
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).filter(|a| a != "--bench").collect();
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
-    let model_path = args.first().map(std::path::PathBuf::from).unwrap_or_else(|| root.join("models/tfms3-pfn-v1.ckpt"));
+    // cargo runs benches in the crate's folder: a relative path is taken from the repository root
+    let model_path = args
+        .first()
+        .map(|a| if std::path::Path::new(a).is_absolute() { a.into() } else { root.join(a) })
+        .unwrap_or_else(|| root.join("models/tfms3-pfn-v1.ckpt"));
     let repeats: usize = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(20);
     let members: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(1);
     println!("cpu: {}", cpu_line());
