@@ -181,8 +181,7 @@ pub unsafe extern "C" fn tfms3_surrogate_weights(
             None => "null".to_string(),
             Some(w) => {
                 let mut j = w.to_json();
-                let name = if w.source == "shipped" { "pfn" } else { "tabpfn" };
-                j.insert_str(1, &format!("\"surrogate\":\"{name}\","));
+                j.insert_str(1, &format!("\"surrogate\":\"{}\",", w.surrogate_name()));
                 j
             }
         };

@@ -380,7 +380,7 @@ pub fn run_round(
     Ok(out)
 }
 
-fn num(x: f64) -> String {
+pub(crate) fn num(x: f64) -> String {
     if x.is_finite() {
         format!("{x:?}")
     } else {
@@ -388,11 +388,11 @@ fn num(x: f64) -> String {
     }
 }
 
-fn opt(x: Option<f64>) -> String {
+pub(crate) fn opt(x: Option<f64>) -> String {
     x.map_or_else(|| "null".into(), num)
 }
 
-fn arr(v: &[f64]) -> String {
+pub(crate) fn arr(v: &[f64]) -> String {
     let mut s = String::from("[");
     for (i, x) in v.iter().enumerate() {
         if i > 0 {

@@ -314,11 +314,7 @@ impl SearchState {
                 means.push(s / e as f64);
             }
         }
-        let arr = |v: &[f64]| -> String {
-            let parts: Vec<String> = v.iter().map(|x| if x.is_finite() { format!("{x:?}") } else { "null".into() }).collect();
-            format!("[{}]", parts.join(","))
-        };
-        let opt = |x: Option<f64>| x.filter(|v| v.is_finite()).map_or_else(|| "null".to_string(), |v| format!("{v:?}"));
+        use crate::search::search_round::{arr, opt};
         Ok(format!(
             "{{\"iteration\":{},\"context_rows\":{},\"pool\":{n},\"episodes\":{e},\"fresh_seed\":{fresh},\
              \"candidates\":{},\"pred_mean\":{},\"pred_std\":{},\"true_single\":{},\"true_mean\":{},\

@@ -46,6 +46,15 @@ pub struct WeightsInfo {
 }
 
 impl WeightsInfo {
+    /// The surrogate's name in the logs: "pfn" on the shipped weights, "tabpfn" on official ones.
+    pub fn surrogate_name(&self) -> &'static str {
+        if self.source == "shipped" {
+            "pfn"
+        } else {
+            "tabpfn"
+        }
+    }
+
     /// `{"source":...,"path":...,"sha256":...}`.
     pub fn to_json(&self) -> String {
         format!(
@@ -168,11 +177,7 @@ impl TabpfnSurrogate {
 
 impl Surrogate for TabpfnSurrogate {
     fn name(&self) -> &'static str {
-        if self.weights.source == "shipped" {
-            "pfn"
-        } else {
-            "tabpfn"
-        }
+        self.weights.surrogate_name()
     }
 
     fn fit(&mut self, z: &[f64], y: &[f64], dim: usize) -> Result<()> {
