@@ -316,6 +316,11 @@ typedef struct tfms3_config {
    * `diag_episodes`: E fresh reset seeds each pool candidate is also averaged over (0).
    */
   uint32_t diag_episodes;
+  /**
+   * `search_to_replay`: 1 = the K + T search rollouts' transitions go into the replay
+   * buffer (the paper discards them; held-out and diagnostic episodes never do) (0).
+   */
+  uint32_t search_to_replay;
 } tfms3_config;
 
 /**
@@ -327,7 +332,8 @@ typedef struct tfms3_stats {
    */
   uint64_t env_steps;
   /**
-   * Environment steps spent in search rollouts (held-out checks included).
+   * Environment steps spent in search rollouts (with `accept = validated`, the held-out
+   * checks that decide the rounds included).
    */
   uint64_t search_env_steps;
   /**
@@ -359,6 +365,12 @@ typedef struct tfms3_stats {
    * `search_env_steps` and every budget.
    */
   uint64_t diagnostic_env_steps;
+  /**
+   * Environment steps of the held-out check (`holdout_episodes`) while it only measures
+   * (`accept = best`): outside `search_env_steps` and every budget. With
+   * `accept = validated` the check decides the round and its steps are search steps.
+   */
+  uint64_t holdout_env_steps;
 } tfms3_stats;
 
 /**
@@ -508,7 +520,8 @@ typedef struct tfms3_search_result {
    */
   uint32_t rollouts;
   /**
-   * Environment steps spent by the round (held-out checks included).
+   * Environment steps spent by the round (the held-out check included when it decides the
+   * round, `accept = validated`; measurements are not).
    */
   uint64_t env_steps;
   /**

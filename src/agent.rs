@@ -17,8 +17,9 @@ use crate::td3::Td3;
 
 /// Counters, reported everywhere progress is reported (the C ABI's `tfms3_stats`
 /// documents each): training transitions taken and stored, env steps spent in search
-/// rollouts (held-out checks included), finished episodes, TD3 iterations, actor updates,
-/// completed search rounds, and the return and length of the last finished episode.
+/// rollouts (held-out checks that decide a round included), finished episodes, TD3
+/// iterations, actor updates, completed search rounds, the return and length of the last
+/// finished episode, and the steps of the measurements outside every budget.
 /// Grouped here by topic; the C struct keeps its historical order.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Stats {
@@ -33,8 +34,11 @@ pub struct Stats {
     // Search.
     pub search_rounds: u64,
     pub search_env_steps: u64,
-    // Diagnostics (outside every budget).
+    // Measurements (outside every budget).
     pub diagnostic_env_steps: u64,
+    /// Held-out check steps while the check only measures (`accept = best`); with
+    /// `accept = validated` the check decides the round, so its steps are search steps.
+    pub holdout_env_steps: u64,
 }
 
 /// The episode in progress.
@@ -226,6 +230,14 @@ impl Agent {
     /// Return of one deterministic episode of the actor `params` from reset seed `seed`,
     /// and the steps it took. Used by evaluation and by the search's J(theta).
     pub fn rollout(&mut self, env: &mut dyn Env, params: &[f32], seed: u64) -> Result<(f64, u64)> {
+        self.rollout_stored(env, params, seed, false)
+    }
+
+    /// `rollout`, and with `store` its transitions also go into the replay buffer (the
+    /// search's `search_to_replay`). They are checked as training transitions are: a
+    /// non-finite observation or reward is an error, and nothing of it is stored. The
+    /// counters do not change (these are search steps, counted by the caller).
+    pub fn rollout_stored(&mut self, env: &mut dyn Env, params: &[f32], seed: u64, store: bool) -> Result<(f64, u64)> {
         self.check_env(env)?;
         let mut obs64 = vec![0.0f64; self.obs_dim];
         let mut o = vec![0.0f32; self.obs_dim];
@@ -233,6 +245,13 @@ impl Agent {
         let mut a64 = vec![0.0f64; self.act_dim];
         env.reset(seed, &mut obs64)?;
         let (mut ret, mut steps) = (0.0, 0u64);
+        // The episode's transitions, stored only once it has ended without an error.
+        let mut kept: Vec<(Vec<f32>, Vec<f32>, f32, Vec<f32>, bool)> = Vec::new();
+        if store {
+            if let Some(i) = obs64.iter().position(|v| !(*v as f32).is_finite()) {
+                return Err(Error::non_finite(format!("reset observation of a search rollout [{i}] is {} (not finite as f32)", obs64[i])));
+            }
+        }
         loop {
             for (d, s) in o.iter_mut().zip(&obs64) {
                 *d = *s as f32;
@@ -244,7 +263,22 @@ impl Agent {
             let out = env.step(&a64, &mut obs64)?;
             ret += out.reward;
             steps += 1;
+            if store {
+                // Checked after the cast: 1e300 is a finite f64 but an infinite f32.
+                let next: Vec<f32> = obs64.iter().map(|&v| v as f32).collect();
+                let r = out.reward as f32;
+                if let Some(i) = next.iter().position(|v| !v.is_finite()) {
+                    return Err(Error::non_finite(format!("observation from a search rollout [{i}] is {} (not finite as f32)", obs64[i])));
+                }
+                if !r.is_finite() {
+                    return Err(Error::non_finite(format!("reward from a search rollout is {} (not finite as f32)", out.reward)));
+                }
+                kept.push((o.clone(), a.clone(), r, next, out.terminated));
+            }
             if out.terminated || out.truncated {
+                for (s, act, r, s2, term) in &kept {
+                    self.buffer.push(s, act, *r, s2, *term);
+                }
                 return Ok((ret, steps));
             }
         }

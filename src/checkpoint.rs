@@ -17,8 +17,9 @@ use std::io::Write;
 use std::path::Path;
 
 const MAGIC: &[u8; 8] = b"TFMS3CKP";
-pub(crate) const FORMAT_VERSION: u32 = 2;
-/// Version 1 files (before `diagnostic_env_steps`) still load, with that counter at 0.
+pub(crate) const FORMAT_VERSION: u32 = 3;
+/// Version 1 files (before `diagnostic_env_steps`) and 2 (before `holdout_env_steps`) still
+/// load, with the missing counters at 0.
 const OLDEST_READABLE: u32 = 1;
 
 fn w_rng(w: &mut Writer, r: &Rng) {
@@ -98,6 +99,8 @@ pub fn to_bytes(learner: &Learner) -> Vec<u8> {
     search.write_history(&mut w);
     // version 2
     w.u64(agent.stats.diagnostic_env_steps);
+    // version 3
+    w.u64(agent.stats.holdout_env_steps);
     w.buf
 }
 
@@ -172,6 +175,9 @@ fn from_bytes_v(bytes: &[u8], version: u32) -> Result<Learner> {
     search.read_history(&mut r, a.td3.actor_dim(), &cfg)?;
     if version >= 2 {
         a.stats.diagnostic_env_steps = r.u64()?;
+    }
+    if version >= 3 {
+        a.stats.holdout_env_steps = r.u64()?;
     }
     if r.remaining() != 0 {
         return Err(Error::corrupt(format!("checkpoint: {} unexpected trailing bytes", r.remaining())));

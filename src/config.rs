@@ -274,6 +274,9 @@ config_table! {
     diag_pool: u32 = 256, Int(1, 1 << 20);
     /// E: the diagnostic also averages each candidate over E fresh reset seeds (0 = only the round's seed)
     diag_episodes: u32 = 0, Int(0, 10_000);
+    // ---- beyond the paper ----
+    /// store the K + T search rollouts' transitions in the replay buffer (the paper discards them)
+    search_to_replay: bool = false, Bool();
 }
 
 fn parse_int(key: &str, v: &str, lo: u64, hi: u64) -> Result<u64> {

@@ -224,27 +224,35 @@ fn checkpoint_keeps_the_gradient_history() {
     assert_eq!(ha.to_matrix(), hb.to_matrix(), "same snapshots in the same order");
     assert_eq!(ha.pushes(), hb.pushes(), "same stride phase");
 
-    // The diagnostic counter travels in format version 2; version 1 files (without it)
-    // still load, with the counter at 0.
+    // The diagnostic counter travels from format version 2, the held-out one from 3; older
+    // files (without them) still load, with the missing counters at 0.
     let mut a2 = a;
     a2.agent.stats.diagnostic_env_steps = 1234;
+    a2.agent.stats.holdout_env_steps = 5678;
     let dir = std::env::temp_dir().join(format!("tfms3_ckpt_v_{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    let p2 = dir.join("v2.tfms3");
-    tfms3::checkpoint::save(&a2, &p2).unwrap();
-    assert_eq!(tfms3::checkpoint::load(&p2).unwrap().stats().diagnostic_env_steps, 1234);
-    let f = std::fs::read(&p2).unwrap();
-    let payload = &f[20..f.len() - 4 - 8]; // a version 1 payload: no trailing counter
-    let mut v1 = b"TFMS3CKP".to_vec();
-    v1.extend_from_slice(&1u32.to_le_bytes());
-    v1.extend_from_slice(&(payload.len() as u64).to_le_bytes());
-    v1.extend_from_slice(payload);
-    v1.extend_from_slice(&crc32fast::hash(payload).to_le_bytes());
+    let p3 = dir.join("v3.tfms3");
+    tfms3::checkpoint::save(&a2, &p3).unwrap();
+    let l3 = tfms3::checkpoint::load(&p3).unwrap();
+    assert_eq!((l3.stats().diagnostic_env_steps, l3.stats().holdout_env_steps), (1234, 5678));
+    let f = std::fs::read(&p3).unwrap();
+    let framed = |version: u32, payload: &[u8]| {
+        let mut v = b"TFMS3CKP".to_vec();
+        v.extend_from_slice(&version.to_le_bytes());
+        v.extend_from_slice(&(payload.len() as u64).to_le_bytes());
+        v.extend_from_slice(payload);
+        v.extend_from_slice(&crc32fast::hash(payload).to_le_bytes());
+        v
+    };
+    // A version 2 payload: no trailing held-out counter; version 1: neither counter.
+    let b2 = tfms3::checkpoint::parse_file(&framed(2, &f[20..f.len() - 4 - 8])).unwrap();
+    assert_eq!((b2.stats().diagnostic_env_steps, b2.stats().holdout_env_steps), (1234, 0));
+    let mut v1 = framed(1, &f[20..f.len() - 4 - 16]);
     let b1 = tfms3::checkpoint::parse_file(&v1).unwrap();
-    assert_eq!(b1.stats().diagnostic_env_steps, 0);
+    assert_eq!((b1.stats().diagnostic_env_steps, b1.stats().holdout_env_steps), (0, 0));
     assert_eq!(b1.agent.td3.actor, a2.agent.td3.actor);
-    v1[8] = 3; // a version from the future is refused
-    assert!(tfms3::checkpoint::parse_file(&v1).err().unwrap().message.contains("version 3"));
+    v1[8] = 4; // a version from the future is refused
+    assert!(tfms3::checkpoint::parse_file(&v1).err().unwrap().message.contains("version 4"));
     std::fs::remove_dir_all(&dir).ok();
 }
 
@@ -390,4 +398,101 @@ fn pool_diagnostic_changes_nothing_it_measures() {
     let mut c = cfg("random");
     c.diag_every = 1;
     assert!(c.validate().unwrap_err().message.contains("diag_every"));
+}
+
+/// The held-out check (`holdout_episodes`) with `accept = best` only measures: training is
+/// bit-identical with it on or off (its seeds come from its own stream, not the search RNG),
+/// its steps go to `holdout_env_steps`, and every round logs the paired evaluation.
+#[test]
+fn holdout_with_accept_best_changes_nothing_it_measures() {
+    let run = |h: &str| {
+        let mut c = cfg("tfms3");
+        c.set("holdout_episodes", h).unwrap();
+        let mut a = agent(&c);
+        let log = std::env::temp_dir().join(format!("tfms3_holdout_{h}_{}.jsonl", std::process::id()));
+        let _ = std::fs::remove_file(&log);
+        a.search.log_path = Some(log.clone());
+        let mut env = bandit();
+        let mut on_ep = |_: &EpisodeInfo| true;
+        a.train(&mut env, 1300, &mut on_ep).unwrap();
+        let text = std::fs::read_to_string(&log).unwrap();
+        let _ = std::fs::remove_file(&log);
+        (a, text)
+    };
+    let (off, log_off) = run("0");
+    let (on, log_on) = run("3");
+    assert_eq!(off.agent.td3.actor, on.agent.td3.actor);
+    assert_eq!(off.agent.td3.critic, on.agent.td3.critic);
+    let (so, sn) = (off.stats().clone(), on.stats().clone());
+    assert_eq!(so.search_rounds, 4);
+    assert_eq!((so.env_steps, so.search_env_steps, so.updates), (sn.env_steps, sn.search_env_steps, sn.updates));
+    assert_eq!(so.holdout_env_steps, 0);
+    // 4 rounds x (theta_base + theta*) x 3 one-step episodes.
+    assert_eq!(sn.holdout_env_steps, 4 * 2 * 3);
+    let mut seeds = Vec::new();
+    for (a, b) in log_off.lines().zip(log_on.lines()) {
+        let cut = |l: &str| l[..l.find("\"time_s\"").unwrap()].to_string();
+        assert_eq!(cut(a), cut(b), "the same round: context, centers, picks");
+        assert!(a.contains("\"holdout_base\":null") && a.contains("\"holdout_seed\":null"), "{a}");
+        assert!(!b.contains("\"holdout_base\":null") && !b.contains("\"holdout_best\":null"), "{b}");
+        assert!(b.contains("\"round_holdout_env_steps\":6"), "{b}");
+        let s = &b[b.find("\"holdout_seed\":").unwrap() + 15..];
+        seeds.push(s[..s.find(',').unwrap()].parse::<u64>().unwrap());
+    }
+    seeds.dedup();
+    assert_eq!(seeds.len(), 4, "a fresh held-out seed per round");
+}
+
+/// With `accept = validated` the check decides the round: its steps are search steps.
+#[test]
+fn validated_holdout_steps_are_search_steps() {
+    let mut c = cfg("random");
+    c.set("accept", "validated").unwrap();
+    c.set("holdout_episodes", "2").unwrap();
+    let mut a = agent(&c);
+    let mut env = bandit();
+    let mut on_ep = |_: &EpisodeInfo| true;
+    a.train(&mut env, 400, &mut on_ep).unwrap();
+    assert_eq!(a.stats().search_rounds, 1);
+    assert_eq!(a.stats().search_env_steps, 10 + 2 * 2);
+    assert_eq!(a.stats().holdout_env_steps, 0);
+}
+
+/// `search_to_replay` stores the K + T search rollouts' transitions (not the held-out ones)
+/// in the replay buffer, without counting them as training steps; off, nothing is stored.
+#[test]
+fn search_to_replay_stores_the_search_rollouts() {
+    let run = |store: bool| {
+        let mut c = cfg("random");
+        c.set("holdout_episodes", "2").unwrap();
+        c.search_to_replay = store;
+        let mut a = agent(&c);
+        let mut env = bandit();
+        let mut on_ep = |_: &EpisodeInfo| true;
+        a.train(&mut env, 400, &mut on_ep).unwrap();
+        a
+    };
+    let (off, on) = (run(false), run(true));
+    assert_eq!(off.stats().env_steps, 400);
+    assert_eq!(on.stats().env_steps, 400);
+    assert_eq!(off.agent.buffer.len(), 400);
+    assert_eq!(on.agent.buffer.len(), 400 + 10, "the round's 10 one-step rollouts, not the 4 held-out episodes");
+    assert_eq!(on.stats().search_env_steps, 10);
+    // A reward that is finite as f64 but not as f32 is refused, and nothing is stored.
+    struct Huge;
+    impl Env for Huge {
+        fn obs_dim(&self) -> usize { 3 }
+        fn act_dim(&self) -> usize { 2 }
+        fn reset(&mut self, _: u64, obs: &mut [f64]) -> Result<()> { obs.fill(0.1); Ok(()) }
+        fn step(&mut self, _: &[f64], obs: &mut [f64]) -> Result<StepOut> {
+            obs.fill(0.1);
+            Ok(StepOut { reward: 1e300, terminated: false, truncated: true })
+        }
+    }
+    let mut a = run(true);
+    let n = a.agent.buffer.len();
+    let actor = a.agent.td3.actor.clone();
+    let e = a.agent.rollout_stored(&mut Huge, &actor, 1, true).unwrap_err();
+    assert_eq!(e.kind, ErrorKind::NonFinite);
+    assert_eq!(a.agent.buffer.len(), n);
 }

@@ -29,7 +29,8 @@ pub(crate) unsafe fn agent_ref<'a>(a: *const tfms3_agent) -> Result<&'a tfms3_ag
 pub struct tfms3_stats {
     /// Training transitions taken (and stored).
     pub env_steps: u64,
-    /// Environment steps spent in search rollouts (held-out checks included).
+    /// Environment steps spent in search rollouts (with `accept = validated`, the held-out
+    /// checks that decide the rounds included).
     pub search_env_steps: u64,
     /// Finished training episodes.
     pub episodes: u64,
@@ -46,6 +47,10 @@ pub struct tfms3_stats {
     /// Environment steps spent by the pool diagnostic (`diag_every`): outside
     /// `search_env_steps` and every budget.
     pub diagnostic_env_steps: u64,
+    /// Environment steps of the held-out check (`holdout_episodes`) while it only measures
+    /// (`accept = best`): outside `search_env_steps` and every budget. With
+    /// `accept = validated` the check decides the round and its steps are search steps.
+    pub holdout_env_steps: u64,
 }
 
 /// Information about one finished training episode.
@@ -80,6 +85,7 @@ impl From<&Stats> for tfms3_stats {
             last_episode_return: s.last_episode_return,
             last_episode_length: s.last_episode_length,
             diagnostic_env_steps: s.diagnostic_env_steps,
+            holdout_env_steps: s.holdout_env_steps,
         }
     }
 }

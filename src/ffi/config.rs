@@ -130,6 +130,9 @@ pub struct tfms3_config {
     pub diag_pool: u32,
     /// `diag_episodes`: E fresh reset seeds each pool candidate is also averaged over (0).
     pub diag_episodes: u32,
+    /// `search_to_replay`: 1 = the K + T search rollouts' transitions go into the replay
+    /// buffer (the paper discards them; held-out and diagnostic episodes never do) (0).
+    pub search_to_replay: u32,
 }
 
 const _: () = assert!(TFMS3_MAX_HIDDEN == MAX_HIDDEN_LAYERS && TFMS3_PATH_MAX == MAX_PATH_BYTES + 1);
@@ -183,6 +186,11 @@ impl TryFrom<&tfms3_config> for Config {
                 1 => true,
                 v => return Err(Error::invalid(format!("common_seed: {v} must be 0 or 1"))),
             },
+            search_to_replay: match c.search_to_replay {
+                0 => false,
+                1 => true,
+                v => return Err(Error::invalid(format!("search_to_replay: {v} must be 0 or 1"))),
+            },
             accept: choice::<Accept>("accept", c.accept)?,
             tabpfn_model: String::from_utf8(path).map_err(|_| Error::invalid("tabpfn_model: path is not valid UTF-8"))?,
             tabpfn_device: match c.tabpfn_device {
@@ -209,6 +217,7 @@ impl From<&Config> for tfms3_config {
             variant: c.variant.index() as u32,
             surrogate: c.surrogate.index() as u32,
             common_seed: c.common_seed as u32,
+            search_to_replay: c.search_to_replay as u32,
             accept: c.accept.index() as u32,
             tabpfn_model,
             tabpfn_device: match c.tabpfn_device {

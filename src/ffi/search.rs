@@ -20,7 +20,8 @@ pub struct tfms3_search_result {
     pub accepted: bool,
     /// Rollouts (candidates evaluated) in the round.
     pub rollouts: u32,
-    /// Environment steps spent by the round (held-out checks included).
+    /// Environment steps spent by the round (the held-out check included when it decides the
+    /// round, `accept = validated`; measurements are not).
     pub env_steps: u64,
     /// Held-out mean return of theta_base (NaN when `holdout_episodes` = 0).
     pub holdout_base: f64,

@@ -19,6 +19,17 @@
 //!   round: M = 10000 env steps are 5000 actor updates, Q = 64).
 //! * A failing callback aborts the round: the actor and the search RNG stay as before the
 //!   round; `search_env_steps` counts the steps that were spent.
+//! * Measurements change nothing they measure. The held-out check (`holdout_episodes`) and
+//!   the pool diagnostic (`diag_every`) draw their reset seeds from streams of their own,
+//!   keyed by the round index (nothing to save in a checkpoint, no draw from the search
+//!   RNG), and count their steps in counters of their own (`holdout_env_steps`,
+//!   `diagnostic_env_steps`). With `accept = best` training is therefore bit-identical with
+//!   them on or off. With `accept = validated` the check decides whether the actor takes
+//!   theta*: it is part of the method, and its steps count in `search_env_steps`.
+//! * `search_to_replay` (off by default, as in the paper) stores the K + T search rollouts'
+//!   transitions in the replay buffer: real experience the paper discards. They are not
+//!   training steps (`env_steps` does not count them); held-out and diagnostic episodes
+//!   are never stored.
 
 use crate::agent::Agent;
 use crate::config::{json_string, Accept, Choice, Config, SurrogateKind, Variant};
@@ -37,6 +48,10 @@ struct RoundExtra {
     round_seed: u64,
     singular_values: Vec<f64>,
     diagnostic: Option<String>,
+    /// The first reset seed of the held-out check (None when it is off).
+    holdout_seed: Option<u64>,
+    /// Held-out steps of this round outside the search budget (accept = best).
+    holdout_env_steps: u64,
 }
 
 /// The search half of a learner. Saved in checkpoints: the RNG, the due flag and the
@@ -195,7 +210,7 @@ impl SearchState {
                 };
                 let mut total = 0.0;
                 for e in 0..episodes {
-                    let (ret, steps) = agent_ref.rollout(env, theta, base.wrapping_add(e))?;
+                    let (ret, steps) = agent_ref.rollout_stored(env, theta, base.wrapping_add(e), cfg.search_to_replay)?;
                     spent += steps;
                     total += ret;
                 }
@@ -208,21 +223,35 @@ impl SearchState {
             Err(e) => return fail(agent, spent, e),
         };
 
-        // Held-out check: theta_base and theta* on the same H fresh reset seeds.
+        // Held-out check: theta_base and theta* on the same H fresh reset seeds, from a stream
+        // of its own keyed by the round index (see the module notes). Its steps are search
+        // steps only when it decides the round (accept = validated).
+        let round_index = agent.stats.search_rounds + 1;
         let h = cfg.holdout_episodes as u64;
+        let mut holdout_seed = None;
+        let mut measured = 0u64;
         if h > 0 {
-            let hold_seed = rng.next_u64() >> 1;
-            let mut mean = |agent: &mut Agent, theta: &[f32], spent: &mut u64| -> Result<f64> {
+            const HOLDOUT_STREAM: u64 = 0x686f_6c64_6f75_7421; // "holdout!"
+            let hold_seed = Rng::stream(cfg.seed ^ HOLDOUT_STREAM, round_index).next_u64() >> 1;
+            holdout_seed = Some(hold_seed);
+            let decides = cfg.accept == Accept::Validated;
+            let mut mean = |agent: &mut Agent, theta: &[f32], spent: &mut u64, measured: &mut u64| -> Result<f64> {
                 let mut s = 0.0;
                 for e in 0..h {
                     let (ret, steps) = agent.rollout(env, theta, hold_seed.wrapping_add(e))?;
-                    *spent += steps;
+                    if decides {
+                        *spent += steps;
+                    } else {
+                        *measured += steps;
+                    }
                     s += ret;
                 }
                 Ok(s / h as f64)
             };
-            let hb = mean(agent, &theta_base, &mut spent);
-            let hs = hb.and_then(|hb| Ok((hb, mean(agent, &outcome.theta_star.clone(), &mut spent)?)));
+            let theta_star = outcome.theta_star.clone();
+            let hs = mean(agent, &theta_base, &mut spent, &mut measured)
+                .and_then(|hb| Ok((hb, mean(agent, &theta_star, &mut spent, &mut measured)?)));
+            agent.stats.holdout_env_steps += measured;
             match hs {
                 Ok((hb, hs)) => {
                     outcome.holdout_base = Some(hb);
@@ -231,11 +260,8 @@ impl SearchState {
                 Err(e) => return fail(agent, spent, e),
             }
         }
-        // Pool diagnostic (diag_every): the screened candidates' true returns. Its reset seeds
-        // come from a stream of its own keyed by the round index (no state to save, no draw from
-        // the search RNG) and its steps go to their own counter, so training is the same with it
-        // on or off.
-        let round_index = agent.stats.search_rounds + 1;
+        // Pool diagnostic (diag_every): the screened candidates' true returns (own stream,
+        // own counter: see the module notes).
         let diagnostic = match (&outcome.screened, cfg.diag_every) {
             (Some(sc), k) if k > 0 && round_index % k as u64 == 0 => {
                 match Self::diagnostic(agent, env, &cfg, &basis, &theta_base, sc, round_seed, round_index) {
@@ -259,7 +285,13 @@ impl SearchState {
         agent.stats.search_rounds += 1;
         self.due = false;
         let wall = t0.elapsed().as_secs_f64();
-        let extra = RoundExtra { round_seed, singular_values: basis.all_singular_values().to_vec(), diagnostic };
+        let extra = RoundExtra {
+            round_seed,
+            singular_values: basis.all_singular_values().to_vec(),
+            diagnostic,
+            holdout_seed,
+            holdout_env_steps: measured,
+        };
         self.log(agent, &outcome, wall, &extra)?;
         Ok(outcome)
     }
@@ -351,7 +383,9 @@ impl SearchState {
             line.push_str(&format!(
                 ",\"round\":{},\"round_env_steps\":{},\"train_env_steps\":{},\"search_env_steps\":{},\
                  \"episodes_per_candidate\":{},\"common_seed\":{},\"wall_s\":{wall:?},\"round_seed\":{},\
-                 \"singular_values\":[{}],\"diagnostic_env_steps\":{},\"weights\":{},\"diagnostic\":{}}}",
+                 \"singular_values\":[{}],\"diagnostic_env_steps\":{},\"holdout_seed\":{},\"holdout_episodes\":{},\
+                 \"round_holdout_env_steps\":{},\"holdout_env_steps\":{},\"accept\":{},\"search_to_replay\":{},\
+                 \"weights\":{},\"diagnostic\":{}}}",
                 agent.stats.search_rounds,
                 outcome.env_steps,
                 agent.stats.env_steps,
@@ -361,6 +395,12 @@ impl SearchState {
                 extra.round_seed,
                 extra.singular_values.iter().map(|v| format!("{v:?}")).collect::<Vec<_>>().join(","),
                 agent.stats.diagnostic_env_steps,
+                extra.holdout_seed.map_or_else(|| "null".to_string(), |s| s.to_string()),
+                agent.cfg.holdout_episodes,
+                extra.holdout_env_steps,
+                agent.stats.holdout_env_steps,
+                json_string(agent.cfg.accept.name()),
+                agent.cfg.search_to_replay,
                 self.weights().map_or_else(|| "null".to_string(), |w| w.to_json()),
                 extra.diagnostic.as_deref().unwrap_or("null"),
             ));

@@ -98,6 +98,7 @@ class Config(Structure):
         ("diag_every", c_uint32),
         ("diag_pool", c_uint32),
         ("diag_episodes", c_uint32),
+        ("search_to_replay", c_uint32),
     ]
 
 
@@ -114,6 +115,7 @@ class CStats(Structure):
         ("last_episode_return", c_double),
         ("last_episode_length", c_uint64),
         ("diagnostic_env_steps", c_uint64),
+        ("holdout_env_steps", c_uint64),
     ]
 
 
@@ -279,10 +281,12 @@ def _check_layout(lib: ctypes.CDLL) -> None:
     cfg.tabpfn_n_estimators = 77
     cfg.trust_radius = 0.125
     cfg.tabpfn_device = 3  # TFMS3_DEVICE_CUDA0 + 2
-    cfg.diag_episodes = 7  # the last field, so a size change shows
+    cfg.diag_episodes = 7
+    cfg.search_to_replay = 1  # the last field, so a size change shows
     buf = ctypes.create_string_buffer(64)
     for key, want in (("seed", "123456789"), ("tabpfn_n_estimators", "77"), ("trust_radius", "0.125"),
-                      ("tabpfn_device", "cuda:2"), ("diag_episodes", "7")):
+                      ("tabpfn_device", "cuda:2"), ("diag_episodes", "7"),
+                      ("search_to_replay", "true")):
         if lib.tfms3_config_get(ctypes.byref(cfg), key.encode(), buf, len(buf)) != 0:
             raise LibraryError(f"{lib._name}: tfms3_config_get('{key}') failed")
         if buf.value.decode() != want:

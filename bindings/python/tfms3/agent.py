@@ -43,6 +43,9 @@ class Stats:
     last_episode_length: int
     #: Steps of the pool diagnostic (``diag_every``), outside every budget.
     diagnostic_env_steps: int = 0
+    #: Steps of the held-out check while it only measures (``accept = best``), outside every
+    #: budget; with ``accept = validated`` they are part of ``search_env_steps``.
+    holdout_env_steps: int = 0
 
     @property
     def total_env_steps(self) -> int:
@@ -399,7 +402,7 @@ class Agent:
         s = _lib.CStats()
         _lib.check(self._L.tfms3_agent_stats(self._h(), byref(s)))
         return Stats(s.env_steps, s.search_env_steps, s.episodes, s.updates, s.actor_updates, s.search_rounds,
-                     s.last_episode_return, s.last_episode_length, s.diagnostic_env_steps)
+                     s.last_episode_return, s.last_episode_length, s.diagnostic_env_steps, s.holdout_env_steps)
 
     @property
     def config(self) -> Dict[str, Any]:
