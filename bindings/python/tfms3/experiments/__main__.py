@@ -1,0 +1,82 @@
+"""Command line of tfms3.experiments (``python -m tfms3.experiments -h``)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Optional, Sequence
+
+from .spec import SpecError, load_spec
+
+
+def _root(spec, out: Optional[Path]) -> Path:
+    if out:
+        return out
+    from .runner import REPO
+
+    base = REPO / "runs" if (REPO / "Cargo.toml").is_file() else Path("runs")
+    return base / spec.name
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m tfms3.experiments",
+                                description="Run a TFM-S3 experiment grid on Ray and report it.")
+    sub = p.add_subparsers(dest="cmd", required=True)
+    r = sub.add_parser("run", help="run (or resume) every trial of SPEC that is not finished")
+    r.add_argument("spec", type=Path)
+    r.add_argument("--out", type=Path, default=None, help="run folder (default runs/<spec name>)")
+    r.add_argument("--address", default=None,
+                   help="join this Ray cluster (e.g. auto or ray://host:10001); default: a local Ray instance")
+    r.add_argument("--num-cpus", type=int, default=None,
+                   help="CPUs of the local Ray instance = trials at once (default: all cores)")
+    r.add_argument("--local-mode", action="store_true", help="Ray's local mode: trials one after another in this process")
+    r.add_argument("--host", default=None, help="tfms3-mujoco binary (default build/tfms3-mujoco, $TFMS3_MUJOCO, PATH)")
+    r.add_argument("--assets", default=None, help="gymnasium MuJoCo XML folder (default build/assets)")
+    r.add_argument("--progress-every", type=float, default=60.0, help="seconds between progress lines (60)")
+    r.add_argument("--only", action="append", default=[], help="run only trials whose name contains this (repeatable)")
+    r.add_argument("--dry-run", action="store_true", help="list the trials and their state, run nothing")
+    s = sub.add_parser("status", help="list the trials of SPEC and their state")
+    s.add_argument("spec", type=Path)
+    s.add_argument("--out", type=Path, default=None)
+    rep = sub.add_parser("report", help="write report.md and figures for a run folder")
+    rep.add_argument("rundir", type=Path)
+    rep.add_argument("--out", type=Path, default=None, help="output folder (default: RUNDIR)")
+    rep.add_argument("--title", default=None)
+    a = p.parse_args(argv)
+    try:
+        if a.cmd == "report":
+            from .report import write_report
+
+            print(write_report(a.rundir, a.out, a.title))
+            return 0
+        spec = load_spec(a.spec)
+        root = _root(spec, a.out)
+        if a.cmd == "status" or a.dry_run:
+            from .runner import progress_line, trial_status
+
+            for t in spec.trials:
+                st = trial_status(root.resolve(), t)
+                line = progress_line(root.resolve(), t) if st in ("resume", "failed") else f"  {t.name}"
+                print(f"{st:<7}{line[1:] if line.startswith('  ') else line}")
+            return 0
+        from .runner import run_spec
+
+        failed = run_spec(spec, root, address=a.address, num_cpus=a.num_cpus, local_mode=a.local_mode,
+                          host=a.host, assets=a.assets, progress_every=a.progress_every, only=a.only)
+        if failed:
+            print(f"tfms3.experiments: {failed} trial(s) failed; their host.log says why. "
+                  "Run the same command again to retry them.", file=sys.stderr)
+            return 1
+        return 0
+    except (SpecError, FileNotFoundError, ValueError) as e:
+        print(f"tfms3.experiments: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("tfms3.experiments: interrupted; running trials checkpoint on SIGTERM, run again to resume",
+              file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,577 @@
+"""The report of an experiment folder: markdown + PNGs.
+
+Every number comes from the trials' own files (eval.csv, progress.csv, search.jsonl,
+config.json, status.json); nothing is typed in. Finished trials are used where a final value
+is needed; a group with unfinished seeds says so. Sections:
+
+1. learning curves against training steps and against total env interactions (mean and 95%
+   CI over seeds);
+2. Table I: final return mean +- std, std %, steps to 90% of the final mean;
+3. the paper's ordering (TFM-S3 >= one-shot >= random >= TD3) with Welch tests and bootstrap
+   CIs, at equal training steps and at equal total interactions;
+4. search dynamics: the delta-y heatmap and one round;
+5. screening quality from the pool diagnostic: the Spearman curve with scatter panels, the
+   top-1 percentile table;
+6. in-round gain (selection-biased) against held-out gain (theta* and theta_base on fresh
+   seeds);
+7. cost: wall time, env steps by kind, surrogate seconds.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import OrderedDict
+from pathlib import Path
+from typing import Any, Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+
+from . import stats as S
+
+__all__ = ["load_trials", "write_report"]
+
+PAPER_ORDER = ("tfms3", "oneshot", "random", "td3")
+
+
+def _csv(path: Path) -> Dict[str, np.ndarray]:
+    import csv
+
+    try:
+        with open(path, newline="") as f:
+            rows = list(csv.DictReader(f))
+    except OSError:
+        return {}
+    if not rows:
+        return {}
+    out = {}
+    for k in rows[0]:
+        try:
+            out[k] = np.array([float(r[k]) for r in rows])
+        except (TypeError, ValueError):
+            pass
+    return out
+
+
+def _jsonl(path: Path) -> List[Dict[str, Any]]:
+    out = []
+    try:
+        with open(path) as f:
+            for line in f:
+                line = line.strip()
+                if line:
+                    try:
+                        out.append(json.loads(line))
+                    except ValueError:
+                        pass  # a line cut by a kill
+    except OSError:
+        pass
+    return out
+
+
+def load_trials(root: Path) -> List[Dict[str, Any]]:
+    """Every trial folder under ``root`` with its files parsed."""
+    trials = []
+    for d in sorted(Path(root).iterdir()):
+        tj = d / "trial.json"
+        if not tj.is_file():
+            continue
+        t = json.loads(tj.read_text())
+        st = {}
+        try:
+            st = json.loads((d / "status.json").read_text())
+        except (OSError, ValueError):
+            pass
+        cfg = {}
+        try:
+            cfg = json.loads((d / "config.json").read_text())
+        except (OSError, ValueError):
+            pass
+        rounds = [r for r in _jsonl(d / "search.jsonl") if "iterations" in r]
+        trials.append({"dir": d, "trial": t, "status": st, "config": cfg, "eval": _csv(d / "eval.csv"),
+                       "progress": _csv(d / "progress.csv"), "rounds": rounds,
+                       "done": st.get("state") == "done"})
+    return trials
+
+
+def _groups(trials: Sequence[Dict[str, Any]]) -> "OrderedDict[Tuple[str, str], List[Dict[str, Any]]]":
+    g: "OrderedDict[Tuple[str, str], List[Dict[str, Any]]]" = OrderedDict()
+    for t in trials:
+        g.setdefault((t["trial"]["env"], t["trial"]["group"]), []).append(t)
+    return g
+
+
+def _final_set(rs: List[Dict[str, Any]]) -> List[Dict[str, Any]]:
+    done = [r for r in rs if r["done"] and r["eval"]]
+    return done
+
+
+def _band(xs: List[np.ndarray], ys: List[np.ndarray], n: int = 120):
+    hi, lo = min(x[-1] for x in xs), max(x[0] for x in xs)
+    grid = np.linspace(lo, hi, n) if len(xs) > 1 else xs[0]
+    stack = np.stack([np.interp(grid, x, y) for x, y in zip(xs, ys)])
+    m = stack.mean(0)
+    if len(xs) > 1:
+        h = S.t_ppf(0.975, len(xs) - 1) * stack.std(0, ddof=1) / math.sqrt(len(xs))
+    else:
+        h = np.zeros_like(m)
+    return grid, m, h
+
+
+def _fmt(x: float, nd: int = 1) -> str:
+    return "n/a" if x is None or not math.isfinite(x) else f"{x:,.{nd}f}"
+
+
+def _kind(group_rs: List[Dict[str, Any]]) -> str:
+    return group_rs[0]["trial"]["variant"]
+
+
+def _steps(x: float) -> str:
+    return f"{x / 1e6:g}M" if abs(x) >= 1e6 else (f"{x / 1e3:g}k" if abs(x) >= 1e3 else f"{x:g}")
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _curves(env: str, groups, out: Path) -> Tuple[str, float]:
+    """The two learning-curve panels; returns the figure name and the common total-interactions x."""
+    plt = _plt()
+    from matplotlib.ticker import FuncFormatter
+
+    fig, axes = plt.subplots(1, 2, figsize=(13, 4.8))
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    x_total = min((r["eval"]["total_env_steps"][-1] for rs in groups.values() for r in (_final_set(rs) or rs)
+                   if r["eval"]), default=float("nan"))
+    for gi, (label, rs) in enumerate(groups.items()):
+        use = _final_set(rs) or [r for r in rs if r["eval"]]
+        if not use:
+            continue
+        c = colors[gi % len(colors)]
+        for ax, col in zip(axes, ("env_step", "total_env_steps")):
+            gx, m, h = _band([r["eval"][col] for r in use], [r["eval"]["eval_mean"] for r in use])
+            ax.plot(gx, m, color=c, lw=2, label=f"{label} (n={len(use)})")
+            ax.fill_between(gx, m - h, m + h, color=c, alpha=0.18, lw=0)
+    for ax, xl in zip(axes, ("training env steps", "total env interactions (training + search)")):
+        ax.set_xlabel(xl)
+        ax.set_ylabel("evaluation return (deterministic policy)")
+        ax.grid(True, alpha=0.3)
+        ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _p: _steps(v)))
+    if math.isfinite(x_total):
+        axes[1].axvline(x_total, color="gray", ls=":", lw=1)
+    axes[0].legend(fontsize=8, loc="best")
+    fig.suptitle(f"{env}: mean and 95% CI over seeds")
+    fig.tight_layout()
+    name = f"curves_{env.split('-')[0].lower()}.png"
+    fig.savefig(out / name, dpi=110)
+    plt.close(fig)
+    return name, x_total
+
+
+def _final_at_total(r: Dict[str, Any], x: float) -> float:
+    e = r["eval"]
+    return float(np.interp(x, e["total_env_steps"], e["eval_mean"]))
+
+
+def _table1(groups) -> List[str]:
+    lines = ["| group | seeds done | final return (mean ± std) | std % | steps to 90% of final |",
+             "|---|---|---|---|---|"]
+    for label, rs in groups.items():
+        use = _final_set(rs)
+        if not use:
+            lines.append(f"| {label} | 0 of {len(rs)} | (no finished seed) | | |")
+            continue
+        finals = np.array([r["eval"]["eval_mean"][-1] for r in use])
+        m, sd = finals.mean(), (finals.std(ddof=1) if finals.size > 1 else 0.0)
+        gx, gm, _ = _band([r["eval"]["env_step"] for r in use], [r["eval"]["eval_mean"] for r in use])
+        target = 0.9 * gm[-1]
+        hit = np.nonzero(gm >= target)[0]
+        to90 = _steps(gx[hit[0]]) if hit.size and gm[-1] > 0 else "n/a"
+        pct = 100 * sd / abs(m) if m else float("nan")
+        lines.append(f"| {label} | {len(use)} of {len(rs)} | {_fmt(m)} ± {_fmt(sd)} | {_fmt(pct)} | {to90} |")
+    return lines
+
+
+def _ordering(groups, x_total: float) -> Tuple[List[str], List[str]]:
+    """Pairwise tests along the paper's ordering; returns (table lines, verdict lines)."""
+    by_kind: Dict[str, List[str]] = {k: [] for k in PAPER_ORDER}
+    for label, rs in groups.items():
+        by_kind.setdefault(_kind(rs), []).append(label)
+    pairs = []
+    for hi_k, lo_k in zip(PAPER_ORDER, PAPER_ORDER[1:]):
+        for a in by_kind.get(hi_k, []):
+            for b in by_kind.get(lo_k, []):
+                pairs.append((a, b))
+    for a in by_kind.get("tfms3", []):
+        for b in by_kind.get("td3", []):
+            pairs.append((a, b))
+    lines = ["| claim | axis | mean A | mean B | A − B | 95% bootstrap CI | Welch t | p | verdict |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    verdicts = []
+    for a, b in pairs:
+        ra, rb = _final_set(groups[a]), _final_set(groups[b])
+        if len(ra) < 2 or len(rb) < 2:
+            lines.append(f"| {a} ≥ {b} | | | | | | | | fewer than 2 finished seeds |")
+            continue
+        for axis, f in (("training steps", lambda r: r["eval"]["eval_mean"][-1]),
+                        (f"total interactions = {_steps(x_total)}", lambda r: _final_at_total(r, x_total))):
+            xa, xb = np.array([f(r) for r in ra]), np.array([f(r) for r in rb])
+            t, _df, p = S.welch(xa, xb)
+            lo, hi = S.bootstrap_diff(xa, xb)
+            d = xa.mean() - xb.mean()
+            if math.isfinite(p) and p < 0.05:
+                v = "holds (p < 0.05)" if d > 0 else "**reversed** (p < 0.05)"
+            else:
+                v = "not significant"
+            lines.append(f"| {a} ≥ {b} | {axis} | {_fmt(xa.mean())} | {_fmt(xb.mean())} | {_fmt(d)} | "
+                         f"[{_fmt(lo)}, {_fmt(hi)}] | {_fmt(t, 2)} | {_fmt(p, 3)} | {v} |")
+            verdicts.append(f"{a} ≥ {b} at equal {axis.split(' =')[0]}: {v}")
+    return lines, verdicts
+
+
+def _heatmap(env: str, groups, out: Path) -> Optional[str]:
+    plt = _plt()
+    cells = []
+    for label, rs in groups.items():
+        if _kind(rs) not in ("tfms3", "oneshot"):
+            continue
+        per_step: Dict[int, List[List[float]]] = {}
+        for r in rs:
+            for rd in r["rounds"]:
+                dy = [it.get("delta_y") for it in rd.get("iterations", [])]
+                if dy:
+                    per_step.setdefault(int(rd["env_step"]), []).append([np.nan if v is None else v for v in dy])
+        if per_step:
+            cells.append((label, per_step))
+    if not cells:
+        return None
+    fig, axes = plt.subplots(1, len(cells), figsize=(4.6 * len(cells), 5.2), squeeze=False)
+    for ax, (label, per_step) in zip(axes[0], cells):
+        steps = sorted(per_step)
+        width = max(len(v) for lst in per_step.values() for v in lst)
+        mat = np.full((len(steps), width + 2), np.nan)
+        for i, s in enumerate(steps):
+            rows = np.full((len(per_step[s]), width), np.nan)
+            for j, v in enumerate(per_step[s]):
+                rows[j, :len(v)] = v
+            mat[i, :width] = np.nanmean(rows, 0)
+            mat[i, width + 1] = np.nanmean(np.nanmax(rows, 1))  # the "best" strip
+        lim = np.nanmax(np.abs(mat)) if np.isfinite(mat).any() else 1.0
+        im = ax.imshow(mat, aspect="auto", cmap="RdBu_r", vmin=-lim, vmax=lim, interpolation="nearest")
+        ax.set_yticks(range(len(steps)))
+        ax.set_yticklabels([_steps(s) for s in steps], fontsize=7)
+        ax.set_xticks(list(range(width)) + [width + 1])
+        ax.set_xticklabels([str(i + 1) for i in range(width)] + ["best"], fontsize=7)
+        ax.set_xlabel("inner iteration")
+        ax.set_ylabel("round (training step)")
+        ax.set_title(f"{label}: Δy = y − y0 (mean over seeds)", fontsize=9)
+        fig.colorbar(im, ax=ax, fraction=0.046)
+    fig.tight_layout()
+    name = f"delta_y_{env.split('-')[0].lower()}.png"
+    fig.savefig(out / name, dpi=110)
+    plt.close(fig)
+    return name
+
+
+def _single_round(env: str, groups, out: Path) -> Optional[Tuple[str, str]]:
+    plt = _plt()
+    for label, rs in groups.items():
+        if _kind(rs) != "tfms3":
+            continue
+        rs = sorted(rs, key=lambda r: r["trial"]["seed"])
+        rounds = rs[0]["rounds"] if rs and rs[0]["rounds"] else []
+        if not rounds:
+            continue
+        rd = rounds[len(rounds) // 2]
+        act = [it["actual"] for it in rd["iterations"]]
+        if not act:
+            continue
+        fig, ax = plt.subplots(figsize=(6.4, 4.2))
+        k = np.arange(1, len(act) + 1)
+        ax.plot(k, act, "r-o", ms=3, label="candidate return (guided iteration)")
+        ax.axhline(rd["y0"], color="green", ls="--", label="best of the initial context (y0)")
+        ax.axhline(rd["base_return"], color="blue", ls="--", label="policy before the round (z = 0)")
+        ax.axhline(act[0], color="gold", ls="--", label="after the first guided iteration")
+        if rd.get("holdout_base") is not None:
+            ax.axhline(rd["holdout_base"], color="blue", ls=":", label="held-out: theta_base")
+            ax.axhline(rd["holdout_best"], color="red", ls=":", label="held-out: theta*")
+        ax.set_xlabel("inner iteration")
+        ax.set_ylabel("episode return")
+        ax.set_title(f"{env} {label}, seed {rs[0]['trial']['seed']}, round at {_steps(rd['env_step'])}", fontsize=9)
+        ax.legend(fontsize=7)
+        ax.grid(True, alpha=0.3)
+        fig.tight_layout()
+        name = f"single_round_{env.split('-')[0].lower()}.png"
+        fig.savefig(out / name, dpi=110)
+        plt.close(fig)
+        return name, label
+    return None
+
+
+def _diag_rows(rs):
+    """(seed, env_step, pred, true_single, true_mean or None) of every diagnostic."""
+    out = []
+    for r in rs:
+        for rd in r["rounds"]:
+            d = rd.get("diagnostic")
+            if d and d.get("pred_mean"):
+                out.append((r["trial"]["seed"], int(rd["env_step"]), np.array(d["pred_mean"], float),
+                            np.array(d["true_single"], float),
+                            np.array(d["true_mean"], float) if d.get("true_mean") else None))
+    return out
+
+
+def _top1(pred: np.ndarray, true: np.ndarray) -> float:
+    """Top-x% position of the argmax-predicted candidate's true return (0 = the best)."""
+    i = int(np.argmax(pred))
+    return 100.0 * float(np.sum(true > true[i])) / true.size
+
+
+def _screening(env: str, groups, out: Path) -> Tuple[Optional[str], List[str]]:
+    plt = _plt()
+    data = [(label, _diag_rows(rs)) for label, rs in groups.items() if _kind(rs) in ("tfms3", "oneshot")]
+    data = [(l, d) for l, d in data if d]
+    if not data:
+        return None, []
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.4))
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    table = ["| group | target | diagnostics | Spearman (mean ± 95% CI) | top 0-20% | top 20-40% | top 40-100% |",
+             "|---|---|---|---|---|---|---|"]
+    for gi, (label, rows) in enumerate(data):
+        c = colors[gi % len(colors)]
+        for target, idx in (("single episode, round seed", 3), ("mean of fresh seeds", 4)):
+            vals = [(s, st, S.spearman(p, row[idx])) for row in rows for (s, st, p) in [row[:3]] if row[idx] is not None]
+            if not vals:
+                continue
+            top = np.array([_top1(row[2], row[idx]) for row in rows if row[idx] is not None])
+            m, h = S.mean_ci([v[2] for v in vals])
+            bins = [np.mean(top < 20) * 100, np.mean((top >= 20) & (top < 40)) * 100, np.mean(top >= 40) * 100]
+            table.append(f"| {label} | {target} | {len(vals)} | {_fmt(m, 3)} ± {_fmt(h, 3)} | "
+                         f"{_fmt(bins[0])} | {_fmt(bins[1])} | {_fmt(bins[2])} |")
+            if idx == 3 or all(row[4] is not None for row in rows):
+                steps = sorted({v[1] for v in vals})
+                ms = [np.nanmean([v[2] for v in vals if v[1] == s]) for s in steps]
+                sd = [np.nanstd([v[2] for v in vals if v[1] == s]) for s in steps]
+                ls = "-" if idx == 3 else "--"
+                axes[0].errorbar(steps, ms, yerr=sd, color=c, ls=ls, marker="o", ms=3, capsize=2,
+                                 label=f"{label} ({'single' if idx == 3 else 'mean'})")
+    table.append("| random pick | | | 0 | 20.0 | 20.0 | 60.0 |")
+    axes[0].axhline(0, color="gray", lw=0.8)
+    axes[0].set_xlabel("training step")
+    axes[0].set_ylabel("Spearman(prediction, true return)")
+    axes[0].set_title("Screening: rank agreement over training (mean ± sd over seeds)", fontsize=9)
+    axes[0].legend(fontsize=7)
+    axes[0].grid(True, alpha=0.3)
+    # Scatter panels: the first group's earliest and latest diagnostic of its first seed.
+    label, rows = data[0]
+    seed0 = min(r[0] for r in rows)
+    mine = sorted([r for r in rows if r[0] == seed0], key=lambda r: r[1])
+    for ax, row in zip(axes[1:], (mine[0], mine[-1])):
+        tgt = row[4] if row[4] is not None else row[3]
+        ax.scatter(row[2], tgt, s=8, alpha=0.6)
+        i = int(np.argmax(row[2]))
+        ax.scatter([row[2][i]], [tgt[i]], s=60, marker="*", color="red", label="top-1 pick")
+        ax.set_xlabel("predicted return")
+        ax.set_ylabel("true return" + (" (mean of fresh seeds)" if row[4] is not None else " (round seed)"))
+        ax.set_title(f"{label}, seed {seed0}, step {_steps(row[1])}: ρ = {S.spearman(row[2], tgt):.3f}", fontsize=9)
+        ax.legend(fontsize=7)
+        ax.grid(True, alpha=0.3)
+    fig.tight_layout()
+    name = f"spearman_{env.split('-')[0].lower()}.png"
+    fig.savefig(out / name, dpi=110)
+    plt.close(fig)
+    return name, table
+
+
+def _gains(env: str, groups, out: Path) -> Tuple[Optional[str], List[str]]:
+    plt = _plt()
+    table = ["| group | rounds | in-round gain y* − y(z=0) | held-out gain (mean ± 95% CI over seeds) | "
+             "held-out > 0 | t-test of the seeds' mean held-out gain (p) |", "|---|---|---|---|---|---|"]
+    pts = []
+    for label, rs in groups.items():
+        if _kind(rs) == "td3":
+            continue
+        inr, hold, per_seed = [], [], []
+        for r in rs:
+            mine = []
+            for rd in r["rounds"]:
+                if rd.get("y_best") is not None and rd.get("base_return") is not None:
+                    inr.append(rd["y_best"] - rd["base_return"])
+                if rd.get("holdout_best") is not None and rd.get("holdout_base") is not None:
+                    g = rd["holdout_best"] - rd["holdout_base"]
+                    hold.append(g)
+                    mine.append(g)
+            if mine:
+                per_seed.append(float(np.mean(mine)))
+        if not inr:
+            continue
+        m_h, h_h = S.mean_ci(per_seed)
+        _t, p = S.one_sample_t(per_seed)
+        table.append(f"| {label} | {len(inr)} | {_fmt(np.mean(inr))} | {_fmt(m_h)} ± {_fmt(h_h)} | "
+                     f"{_fmt(100 * np.mean(np.array(hold) > 0) if hold else float('nan'))}% | {_fmt(p, 3)} |")
+        pts.append((label, np.mean(inr), m_h, h_h))
+    if not pts:
+        return None, []
+    fig, ax = plt.subplots(figsize=(7.5, 4.2))
+    xs = np.arange(len(pts))
+    ax.bar(xs - 0.2, [p[1] for p in pts], width=0.4, label="in-round gain (best of K+T, same seed)")
+    ax.bar(xs + 0.2, [p[2] for p in pts], width=0.4, yerr=[p[3] for p in pts], capsize=3,
+           label="held-out gain (theta* − theta_base, fresh seeds)")
+    ax.axhline(0, color="gray", lw=0.8)
+    ax.set_xticks(xs)
+    ax.set_xticklabels([p[0] for p in pts], rotation=20, fontsize=8)
+    ax.set_ylabel("return gain per round")
+    ax.set_title(f"{env}: what a round finds vs what holds up", fontsize=10)
+    ax.legend(fontsize=7)
+    ax.grid(True, axis="y", alpha=0.3)
+    fig.tight_layout()
+    name = f"gains_{env.split('-')[0].lower()}.png"
+    fig.savefig(out / name, dpi=110)
+    plt.close(fig)
+    return name, table
+
+
+def _cost(groups) -> List[str]:
+    lines = ["| group | wall (min, mean over seeds) | training steps | search steps | held-out steps | "
+             "diagnostic steps | rounds | surrogate s | rollout s |", "|---|---|---|---|---|---|---|---|---|"]
+    for label, rs in groups.items():
+        use = _final_set(rs) or rs
+        walls, tr, se, ho, di, nr, su, ro = [], [], [], [], [], [], [], []
+        for r in use:
+            p = r["progress"]
+            walls.append(p["wall_s"][-1] / 60 if p else float("nan"))
+            e = r["eval"]
+            tr.append(e["env_step"][-1] if e else float("nan"))
+            last = r["rounds"][-1] if r["rounds"] else {}
+            se.append(last.get("search_env_steps", 0))
+            ho.append(last.get("holdout_env_steps", 0))
+            di.append(last.get("diagnostic_env_steps", 0))
+            nr.append(len(r["rounds"]))
+            su.append(sum((rd.get("time_s") or {}).get("surrogate") or 0.0 for rd in r["rounds"]))
+            ro.append(sum((rd.get("time_s") or {}).get("rollouts") or 0.0 for rd in r["rounds"]))
+        f = lambda v, nd=0: _fmt(float(np.nanmean(v)), nd) if v else "n/a"  # noqa: E731
+        lines.append(f"| {label} | {f(walls, 1)} | {f(tr)} | {f(se)} | {f(ho)} | {f(di)} | {f(nr, 1)} | "
+                     f"{f(su, 2)} | {f(ro, 1)} |")
+    return lines
+
+
+def _setup(trials, spec_text: Optional[str]) -> List[str]:
+    t0 = trials[0]
+    # The schedule line from a trial that searches (td3 trials carry no search keys).
+    searching = [t for t in trials if t["trial"]["variant"] != "td3" and t["config"].get("config")]
+    cfg = (searching[0] if searching else t0)["config"].get("config", {})
+    weights = sorted({json.dumps(t["config"].get("surrogate_weights")) for t in trials
+                      if t["config"].get("surrogate_weights")})
+    lines = [
+        f"- trials: {len(trials)} ({sum(t['done'] for t in trials)} finished); envs "
+        f"{', '.join(sorted({t['trial']['env'] for t in trials}))}; seeds "
+        f"{', '.join(str(s) for s in sorted({t['trial']['seed'] for t in trials}))}",
+        f"- budget: {t0['trial']['steps']:,} training steps, evaluation every {t0['trial']['eval_every']:,} steps "
+        f"on {t0['trial']['eval_episodes']} episodes (deterministic policy, seeds seed+100...)",
+    ]
+    if cfg:
+        lines.append(f"- schedule: search_start {cfg.get('search_start'):,}, search_period {cfg.get('search_period'):,}, "
+                     f"K = {cfg.get('context_size')}, T = {cfg.get('inner_iters')}, N = {cfg.get('candidates')}, "
+                     f"r = {cfg.get('subspace_rank')}, trust_radius {cfg.get('trust_radius')}, "
+                     f"holdout_episodes {cfg.get('holdout_episodes')} (accept = {cfg.get('accept')}), "
+                     f"diag_every {cfg.get('diag_every')}, diag_pool {cfg.get('diag_pool')}, "
+                     f"diag_episodes {cfg.get('diag_episodes')}")
+    groups = OrderedDict()
+    for t in trials:
+        groups.setdefault(t["trial"]["group"], t["trial"])
+    common = None
+    for g in groups.values():
+        items = set(g["sets"].items())
+        common = items if common is None else common & items
+    lines.append("- groups (the config keys each sets beyond the keys every trial shares): " + "; ".join(
+        f"**{name}**: variant {g['variant']}" + (f", surrogate {g['surrogate']}" if g["surrogate"] else "")
+        + "".join(f", {k} = {v}" for k, v in sorted(set(g["sets"].items()) - (common or set())))
+        for name, g in groups.items()))
+    for w in weights:
+        lines.append(f"- surrogate weights: `{w}`")
+    if t0["config"].get("mujoco_version"):
+        lines.append(f"- host: tfms3-mujoco (C, MuJoCo {t0['config']['mujoco_version']}), tfms3 "
+                     f"{t0['config'].get('tfms3_version')}")
+    return lines
+
+
+def write_report(root: Path, out: Optional[Path] = None, title: Optional[str] = None) -> Path:
+    """Write ``report.md`` and its PNGs into ``out`` (default: ``root``); returns report.md."""
+    root = Path(root)
+    out = Path(out) if out else root
+    out.mkdir(parents=True, exist_ok=True)
+    trials = load_trials(root)
+    if not trials:
+        raise FileNotFoundError(f"{root}: no trial folders (trial.json) found")
+    spec_p = root / "spec.toml"
+    spec_text = spec_p.read_text() if spec_p.is_file() else None
+    if spec_text is not None and out != root:
+        (out / "spec.toml").write_text(spec_text)
+    md = [f"# {title or root.name}: TFM-S3 experiment report", "",
+          "Generated by `python -m tfms3.experiments report` from the trial folders; every number below "
+          "is computed from the trials' own logs.", "", "## Setup", ""]
+    md += _setup(trials, spec_text)
+    all_verdicts = []
+    for env in sorted({t["trial"]["env"] for t in trials}):
+        groups = OrderedDict((lab, rs) for (e, lab), rs in _groups(trials).items() if e == env)
+        md += ["", f"## {env}", "", "### Learning curves", ""]
+        name, x_total = _curves(env, groups, out)
+        md += [f"![learning curves]({name})", "",
+               "Left: against training steps (the paper's axis). Right: against total environment "
+               "interactions (training + the search rounds' rollouts; held-out checks with accept = best "
+               "and pool diagnostics are measurements and are not counted). Bands: 95% t-interval of "
+               f"the mean over seeds. The dotted line marks {_steps(x_total) if math.isfinite(x_total) else 'n/a'}, "
+               "the interactions every finished trial reached.", "", "### Table I", ""]
+        md += _table1(groups)
+        md += ["", "Final return = the last evaluation of each finished seed; std % = std / mean.",
+               "", "### The paper's ordering: TFM-S3 ≥ one-shot ≥ random ≥ TD3", ""]
+        lines, verdicts = _ordering(groups, x_total)
+        md += lines
+        all_verdicts += [f"{env}: {v}" for v in verdicts]
+        md += ["", "Welch's t-test on the finished seeds' final returns (two-sided); the CI is a percentile "
+               "bootstrap of the difference (10,000 resamples, seed 0).", ""]
+        md += ["### Search dynamics", ""]
+        hm = _heatmap(env, groups, out)
+        if hm:
+            md += [f"![delta-y heatmap]({hm})", "",
+                   "Δy = y − y0 per guided rollout (y0 = best return of the round's initial context, the same "
+                   "reset seed for every candidate); the strip on the right is the round's best Δy. This is the "
+                   "paper's in-round view: it measures on the round's own seed, so it is biased upwards by "
+                   "selection (see the held-out gains below).", ""]
+        sr = _single_round(env, groups, out)
+        if sr:
+            md += [f"![one round]({sr[0]})", ""]
+        md += ["### Screening quality (pool diagnostic)", ""]
+        sp, table = _screening(env, groups, out)
+        if sp:
+            md += [f"![Spearman]({sp})", "", *table, "",
+                   "At every diagnostic round the first guided iteration's N screened candidates (the pool, "
+                   "`diag_pool` of them) are all rolled out: on the round's seed and, with `diag_episodes`, "
+                   "as a mean over fresh seeds. Spearman: prediction vs true return over the pool. Top-x%: "
+                   "where the candidate the surrogate would pick (the argmax) ranks by its true return.", ""]
+        else:
+            md += ["(no pool diagnostics in these trials: set `diag_every`)", ""]
+        md += ["### In-round gain against held-out gain", ""]
+        gn, table = _gains(env, groups, out)
+        if gn:
+            md += [f"![gains]({gn})", "", *table, "",
+                   "In-round gain: best return found in the round minus the policy's return before it, both on "
+                   "the round's seed (what the paper's heatmap shows; best-of-K+T, so positive even for pure "
+                   "noise). Held-out gain: theta* minus theta_base on `holdout_episodes` fresh seeds (the "
+                   "honest Δy). The test is across seeds (each seed's mean over its rounds).", ""]
+        md += ["### Cost", ""]
+        md += _cost(groups)
+        md += ["", "Wall time is the host's (includes evaluation and diagnostics); surrogate / rollout "
+               "seconds are the rounds' own timers.", ""]
+    summary = ["## Verdicts", "", "Along the paper's ordering (details per task below):", ""]
+    summary += [f"- {v}" for v in all_verdicts] or ["- (no pair with two finished seeds on both sides yet)"]
+    i = md.index("## Setup")
+    md[i:i] = summary + [""]
+    path = out / "report.md"
+    path.write_text("\n".join(md) + "\n")
+    return path
