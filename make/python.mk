@@ -15,6 +15,6 @@ PYTEST_ARGS ?=
 python-dev:
 	$(PY) -m pip install -q -e bindings/python
 
-test-python: lib
+test-python: lib $(TFMS3_MUJOCO) envs-check-assets
 	@test -x $(PY) || { echo "no venv at $(VENV): run scripts/setup.sh"; exit 1; }
 	cd bindings/python && TFMS3_LIB=$(abspath $(SHAREDLIB)) $(abspath $(PY)) -m pytest -q tests $(PYTEST_ARGS)

@@ -440,11 +440,14 @@ impl Key {
 
 impl Config {
     /// Set one hyperparameter by name from its text value. A failed set changes nothing.
+    /// Only the key's own range is checked here: rules across keys (`validate`) run when the
+    /// configuration is used (agent creation, `tfms3_config_validate`), so that the order in
+    /// which keys are set does not matter.
     pub fn set(&mut self, key_name: &str, value: &str) -> Result<()> {
         let k = key(key_name)?;
         let mut c = self.clone();
         k.parse_into(&mut c, value)?;
-        c.validate()?;
+        k.check(&c)?;
         *self = c;
         Ok(())
     }
@@ -480,6 +483,11 @@ impl Config {
                     self.variant.name()
                 )));
             }
+        }
+        if self.accept == Accept::Validated && self.holdout_episodes == 0 && self.variant != Variant::Td3 {
+            return Err(Error::invalid(
+                "accept = validated needs holdout_episodes > 0: it takes theta* only if its held-out mean beats theta_base's",
+            ));
         }
         Ok(())
     }

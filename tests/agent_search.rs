@@ -193,13 +193,14 @@ fn failure_mid_round_leaves_the_agent_unchanged() {
 fn holdout_and_validated_accept() {
     let mut c = cfg("random");
     c.set("accept", "validated").unwrap();
+    // Without held-out episodes it cannot work: refused at creation, not at the first round.
+    let e = Learner::new(&c, 3, 2, &[-1.0, -1.0], &[1.0, 1.0]).err().expect("refused");
+    assert!(e.message.contains("holdout_episodes"), "{}", e.message);
+    c.set("holdout_episodes", "5").unwrap();
     let mut a = agent(&c);
     let mut env = bandit();
     let mut on_ep = |_: &EpisodeInfo| true;
     a.train(&mut env, 300, &mut on_ep).unwrap();
-    let e = a.search_round(&mut env).unwrap_err();
-    assert!(e.message.contains("holdout_episodes"));
-    a.agent.cfg.set("holdout_episodes", "5").unwrap();
     let before = a.agent.td3.actor.clone();
     let r = a.search_round(&mut env).unwrap();
     assert!(r.holdout_base.unwrap().is_finite() && r.holdout_best.unwrap().is_finite());

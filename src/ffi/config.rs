@@ -244,6 +244,8 @@ impl super::PanicOrDefault for tfms3_config {
 /// `("hidden_sizes", "256,256")`, `("variant", "tfms3")`. Unknown keys and out-of-range
 /// values give `TFMS3_INVALID_ARGUMENT` with a message naming the key; `cfg` is then
 /// unchanged. The keys are listed in the README and in `tfms3_config`'s field comments.
+/// Rules across keys (e.g. `accept = validated` needs `holdout_episodes > 0`) are checked by
+/// `tfms3_config_validate()` and `tfms3_agent_new()`, so keys can be set in any order.
 ///
 /// # Safety
 /// `cfg` must point to a `tfms3_config`; `key` and `value` to NUL-terminated strings.

@@ -77,3 +77,24 @@ def test_plot_cli_and_errors(runs, tmp_path):
     assert out.is_file()
     assert plot.main([str(tmp_path / "missing"), "--out", str(out)]) == 2
     assert plot.main([str(runs[0]), str(runs[1]), "--label", "a", "--label", "b", "--label", "c"]) == 2
+
+
+def test_groups_split_by_every_differing_key_but_the_seed(tmp_path):
+    def run(name, variant, seed, **keys):
+        d = tmp_path / name
+        d.mkdir()
+        cfg = {"variant": variant, "surrogate": "gp", "seed": seed, "trust_radius": 0.01, **keys}
+        (d / "config.json").write_text(json.dumps({"env": "Fake-v0", "variant": variant, "seed": seed, "config": cfg}))
+        (d / "eval.csv").write_text("env_step,eval_mean,eval_std,total_env_steps\n0,1,0,0\n10,2,0,12\n")
+        return plot.read_run(d)
+
+    rs = [run("a0", "tfms3", 0), run("a1", "tfms3", 1), run("b0", "tfms3", 0, surrogate="pfn"),
+          run("c0", "tfms3", 0, trust_radius=0.02), run("t0", "td3", 0), run("t1", "td3", 1, surrogate="pfn")]
+    g = plot.group_runs(rs)
+    assert {k: len(v) for k, v in g.items()} == {
+        "tfms3 surrogate=gp trust_radius=0.01": 2,
+        "tfms3 surrogate=pfn trust_radius=0.01": 1,
+        "tfms3 surrogate=gp trust_radius=0.02": 1,
+        # td3 uses no surrogate: its runs are one group whatever the key says
+        "td3 trust_radius=0.01": 2,
+    }

@@ -1,13 +1,16 @@
 """Learning curves from run folders.
 
-    python -m tfms3.plot RUN_DIR [RUN_DIR ...] --out curves.png [--label NAME ...]
+    python -m tfms3.plot RUN_DIR [RUN_DIR ...] --out curves.png [--label NAME ...] [--x train|total]
 
 Each run folder holds ``eval.csv`` (and ``progress.csv``, ``config.json``) as written by
-:func:`tfms3.gym.train` or the C host. Runs are grouped by label: ``--label`` (one for
-all folders, or one per folder) or else the ``variant`` in the folder's ``config.json``.
-Per group, the evaluation return is interpolated onto a common step grid and drawn as
-the mean over seeds with a +-1 std band. The x axis is ``total_env_steps`` (training plus
-search rollouts: the fair comparison) unless ``--x train``. A second panel shows the
+:func:`tfms3.gym.train`, the C host or the experiments driver. Runs are grouped by label:
+``--label`` (one for all folders, or one per folder), or else by everything that differs
+between the runs' configurations except the seed (variant, surrogate, any key set
+differently: e.g. "tfms3 surrogate=gp"), so runs that differ in more than the variant are
+not mixed. The surrogate is ignored for td3 and random, which use none. Per group, the
+evaluation return is interpolated onto a common step grid and drawn as the mean over seeds
+with a +-1 std band. The x axis is training steps (the paper's axis) unless ``--x total``:
+total environment interactions (training plus search rollouts). A second panel shows the
 training episode returns (moving average over 10 episodes), when progress.csv exists.
 """
 
@@ -52,17 +55,50 @@ def read_run(run_dir: Path) -> Dict[str, object]:
     }
 
 
+def _flat_config(run: Dict[str, object]) -> Dict[str, str]:
+    """The run's configuration as text, the agent's keys and the run arguments (env, steps)."""
+    cfg = dict(run["config"])  # type: ignore[arg-type]
+    inner = cfg.pop("config", {}) or {}
+    out = {k: json.dumps(v, sort_keys=True) if not isinstance(v, str) else v for k, v in inner.items()}
+    for k in ("env", "variant"):
+        if k in cfg:
+            out[k] = str(cfg[k])
+    return out
+
+
+# Keys that never split groups: the seed, and what only describes where a run wrote.
+_IGNORED = {"seed", "tabpfn_model", "tabpfn_threads"}
+_NO_SURROGATE = {"td3", "random"}
+
+
+def group_label(run: Dict[str, object], differing: Sequence[str]) -> str:
+    """``variant`` then ``key=value`` for every other key in ``differing``."""
+    c = _flat_config(run)
+    variant = c.get("variant", "run")
+    parts = [variant]
+    for k in differing:
+        if k in ("variant",) or k not in c:
+            continue
+        if variant in _NO_SURROGATE and k.startswith(("surrogate", "pfn_", "tabpfn_", "diag_")):
+            continue
+        parts.append(f"{k}={c[k]}")
+    return " ".join(parts)
+
+
 def group_runs(runs: Sequence[Dict[str, object]], labels: Optional[Sequence[str]] = None) -> "OrderedDict[str, list]":
-    """Runs by label (``labels``: one for all, one per run, or ``None`` = config variant)."""
+    """Runs by label (``labels``: one for all, one per run, or ``None`` = by every config
+    key that differs between the runs, the seed excepted)."""
     if labels and len(labels) not in (1, len(runs)):
         raise ValueError(f"give one --label, or one per run folder ({len(runs)}), not {len(labels)}")
+    flat = [_flat_config(r) for r in runs]
+    keys = sorted({k for f in flat for k in f} - _IGNORED)
+    differing = [k for k in keys if len({f.get(k) for f in flat}) > 1]
     groups: "OrderedDict[str, list]" = OrderedDict()
     for i, r in enumerate(runs):
         if labels:
             lab = labels[0] if len(labels) == 1 else labels[i]
         else:
-            cfg = r["config"]
-            lab = str(cfg.get("variant", "run"))  # type: ignore[union-attr]
+            lab = group_label(r, differing)
         groups.setdefault(lab, []).append(r)
     return groups
 
@@ -96,7 +132,7 @@ def _steps_label(x: float, _pos: int = 0) -> str:
 
 
 def plot_runs(run_dirs: Sequence[Path], out: Path, labels: Optional[Sequence[str]] = None,
-              x: str = "total", title: Optional[str] = None) -> Path:
+              x: str = "train", title: Optional[str] = None) -> Path:
     """Draw the learning curves of ``run_dirs`` into ``out`` (PNG, PDF, SVG: by suffix)."""
     import matplotlib
 
@@ -166,9 +202,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("runs", nargs="+", type=Path, help="run folders (each with eval.csv)")
     p.add_argument("--out", type=Path, default=Path("curves.png"), help="output image (default curves.png)")
     p.add_argument("--label", action="append", default=None,
-                   help="group label: once for all runs, or once per run folder (default: config.json variant)")
-    p.add_argument("--x", choices=["total", "train"], default="total",
-                   help="x axis: total env steps incl. search rollouts (default) or training steps")
+                   help="group label: once for all runs, or once per run folder "
+                        "(default: variant + every config key that differs between the runs)")
+    p.add_argument("--x", choices=["train", "total"], default="train",
+                   help="x axis: training steps (default, the paper's axis) or total env interactions "
+                        "(training + search rollouts)")
     p.add_argument("--title", default=None)
     a = p.parse_args(argv)
     try:

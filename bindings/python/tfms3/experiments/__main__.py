@@ -30,7 +30,6 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                    help="join this Ray cluster (e.g. auto or ray://host:10001); default: a local Ray instance")
     r.add_argument("--num-cpus", type=int, default=None,
                    help="CPUs of the local Ray instance = trials at once (default: all cores)")
-    r.add_argument("--local-mode", action="store_true", help="Ray's local mode: trials one after another in this process")
     r.add_argument("--host", default=None, help="tfms3-mujoco binary (default build/tfms3-mujoco, $TFMS3_MUJOCO, PATH)")
     r.add_argument("--assets", default=None, help="gymnasium MuJoCo XML folder (default build/assets)")
     r.add_argument("--progress-every", type=float, default=60.0, help="seconds between progress lines (60)")
@@ -62,7 +61,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             return 0
         from .runner import run_spec
 
-        failed = run_spec(spec, root, address=a.address, num_cpus=a.num_cpus, local_mode=a.local_mode,
+        failed = run_spec(spec, root, address=a.address, num_cpus=a.num_cpus,
                           host=a.host, assets=a.assets, progress_every=a.progress_every, only=a.only)
         if failed:
             print(f"tfms3.experiments: {failed} trial(s) failed; their host.log says why. "

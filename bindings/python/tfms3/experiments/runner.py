@@ -1,7 +1,8 @@
 """Running a spec's trials on Ray, one tfms3-mujoco process per trial.
 
 Ray schedules the trials (one CPU each): by default a local Ray instance on this machine's
-cores; ``--address`` joins an existing cluster (then the checkout, the host binary and the
+cores (``--num-cpus`` of them; Ray 2.61 refuses the old ``local_mode``, and a local
+instance is the same scheduler a cluster runs); ``--address`` joins an existing cluster (then the checkout, the host binary and the
 run folder must be at the same paths on every node: a shared file system). Each trial runs
 in ``<root>/<trial>/``:
 
@@ -197,7 +198,7 @@ def run_trial(trial: Dict[str, Any], trial_dir: str, host: str, assets: str) -> 
 
 
 def run_spec(spec: Spec, root: Path, address: Optional[str] = None, num_cpus: Optional[int] = None,
-             local_mode: bool = False, host: Optional[str] = None, assets: Optional[str] = None,
+             host: Optional[str] = None, assets: Optional[str] = None,
              progress_every: float = 60.0, only: Sequence[str] = (), out=sys.stdout) -> int:
     """Run every trial of ``spec`` that is not done; returns the number of failed trials."""
     from .spec import select
@@ -235,8 +236,6 @@ def run_spec(spec: Spec, root: Path, address: Optional[str] = None, num_cpus: Op
         kw["address"] = address
     else:
         kw["num_cpus"] = num_cpus or os.cpu_count() or 1
-    if local_mode:
-        kw["local_mode"] = True
     started_here = not ray.is_initialized()
     ray.init(**kw)
     failed = 0

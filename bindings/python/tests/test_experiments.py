@@ -1,0 +1,206 @@
+"""tfms3.experiments: spec expansion and validation, the statistics, and a two-trial grid run
+on a local Ray instance (2 CPUs; Ray 2.61 has removed `local_mode`, a local instance is the
+same scheduler a cluster runs) with the real tfms3-mujoco host, then its report."""
+
+from __future__ import annotations
+
+import csv
+import json
+import textwrap
+
+import numpy as np
+import pytest
+
+from tfms3.experiments import SpecError, parse_spec
+from tfms3.experiments import stats as S
+from tfms3.experiments.spec import tomllib
+
+
+def _spec(text: str, check: bool = True):
+    return parse_spec(tomllib.loads(textwrap.dedent(text)), None, check)
+
+
+GRID = """
+    name = "g"
+    envs = ["HalfCheetah-v5"]
+    seeds = [0, 1]
+    surrogates = ["gp", "tabpfn"]
+    [set]
+    search_start = 100000
+    [screening_set]
+    diag_every = 5
+    [[variants]]
+    variant = "td3"
+    [[variants]]
+    variant = "random"
+    [[variants]]
+    name = "oneshot-16+1"
+    variant = "oneshot"
+    surrogates = ["pfn"]
+    set = { context_size = 16, inner_iters = 1 }
+    [[variants]]
+    variant = "tfms3"
+    [[overrides]]
+    name = "base"
+    [[overrides]]
+    name = "ep2"
+    set = { episodes_per_candidate = 2 }
+"""
+
+
+def test_spec_expands_the_grid_seed_major():
+    s = _spec(GRID)
+    # per seed and override: td3, random (no surrogate), oneshot x pfn, tfms3 x {gp, tabpfn}
+    assert len(s.trials) == 2 * 2 * 5
+    names = [t.name for t in s.trials]
+    assert len(set(names)) == len(names)
+    assert names[0] == "halfcheetah-td3-s0" and names[1] == "halfcheetah-td3-ep2-s0"
+    assert all(t.seed == 0 for t in s.trials[:10]) and all(t.seed == 1 for t in s.trials[10:])
+    by = {t.name: t for t in s.trials}
+    td3, one, tf = by["halfcheetah-td3-s0"], by["halfcheetah-oneshot-16+1-pfn-ep2-s1"], by["halfcheetah-tfms3-gp-s0"]
+    assert td3.surrogate is None and "diag_every" not in td3.sets, "screening keys only where a surrogate screens"
+    assert one.sets == {"search_start": "100000", "diag_every": "5", "context_size": "16", "inner_iters": "1",
+                        "episodes_per_candidate": "2"}
+    assert tf.group == "tfms3 / gp" and one.group == "oneshot-16+1 / pfn / ep2"
+    args = one.host_args()
+    assert args[:4] == ["--env", "HalfCheetah-v5", "--variant", "oneshot"]
+    assert ["--surrogate", "pfn"] == args[args.index("--surrogate"):args.index("--surrogate") + 2]
+    assert "context_size=16" in args
+
+
+@pytest.mark.parametrize("bad, message", [
+    ('envs = ["Walker2d-v5"]', "Walker2d-v5"),
+    ('seeds = [0, 0]', "distinct"),
+    ('surrogates = ["tabpfn", "xgb"]', "xgb"),
+    ('[set]\ntrust_radius = -1.0', "trust_radius"),        # refused by the library's parser
+    ('[set]\nno_such_key = 1', "no_such_key"),
+    ('[set]\nseed = 3', "set by the grid"),
+    ('[set]\naccept = "validated"', "holdout_episodes"),   # refused by the library's validation
+    ('[budget]\nsteps = 0', "budget.steps"),
+    ('colour = "red"', "colour"),
+])
+def test_a_spec_that_cannot_work_fails_when_loaded(bad, message):
+    base = {"name": "x", "envs": ["HalfCheetah-v5"], "seeds": [0], "variants": ["tfms3"]}
+    extra = tomllib.loads(bad)
+    raw = {**base, **extra}
+    with pytest.raises(SpecError) as e:
+        parse_spec(raw)
+    assert message in str(e.value)
+
+
+def test_duplicate_trial_names_are_refused():
+    with pytest.raises(SpecError, match="distinct"):
+        _spec('name="x"\nenvs=["Ant-v5"]\nseeds=[0]\nvariants=["td3", "td3"]')
+
+
+def test_statistics_match_reference_values():
+    # Reference values from scipy.stats 1.x (t.ppf, t.sf, ttest_ind(equal_var=False), spearmanr).
+    assert S.t_ppf(0.975, 4) == pytest.approx(2.7764451, abs=1e-6)
+    assert S.t_sf(2.0, 10) == pytest.approx(0.0366940, abs=1e-6)
+    t, df, p = S.welch([1, 2, 3, 4, 5], [2, 4, 6, 8, 10])
+    assert (t, df, p) == pytest.approx((-1.8973666, 5.8823529, 0.1075312), abs=1e-6)
+    assert S.spearman([1, 2, 3, 4, 5], [5, 6, 7, 8, 7]) == pytest.approx(0.8207827, abs=1e-6)
+    lo, hi = S.bootstrap_diff([10, 11, 12, 13], [0, 1, 2, 3])
+    assert 8 < lo < 10 < hi < 12
+    assert S.bootstrap_diff([1, 2], [3, 4]) == S.bootstrap_diff([1, 2], [3, 4]), "own seeded RNG"
+
+
+SMOKE = """
+    name = "smoke"
+    envs = ["HalfCheetah-v5"]
+    seeds = [3]
+    surrogates = ["pfn"]
+    [budget]
+    steps = 2000
+    eval_every = 1000
+    eval_episodes = 2
+    checkpoint_every = 1000
+    [set]
+    hidden_sizes = [32, 32]
+    batch_size = 64
+    start_steps = 500
+    search_start = 1000
+    search_period = 500
+    grad_window = 16
+    context_size = 4
+    inner_iters = 3
+    candidates = 64
+    holdout_episodes = 2
+    [screening_set]
+    diag_every = 1
+    diag_pool = 16
+    diag_episodes = 1
+    [[variants]]
+    variant = "random"
+    [[variants]]
+    variant = "tfms3"
+"""
+
+
+def _rows(p):
+    with open(p, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_two_trials_on_local_ray_then_resume_and_report(tmp_path, capsys):
+    from tfms3.experiments.report import write_report
+    from tfms3.experiments.runner import run_spec, trial_status
+
+    spec_file = tmp_path / "smoke.toml"
+    spec_file.write_text(textwrap.dedent(SMOKE))
+    from tfms3.experiments import load_spec
+
+    spec = load_spec(spec_file)
+    root = tmp_path / "runs"
+    assert run_spec(spec, root, num_cpus=2, progress_every=1) == 0
+    out = capsys.readouterr().out
+    assert "2 trials" in out and "[2/2] done" in out
+    for t in spec.trials:
+        d = root / t.name
+        assert trial_status(root, t) == "done"
+        assert json.loads((d / "status.json").read_text())["returncode"] == 0
+        ev = _rows(d / "eval.csv")
+        assert [int(r["env_step"]) for r in ev] == [0, 1000, 2000]
+        rounds = [json.loads(l) for l in (d / "search.jsonl").read_text().splitlines()]
+        assert [r["env_step"] for r in rounds] == [1000, 1500, 2000]
+        # Held-out check measured (accept = best): its steps outside search_env_steps.
+        assert all(r["holdout_base"] is not None for r in rounds)
+        assert rounds[-1]["holdout_env_steps"] == 3 * 2 * 2 * 1000
+        assert rounds[-1]["search_env_steps"] == 3 * 7 * 1000
+        assert int(ev[-1]["total_env_steps"]) == 2000 + 3 * 7 * 1000
+        cfg = json.loads((d / "config.json").read_text())
+        assert cfg["seed"] == 3 and cfg["variant"] == t.variant
+    tf = root / "halfcheetah-tfms3-pfn-s3"
+    assert json.loads(tf.joinpath("search.jsonl").read_text().splitlines()[0])["diagnostic"]["pool"] == 16
+
+    # A second run skips finished trials.
+    assert run_spec(spec, root, num_cpus=2) == 0
+    assert "2 done" in capsys.readouterr().out
+    # A trial that looks killed (checkpoint, no "done") resumes from its checkpoint and counts
+    # nothing twice.
+    (tf / "status.json").unlink()
+    assert trial_status(root, spec.trials[1]) == "resume"
+    assert run_spec(spec, root, num_cpus=2) == 0
+    runs_of_host = [l for l in (tf / "host.log").read_text().splitlines() if l.startswith("# ")]
+    assert len(runs_of_host) == 2 and "--resume" in runs_of_host[-1] and "--resume" not in runs_of_host[0]
+    assert [int(r["env_step"]) for r in _rows(tf / "eval.csv")] == [0, 1000, 2000]
+    # A changed spec does not reuse the folder.
+    changed = load_spec(spec_file)
+    object.__setattr__(changed.trials[0], "steps", 4000)
+    with pytest.raises(ValueError, match="another configuration"):
+        run_spec(changed, root, num_cpus=2)
+
+    rep = write_report(root, tmp_path / "report")
+    md = rep.read_text()
+    for section in ("## Verdicts", "### Learning curves", "### Table I", "### The paper's ordering",
+                    "### Search dynamics", "### Screening quality", "### In-round gain against held-out gain",
+                    "### Cost", "| random |", "| tfms3 / pfn |"):
+        assert section in md, section
+    for png in ("curves_halfcheetah.png", "delta_y_halfcheetah.png", "single_round_halfcheetah.png",
+                "spearman_halfcheetah.png", "gains_halfcheetah.png"):
+        assert (tmp_path / "report" / png).stat().st_size > 5000, png
+    # Table I's final value is the trial's own last evaluation.
+    last = float(_rows(tf / "eval.csv")[-1]["eval_mean"])
+    assert f"{last:,.1f} ± 0.0" in md
+    assert (tmp_path / "report" / "spec.toml").is_file()
+    assert np.isfinite(last)
