@@ -14,6 +14,7 @@ fn main() {
         }
     }
     println!("cargo:rerun-if-env-changed=TCH_LINK_CUDA");
+    println!("cargo:rustc-cdylib-link-arg=-Wl,-soname,libtfms3.so.0");
     println!("cargo:rerun-if-changed=src/ffi");
     println!("cargo:rerun-if-changed=cbindgen.toml");
     let crate_dir = std::env::var("CARGO_MANIFEST_DIR").unwrap();

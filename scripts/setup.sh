@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Idempotent project setup (run as root; no stdin; CI-safe).
-#  1. Debian's libmujoco-dev (MuJoCo 2.2.2 C headers + libmujoco.so), installed only if missing.
+#  1. Debian's libmujoco-dev (MuJoCo 2.2.2 C headers + libmujoco.so) and cmake, installed only if missing.
 #  2. The project venv .venv with scripts/requirements.txt (re-installed only when that file changes).
 #  3. Gymnasium's MuJoCo XML assets copied into build/assets/ (git-ignored).
 # A second run only checks stamps and takes about a second.
@@ -21,6 +21,12 @@ apt_install() {
 if ! dpkg -s libmujoco-dev >/dev/null 2>&1 || [ ! -f /usr/include/mujoco/mujoco.h ]; then
     log "installing libmujoco-dev"
     apt_install libmujoco-dev
+fi
+
+# CMake: `make test-install` builds a consumer with find_package(tfms3) against the installed tree.
+if ! dpkg -s cmake >/dev/null 2>&1; then
+    log "installing cmake"
+    apt_install cmake
 fi
 
 # 2. .venv

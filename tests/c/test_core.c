@@ -390,6 +390,14 @@ static void test_search_api_guards(void) {
     CHECK(strcmp(tfms3_status_name(12345), "TFMS3_UNKNOWN_STATUS") == 0, "unknown status name");
 }
 
+/* The header's version macros against the library it is linked with: a stale or foreign
+   header shows here, before any struct layout goes wrong. */
+static void test_version_macros(void) {
+    char want[64];
+    snprintf(want, sizeof want, "%d.%d.%d", TFMS3_VERSION_MAJOR, TFMS3_VERSION_MINOR, TFMS3_VERSION_PATCH);
+    CHECK(strcmp(tfms3_version(), want) == 0, "header says %s, library %s", want, tfms3_version());
+}
+
 int main(void) {
     test_config();
     test_agent_new_bad_input();
@@ -401,6 +409,7 @@ int main(void) {
     test_train_learns();
     test_step_learns();
     test_search_api_guards();
+    test_version_macros();
     printf("test_core: %d passed, %d failed\n", passed, failed);
     return failed ? 1 : 0;
 }
