@@ -14,13 +14,21 @@ SHAREDLIB := $(LIBDIR)/libtfms3.so
 NATIVE_LIBS := -lgcc_s -lutil -lrt -lpthread -lm -ldl -lc
 CFLAGS ?= -O2 -g -Wall -Wextra -Werror=implicit-function-declaration
 VERSION := $(shell sed -n 's/^version = "\(.*\)"/\1/p' Cargo.toml | head -1)
+VERSION_MAJOR := $(word 1,$(subst ., ,$(VERSION)))
+VERSION_MINOR := $(word 2,$(subst ., ,$(VERSION)))
+# build.rs links the cdylib with this SONAME (-Wl,-soname); install names the file
+# libtfms3.so.$(VERSION) with the links $(SONAME) and libtfms3.so.
+SONAME := libtfms3.so.$(VERSION_MAJOR)
+CLI := $(LIBDIR)/tfms3
 
-.PHONY: all lib header check-header fuzz-loader test-tch test test-all main-run test-rust test-c test-cpp test-install install uninstall clean help setup main
+.PHONY: all lib header check-header fuzz-loader test-tch test test-all main-run test-rust test-c test-cpp test-install install uninstall clean help setup main test-wheel
 
 # Sections: MuJoCo C hosts + training CLI, Python bindings, FMUs.
 include make/envs.mk
 include make/python.mk
 include make/fmu.mk
+# The Python wheel (make test-wheel).
+include make/packaging.mk
 
 all: lib
 
@@ -33,7 +41,9 @@ help:
 	@echo "make fmu           build/fmu/TFMS3Controller.fmu and the plant FMUs; make test-fmu"
 	@echo "make test-envs-all MuJoCo conformance (2.2.2, wheel, ASan+UBSan); make test-python"
 	@echo "make test-tch      the libtorch backend (feature tch): installs libtorch once, parity + interop tests"
-	@echo "make install PREFIX=/usr/local  header, libs, pkg-config file"
+	@echo "make install PREFIX=/usr/local  header, libs (stripped), pkg-config + CMake files, CLIs"
+	@echo "make test-install  pkg-config (shared, --static) and CMake consumers of an installed tree"
+	@echo "make test-wheel    build the Python wheel, install it in a fresh venv, train from outside"
 
 lib: $(STATICLIB)
 
@@ -49,6 +59,9 @@ check-header: lib
 	  echo "include/tfms3.h is stale: run 'make header' and commit it"; \
 	  diff -u include/tfms3.h $(LIBDIR)/tfms3.h | head -40; exit 1; \
 	else echo "include/tfms3.h is up to date"; fi
+	@v=$$(sed -n 's/^#define TFMS3_VERSION_\(MAJOR\|MINOR\|PATCH\) \([0-9][0-9]*\)$$/\2/p' include/tfms3.h | paste -sd.); \
+	if [ "$$v" != "$(VERSION)" ]; then \
+	  echo "include/tfms3.h: TFMS3_VERSION_* say '$$v', Cargo.toml $(VERSION): update after_includes in cbindgen.toml"; exit 1; fi
 	@bad=$$(grep -nE '^#define [A-Za-z_]+|^typedef .* [A-Za-z_]+;$$|^typedef struct [A-Za-z_]+ ' include/tfms3.h \
 	  | grep -vE '#define (TFMS3_|tfms3_)|typedef struct tfms3_|typedef .* tfms3_[a-z_]+;$$'); \
 	if [ -n "$$bad" ]; then echo "include/tfms3.h exports names outside tfms3_/TFMS3_ (exclude them in cbindgen.toml):"; \
@@ -66,8 +79,13 @@ $(BUILD)/test_link_cpp: tests/cpp/test_link.cpp envs/point_mass.h include/tfms3.
 	@mkdir -p $(BUILD)
 	$(CXX) -std=c++17 -O2 -Wall -Wextra -Werror -Iinclude -Ienvs $< $(STATICLIB) $(NATIVE_LIBS) -o $@
 
-test-c: check-header $(BUILD)/test_core
+$(BUILD)/test_stream: tests/c/test_stream.c envs/point_mass.h include/tfms3.h $(STATICLIB)
+	@mkdir -p $(BUILD)
+	$(CC) -std=c11 $(CFLAGS) -D_POSIX_C_SOURCE=200809L -Iinclude -Ienvs $< $(STATICLIB) $(NATIVE_LIBS) -o $@
+
+test-c: check-header $(BUILD)/test_core $(BUILD)/test_stream
 	$(BUILD)/test_core
+	$(BUILD)/test_stream
 
 test-cpp: $(BUILD)/test_link_cpp
 	$(BUILD)/test_link_cpp
@@ -83,14 +101,15 @@ main-run: lib tfms3-mujoco
 	$(CARGO) build --release --bin tfms3
 	bash scripts/main_job.sh
 
-# `make install` into a temporary prefix, then build a host with pkg-config --static only.
+$(CLI): $(shell find src crates/tabpfn/src -name '*.rs') Cargo.toml crates/tabpfn/Cargo.toml
+	$(CARGO) build --release --bin tfms3
+
+# `make install` into a temporary prefix, then check its layout and build and run
+# tests/c/test_core.c against it with pkg-config (shared and --static) and CMake.
 test-install: lib
 	@rm -rf $(BUILD)/prefix && mkdir -p $(BUILD)/prefix
 	$(MAKE) --no-print-directory install PREFIX=$(abspath $(BUILD)/prefix) >/dev/null
-	$(CC) -std=c11 -O2 tests/c/test_core.c -Ienvs \
-	  $$(PKG_CONFIG_PATH=$(abspath $(BUILD)/prefix)/lib/pkgconfig pkg-config --cflags --libs --static tfms3) \
-	  -o $(BUILD)/test_core_installed
-	$(BUILD)/test_core_installed | tail -1
+	CC="$(CC)" bash tests/packaging/test_install.sh $(BUILD)/prefix $(BUILD)
 
 test: setup
 	$(MAKE) --no-print-directory test-all
@@ -115,21 +134,48 @@ test-tch:
 	  fi && \
 	  CARGO_TARGET_DIR=$(TCH_TARGET) $(CARGO) test --release -p tabpfn-v2 -p tfms3 -p tfms3-pfn --features tabpfn-v2/tch,tfms3/tch,tfms3-pfn/tch $(TCH_TEST_ARGS)
 
-test-all: check-header test-rust test-c test-cpp test-install test-envs-all test-tfms3-mujoco test-python test-fmu fuzz-loader test-tch
+test-all: check-header test-rust test-c test-cpp test-install test-envs-all test-tfms3-mujoco test-python test-fmu fuzz-loader test-tch test-wheel
 
 # ---- install -----------------------------------------------------------------------
-install: lib
-	install -d $(DESTDIR)$(PREFIX)/include $(DESTDIR)$(PREFIX)/lib/pkgconfig
+# Layout (cargo-c's, by hand): lib/libtfms3.so.X.Y.Z with the links libtfms3.so.X (SONAME) and
+# libtfms3.so, lib/libtfms3.a, lib/tfms3/static/libtfms3.a (a link: the folder `pkg-config
+# --static` searches first, see tfms3.pc.in), lib/pkgconfig/tfms3{,-libdir}.pc,
+# lib/cmake/tfms3/ (find_package), bin/tfms3 and bin/tfms3-mujoco. Libraries and CLIs are
+# stripped of debug info: the release profile keeps line tables for profiling (debug = 1),
+# which makes the archive 60 MB.
+INSTALL_LIB = $(DESTDIR)$(PREFIX)/lib
+INSTALL_SUBST = sed -e 's|@PREFIX@|$(PREFIX)|g' -e 's|@VERSION@|$(VERSION)|g' -e 's|@SOMAJOR@|$(VERSION_MAJOR)|g' \
+  -e 's|@VERSION_MAJOR@|$(VERSION_MAJOR)|g' -e 's|@VERSION_MINOR@|$(VERSION_MINOR)|g' \
+  -e 's|@NATIVE_LIBS@|$(NATIVE_LIBS)|g' -e 's|@NATIVE_LIBS_CMAKE@|$(subst $(space),;,$(strip $(NATIVE_LIBS)))|g'
+empty :=
+space := $(empty) $(empty)
+
+install: lib $(CLI) $(TFMS3_MUJOCO)
+	install -d $(DESTDIR)$(PREFIX)/include $(DESTDIR)$(PREFIX)/bin $(INSTALL_LIB)/pkgconfig \
+	  $(INSTALL_LIB)/cmake/tfms3 $(INSTALL_LIB)/tfms3/static
 	install -m 644 include/tfms3.h $(DESTDIR)$(PREFIX)/include/tfms3.h
-	install -m 644 $(STATICLIB) $(DESTDIR)$(PREFIX)/lib/libtfms3.a
-	install -m 755 $(SHAREDLIB) $(DESTDIR)$(PREFIX)/lib/libtfms3.so
-	sed -e 's|@PREFIX@|$(PREFIX)|g' -e 's|@VERSION@|$(VERSION)|g' -e 's|@NATIVE_LIBS@|$(NATIVE_LIBS)|g' \
-	  tfms3.pc.in > $(DESTDIR)$(PREFIX)/lib/pkgconfig/tfms3.pc
+	install -m 644 $(STATICLIB) $(INSTALL_LIB)/libtfms3.a
+	install -m 755 $(SHAREDLIB) $(INSTALL_LIB)/libtfms3.so.$(VERSION)
+	install -m 755 $(CLI) $(DESTDIR)$(PREFIX)/bin/tfms3
+	install -m 755 $(TFMS3_MUJOCO) $(DESTDIR)$(PREFIX)/bin/tfms3-mujoco
+	strip --strip-debug $(INSTALL_LIB)/libtfms3.a $(INSTALL_LIB)/libtfms3.so.$(VERSION) \
+	  $(DESTDIR)$(PREFIX)/bin/tfms3 $(DESTDIR)$(PREFIX)/bin/tfms3-mujoco
+	ln -sfn libtfms3.so.$(VERSION) $(INSTALL_LIB)/$(SONAME)
+	ln -sfn $(SONAME) $(INSTALL_LIB)/libtfms3.so
+	ln -sfn ../../libtfms3.a $(INSTALL_LIB)/tfms3/static/libtfms3.a
+	$(INSTALL_SUBST) tfms3.pc.in > $(INSTALL_LIB)/pkgconfig/tfms3.pc
+	$(INSTALL_SUBST) tfms3-libdir.pc.in > $(INSTALL_LIB)/pkgconfig/tfms3-libdir.pc
+	$(INSTALL_SUBST) cmake/tfms3Config.cmake.in > $(INSTALL_LIB)/cmake/tfms3/tfms3Config.cmake
+	$(INSTALL_SUBST) cmake/tfms3ConfigVersion.cmake.in > $(INSTALL_LIB)/cmake/tfms3/tfms3ConfigVersion.cmake
 	@echo "installed tfms3 $(VERSION) into $(DESTDIR)$(PREFIX)"
 
 uninstall:
-	rm -f $(DESTDIR)$(PREFIX)/include/tfms3.h $(DESTDIR)$(PREFIX)/lib/libtfms3.a \
-	  $(DESTDIR)$(PREFIX)/lib/libtfms3.so $(DESTDIR)$(PREFIX)/lib/pkgconfig/tfms3.pc
+	rm -f $(DESTDIR)$(PREFIX)/include/tfms3.h $(INSTALL_LIB)/libtfms3.a $(INSTALL_LIB)/libtfms3.so \
+	  $(INSTALL_LIB)/$(SONAME) $(INSTALL_LIB)/libtfms3.so.$(VERSION) $(INSTALL_LIB)/tfms3/static/libtfms3.a \
+	  $(INSTALL_LIB)/pkgconfig/tfms3.pc $(INSTALL_LIB)/pkgconfig/tfms3-libdir.pc \
+	  $(INSTALL_LIB)/cmake/tfms3/tfms3Config.cmake $(INSTALL_LIB)/cmake/tfms3/tfms3ConfigVersion.cmake \
+	  $(DESTDIR)$(PREFIX)/bin/tfms3 $(DESTDIR)$(PREFIX)/bin/tfms3-mujoco
+	-rmdir $(INSTALL_LIB)/tfms3/static $(INSTALL_LIB)/tfms3 $(INSTALL_LIB)/cmake/tfms3 2>/dev/null
 
 clean:
 	$(CARGO) clean

@@ -33,6 +33,10 @@ typedef struct ctrl_state {
     int training;       /* currently calling tfms3_step */
     int episode_active; /* an episode is in progress */
     int warned_search;
+    /* Where the stream is (tfms3_step_info of the last call). */
+    uint32_t phase;
+    uint64_t round;
+    uint32_t candidate;
     int64_t train_steps;
     double last_seq;
     double ep_return;
@@ -72,10 +76,17 @@ static int set_key(fmu_instance *c, tfms3_config *cfg, const char *key, const ch
 static int build_config(fmu_instance *c, tfms3_config *cfg) {
     char buf[64];
     *cfg = tfms3_config_default();
-    if (!set_key(c, cfg, "variant", "td3")) return 0;
+    static const struct { const char *key; int vr; } strs[] = {
+        {"variant", FMU_VR_VARIANT}, {"surrogate", FMU_VR_SURROGATE}, {"search_mode", FMU_VR_SEARCH_MODE}};
+    for (size_t k = 0; k < sizeof strs / sizeof strs[0]; k++)
+        if (!set_key(c, cfg, strs[k].key, str_param(c, strs[k].vr))) return 0;
     static const struct { const char *key; int vr; } ints[] = {
         {"seed", FMU_VR_SEED}, {"start_steps", FMU_VR_START_STEPS}, {"batch_size", FMU_VR_BATCH_SIZE},
-        {"policy_delay", FMU_VR_POLICY_DELAY}, {"buffer_size", FMU_VR_BUFFER_SIZE}};
+        {"policy_delay", FMU_VR_POLICY_DELAY}, {"buffer_size", FMU_VR_BUFFER_SIZE},
+        {"search_start", FMU_VR_SEARCH_START}, {"search_period", FMU_VR_SEARCH_PERIOD},
+        {"subspace_rank", FMU_VR_SUBSPACE_RANK}, {"context_size", FMU_VR_CONTEXT_SIZE},
+        {"inner_iters", FMU_VR_INNER_ITERS}, {"candidates", FMU_VR_CANDIDATES},
+        {"episodes_per_candidate", FMU_VR_EPISODES_PER_CANDIDATE}, {"stream_window", FMU_VR_STREAM_WINDOW}};
     for (size_t k = 0; k < sizeof ints / sizeof ints[0]; k++) {
         snprintf(buf, sizeof buf, "%d", c->i[ints[k].vr]);
         if (!set_key(c, cfg, ints[k].key, buf)) return 0;
@@ -144,6 +155,10 @@ static void write_outputs(fmu_instance *c, ctrl *m, const double *act, double se
     if (m->agent && tfms3_agent_stats(m->agent, &stats) == TFMS3_OK) c->r[FMU_VR_ENV_STEPS] = (double)stats.env_steps;
     c->r[FMU_VR_EPISODES] = m->st.episodes;
     c->r[FMU_VR_LAST_EPISODE_RETURN] = m->st.last_return;
+    c->r[FMU_VR_SEARCH_PHASE] = m->st.phase == TFMS3_PHASE_CANDIDATE ? 1.0 : 0.0;
+    c->r[FMU_VR_SEARCH_ROUND] = (double)m->st.round;
+    c->r[FMU_VR_SEARCH_CANDIDATE] = (double)m->st.candidate;
+    if (m->agent && tfms3_agent_stats(m->agent, &stats) == TFMS3_OK) c->r[FMU_VR_SEARCH_ROUNDS] = (double)stats.search_rounds;
 }
 
 fmi2Status model_init(fmu_instance *c) {
@@ -221,6 +236,16 @@ fmi2Status model_init(fmu_instance *c) {
         if (m->st.mode == 1)
             fmu_log(c, fmi2Warning, "mode = act without a checkpoint: acting with an untrained policy");
     }
+    const char *slog = str_param(c, FMU_VR_SEARCH_LOG);
+    if (slog[0] && slog[0] != '/') {
+        fmu_log(c, fmi2Error, "parameter 'search_log' = '%s': must be an absolute path (FMPy runs the FMU "
+                "in a temporary folder)", slog);
+        return fmi2Error;
+    }
+    if (slog[0]) {
+        tfms3_status s = tfms3_search_log_path(m->agent, slog);
+        if (s != TFMS3_OK) return lib_error(c, "setting the search log", s);
+    }
     m->st.training = m->st.mode == 0;
     double zero[FMU_ACT_DIM] = {0};
     write_outputs(c, m, zero, 0.0);
@@ -251,6 +276,9 @@ fmi2Status model_step(fmu_instance *c, double t, double h) {
             m->st.episode_active = 1;
             m->st.ep_return = 0;
         } else {
+            /* The episode that this transition belongs to: a search candidate's or training. */
+            uint32_t phase = m->st.phase, cand = m->st.candidate;
+            uint64_t round = m->st.round;
             s = tfms3_step(m->agent, obs, FMU_OBS_DIM, reward, term, trunc, act, FMU_ACT_DIM, &info);
             if (s != TFMS3_OK) return lib_error(c, "tfms3_step", s);
             m->st.ep_return += reward;
@@ -258,8 +286,12 @@ fmi2Status model_step(fmu_instance *c, double t, double h) {
                 m->st.episode_active = 0;
                 m->st.episodes += 1;
                 m->st.last_return = m->st.ep_return;
-                fmu_log(c, fmi2OK, "training episode %.0f: return %g, %llu transitions so far", m->st.episodes,
-                        m->st.ep_return, (unsigned long long)info.env_steps);
+                if (phase == TFMS3_PHASE_CANDIDATE)
+                    fmu_log(c, fmi2OK, "search round %llu, candidate %u: episode return %g",
+                            (unsigned long long)round, cand, m->st.ep_return);
+                else
+                    fmu_log(c, fmi2OK, "training episode %.0f: return %g, %llu transitions so far", m->st.episodes,
+                            m->st.ep_return, (unsigned long long)info.env_steps);
                 if (m->st.train_steps > 0 && info.env_steps >= (uint64_t)m->st.train_steps) {
                     m->st.training = 0;
                     fmu_log(c, fmi2OK, "training budget of %lld steps reached: acting from now on",
@@ -267,10 +299,20 @@ fmi2Status model_step(fmu_instance *c, double t, double h) {
                 }
             }
         }
-        if (info.search_due && !m->st.warned_search) {
-            m->st.warned_search = 1;
-            fmu_log(c, fmi2Warning, "a TFM-S3 search round is due, but search rollouts need an environment the "
-                    "FMU does not own: it is skipped (train with tfms3_train for TFM-S3, export here)");
+        m->st.phase = info.phase;
+        m->st.round = info.round;
+        m->st.candidate = info.candidate;
+        if (info.search_due && !m->st.warned_search && m->st.phase != TFMS3_PHASE_CANDIDATE) {
+            /* Stream mode starts the round itself at the end of the episode; only rollout mode
+             * (set through `config`) needs an environment the FMU does not own. */
+            char mode[16] = "";
+            tfms3_config cfg;
+            if (tfms3_agent_config(m->agent, &cfg) == TFMS3_OK) tfms3_config_get(&cfg, "search_mode", mode, sizeof mode);
+            if (strcmp(mode, "stream") != 0) {
+                m->st.warned_search = 1;
+                fmu_log(c, fmi2Warning, "a search round is due, but search_mode = rollout needs a second environment "
+                        "the FMU does not own: it is skipped (set search_mode = stream)");
+            }
         }
     } else {
         if (!m->st.episode_active) {

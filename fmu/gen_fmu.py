@@ -42,6 +42,15 @@ CONTROLLER_INT_PARAMS = [
     ("batch_size", 256, "tfms3_config key batch_size"),
     ("policy_delay", 2, "tfms3_config key policy_delay"),
     ("buffer_size", 1000000, "tfms3_config key buffer_size"),
+    # The search (variant tfms3 / oneshot / random): streaming rounds on the FMU's own stream.
+    ("search_start", 150000, "tfms3_config key search_start: training step of the first search round"),
+    ("search_period", 10000, "tfms3_config key search_period: training steps between search rounds"),
+    ("subspace_rank", 15, "tfms3_config key subspace_rank (r)"),
+    ("context_size", 16, "tfms3_config key context_size (K, initial candidates of a round)"),
+    ("inner_iters", 16, "tfms3_config key inner_iters (T, surrogate-guided candidates of a round)"),
+    ("candidates", 256, "tfms3_config key candidates (N, screened per guided candidate)"),
+    ("episodes_per_candidate", 1, "tfms3_config key episodes_per_candidate"),
+    ("stream_window", 0, "tfms3_config key stream_window: evaluate a candidate over this many steps instead of an episode (0 = episodes)"),
 ]
 CONTROLLER_REAL_PARAMS = [
     ("gamma", 0.99), ("tau", 0.005), ("lr_actor", 3e-4), ("lr_critic", 3e-4),
@@ -49,7 +58,11 @@ CONTROLLER_REAL_PARAMS = [
 ]
 CONTROLLER_STRING_PARAMS = [
     ("hidden_sizes", "256,256", "tfms3_config key hidden_sizes (comma-separated widths)"),
-    ("config", "", "more tfms3_config keys as 'key=value;key=value' (applied last; variant defaults to td3)"),
+    ("variant", "td3", "tfms3_config key variant: td3 (no search), tfms3, oneshot or random"),
+    ("surrogate", "pfn", "tfms3_config key surrogate: pfn (the PFN embedded in the library: the same weights on every machine), gp, or tabpfn"),
+    ("search_mode", "stream", "tfms3_config key search_mode: stream (rounds on the FMU's own stream, one candidate per episode; the only mode an FMU can run, it owns no second environment)"),
+    ("search_log", "", "absolute path of a search.jsonl to append one line per search round to; empty = no log"),
+    ("config", "", "more tfms3_config keys as 'key=value;key=value' (applied last)"),
     ("checkpoint", "", "checkpoint to load: absolute path, or relative to the FMU's resources/; empty = resources/agent.tfms3 if packaged, else a fresh agent"),
     ("save_path", "", "absolute path to save the agent (tfms3_save) at fmi2Terminate; empty = do not save"),
 ]
@@ -84,6 +97,10 @@ def controller_vars(obs_dim, act_dim, starts):
     v.append(Var("env_steps", "Real", "output", "discrete", initial="calculated", desc="training transitions stored so far"))
     v.append(Var("episodes", "Real", "output", "discrete", initial="calculated", desc="episodes finished (train and act)"))
     v.append(Var("last_episode_return", "Real", "output", "discrete", initial="calculated", desc="return of the last finished episode"))
+    v.append(Var("search_phase", "Real", "output", "discrete", initial="calculated", desc="0 = training, 1 = a search round is evaluating a candidate (its actions, no exploration noise)"))
+    v.append(Var("search_round", "Real", "output", "discrete", initial="calculated", desc="the search round in progress (1 = the first), 0 while training"))
+    v.append(Var("search_candidate", "Real", "output", "discrete", initial="calculated", desc="index of the candidate being evaluated (0-based), 0 while training"))
+    v.append(Var("search_rounds", "Real", "output", "discrete", initial="calculated", desc="search rounds completed"))
     for name, start, desc in CONTROLLER_INT_PARAMS:
         v.append(Var(name, "Integer", "parameter", "fixed", int(starts.pop(name, start)), desc=desc))
     for name, start in CONTROLLER_REAL_PARAMS:

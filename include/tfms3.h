@@ -26,6 +26,25 @@
 #include <stdint.h>
 
 /**
+ * Version of this header, semantic versioning: a MINOR or PATCH release keeps the ABI of
+ * the same MAJOR (while MAJOR is 0, a MINOR release may break it). Compare with
+ * tfms3_version() to detect a header / library mismatch at run time.
+ */
+#define TFMS3_VERSION_MAJOR 0
+#define TFMS3_VERSION_MINOR 1
+#define TFMS3_VERSION_PATCH 0
+
+/**
+ * `tfms3_step_info.phase`: training (exploration actions, TD3 updates).
+ */
+#define TFMS3_PHASE_TRAINING 0
+
+/**
+ * `tfms3_step_info.phase`: a streaming round is evaluating a candidate.
+ */
+#define TFMS3_PHASE_CANDIDATE 1
+
+/**
  * Maximum number of hidden layers in `hidden_sizes`.
  */
 #define TFMS3_MAX_HIDDEN 8
@@ -79,6 +98,16 @@
  * `accept`: take it only if its held-out mean beats the base policy's.
  */
 #define TFMS3_ACCEPT_VALIDATED 1
+
+/**
+ * `search_mode`: candidates rolled out by the library in a second env (default).
+ */
+#define TFMS3_SEARCH_MODE_ROLLOUT 0
+
+/**
+ * `search_mode`: candidates evaluated on the live `tfms3_step` stream, one per episode.
+ */
+#define TFMS3_SEARCH_MODE_STREAM 1
 
 /**
  * `tabpfn_device`: the pure-Rust forward on the CPU.
@@ -321,6 +350,22 @@ typedef struct tfms3_config {
    * buffer (the paper discards them; held-out and diagnostic episodes never do) (0).
    */
   uint32_t search_to_replay;
+  /**
+   * `search_mode`: one of `TFMS3_SEARCH_MODE_*` ("rollout", "stream"); default rollout.
+   */
+  uint32_t search_mode;
+  /**
+   * `stream_window`: stream mode, W steps per candidate evaluation instead of an episode (0).
+   */
+  uint64_t stream_window;
+  /**
+   * `stream_store`: stream mode, 1 = candidate transitions go into the replay buffer (1).
+   */
+  uint32_t stream_store;
+  /**
+   * `stream_critic_updates`: stream mode, 1 = the critics keep training during a round (0).
+   */
+  uint32_t stream_critic_updates;
 } tfms3_config;
 
 /**
@@ -477,8 +522,10 @@ typedef struct tfms3_step_info {
    */
   bool episode_done;
   /**
-   * A search round is due (Algorithm 1's schedule): call `tfms3_search_round`, typically
-   * with a separate env instance. Stays set until a round runs.
+   * A search round is due (Algorithm 1's schedule). `search_mode = rollout`: call
+   * `tfms3_search_round`, typically with a separate env instance; stays set until a round
+   * runs. `search_mode = stream`: nothing to do, the round starts on the stream at the end
+   * of the episode (at once with `stream_window`) and `phase` says so.
    */
   bool search_due;
   /**
@@ -493,6 +540,30 @@ typedef struct tfms3_step_info {
    * Length of the episode in progress (or of the one that just ended).
    */
   uint64_t episode_length;
+  /**
+   * `TFMS3_PHASE_TRAINING`, or `TFMS3_PHASE_CANDIDATE` while a streaming round
+   * (`search_mode = stream`) evaluates a candidate: the returned action is then that
+   * candidate's, deterministic, without exploration noise.
+   */
+  uint32_t phase;
+  /**
+   * The streaming round in progress (1 = the run's first round); 0 while training.
+   */
+  uint64_t round;
+  /**
+   * Index of the candidate being evaluated (0-based) of `candidates`; 0 while training.
+   */
+  uint32_t candidate;
+  /**
+   * Candidates in the round (K + T); 0 while training.
+   */
+  uint32_t candidates;
+  /**
+   * Return of the candidate's evaluation in progress (episode or `stream_window`); 0
+   * while training. On the step that ends an evaluation, these fields already describe
+   * the next candidate (the ended episode's return is `episode_return`).
+   */
+  double candidate_return;
 } tfms3_step_info;
 
 /**
@@ -657,6 +728,10 @@ enum tfms3_status tfms3_train(struct tfms3_agent *agent,
  *   stored (terminated: no bootstrap; truncated: bootstrap), `action_out` is zeroed and
  *   `info_out->episode_done` is set. The next call starts a new episode (reset obs).
  * * `tfms3_episode_reset` abandons an episode in progress without storing anything.
+ * * `search_mode = stream`: when a round is due it runs on this stream (see the README's
+ *   streaming protocol): for the next K + T candidate evaluations the returned actions are
+ *   the candidates' (`info_out->phase = TFMS3_PHASE_CANDIDATE`), then the actor takes the
+ *   best and training resumes. The library never resets or steps an env of its own.
  *
  * Bad input (NULL, wrong `obs_dim`/`act_dim`, non-finite obs or reward) gives an error
  * status and changes nothing. `info_out` may be NULL.
@@ -767,6 +842,8 @@ struct tfms3_config tfms3_config_default(void);
  * `("hidden_sizes", "256,256")`, `("variant", "tfms3")`. Unknown keys and out-of-range
  * values give `TFMS3_INVALID_ARGUMENT` with a message naming the key; `cfg` is then
  * unchanged. The keys are listed in the README and in `tfms3_config`'s field comments.
+ * Rules across keys (e.g. `accept = validated` needs `holdout_episodes > 0`) are checked by
+ * `tfms3_config_validate()` and `tfms3_agent_new()`, so keys can be set in any order.
  *
  * # Safety
  * `cfg` must point to a `tfms3_config`; `key` and `value` to NUL-terminated strings.

@@ -49,6 +49,11 @@ CTRL_ARGS = --obs-dim $(OBS_DIM) --act-dim $(ACT_DIM) --low=$(ACT_LOW) --high=$(
 # Test variants (independent of OBS_DIM/ACT_DIM/CHECKPOINT/FMU_STARTS): HalfCheetah sizes with
 # the library defaults, and the point mass (1 x 1, small networks; strings cannot be set through SSP).
 CTRL_PM_ARGS = --obs-dim 1 --act-dim 1 --start hidden_sizes=64$(,)64
+# The point mass with TFM-S3 streaming search rounds inside the FMU (its string parameters are
+# set here, since SSP parameter sets cannot carry strings; the log goes next to the FMU).
+CTRL_PM_SEARCH_ARGS = $(CTRL_PM_ARGS) --start variant=tfms3 --start surrogate=gp \
+  --start search_log=$(abspath $(FMU_BUILD))/pm_search/search.jsonl \
+  --start "config=grad_window=16;trust_radius=0.05;sample_sigma=0.02"
 CTRL_TEST_ARGS = --obs-dim 17 --act-dim 6
 
 .PHONY: fmu test-fmu test-fmu-asan fmu-check-deps fmu-clean
@@ -81,6 +86,7 @@ endef
 
 $(eval $(call fmu_controller,TFMS3Controller,$(FMU_BUILD)/TFMS3Controller.fmu,CTRL_ARGS,$(CHECKPOINT),$(FMU_BUILD)/.controller.args))
 $(eval $(call fmu_controller,TFMS3Controller_pm,$(FMU_BUILD)/pm/TFMS3Controller.fmu,CTRL_PM_ARGS,,))
+$(eval $(call fmu_controller,TFMS3Controller_pm_search,$(FMU_BUILD)/pm_search/TFMS3Controller.fmu,CTRL_PM_SEARCH_ARGS,,))
 $(eval $(call fmu_controller,TFMS3Controller_test,$(FMU_BUILD)/test/TFMS3Controller.fmu,CTRL_TEST_ARGS,,))
 
 # --- plants ----------------------------------------------------------------------------------
@@ -110,7 +116,8 @@ $(FMU_BUILD)/PointMass.fmu: $(FMU_STAGE)/PointMass/binaries/linux64/PointMass.so
 	$(FMU_PY) $(FMU_SRC)/gen_fmu.py pack --dir $(FMU_STAGE)/PointMass --out $@
 
 # --- tests -----------------------------------------------------------------------------------
-FMU_TEST_FMUS = $(FMU_BUILD)/test/TFMS3Controller.fmu $(FMU_BUILD)/pm/TFMS3Controller.fmu $(FMU_BUILD)/HalfCheetah.fmu $(FMU_BUILD)/PointMass.fmu
+FMU_TEST_FMUS = $(FMU_BUILD)/test/TFMS3Controller.fmu $(FMU_BUILD)/pm/TFMS3Controller.fmu \
+  $(FMU_BUILD)/pm_search/TFMS3Controller.fmu $(FMU_BUILD)/HalfCheetah.fmu $(FMU_BUILD)/PointMass.fmu
 test-fmu: $(FMU_TEST_FMUS) $(SHAREDLIB)
 	TFMS3_FMU_DIR=$(abspath $(FMU_BUILD)) TFMS3_LIB=$(abspath $(SHAREDLIB)) TFMS3_FMU_STAGE=$(abspath $(FMU_STAGE)) \
 	  $(PY) -m pytest -q -p no:cacheprovider tests/fmu

@@ -61,6 +61,9 @@ pub struct EpisodeInfo {
     pub length: u64,
     pub terminated: bool,
     pub stats: Stats,
+    /// A streaming search's candidate episode (not a training episode: `stats.episodes`
+    /// does not count it).
+    pub candidate: bool,
 }
 
 #[derive(Clone, Debug)]
@@ -102,6 +105,13 @@ impl Agent {
         check_finite(high, "act_high")?;
         if let Some(i) = (0..act_dim).find(|&i| !(low[i] < high[i])) {
             return Err(Error::invalid(format!("act_low[{i}] = {} must be < act_high[{i}] = {}", low[i], high[i])));
+        }
+        // The actor scales tanh by (high - low) / 2 in f32: that span must be finite too.
+        if let Some(i) = (0..act_dim).find(|&i| !crate::error::f32_finite(high[i] - low[i])) {
+            return Err(Error::non_finite(format!(
+                "act_high[{i}] - act_low[{i}] = {} is not finite as a 32-bit float",
+                high[i] - low[i]
+            )));
         }
         let mut rng_init = Rng::stream(cfg.seed, 1);
         let td3 = Td3::new(cfg, obs_dim, act_dim, low, high, &mut rng_init);
@@ -185,6 +195,38 @@ impl Agent {
         self.stats.env_steps += 1;
     }
 
+    /// A transition of the streaming search's candidate episode: the episode's observation,
+    /// return and length move on as in `store`, the replay buffer gets it only with `push`
+    /// (`stream_store`), and it counts as a search step, not a training step.
+    pub(crate) fn store_search(&mut self, next_obs: &[f32], reward: f64, terminated: bool, push: bool) {
+        let ep = self.episode.as_mut().expect("store_search without an episode");
+        if push {
+            self.buffer.push(&ep.obs, &ep.action, reward as f32, next_obs, terminated);
+        }
+        ep.ret += reward;
+        ep.len += 1;
+        ep.obs.clear();
+        ep.obs.extend_from_slice(next_obs);
+        self.stats.search_env_steps += 1;
+    }
+
+    /// A critic-only TD3 update (`stream_critic_updates`), counted in `updates`.
+    pub(crate) fn critic_update(&mut self) {
+        if self.buffer.len() == 0 {
+            return;
+        }
+        self.buffer.sample(self.cfg.batch_size as usize, &mut self.rng_train, &mut self.batch);
+        self.td3.critic_step(&self.batch, &mut self.rng_train);
+        self.stats.updates += 1;
+    }
+
+    /// The deterministic action of the actor `params` for `obs` (no noise).
+    pub(crate) fn act_params(&mut self, params: &[f32], obs: &[f32]) -> Vec<f32> {
+        let mut a = vec![0.0f32; self.act_dim];
+        self.td3.act_with(params, obs, &mut self.tape, &mut a);
+        a
+    }
+
     /// The TD3 iteration that is due after the last stored transition, if any. Returns
     /// true when it updated the actor (its gradient is then in `td3.actor_grad`).
     pub(crate) fn update(&mut self) -> bool {
@@ -206,7 +248,7 @@ impl Agent {
         self.stats.episodes += 1;
         self.stats.last_episode_return = ep.ret;
         self.stats.last_episode_length = ep.len;
-        EpisodeInfo { episode_return: ep.ret, length: ep.len, terminated, stats: self.stats }
+        EpisodeInfo { episode_return: ep.ret, length: ep.len, terminated, stats: self.stats, candidate: false }
     }
 
     /// Abandon the episode in progress (nothing is stored).
@@ -244,6 +286,7 @@ impl Agent {
         let mut a = vec![0.0f32; self.act_dim];
         let mut a64 = vec![0.0f64; self.act_dim];
         env.reset(seed, &mut obs64)?;
+        check_finite(&obs64, "observation from a rollout reset")?;
         let (mut ret, mut steps) = (0.0, 0u64);
         // The episode's transitions, stored only once it has ended without an error.
         let mut kept: Vec<(Vec<f32>, Vec<f32>, f32, Vec<f32>, bool)> = Vec::new();
@@ -261,6 +304,8 @@ impl Agent {
                 *d = *s as f64;
             }
             let out = env.step(&a64, &mut obs64)?;
+            check_finite(&obs64, "observation from a rollout step")?;
+            crate::error::check_finite_scalar(out.reward, "reward from a rollout step")?;
             ret += out.reward;
             steps += 1;
             if store {

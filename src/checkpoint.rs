@@ -17,9 +17,9 @@ use std::io::Write;
 use std::path::Path;
 
 const MAGIC: &[u8; 8] = b"TFMS3CKP";
-pub(crate) const FORMAT_VERSION: u32 = 3;
-/// Version 1 files (before `diagnostic_env_steps`) and 2 (before `holdout_env_steps`) still
-/// load, with the missing counters at 0.
+pub(crate) const FORMAT_VERSION: u32 = 4;
+/// Version 1 files (before `diagnostic_env_steps`), 2 (before `holdout_env_steps`) and 3
+/// (before the streaming round in progress) still load, with the missing parts at 0 / none.
 const OLDEST_READABLE: u32 = 1;
 
 fn w_rng(w: &mut Writer, r: &Rng) {
@@ -101,6 +101,8 @@ pub fn to_bytes(learner: &Learner) -> Vec<u8> {
     w.u64(agent.stats.diagnostic_env_steps);
     // version 3
     w.u64(agent.stats.holdout_env_steps);
+    // version 4
+    search.write_stream(&mut w);
     w.buf
 }
 
@@ -179,6 +181,9 @@ fn from_bytes_v(bytes: &[u8], version: u32) -> Result<Learner> {
     if version >= 3 {
         a.stats.holdout_env_steps = r.u64()?;
     }
+    if version >= 4 {
+        search.read_stream(&mut r, a, &cfg)?;
+    }
     if r.remaining() != 0 {
         return Err(Error::corrupt(format!("checkpoint: {} unexpected trailing bytes", r.remaining())));
     }
@@ -187,6 +192,8 @@ fn from_bytes_v(bytes: &[u8], version: u32) -> Result<Learner> {
 
 /// Write the checkpoint file atomically.
 pub fn save(learner: &Learner, path: &Path) -> Result<()> {
+    // A state that went non-finite is an error, never a saved file.
+    learner.check_state()?;
     let payload = to_bytes(learner);
     let mut file = Vec::with_capacity(payload.len() + 24);
     file.extend_from_slice(MAGIC);

@@ -80,6 +80,18 @@ choice_enum! {
     }
 }
 
+choice_enum! {
+    /// `search_mode`: where a round's candidates are evaluated.
+    SearchMode {
+        /// The library rolls candidates out in an env the host hands to `tfms3_search_round`
+        /// (or to `tfms3_train`), resetting it at will.
+        Rollout = "rollout",
+        /// On the live stream of `tfms3_step`: each of the next episodes (or windows) acts with
+        /// one candidate; no second environment, no reset by the library.
+        Stream = "stream",
+    }
+}
+
 /// `tabpfn_device`: where the TabPFN screening runs.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Device {
@@ -277,6 +289,15 @@ config_table! {
     // ---- beyond the paper ----
     /// store the K + T search rollouts' transitions in the replay buffer (the paper discards them)
     search_to_replay: bool = false, Bool();
+    // ---- streaming search (search_mode = stream) ----
+    /// rollout (the library rolls candidates out in a second env) or stream (on the live tfms3_step stream, one candidate per episode)
+    search_mode: SearchMode = SearchMode::Rollout, Choice(SearchMode);
+    /// stream mode: evaluate a candidate over W steps instead of an episode (0 = episodes; for long or continuing tasks)
+    stream_window: u64 = 0, Int(0, i64::MAX as u64);
+    /// stream mode: store the candidates' transitions in the replay buffer (real experience)
+    stream_store: bool = true, Bool();
+    /// stream mode: keep updating the critics during a round (the actor stays fixed; off = pause all updates)
+    stream_critic_updates: bool = false, Bool();
 }
 
 fn parse_int(key: &str, v: &str, lo: u64, hi: u64) -> Result<u64> {
@@ -481,6 +502,21 @@ impl Config {
                      variant tfms3 (with inner_iters >= 1) or oneshot, not {}",
                     self.diag_every,
                     self.variant.name()
+                )));
+            }
+        }
+        if self.search_mode == SearchMode::Stream {
+            let what = if self.holdout_episodes > 0 {
+                Some("holdout_episodes > 0 (a held-out check needs fresh-seed episodes)")
+            } else if self.diag_every > 0 {
+                Some("diag_every > 0 (the pool diagnostic needs hundreds of extra episodes)")
+            } else {
+                None
+            };
+            if let Some(w) = what {
+                return Err(Error::invalid(format!(
+                    "search_mode = stream does not support {w}: on a single live plant they would be extra \
+                     episodes; measure them with search_mode = rollout"
                 )));
             }
         }

@@ -82,10 +82,30 @@ impl fmt::Display for Error {
 
 impl std::error::Error for Error {}
 
-/// Check that every value is finite; `what` names the array in the error.
+/// Check that every value is finite *as the 32-bit float the library stores*: 1e300 is a
+/// finite f64 but an infinite f32, and once stored it would poison the networks silently.
+/// This is the one rule at every boundary (observations, rewards, bounds, env callback
+/// outputs); `what` names the array in the error.
 pub fn check_finite(values: &[f64], what: &str) -> Result<()> {
-    match values.iter().position(|v| !v.is_finite()) {
+    match values.iter().position(|v| !f32_finite(*v)) {
         None => Ok(()),
-        Some(i) => Err(Error::non_finite(format!("{what}[{i}] is {} (must be finite)", values[i]))),
+        Some(i) => Err(Error::non_finite(format!(
+            "{what}[{i}] is {} (must be finite as a 32-bit float, |x| <= 3.4e38)",
+            values[i]
+        ))),
+    }
+}
+
+/// Whether `v` converts to a finite f32.
+pub fn f32_finite(v: f64) -> bool {
+    v.is_finite() && v.abs() <= f32::MAX as f64
+}
+
+/// `check_finite` for one scalar (`what` is its name).
+pub fn check_finite_scalar(v: f64, what: &str) -> Result<()> {
+    if f32_finite(v) {
+        Ok(())
+    } else {
+        Err(Error::non_finite(format!("{what} is {v} (must be finite as a 32-bit float, |x| <= 3.4e38)")))
     }
 }

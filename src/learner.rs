@@ -17,7 +17,7 @@
 //! ```
 
 use crate::agent::{to_f32, Agent, Episode, EpisodeInfo, Stats};
-use crate::config::{Config, Variant};
+use crate::config::{Config, SearchMode, Variant};
 use crate::env::Env;
 use crate::error::{Error, Result};
 use crate::search::{schedule, RoundOutcome, SearchState};
@@ -39,6 +39,32 @@ impl Learner {
         Ok(Learner { agent, search })
     }
 
+    /// Whether the networks (actor, critics, their targets) and the optimizers' moments are
+    /// finite. Inputs are checked at every boundary, so this only fails after an internal
+    /// overflow; `checkpoint::save` refuses such a state, and debug builds check it after
+    /// every update.
+    pub fn check_state(&self) -> Result<()> {
+        let t = &self.agent.td3;
+        for (name, v) in [
+            ("actor", &t.actor),
+            ("actor target", &t.actor_target),
+            ("critic", &t.critic),
+            ("critic target", &t.critic_target),
+            ("actor Adam m", &t.actor_opt.m),
+            ("actor Adam v", &t.actor_opt.v),
+            ("critic Adam m", &t.critic_opt.m),
+            ("critic Adam v", &t.critic_opt.v),
+        ] {
+            if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+                return Err(Error::non_finite(format!(
+                    "the agent's {name}[{i}] is {} after {} updates: its state is no longer finite",
+                    v[i], self.agent.stats.updates
+                )));
+            }
+        }
+        Ok(())
+    }
+
     pub fn config(&self) -> &Config {
         &self.agent.cfg
     }
@@ -55,16 +81,21 @@ impl Learner {
     /// Store one transition of the episode in progress and do what Algorithm 1 does after
     /// it: the TD3 update, the gradient snapshot and the schedule. Returns the finished
     /// episode's info if this transition ended it.
-    fn transition(&mut self, next_obs: &[f32], reward: f64, terminated: bool, truncated: bool) -> Option<EpisodeInfo> {
+    fn transition(&mut self, next_obs: &[f32], reward: f64, terminated: bool, truncated: bool) -> Result<Option<EpisodeInfo>> {
         self.agent.store(next_obs, reward, terminated);
         if self.agent.update() {
             self.search.record_gradient(&self.agent.td3.actor_grad);
+        }
+        // Debug builds check the state after every update (an internal overflow is a bug to
+        // see at the update that caused it); release builds check it before every save.
+        if cfg!(debug_assertions) {
+            self.check_state()?;
         }
         let cfg = &self.agent.cfg;
         if cfg.variant != Variant::Td3 && schedule::is_due(self.agent.stats.env_steps, cfg.search_start, cfg.search_period) {
             self.search.due = true;
         }
-        (terminated || truncated).then(|| self.agent.end_episode(terminated))
+        Ok((terminated || truncated).then(|| self.agent.end_episode(terminated)))
     }
 
     /// Library-driven training for `n_steps` transitions (Algorithm 1). `on_episode` is
@@ -72,12 +103,16 @@ impl Learner {
     /// `ErrorKind::Interrupted`). Rounds that fall due run at once through `env`.
     pub fn train(&mut self, env: &mut dyn Env, n_steps: u64, on_episode: &mut dyn FnMut(&EpisodeInfo) -> bool) -> Result<()> {
         self.agent.check_env(env)?;
+        if self.agent.cfg.search_mode == SearchMode::Stream {
+            return self.train_stream(env, n_steps, on_episode);
+        }
         let mut obs64 = vec![0.0f64; self.agent.obs_dim];
         let mut act64 = vec![0.0f64; self.agent.act_dim];
         for _ in 0..n_steps {
             if self.agent.episode.is_none() {
                 let k = self.agent.episodes_started;
                 env.reset(self.agent.cfg.seed.wrapping_add(1_000_003u64.wrapping_mul(k)), &mut obs64)?;
+                crate::error::check_finite(&obs64, "observation from env reset")?;
                 self.agent.episodes_started += 1;
                 self.agent.begin_episode(to_f32(&obs64));
             }
@@ -89,7 +124,12 @@ impl Learner {
             for (d, s) in act64.iter_mut().zip(&a) {
                 *d = *s as f64;
             }
-            let out = match env.step(&act64, &mut obs64) {
+            // The env's outputs pass the same finite-as-f32 rule as tfms3_step's inputs.
+            let out = match env.step(&act64, &mut obs64).and_then(|o| {
+                crate::error::check_finite(&obs64, "observation from env step")?;
+                crate::error::check_finite_scalar(o.reward, "reward from env step")?;
+                Ok(o)
+            }) {
                 Ok(o) => o,
                 Err(e) => {
                     self.agent.rng_act = saved_rng;
@@ -98,7 +138,7 @@ impl Learner {
             };
             self.agent.episode.as_mut().unwrap().action = a;
             // Store, update, snapshot, schedule.
-            let done = self.transition(&to_f32(&obs64), out.reward, out.terminated, out.truncated);
+            let done = self.transition(&to_f32(&obs64), out.reward, out.terminated, out.truncated)?;
             let mut keep_going = done.is_none_or(|info| on_episode(&info));
             // Round.
             if self.search.due {
@@ -117,6 +157,38 @@ impl Learner {
         Ok(())
     }
 
+    /// Library-driven training in stream mode: `env` is driven as one live stream through
+    /// `step`, exactly as a co-simulation host would (one reset per episode, never a reset of
+    /// the library's own), so rounds happen on the stream. `n_steps` counts training steps;
+    /// candidate steps come on top. `on_episode` sees training episodes only.
+    fn train_stream(&mut self, env: &mut dyn Env, n_steps: u64, on_episode: &mut dyn FnMut(&EpisodeInfo) -> bool) -> Result<()> {
+        let target = self.agent.stats.env_steps.saturating_add(n_steps);
+        let mut obs64 = vec![0.0f64; self.agent.obs_dim];
+        let mut act = vec![0.0f64; self.agent.act_dim];
+        if let Some(ep) = &self.agent.episode {
+            // Continue the episode in progress (its last action is the one to apply).
+            for (d, s) in act.iter_mut().zip(&ep.action) {
+                *d = *s as f64;
+            }
+        }
+        while self.agent.stats.env_steps < target {
+            if self.agent.episode.is_none() {
+                let k = self.agent.episodes_started;
+                env.reset(self.agent.cfg.seed.wrapping_add(1_000_003u64.wrapping_mul(k)), &mut obs64)?;
+                self.agent.episodes_started += 1;
+                self.step(&obs64, 0.0, false, false, &mut act)?;
+                continue;
+            }
+            let out = env.step(&act, &mut obs64)?;
+            if let Some(info) = self.step(&obs64, out.reward, out.terminated, out.truncated, &mut act)? {
+                if !info.candidate && !on_episode(&info) {
+                    return Err(Error::interrupted("stopped by the episode callback"));
+                }
+            }
+        }
+        Ok(())
+    }
+
     /// Co-simulation step. See `tfms3_step` in the header for the exact protocol.
     /// Validates everything before changing anything.
     pub fn step(
@@ -129,30 +201,108 @@ impl Learner {
     ) -> Result<Option<EpisodeInfo>> {
         self.agent.check_obs(obs)?;
         self.agent.check_action_len(action_out.len())?;
-        if !reward.is_finite() {
-            return Err(Error::non_finite(format!("reward is {reward} (must be finite)")));
-        }
+        crate::error::check_finite_scalar(reward, "reward")?;
         let o = to_f32(obs);
+        if self.agent.episode.is_none() && (terminated || truncated) {
+            return Err(Error::invalid(
+                "the first call of an episode passes the reset observation with terminated = truncated = false",
+            ));
+        }
+        if self.search.stream.is_some() {
+            return self.stream_step(o, reward, terminated, truncated, action_out);
+        }
         if self.agent.episode.is_none() {
-            if terminated || truncated {
-                return Err(Error::invalid(
-                    "the first call of an episode passes the reset observation with terminated = truncated = false",
-                ));
-            }
             let a = self.agent.explore(&o);
             write_action(action_out, &a);
             self.agent.episode = Some(Episode { obs: o, action: a, ret: 0.0, len: 0 });
             return Ok(None);
         }
-        let done = self.transition(&o, reward, terminated, truncated);
+        let done = self.transition(&o, reward, terminated, truncated)?;
+        // Streaming search: a due round begins at the end of the training episode (windows:
+        // at once), and the next action is then the first candidate's.
+        let stream = self.agent.cfg.search_mode == SearchMode::Stream;
+        if stream && self.search.due && (done.is_some() || self.agent.cfg.stream_window > 0) {
+            self.search.begin_stream_round(&self.agent)?;
+        }
         if done.is_some() {
             action_out.fill(0.0);
+        } else if let Some(sr) = &self.search.stream {
+            let a = self.agent.act_params(&sr.theta().to_vec(), &o);
+            write_action(action_out, &a);
+            self.agent.episode.as_mut().unwrap().action = a;
         } else {
             let a = self.agent.explore(&o);
             write_action(action_out, &a);
             self.agent.episode.as_mut().unwrap().action = a;
         }
         Ok(done)
+    }
+
+    /// `step` while a streaming round is in progress (`crate::search::stream`): the
+    /// candidate acts deterministically, its transitions are search steps, an ended
+    /// evaluation reports J and moves to the next candidate, the last one ends the round.
+    fn stream_step(
+        &mut self,
+        o: Vec<f32>,
+        reward: f64,
+        terminated: bool,
+        truncated: bool,
+        action_out: &mut [f64],
+    ) -> Result<Option<EpisodeInfo>> {
+        let theta = self.search.stream.as_ref().unwrap().theta().to_vec();
+        if self.agent.episode.is_none() {
+            // The reset observation of a candidate episode.
+            let a = self.agent.act_params(&theta, &o);
+            write_action(action_out, &a);
+            self.agent.episode = Some(Episode { obs: o, action: a, ret: 0.0, len: 0 });
+            return Ok(None);
+        }
+        let cfg = &self.agent.cfg;
+        let (push, critic, window) = (cfg.stream_store, cfg.stream_critic_updates, cfg.stream_window);
+        self.agent.store_search(&o, reward, terminated, push);
+        if critic {
+            self.agent.critic_update();
+        }
+        let sr = self.search.stream.as_mut().unwrap();
+        sr.ret += reward;
+        sr.len += 1;
+        sr.steps += 1;
+        let ended = terminated || truncated;
+        let evaluated = if window > 0 { sr.len >= window || terminated } else { ended };
+        let mut round_over = false;
+        if evaluated {
+            round_over = self.search.stream_evaluation_done(&mut self.agent)?.is_some();
+        }
+        let info = if ended {
+            let ep = self.agent.episode.take().unwrap();
+            action_out.fill(0.0);
+            Some(EpisodeInfo {
+                episode_return: ep.ret,
+                length: ep.len,
+                terminated,
+                stats: self.agent.stats,
+                candidate: true,
+            })
+        } else {
+            let a = match (&self.search.stream, round_over) {
+                (Some(sr), false) => {
+                    let theta = sr.theta().to_vec();
+                    self.agent.act_params(&theta, &o)
+                }
+                // Window mode: the round ended mid-episode, training resumes on this step.
+                _ => self.agent.explore(&o),
+            };
+            write_action(action_out, &a);
+            self.agent.episode.as_mut().unwrap().action = a;
+            None
+        };
+        Ok(info)
+    }
+
+    /// Where a co-simulation stream is: None while training, else (round number, candidate
+    /// index, candidates in the round, return of the evaluation in progress).
+    pub fn stream_position(&self) -> Option<(u64, usize, usize, f64)> {
+        self.search.stream.as_ref().map(|sr| (sr.index, sr.candidate(), sr.candidates(), sr.ret))
     }
 
     /// Run one search round now (co-simulation mode, or on request) with rollouts in `env`.
@@ -171,8 +321,12 @@ impl Learner {
         self.agent.evaluate(env, episodes, seed)
     }
 
-    /// Abandon the episode in progress (nothing is stored).
+    /// Abandon the episode in progress (nothing more is stored). During a streaming round the
+    /// candidate's evaluation in progress is discarded and repeated.
     pub fn reset_episode(&mut self) {
+        if let Some(sr) = self.search.stream.as_mut() {
+            sr.restart_evaluation();
+        }
         self.agent.reset_episode()
     }
 }

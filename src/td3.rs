@@ -145,12 +145,20 @@ impl Td3 {
 
     /// One TD3 training iteration on a sampled batch. Returns true when the actor (and the
     /// targets) were updated; the actor's gradient is then in `self.actor_grad`.
-    pub fn train_step(&mut self, b: &Batch, rng: &mut Rng) -> bool {
-        self.total_it += 1;
+    /// One critic update alone (the streaming search's `stream_critic_updates`: the actor
+    /// stays fixed while candidates are evaluated). Not counted in `total_it`, so the actor's
+    /// delayed-update phase is unchanged.
+    pub fn critic_step(&mut self, b: &Batch, rng: &mut Rng) {
+        let mut ws = std::mem::take(&mut self.ws);
+        self.update_critics(b, rng, &mut ws);
+        self.ws = ws;
+    }
+
+    /// The critics' TD3 step: the clipped double-Q target and one Adam step on both critics.
+    fn update_critics(&mut self, b: &Batch, rng: &mut Rng, ws: &mut Workspace) {
         let n = b.n;
         let (od, ad) = (self.obs_dim, self.act_dim);
         let nc = self.critic_net.n_params;
-        let mut ws = std::mem::take(&mut self.ws);
 
         // ---- critic target (no gradients) ----
         self.actor_net.forward(&self.actor_target, &b.next_obs, n, &mut ws.tape_a);
@@ -190,7 +198,13 @@ impl Td3 {
             self.critic_net.backward(params, tape, &ws.dq, Some(g), None);
         }
         self.critic_opt.step(&mut self.critic, &self.critic_grad);
+    }
 
+    pub fn train_step(&mut self, b: &Batch, rng: &mut Rng) -> bool {
+        self.total_it += 1;
+        let mut ws = std::mem::take(&mut self.ws);
+        self.update_critics(b, rng, &mut ws);
+        let (n, od, ad, nc) = (b.n, self.obs_dim, self.act_dim, self.critic_net.n_params);
         let actor_updated = self.total_it % self.policy_delay == 0;
         if actor_updated {
             // ---- actor update: maximise Q1(s, pi(s)) ----

@@ -245,15 +245,17 @@ fn checkpoint_keeps_the_gradient_history() {
         v.extend_from_slice(&crc32fast::hash(payload).to_le_bytes());
         v
     };
-    // A version 2 payload: no trailing held-out counter; version 1: neither counter.
-    let b2 = tfms3::checkpoint::parse_file(&framed(2, &f[20..f.len() - 4 - 8])).unwrap();
+    // A version 3 payload: no stream-round byte; 2: no held-out counter either; 1: neither counter.
+    let b3 = tfms3::checkpoint::parse_file(&framed(3, &f[20..f.len() - 4 - 1])).unwrap();
+    assert_eq!((b3.stats().diagnostic_env_steps, b3.stats().holdout_env_steps), (1234, 5678));
+    let b2 = tfms3::checkpoint::parse_file(&framed(2, &f[20..f.len() - 4 - 1 - 8])).unwrap();
     assert_eq!((b2.stats().diagnostic_env_steps, b2.stats().holdout_env_steps), (1234, 0));
-    let mut v1 = framed(1, &f[20..f.len() - 4 - 16]);
+    let mut v1 = framed(1, &f[20..f.len() - 4 - 1 - 16]);
     let b1 = tfms3::checkpoint::parse_file(&v1).unwrap();
     assert_eq!((b1.stats().diagnostic_env_steps, b1.stats().holdout_env_steps), (0, 0));
     assert_eq!(b1.agent.td3.actor, a2.agent.td3.actor);
-    v1[8] = 4; // a version from the future is refused
-    assert!(tfms3::checkpoint::parse_file(&v1).err().unwrap().message.contains("version 4"));
+    v1[8] = 5; // a version from the future is refused
+    assert!(tfms3::checkpoint::parse_file(&v1).err().unwrap().message.contains("version 5"));
     std::fs::remove_dir_all(&dir).ok();
 }
 

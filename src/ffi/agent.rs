@@ -292,8 +292,10 @@ pub struct tfms3_step_info {
     /// This call ended the episode (terminated or truncated); `action_out` was zeroed and
     /// the next call must pass the reset observation of a new episode.
     pub episode_done: bool,
-    /// A search round is due (Algorithm 1's schedule): call `tfms3_search_round`, typically
-    /// with a separate env instance. Stays set until a round runs.
+    /// A search round is due (Algorithm 1's schedule). `search_mode = rollout`: call
+    /// `tfms3_search_round`, typically with a separate env instance; stays set until a round
+    /// runs. `search_mode = stream`: nothing to do, the round starts on the stream at the end
+    /// of the episode (at once with `stream_window`) and `phase` says so.
     pub search_due: bool,
     /// Training env steps taken so far.
     pub env_steps: u64,
@@ -301,7 +303,26 @@ pub struct tfms3_step_info {
     pub episode_return: f64,
     /// Length of the episode in progress (or of the one that just ended).
     pub episode_length: u64,
+    /// `TFMS3_PHASE_TRAINING`, or `TFMS3_PHASE_CANDIDATE` while a streaming round
+    /// (`search_mode = stream`) evaluates a candidate: the returned action is then that
+    /// candidate's, deterministic, without exploration noise.
+    pub phase: u32,
+    /// The streaming round in progress (1 = the run's first round); 0 while training.
+    pub round: u64,
+    /// Index of the candidate being evaluated (0-based) of `candidates`; 0 while training.
+    pub candidate: u32,
+    /// Candidates in the round (K + T); 0 while training.
+    pub candidates: u32,
+    /// Return of the candidate's evaluation in progress (episode or `stream_window`); 0
+    /// while training. On the step that ends an evaluation, these fields already describe
+    /// the next candidate (the ended episode's return is `episode_return`).
+    pub candidate_return: f64,
 }
+
+/// `tfms3_step_info.phase`: training (exploration actions, TD3 updates).
+pub const TFMS3_PHASE_TRAINING: u32 = 0;
+/// `tfms3_step_info.phase`: a streaming round is evaluating a candidate.
+pub const TFMS3_PHASE_CANDIDATE: u32 = 1;
 
 /// Co-simulation mode: the host drives the environment, one call per transition.
 ///
@@ -314,6 +335,10 @@ pub struct tfms3_step_info {
 ///   stored (terminated: no bootstrap; truncated: bootstrap), `action_out` is zeroed and
 ///   `info_out->episode_done` is set. The next call starts a new episode (reset obs).
 /// * `tfms3_episode_reset` abandons an episode in progress without storing anything.
+/// * `search_mode = stream`: when a round is due it runs on this stream (see the README's
+///   streaming protocol): for the next K + T candidate evaluations the returned actions are
+///   the candidates' (`info_out->phase = TFMS3_PHASE_CANDIDATE`), then the actor takes the
+///   best and training resumes. The library never resets or steps an env of its own.
 ///
 /// Bad input (NULL, wrong `obs_dim`/`act_dim`, non-finite obs or reward) gives an error
 /// status and changes nothing. `info_out` may be NULL.
@@ -339,12 +364,18 @@ pub unsafe extern "C" fn tfms3_step(
         let done = a.learner.step(o, reward, terminated, truncated, out)?;
         if let Some(info) = info_out.as_mut() {
             let ag = &a.learner.agent;
+            let pos = a.learner.stream_position();
             *info = tfms3_step_info {
                 episode_done: done.is_some(),
                 search_due: a.learner.search_due(),
                 env_steps: ag.stats.env_steps,
                 episode_return: done.map(|d| d.episode_return).or(ag.episode.as_ref().map(|e| e.ret)).unwrap_or(0.0),
                 episode_length: done.map(|d| d.length).or(ag.episode.as_ref().map(|e| e.len)).unwrap_or(0),
+                phase: if pos.is_some() { TFMS3_PHASE_CANDIDATE } else { TFMS3_PHASE_TRAINING },
+                round: pos.map_or(0, |p| p.0),
+                candidate: pos.map_or(0, |p| p.1 as u32),
+                candidates: pos.map_or(0, |p| p.2 as u32),
+                candidate_return: pos.map_or(0.0, |p| p.3),
             };
         }
         Ok(())

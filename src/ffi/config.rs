@@ -3,7 +3,7 @@
 //! may fill it by hand, so every conversion into the core validates.
 
 use super::{cstr, guard, out_ref, tfms3_status, write_str};
-use crate::config::{Accept, Choice, Config, Device, SurrogateKind, Variant, MAX_HIDDEN_LAYERS, MAX_PATH_BYTES};
+use crate::config::{Accept, Choice, Config, Device, SearchMode, SurrogateKind, Variant, MAX_HIDDEN_LAYERS, MAX_PATH_BYTES};
 use crate::error::{Error, Result};
 use std::ffi::c_char;
 
@@ -32,6 +32,11 @@ pub const TFMS3_SURROGATE_PFN: u32 = 2;
 pub const TFMS3_ACCEPT_BEST: u32 = 0;
 /// `accept`: take it only if its held-out mean beats the base policy's.
 pub const TFMS3_ACCEPT_VALIDATED: u32 = 1;
+
+/// `search_mode`: candidates rolled out by the library in a second env (default).
+pub const TFMS3_SEARCH_MODE_ROLLOUT: u32 = 0;
+/// `search_mode`: candidates evaluated on the live `tfms3_step` stream, one per episode.
+pub const TFMS3_SEARCH_MODE_STREAM: u32 = 1;
 
 /// `tabpfn_device`: the pure-Rust forward on the CPU.
 pub const TFMS3_DEVICE_CPU: u32 = 0;
@@ -133,9 +138,26 @@ pub struct tfms3_config {
     /// `search_to_replay`: 1 = the K + T search rollouts' transitions go into the replay
     /// buffer (the paper discards them; held-out and diagnostic episodes never do) (0).
     pub search_to_replay: u32,
+    /// `search_mode`: one of `TFMS3_SEARCH_MODE_*` ("rollout", "stream"); default rollout.
+    pub search_mode: u32,
+    /// `stream_window`: stream mode, W steps per candidate evaluation instead of an episode (0).
+    pub stream_window: u64,
+    /// `stream_store`: stream mode, 1 = candidate transitions go into the replay buffer (1).
+    pub stream_store: u32,
+    /// `stream_critic_updates`: stream mode, 1 = the critics keep training during a round (0).
+    pub stream_critic_updates: u32,
 }
 
 const _: () = assert!(TFMS3_MAX_HIDDEN == MAX_HIDDEN_LAYERS && TFMS3_PATH_MAX == MAX_PATH_BYTES + 1);
+
+/// A C boolean field: 0 or 1, anything else is refused (not silently truthy).
+fn flag(key: &str, v: u32) -> Result<bool> {
+    match v {
+        0 => Ok(false),
+        1 => Ok(true),
+        v => Err(Error::invalid(format!("{key}: {v} must be 0 or 1"))),
+    }
+}
 
 /// A C enum value (`TFMS3_VARIANT_*` etc.) as the core enum: the values are the
 /// positions in the core's name list (a test checks the constants).
@@ -186,11 +208,11 @@ impl TryFrom<&tfms3_config> for Config {
                 1 => true,
                 v => return Err(Error::invalid(format!("common_seed: {v} must be 0 or 1"))),
             },
-            search_to_replay: match c.search_to_replay {
-                0 => false,
-                1 => true,
-                v => return Err(Error::invalid(format!("search_to_replay: {v} must be 0 or 1"))),
-            },
+            search_to_replay: flag("search_to_replay", c.search_to_replay)?,
+            search_mode: choice::<SearchMode>("search_mode", c.search_mode)?,
+            stream_window: c.stream_window,
+            stream_store: flag("stream_store", c.stream_store)?,
+            stream_critic_updates: flag("stream_critic_updates", c.stream_critic_updates)?,
             accept: choice::<Accept>("accept", c.accept)?,
             tabpfn_model: String::from_utf8(path).map_err(|_| Error::invalid("tabpfn_model: path is not valid UTF-8"))?,
             tabpfn_device: match c.tabpfn_device {
@@ -218,6 +240,10 @@ impl From<&Config> for tfms3_config {
             surrogate: c.surrogate.index() as u32,
             common_seed: c.common_seed as u32,
             search_to_replay: c.search_to_replay as u32,
+            search_mode: c.search_mode.index() as u32,
+            stream_window: c.stream_window,
+            stream_store: c.stream_store as u32,
+            stream_critic_updates: c.stream_critic_updates as u32,
             accept: c.accept.index() as u32,
             tabpfn_model,
             tabpfn_device: match c.tabpfn_device {
@@ -331,6 +357,8 @@ mod tests {
         assert_eq!(TFMS3_SURROGATE_PFN as usize, SurrogateKind::Pfn.index());
         assert_eq!(TFMS3_ACCEPT_BEST as usize, Accept::Best.index());
         assert_eq!(TFMS3_ACCEPT_VALIDATED as usize, Accept::Validated.index());
+        assert_eq!(TFMS3_SEARCH_MODE_ROLLOUT as usize, SearchMode::Rollout.index());
+        assert_eq!(TFMS3_SEARCH_MODE_STREAM as usize, SearchMode::Stream.index());
     }
 
     #[test]

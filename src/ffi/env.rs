@@ -118,9 +118,7 @@ impl Env for CEnv<'_> {
             return Err(Error::callback(format!("env step callback returned {rc}")));
         }
         check_finite(obs, "observation from env step")?;
-        if !out.reward.is_finite() {
-            return Err(Error::non_finite(format!("reward from env step is {}", out.reward)));
-        }
+        crate::error::check_finite_scalar(out.reward, "reward from env step")?;
         Ok(out)
     }
 }

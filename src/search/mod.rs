@@ -8,7 +8,9 @@
 //! * [`search_round`]: one round of Algorithm 2 over a rollout closure, its variants and log
 //!   (needs no agent and no environment);
 //! * [`schedule`]: when rounds happen (Algorithm 1);
-//! * [`state`]: the learner's search state, and a round run against the agent's rollouts.
+//! * [`state`]: the learner's search state, and a round run against the agent's rollouts;
+//! * [`stream`]: a round on the live `tfms3_step` stream (`search_mode = stream`), one
+//!   candidate per episode, for hosts with a single plant.
 
 pub mod gp;
 pub mod gradient_history;
@@ -16,6 +18,7 @@ pub mod sampler;
 pub mod schedule;
 pub mod search_round;
 pub mod state;
+pub mod stream;
 pub mod subspace;
 pub mod tabpfn;
 

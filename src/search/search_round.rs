@@ -236,148 +236,257 @@ fn argmax(v: &[f64]) -> Option<usize> {
     best
 }
 
-/// Run one round (see the module docs). `rollout(theta)` returns J(theta).
+/// Run one round (see the module docs). `rollout(theta)` returns J(theta). The round is a
+/// [`RoundMachine`] driven to its end with the closure as J: the streaming mode drives the same
+/// machine one candidate per episode of the live environment, so both modes search the same way.
 pub fn run_round(
     params: &SearchParams,
     basis: &Subspace,
     theta_base: &[f32],
-    surrogate: Option<&mut dyn Surrogate>,
+    mut surrogate: Option<&mut dyn Surrogate>,
     rng: &mut Rng,
     rollout: &mut dyn FnMut(&[f32]) -> Result<f64>,
 ) -> Result<RoundOutcome> {
-    let t_start = Instant::now();
-    params.validate()?;
-    let d = basis.dim();
-    let r = basis.rank();
-    if theta_base.len() != d {
-        return Err(Error::dim(format!("search round: theta_base has {} values, the basis has dim {d}", theta_base.len())));
+    if params.needs_surrogate() && surrogate.is_none() {
+        return Err(Error::invalid(format!("search round: variant {} needs a surrogate", params.variant.name())));
     }
-    if r == 0 {
-        return Err(Error::state("search round: the subspace basis has no direction"));
-    }
-    let (n_init, n_guided) = params.split();
-    let mut out = RoundOutcome {
-        variant: params.variant,
-        surrogate: None,
-        rank: r,
-        requested_rank: basis.requested_rank(),
-        energy_fraction: basis.energy_fraction(),
-        rollouts: 0,
-        base_return: None,
-        y0: None,
-        y_best: None,
-        best_index: None,
-        z_best: vec![0.0; r],
-        theta_star: theta_base.to_vec(),
-        context_z: Vec::new(),
-        context_y: Vec::new(),
-        initial: n_init,
-        iterations: Vec::new(),
-        times: RoundTimes { svd_s: basis.seconds(), ..Default::default() },
-        holdout_base: None,
-        holdout_best: None,
-        accepted: None,
-        env_steps: 0,
-        screened: None,
-    };
-    if params.variant == Variant::Td3 {
-        out.times.total_s = t_start.elapsed().as_secs_f64() + out.times.svd_s;
-        return Ok(out);
-    }
-    if n_guided > 0 {
-        match surrogate.as_deref() {
-            Some(s) => out.surrogate = Some(s.name()),
-            None => {
-                return Err(Error::invalid(format!(
-                    "search round: variant {} needs a surrogate",
-                    params.variant.name()
-                )))
-            }
-        }
-    }
-    let sampler = GaussianSampler::new(params.sample_sigma, params.trust_radius)?;
-    let mut theta = vec![0.0f32; d];
-    let mut evaluate = |z: &[f64], times: &mut RoundTimes, count: &mut usize| -> Result<f64> {
+    let mut m = RoundMachine::new(params, basis.clone(), theta_base, rng.clone())?;
+    loop {
+        // A fresh reborrow each time (`as_deref_mut` would tie it to the whole loop).
+        let sur: Option<&mut dyn Surrogate> = match surrogate {
+            Some(ref mut s) => Some(&mut **s),
+            None => None,
+        };
+        let theta = match m.next_candidate(sur)? {
+            Some(theta) => theta.to_vec(),
+            None => break,
+        };
         let t = Instant::now();
-        basis.apply(theta_base, z, &mut theta)?;
         let y = rollout(&theta);
-        times.rollouts_s += t.elapsed().as_secs_f64();
-        *count += 1;
-        let y = y?;
-        if !y.is_finite() {
-            return Err(Error::non_finite(format!("search round: rollout {} returned {y} (must be finite)", *count - 1)));
-        }
-        Ok(y)
-    };
-
-    // Initial context (point 0 is z = 0).
-    let t = Instant::now();
-    let ctx = initial_context(&sampler, r, n_init, rng)?;
-    out.times.surrogate_s += t.elapsed().as_secs_f64();
-    for z in ctx.chunks_exact(r) {
-        let y = evaluate(z, &mut out.times, &mut out.rollouts)?;
-        out.context_z.extend_from_slice(z);
-        out.context_y.push(y);
+        m.out.times.rollouts_s += t.elapsed().as_secs_f64();
+        m.report(y?)?;
     }
-    out.base_return = out.context_y.first().copied();
-    let y0 = out.context_y.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
-    out.y0 = Some(y0);
+    let (out, r) = m.finish()?;
+    *rng = r;
+    Ok(out)
+}
 
-    // Surrogate-guided refinement.
-    if n_guided > 0 {
-        let sur = surrogate.expect("checked above");
-        let mut cand = Vec::with_capacity(params.candidates * r);
-        for _ in 0..n_guided {
+/// A guided candidate chosen and not yet evaluated.
+#[derive(Clone, Debug)]
+struct Pending {
+    center: Vec<f64>,
+    z: Vec<f64>,
+    predicted: f64,
+    predicted_std: Option<f64>,
+}
+
+/// One round of Algorithm 2 as a state machine: `next_candidate` gives the parameters to
+/// evaluate next (screening with the surrogate when a guided candidate is due), `report`
+/// takes their J, `finish` returns the outcome once every candidate of the budget has a J.
+/// The machine is deterministic given its inputs and the reported returns, so a round in
+/// progress is restored by replaying its returns (`crate::search::stream`).
+pub struct RoundMachine {
+    params: SearchParams,
+    sampler: GaussianSampler,
+    basis: Subspace,
+    theta_base: Vec<f32>,
+    rng: Rng,
+    /// The initial context's z (n_init x r), drawn at creation.
+    ctx: Vec<f64>,
+    n_init: usize,
+    n_guided: usize,
+    pending: Option<Pending>,
+    /// Whether the candidate handed out last is waiting for its J.
+    awaiting: bool,
+    theta: Vec<f32>,
+    t_start: Instant,
+    out: RoundOutcome,
+}
+
+impl RoundMachine {
+    /// Validate, and draw the initial context from `rng` (point 0 is z = 0).
+    pub fn new(params: &SearchParams, basis: Subspace, theta_base: &[f32], mut rng: Rng) -> Result<RoundMachine> {
+        let t_start = Instant::now();
+        params.validate()?;
+        let d = basis.dim();
+        let r = basis.rank();
+        if theta_base.len() != d {
+            return Err(Error::dim(format!("search round: theta_base has {} values, the basis has dim {d}", theta_base.len())));
+        }
+        if r == 0 {
+            return Err(Error::state("search round: the subspace basis has no direction"));
+        }
+        let (n_init, n_guided) = params.split();
+        let out = RoundOutcome {
+            variant: params.variant,
+            surrogate: None,
+            rank: r,
+            requested_rank: basis.requested_rank(),
+            energy_fraction: basis.energy_fraction(),
+            rollouts: 0,
+            base_return: None,
+            y0: None,
+            y_best: None,
+            best_index: None,
+            z_best: vec![0.0; r],
+            theta_star: theta_base.to_vec(),
+            context_z: Vec::new(),
+            context_y: Vec::new(),
+            initial: n_init,
+            iterations: Vec::new(),
+            times: RoundTimes { svd_s: basis.seconds(), ..Default::default() },
+            holdout_base: None,
+            holdout_best: None,
+            accepted: None,
+            env_steps: 0,
+            screened: None,
+        };
+        let sampler = GaussianSampler::new(params.sample_sigma, params.trust_radius)?;
+        // Drawing candidates counts as screening time (`surrogate_s`, added below).
+        let ctx = if params.variant != Variant::Td3 { initial_context(&sampler, r, n_init, &mut rng)? } else { Vec::new() };
+        let mut m = RoundMachine {
+            params: *params,
+            sampler,
+            basis,
+            theta_base: theta_base.to_vec(),
+            rng,
+            ctx,
+            n_init,
+            n_guided,
+            pending: None,
+            awaiting: false,
+            theta: vec![0.0; d],
+            t_start,
+            out,
+        };
+        m.out.times.surrogate_s += m.t_start.elapsed().as_secs_f64();
+        Ok(m)
+    }
+
+    /// Candidates per round (K + T; 0 for td3).
+    pub fn budget(&self) -> usize {
+        self.params.budget()
+    }
+
+    /// Candidates evaluated so far.
+    pub fn evaluated(&self) -> usize {
+        self.out.context_y.len()
+    }
+
+    /// The parameters theta_base + A z of the next candidate to evaluate, or None when the
+    /// round is complete. A guided candidate fits the surrogate on the context and screens N
+    /// candidates first. Calling it again before `report` returns the same candidate.
+    pub fn next_candidate(&mut self, surrogate: Option<&mut dyn Surrogate>) -> Result<Option<&[f32]>> {
+        if self.awaiting {
+            return Ok(Some(&self.theta));
+        }
+        let r = self.basis.rank();
+        let i = self.out.context_y.len();
+        if self.params.variant == Variant::Td3 || i >= self.n_init + self.n_guided {
+            return Ok(None);
+        }
+        let z: Vec<f64> = if i < self.n_init {
+            self.ctx[i * r..(i + 1) * r].to_vec()
+        } else {
+            let sur = match surrogate {
+                Some(s) => s,
+                None => {
+                    return Err(Error::invalid(format!("search round: variant {} needs a surrogate", self.params.variant.name())))
+                }
+            };
+            self.out.surrogate = Some(sur.name());
             let t = Instant::now();
-            sur.fit(&out.context_z, &out.context_y, r)?;
-            let c = argmax(&out.context_y).expect("context is not empty");
-            let center = out.context_z[c * r..(c + 1) * r].to_vec();
-            cand.clear();
-            sampler.sample_into(&center, params.candidates, rng, &mut cand)?;
+            sur.fit(&self.out.context_z, &self.out.context_y, r)?;
+            let c = argmax(&self.out.context_y).expect("context is not empty");
+            let center = self.out.context_z[c * r..(c + 1) * r].to_vec();
+            let mut cand = Vec::with_capacity(self.params.candidates * r);
+            self.sampler.sample_into(&center, self.params.candidates, &mut self.rng, &mut cand)?;
             let pred = sur.predict(&cand)?;
-            out.times.surrogate_s += t.elapsed().as_secs_f64();
-            if pred.mean.len() != params.candidates {
+            self.out.times.surrogate_s += t.elapsed().as_secs_f64();
+            if pred.mean.len() != self.params.candidates {
                 return Err(Error::dim(format!(
                     "search round: surrogate '{}' returned {} predictions for {} candidates",
                     sur.name(),
                     pred.mean.len(),
-                    params.candidates
+                    self.params.candidates
                 )));
             }
             crate::error::check_finite(&pred.mean, "surrogate prediction")?;
-            let i = argmax(&pred.mean).expect("candidates >= 1");
-            if out.screened.is_none() {
-                out.screened = Some(Screened {
-                    iteration: out.iterations.len(),
-                    context_rows: out.context_y.len(),
-                    candidates: cand.clone(),
-                    mean: pred.mean.clone(),
-                    std: pred.std.clone(),
+            let k = argmax(&pred.mean).expect("candidates >= 1");
+            let z = cand[k * r..(k + 1) * r].to_vec();
+            let predicted_std = pred.std.as_ref().and_then(|s| s.get(k).copied());
+            let predicted = pred.mean[k];
+            if self.out.screened.is_none() {
+                self.out.screened = Some(Screened {
+                    iteration: self.out.iterations.len(),
+                    context_rows: self.out.context_y.len(),
+                    candidates: cand,
+                    mean: pred.mean,
+                    std: pred.std,
                 });
             }
-            let z = cand[i * r..(i + 1) * r].to_vec();
-            let y = evaluate(&z, &mut out.times, &mut out.rollouts)?;
-            out.context_z.extend_from_slice(&z);
-            out.context_y.push(y);
-            out.iterations.push(IterationRecord {
-                center,
-                z,
-                predicted: pred.mean[i],
-                predicted_std: pred.std.as_ref().and_then(|s| s.get(i).copied()),
+            self.pending = Some(Pending { center, z: z.clone(), predicted, predicted_std });
+            z
+        };
+        let t = Instant::now();
+        self.basis.apply(&self.theta_base, &z, &mut self.theta)?;
+        self.out.times.rollouts_s += t.elapsed().as_secs_f64();
+        self.out.context_z.extend_from_slice(&z);
+        self.awaiting = true;
+        Ok(Some(&self.theta))
+    }
+
+    /// J of the candidate `next_candidate` handed out last. A non-finite J is an error (the
+    /// candidate stays pending).
+    pub fn report(&mut self, y: f64) -> Result<()> {
+        if !self.awaiting {
+            return Err(Error::state("search round: report without a candidate waiting for its return"));
+        }
+        let n = self.out.context_y.len();
+        if !y.is_finite() {
+            return Err(Error::non_finite(format!("search round: rollout {n} returned {y} (must be finite)")));
+        }
+        self.awaiting = false;
+        self.out.rollouts += 1;
+        self.out.context_y.push(y);
+        if n + 1 == self.n_init {
+            self.out.base_return = self.out.context_y.first().copied();
+            self.out.y0 = Some(self.out.context_y.iter().cloned().fold(f64::NEG_INFINITY, f64::max));
+        }
+        if let Some(p) = self.pending.take() {
+            let y0 = self.out.y0.expect("the initial context comes first");
+            self.out.iterations.push(IterationRecord {
+                center: p.center,
+                z: p.z,
+                predicted: p.predicted,
+                predicted_std: p.predicted_std,
                 actual: y,
                 delta_y: y - y0,
             });
         }
+        Ok(())
     }
 
-    // Best of the whole context.
-    let b = argmax(&out.context_y).expect("context is not empty");
-    out.best_index = Some(b);
-    out.y_best = Some(out.context_y[b]);
-    out.z_best = out.context_z[b * r..(b + 1) * r].to_vec();
-    basis.apply(theta_base, &out.z_best, &mut out.theta_star)?;
-    out.times.total_s = t_start.elapsed().as_secs_f64() + out.times.svd_s;
-    Ok(out)
+    /// The outcome (best of the whole context) and the RNG after the round.
+    pub fn finish(mut self) -> Result<(RoundOutcome, Rng)> {
+        if self.params.variant != Variant::Td3 {
+            if self.awaiting || self.out.context_y.len() < self.n_init + self.n_guided {
+                return Err(Error::state(format!(
+                    "search round: finished with {} of {} candidates evaluated",
+                    self.out.context_y.len(),
+                    self.n_init + self.n_guided
+                )));
+            }
+            let r = self.basis.rank();
+            let b = argmax(&self.out.context_y).expect("context is not empty");
+            self.out.best_index = Some(b);
+            self.out.y_best = Some(self.out.context_y[b]);
+            self.out.z_best = self.out.context_z[b * r..(b + 1) * r].to_vec();
+            self.basis.apply(&self.theta_base, &self.out.z_best, &mut self.out.theta_star)?;
+        }
+        self.out.times.total_s = self.t_start.elapsed().as_secs_f64() + self.out.times.svd_s;
+        Ok((self.out, self.rng))
+    }
 }
 
 pub(crate) fn num(x: f64) -> String {

@@ -44,14 +44,28 @@ use std::time::Instant;
 
 /// What the round log adds to a `RoundOutcome`: the round's reset seed (the first of its common
 /// seeds), every singular value of G (the basis' energy: `energy_fraction`), the diagnostic.
-struct RoundExtra {
-    round_seed: u64,
-    singular_values: Vec<f64>,
-    diagnostic: Option<String>,
+pub(crate) struct RoundExtra {
+    pub(crate) round_seed: u64,
+    pub(crate) singular_values: Vec<f64>,
+    pub(crate) diagnostic: Option<String>,
     /// The first reset seed of the held-out check (None when it is off).
-    holdout_seed: Option<u64>,
+    pub(crate) holdout_seed: Option<u64>,
     /// Held-out steps of this round outside the search budget (accept = best).
-    holdout_env_steps: u64,
+    pub(crate) holdout_env_steps: u64,
+}
+
+/// What `start_round` hands to a round.
+pub(crate) struct RoundStart {
+    pub(crate) basis: Subspace,
+    pub(crate) params: SearchParams,
+    pub(crate) theta_base: Vec<f32>,
+    /// The search RNG after the round's two seed draws (the candidates come from it).
+    pub(crate) rng: Rng,
+    /// The round's common reset seed (rollout mode).
+    pub(crate) round_seed: u64,
+    /// The first fresh reset seed (rollout mode, common_seed off).
+    pub(crate) fresh_seed: u64,
+    pub(crate) t0: Instant,
 }
 
 /// The search half of a learner. Saved in checkpoints: the RNG, the due flag and the
@@ -68,6 +82,8 @@ pub struct SearchState {
     pub log_path: Option<std::path::PathBuf>,
     gp: GpSurrogate,
     tabpfn: Option<crate::search::tabpfn::TabpfnSurrogate>,
+    /// The streaming round in progress (`search_mode = stream`), saved in checkpoints.
+    pub stream: Option<crate::search::stream::StreamRound>,
 }
 
 impl SearchState {
@@ -85,6 +101,7 @@ impl SearchState {
             log_path: None,
             gp: GpSurrogate::default(),
             tabpfn: None,
+            stream: None,
         }
     }
 
@@ -149,6 +166,16 @@ impl SearchState {
         self.tabpfn.as_ref().map(|t| &t.weights)
     }
 
+    pub(crate) fn surrogate_for(&mut self, cfg: &Config) -> Result<&mut dyn Surrogate> {
+        self.surrogate(cfg)
+    }
+
+    /// Log a round that could not run (too few snapshots), as `{"env_step", "skipped"}`.
+    pub(crate) fn log_skip(&self, agent: &Agent, why: &str) {
+        let line = format!("{{\"env_step\":{},\"skipped\":{}}}\n", agent.stats.env_steps, json_string(why));
+        let _ = self.append_log(&line);
+    }
+
     fn surrogate(&mut self, cfg: &Config) -> Result<&mut dyn Surrogate> {
         match cfg.surrogate {
             SurrogateKind::Gp => Ok(&mut self.gp),
@@ -159,9 +186,11 @@ impl SearchState {
         }
     }
 
-    /// Run one round now (Algorithm 2 with the agent's rollouts as J).
-    pub fn run_round(&mut self, agent: &mut Agent, env: &mut dyn Env) -> Result<RoundOutcome> {
-        let cfg = agent.cfg.clone();
+    /// What every round starts from (both modes): the checks, the basis of G, theta_base and
+    /// the search RNG after the round's seed draws. Changes nothing but the due flag (cleared
+    /// when the round cannot run yet).
+    pub(crate) fn start_round(&mut self, agent: &Agent) -> Result<RoundStart> {
+        let cfg = &agent.cfg;
         if cfg.variant == Variant::Td3 {
             return Err(Error::state("variant td3 has no search round (set variant to tfms3, oneshot or random)"));
         }
@@ -182,12 +211,62 @@ impl SearchState {
         let t0 = Instant::now();
         let basis =
             Subspace::from_history(self.grad_history.as_ref().unwrap(), cfg.subspace_rank as usize, SubspaceMethod::Gram)?;
-        let params = SearchParams::from_config(&cfg);
-        let theta_base = agent.td3.actor.clone();
         let mut rng = self.rng.clone();
-        let episodes = cfg.episodes_per_candidate as u64;
         let round_seed = rng.next_u64() >> 1;
-        let mut fresh_seed = rng.next_u64() >> 1;
+        let fresh_seed = rng.next_u64() >> 1;
+        Ok(RoundStart {
+            basis,
+            params: SearchParams::from_config(cfg),
+            theta_base: agent.td3.actor.clone(),
+            rng,
+            round_seed,
+            fresh_seed,
+            t0,
+        })
+    }
+
+    /// The end of every round (both modes): the accept rule, theta* into the actor, the
+    /// search RNG, the counters, the due flag and the log line.
+    pub(crate) fn commit_round(
+        &mut self,
+        agent: &mut Agent,
+        outcome: &mut RoundOutcome,
+        rng: Rng,
+        t0: Instant,
+        extra: &RoundExtra,
+    ) -> Result<()> {
+        let accepted = match agent.cfg.accept {
+            Accept::Validated => matches!((outcome.holdout_base, outcome.holdout_best), (Some(b), Some(s)) if s > b),
+            Accept::Best => true,
+        };
+        outcome.accepted = Some(accepted);
+        // The log line first: if it cannot be written the round fails and changes nothing but
+        // the steps it spent (the header's promise for a failed call).
+        agent.stats.search_rounds += 1;
+        let wall = t0.elapsed().as_secs_f64();
+        if let Err(e) = self.log(agent, outcome, wall, extra) {
+            agent.stats.search_rounds -= 1;
+            return Err(e);
+        }
+        if accepted {
+            agent.td3.actor.copy_from_slice(&outcome.theta_star);
+        }
+        self.rng = rng;
+        self.due = false;
+        Ok(())
+    }
+
+    /// Run one round now (Algorithm 2 with the agent's rollouts as J).
+    pub fn run_round(&mut self, agent: &mut Agent, env: &mut dyn Env) -> Result<RoundOutcome> {
+        let cfg = agent.cfg.clone();
+        if cfg.search_mode == crate::config::SearchMode::Stream {
+            return Err(Error::state(
+                "search_mode = stream: rounds run on the tfms3_step stream itself (one candidate per episode); \
+                 tfms3_search_round needs search_mode = rollout",
+            ));
+        }
+        let RoundStart { basis, params, theta_base, mut rng, round_seed, mut fresh_seed, t0 } = self.start_round(agent)?;
+        let episodes = cfg.episodes_per_candidate as u64;
         let common = cfg.common_seed;
         let steps_before = agent.stats.search_env_steps;
         let sur: Option<&mut dyn Surrogate> = if params.needs_surrogate() { Some(self.surrogate(&cfg)?) } else { None };
@@ -271,20 +350,8 @@ impl SearchState {
             }
             _ => None,
         };
-        let accepted = match cfg.accept {
-            Accept::Validated => matches!((outcome.holdout_base, outcome.holdout_best), (Some(b), Some(s)) if s > b),
-            Accept::Best => true,
-        };
-        outcome.accepted = Some(accepted);
         outcome.env_steps = spent;
-        if accepted {
-            agent.td3.actor.copy_from_slice(&outcome.theta_star);
-        }
-        self.rng = rng;
         agent.stats.search_env_steps = steps_before + spent;
-        agent.stats.search_rounds += 1;
-        self.due = false;
-        let wall = t0.elapsed().as_secs_f64();
         let extra = RoundExtra {
             round_seed,
             singular_values: basis.all_singular_values().to_vec(),
@@ -292,7 +359,7 @@ impl SearchState {
             holdout_seed,
             holdout_env_steps: measured,
         };
-        self.log(agent, &outcome, wall, &extra)?;
+        self.commit_round(agent, &mut outcome, rng, t0, &extra)?;
         Ok(outcome)
     }
 
@@ -384,7 +451,7 @@ impl SearchState {
                 ",\"round\":{},\"round_env_steps\":{},\"train_env_steps\":{},\"search_env_steps\":{},\
                  \"episodes_per_candidate\":{},\"common_seed\":{},\"wall_s\":{wall:?},\"round_seed\":{},\
                  \"singular_values\":[{}],\"diagnostic_env_steps\":{},\"holdout_seed\":{},\"holdout_episodes\":{},\
-                 \"round_holdout_env_steps\":{},\"holdout_env_steps\":{},\"accept\":{},\"search_to_replay\":{},\
+                 \"round_holdout_env_steps\":{},\"holdout_env_steps\":{},\"accept\":{},\"search_to_replay\":{},\"search_mode\":{},\
                  \"weights\":{},\"diagnostic\":{}}}",
                 agent.stats.search_rounds,
                 outcome.env_steps,
@@ -401,6 +468,7 @@ impl SearchState {
                 agent.stats.holdout_env_steps,
                 json_string(agent.cfg.accept.name()),
                 agent.cfg.search_to_replay,
+                json_string(agent.cfg.search_mode.name()),
                 self.weights().map_or_else(|| "null".to_string(), |w| w.to_json()),
                 extra.diagnostic.as_deref().unwrap_or("null"),
             ));

@@ -17,9 +17,11 @@ LIB = pathlib.Path(os.environ.get("TFMS3_LIB", ROOT / "target" / "release" / "li
 
 CONTROLLER = FMU_DIR / "test" / "TFMS3Controller.fmu"  # 17 x 6, library defaults
 CONTROLLER_PM = FMU_DIR / "pm" / "TFMS3Controller.fmu"
+# The point mass with variant tfms3 (streaming search), its search log next to it.
+CONTROLLER_PM_SEARCH = FMU_DIR / "pm_search" / "TFMS3Controller.fmu"
 HALF_CHEETAH = FMU_DIR / "HalfCheetah.fmu"
 POINT_MASS = FMU_DIR / "PointMass.fmu"
-ALL_FMUS = [CONTROLLER, CONTROLLER_PM, HALF_CHEETAH, POINT_MASS]
+ALL_FMUS = [CONTROLLER, CONTROLLER_PM, CONTROLLER_PM_SEARCH, HALF_CHEETAH, POINT_MASS]
 
 
 def require(path):

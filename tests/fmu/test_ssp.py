@@ -7,6 +7,7 @@ fmpy.ssp.simulation.simulate_ssp (fixed-step Jacobi master, connectors start at 
   agree bit for bit (the transitions it stored are the plant's), and in act mode every action
   is exactly tfms3_act of the observation it answers (no pairing off by one step).
 """
+import json
 import subprocess
 import sys
 
@@ -15,7 +16,7 @@ import pytest
 from fmpy.ssp.simulation import simulate_ssp
 from fmpy.ssp.ssd import Parameter, ParameterSet, read_ssd
 
-from conftest import CONTROLLER, CONTROLLER_PM, HALF_CHEETAH, POINT_MASS, ROOT, STAGE_DIR, require, restore_default_logger
+from conftest import CONTROLLER, CONTROLLER_PM, CONTROLLER_PM_SEARCH, HALF_CHEETAH, POINT_MASS, ROOT, STAGE_DIR, require, restore_default_logger
 
 H = 0.01  # communication step; one env step takes two (obs_seq / act_seq handshake)
 
@@ -105,7 +106,7 @@ def act_phase_regret(res, plant_seed):
 
 def test_point_mass_closed_loop_learns(tmp_path):
     ssp = make_ssp(tmp_path, POINT_MASS, CONTROLLER_PM, "pm.ssp")
-    untrained = run(ssp, 300, dict(PM_TRAIN, **{"controller.mode": 1}))
+    untrained = run(make_ssp(tmp_path, POINT_MASS, CONTROLLER_PM, "pm.ssp"), 300, dict(PM_TRAIN, **{"controller.mode": 1}))
     trained = run(ssp, 2800, dict(PM_TRAIN, **{"controller.train_steps": 2500}))
     # The controller stored exactly the plant's transitions: same episode returns, bit for bit.
     for res in (untrained, trained):
@@ -120,6 +121,35 @@ def test_point_mass_closed_loop_learns(tmp_path):
     assert n_u >= 5 and n_t >= 5
     assert r_trained < 0.25 * r_untrained
     assert r_trained < 0.5
+
+
+def test_point_mass_closed_loop_searches_on_the_stream(tmp_path):
+    """variant tfms3 in the controller FMU: streaming search rounds happen inside the FMU (no
+    second environment), the round log is written, and the trained controller still beats
+    the untrained one."""
+    ssp = make_ssp(tmp_path, POINT_MASS, CONTROLLER_PM_SEARCH, "pm_search.ssp")
+    log = CONTROLLER_PM_SEARCH.parent / "search.jsonl"  # the FMU's search_log start value (make/fmu.mk)
+    log.unlink(missing_ok=True)
+    search = {"controller.search_start": 1000, "controller.search_period": 500, "controller.subspace_rank": 4,
+              "controller.context_size": 4, "controller.inner_iters": 2, "controller.candidates": 32}
+    # 2500 training steps + 4 rounds of 6 candidate episodes of 50 steps.
+    trained = run(ssp, 2500 + 4 * 6 * 50 + 300, dict(PM_TRAIN, **search, **{"controller.train_steps": 2500}))
+    untrained = run(ssp, 300, dict(PM_TRAIN, **{"controller.mode": 1}))
+    lines = [json.loads(l) for l in log.read_text().splitlines()]
+    rounds = [l for l in lines if "skipped" not in l]
+    assert len(rounds) == int(trained["controller.search_rounds"][-1]) >= 3
+    assert all(l["search_mode"] == "stream" and l["rollouts"] == 6 for l in rounds)
+    assert [l["env_step"] for l in rounds[:3]] == [1000, 1500, 2000]  # 50-step episodes end on them
+    assert trained["controller.search_phase"].max() == 1.0
+    # The controller's episodes are the plant's, candidates included, bit for bit.
+    assert returns_at(trained, "plant.episodes", "plant.episode_return") == \
+        returns_at(trained, "controller.episodes", "controller.last_episode_return")
+    assert trained["controller.env_steps"][-1] == 2500
+    r_untrained, _ = act_phase_regret(untrained, 500)
+    r_trained, n_t = act_phase_regret(trained, 500)
+    print(f"point mass with streaming search: act-phase regret untrained {r_untrained:.3f}, trained {r_trained:.3f}")
+    assert n_t >= 3
+    assert r_trained < 0.25 * r_untrained
 
 
 # ---- HalfCheetah-v5 ------------------------------------------------------------------------

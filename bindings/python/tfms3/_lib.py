@@ -4,10 +4,11 @@ The shared library is looked up, in this order:
 
 1. the explicit path given to :func:`load_library`;
 2. the ``TFMS3_LIB`` environment variable (a file path);
-3. ``target/release/libtfms3.so`` of the repository checkout this package lives in
+3. ``libtfms3.so`` in this package's folder (the copy a wheel bundles);
+4. ``target/release/libtfms3.so`` of the repository checkout this package lives in
    (found by walking up from this file to a folder holding ``Cargo.toml`` and
    ``include/tfms3.h``);
-4. an installed copy: ``PREFIX/lib/libtfms3.so`` for PREFIX in ``TFMS3_PREFIX``,
+5. an installed copy: ``PREFIX/lib/libtfms3.so`` for PREFIX in ``TFMS3_PREFIX``,
    ``sys.prefix``, ``/usr/local`` and ``/usr``, then ``ctypes.util.find_library``.
 
 The library's ``tfms3_version()`` must equal :data:`BINDINGS_VERSION`.
@@ -99,6 +100,10 @@ class Config(Structure):
         ("diag_pool", c_uint32),
         ("diag_episodes", c_uint32),
         ("search_to_replay", c_uint32),
+        ("search_mode", c_uint32),
+        ("stream_window", c_uint64),
+        ("stream_store", c_uint32),
+        ("stream_critic_updates", c_uint32),
     ]
 
 
@@ -164,6 +169,11 @@ class CStepInfo(Structure):
         ("env_steps", c_uint64),
         ("episode_return", c_double),
         ("episode_length", c_uint64),
+        ("phase", c_uint32),
+        ("round", c_uint64),
+        ("candidate", c_uint32),
+        ("candidates", c_uint32),
+        ("candidate_return", c_double),
     ]
 
 
@@ -225,6 +235,11 @@ _PROTOTYPES = {
 
 # ---- finding and loading --------------------------------------------------------------
 
+def _package_candidates() -> List[Path]:
+    """The library a wheel bundles next to this file (setup.py puts it there)."""
+    return [Path(__file__).resolve().parent / _LIB_NAME]
+
+
 def _repo_candidates() -> List[Path]:
     """``target/release`` of every repository checkout above this file."""
     out = []
@@ -256,7 +271,7 @@ def candidate_paths(path: Union[str, os.PathLike, None] = None) -> List[str]:
         return [os.fspath(path)]
     if os.environ.get("TFMS3_LIB"):
         return [os.environ["TFMS3_LIB"]]
-    out = [str(p) for p in _repo_candidates() + _prefix_candidates()]
+    out = [str(p) for p in _package_candidates() + _repo_candidates() + _prefix_candidates()]
     found = ctypes.util.find_library("tfms3")
     if found:
         out.append(found)
@@ -282,11 +297,14 @@ def _check_layout(lib: ctypes.CDLL) -> None:
     cfg.trust_radius = 0.125
     cfg.tabpfn_device = 3  # TFMS3_DEVICE_CUDA0 + 2
     cfg.diag_episodes = 7
-    cfg.search_to_replay = 1  # the last field, so a size change shows
+    cfg.search_to_replay = 1
+    cfg.stream_window = 12345
+    cfg.stream_critic_updates = 1  # the last field, so a size change shows
     buf = ctypes.create_string_buffer(64)
     for key, want in (("seed", "123456789"), ("tabpfn_n_estimators", "77"), ("trust_radius", "0.125"),
                       ("tabpfn_device", "cuda:2"), ("diag_episodes", "7"),
-                      ("search_to_replay", "true")):
+                      ("search_to_replay", "true"), ("stream_window", "12345"),
+                      ("stream_critic_updates", "true")):
         if lib.tfms3_config_get(ctypes.byref(cfg), key.encode(), buf, len(buf)) != 0:
             raise LibraryError(f"{lib._name}: tfms3_config_get('{key}') failed")
         if buf.value.decode() != want:

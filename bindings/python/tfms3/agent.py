@@ -62,6 +62,16 @@ class StepInfo:
     env_steps: int
     episode_return: float
     episode_length: int
+    #: ``"training"``, or ``"candidate"`` while a streaming round (``search_mode="stream"``)
+    #: evaluates a candidate (the action is then that candidate's, without noise).
+    phase: str = "training"
+    #: The streaming round in progress (1 = the first), 0 while training.
+    round: int = 0
+    #: Index of the candidate being evaluated, of ``candidates`` (K + T).
+    candidate: int = 0
+    candidates: int = 0
+    #: Return of the candidate's evaluation in progress.
+    candidate_return: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -300,7 +310,8 @@ class Agent:
         _lib.check(self._L.tfms3_step(self._h(), _dp(o), self.obs_dim, r, bool(terminated), bool(truncated),
                                       _dp(a), self.act_dim, byref(info)))
         return a, StepInfo(info.episode_done, info.search_due, info.env_steps, info.episode_return,
-                           info.episode_length)
+                           info.episode_length, "candidate" if info.phase == 1 else "training", info.round,
+                           info.candidate, info.candidates, info.candidate_return)
 
     def episode_reset(self) -> None:
         """Abandon the episode in progress; nothing is stored."""

@@ -44,7 +44,7 @@ try:
     import gymnasium
     from gymnasium import spaces
 except ImportError as _e:  # pragma: no cover - exercised only without gymnasium
-    raise ImportError("tfms3.gym needs gymnasium: pip install gymnasium") from _e
+    raise ImportError("tfms3.gym needs gymnasium with its MuJoCo tasks: pip install 'tfms3[gym]'") from _e
 
 from . import _lib
 from .agent import Agent, SearchResult
@@ -260,31 +260,42 @@ def _run(agent: Agent, train_env: GymEnv, eval_env: GymEnv, search_env: GymEnv, 
             bar.update(step, eval_return=m)
 
         evaluate(0)
+        # search_mode = stream: rounds run on this stream itself (candidate episodes come
+        # between training episodes), so there is no search_round call, and only training
+        # transitions (info.env_steps) advance the step count.
+        stream = cfg.get("search_mode") == "stream"
         episode = 0
+        resets = 0
         obs = train_env.reset(seed)
         action, info = agent.step(obs)
         step = 0
         last_return = math.nan
         while step < steps:
             obs, reward, terminated, truncated = train_env.step(action)
+            was_candidate = info.phase == "candidate"
             action, info = agent.step(obs, reward, terminated, truncated)
-            step += 1
+            before = step
+            step = info.env_steps if stream else step + 1
             if info.episode_done:
-                episode += 1
-                last_return = info.episode_return
-                pw.writerow([info.env_steps, episode, _fmt(info.episode_return), info.episode_length,
-                             f"{time.perf_counter() - t0:.3f}"])
-                pf.flush()
-                obs = train_env.reset(seed + EPISODE_SEED_STRIDE * episode)
+                if not was_candidate:
+                    episode += 1
+                    last_return = info.episode_return
+                    pw.writerow([info.env_steps, episode, _fmt(info.episode_return), info.episode_length,
+                                 f"{time.perf_counter() - t0:.3f}"])
+                    pf.flush()
+                resets += 1
+                obs = train_env.reset(seed + EPISODE_SEED_STRIDE * resets)
                 action, info = agent.step(obs)
-            if info.search_due:
+            if step == before:
+                continue  # a candidate step: no training step, nothing scheduled
+            if info.search_due and not stream:
                 try:
                     res.searches.append(agent.search_round(search_env))
                 except InvalidStateError as e:
                     # Due, but not possible yet (fewer than grad_window gradient snapshots):
                     # skipped (the library clears search_due) and logged, as
                     # library-driven training does.
-                    with open(Path(out) / "search.jsonl", "a") as f:
+                    with open(out_dir / "search.jsonl", "a") as f:
                         f.write(json.dumps({"env_step": info.env_steps, "skipped": str(e)}) + "\n")
             if step % eval_every == 0 or step == steps:
                 evaluate(step)

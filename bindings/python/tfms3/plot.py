@@ -134,7 +134,10 @@ def _steps_label(x: float, _pos: int = 0) -> str:
 def plot_runs(run_dirs: Sequence[Path], out: Path, labels: Optional[Sequence[str]] = None,
               x: str = "train", title: Optional[str] = None) -> Path:
     """Draw the learning curves of ``run_dirs`` into ``out`` (PNG, PDF, SVG: by suffix)."""
-    import matplotlib
+    try:
+        import matplotlib
+    except ImportError as e:
+        raise ImportError("tfms3.plot needs matplotlib: pip install 'tfms3[plot]'") from e
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

@@ -19,13 +19,27 @@ def _root(spec, out: Optional[Path]) -> Path:
     return base / spec.name
 
 
+def _live(d: Path) -> bool:
+    """A trial whose status says running and whose host wrote progress in the last 5 minutes
+    (a driver killed with -9 leaves a stale "running")."""
+    import json
+    import time
+
+    try:
+        st = json.loads((d / "status.json").read_text()).get("state")
+        return st == "running" and time.time() - (d / "host.log").stat().st_mtime < 300
+    except (OSError, ValueError):
+        return False
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
     p = argparse.ArgumentParser(prog="python -m tfms3.experiments",
                                 description="Run a TFM-S3 experiment grid on Ray and report it.")
     sub = p.add_subparsers(dest="cmd", required=True)
-    r = sub.add_parser("run", help="run (or resume) every trial of SPEC that is not finished")
-    r.add_argument("spec", type=Path)
-    r.add_argument("--out", type=Path, default=None, help="run folder (default runs/<spec name>)")
+    r = sub.add_parser("run", help="run (or resume) every trial of SPEC that is not finished; several SPECs "
+                                   "run one after another")
+    r.add_argument("spec", type=Path, nargs="+")
+    r.add_argument("--out", type=Path, default=None, help="run folder (default runs/<spec name>; one SPEC only)")
     r.add_argument("--address", default=None,
                    help="join this Ray cluster (e.g. auto or ray://host:10001); default: a local Ray instance")
     r.add_argument("--num-cpus", type=int, default=None,
@@ -36,7 +50,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     r.add_argument("--only", action="append", default=[], help="run only trials whose name contains this (repeatable)")
     r.add_argument("--dry-run", action="store_true", help="list the trials and their state, run nothing")
     s = sub.add_parser("status", help="list the trials of SPEC and their state")
-    s.add_argument("spec", type=Path)
+    s.add_argument("spec", type=Path, nargs="+")
     s.add_argument("--out", type=Path, default=None)
     rep = sub.add_parser("report", help="write report.md and figures for a run folder")
     rep.add_argument("rundir", type=Path)
@@ -49,20 +63,29 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
 
             print(write_report(a.rundir, a.out, a.title))
             return 0
-        spec = load_spec(a.spec)
-        root = _root(spec, a.out)
-        if a.cmd == "status" or a.dry_run:
+        paths = a.spec if isinstance(a.spec, list) else [a.spec]
+        if a.out and len(paths) > 1:
+            raise ValueError("--out names the run folder of one spec; give one SPEC, or leave --out out")
+        # Every spec is loaded (and its configs checked) before the first trial starts.
+        specs = [load_spec(p) for p in paths]
+        if a.cmd == "status" or getattr(a, "dry_run", False):
             from .runner import progress_line, trial_status
 
-            for t in spec.trials:
-                st = trial_status(root.resolve(), t)
-                line = progress_line(root.resolve(), t) if st in ("resume", "failed") else f"  {t.name}"
-                print(f"{st:<7}{line[1:] if line.startswith('  ') else line}")
+            for spec in specs:
+                root = _root(spec, a.out).resolve()
+                for t in spec.trials:
+                    st = trial_status(root, t)
+                    if st == "resume" and _live(root / t.name):
+                        st = "running"
+                    line = progress_line(root, t) if st in ("resume", "failed", "running") else f"  {t.name}"
+                    print(f"{st:<7}{line[1:] if line.startswith('  ') else line}")
             return 0
         from .runner import run_spec
 
-        failed = run_spec(spec, root, address=a.address, num_cpus=a.num_cpus,
-                          host=a.host, assets=a.assets, progress_every=a.progress_every, only=a.only)
+        failed = 0
+        for spec in specs:
+            failed += run_spec(spec, _root(spec, a.out), address=a.address, num_cpus=a.num_cpus,
+                               host=a.host, assets=a.assets, progress_every=a.progress_every, only=a.only)
         if failed:
             print(f"tfms3.experiments: {failed} trial(s) failed; their host.log says why. "
                   "Run the same command again to retry them.", file=sys.stderr)

@@ -131,7 +131,10 @@ def _steps(x: float) -> str:
 
 
 def _plt():
-    import matplotlib
+    try:
+        import matplotlib
+    except ImportError as e:
+        raise ImportError("the experiment report draws with matplotlib: pip install 'tfms3[experiments]'") from e
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

@@ -226,8 +226,11 @@ def run_spec(spec: Spec, root: Path, address: Optional[str] = None, num_cpus: Op
         _write_json(root / t.name / "trial.json", t.to_json())
         _write_json(root / t.name / "status.json", {"state": "queued", "was": states[t.name]})
 
-    import ray
-    from ray import cloudpickle
+    try:
+        import ray
+        from ray import cloudpickle
+    except ImportError as e:
+        raise ImportError("tfms3.experiments runs trials on Ray: pip install 'tfms3[experiments]'") from e
 
     # Ship run_trial by value: workers need no tfms3 on their path.
     cloudpickle.register_pickle_by_value(sys.modules[__name__])

@@ -1,0 +1,143 @@
+//! Issue 15's first classes: values that are finite as f64 but not as the f32 the library
+//! stores are refused at every boundary with the field's name and change nothing; a failed
+//! round (unwritable log) changes nothing but the steps it spent; a non-finite state is
+//! never saved.
+
+use tfms3::agent::EpisodeInfo;
+use tfms3::env::{Env, StepOut};
+use tfms3::{Config, ErrorKind, Learner, Result};
+
+fn cfg(variant: &str) -> Config {
+    let mut c = Config::default();
+    for (k, v) in [
+        ("variant", variant),
+        ("surrogate", "gp"),
+        ("hidden_sizes", "16,16"),
+        ("start_steps", "50"),
+        ("batch_size", "16"),
+        ("search_start", "200"),
+        ("search_period", "200"),
+        ("grad_window", "8"),
+        ("subspace_rank", "3"),
+        ("context_size", "3"),
+        ("inner_iters", "2"),
+        ("candidates", "16"),
+    ] {
+        c.set(k, v).unwrap();
+    }
+    c
+}
+
+struct Plant {
+    reward: f64,
+    at: u64,
+    n: u64,
+}
+impl Env for Plant {
+    fn obs_dim(&self) -> usize {
+        2
+    }
+    fn act_dim(&self) -> usize {
+        1
+    }
+    fn reset(&mut self, _: u64, obs: &mut [f64]) -> Result<()> {
+        obs.copy_from_slice(&[0.1, -0.1]);
+        Ok(())
+    }
+    fn step(&mut self, a: &[f64], obs: &mut [f64]) -> Result<StepOut> {
+        self.n += 1;
+        obs.copy_from_slice(&[0.1 + 0.01 * a[0], -0.1]);
+        let reward = if self.n == self.at { self.reward } else { -a[0] * a[0] };
+        Ok(StepOut { reward, terminated: false, truncated: self.n % 10 == 0 })
+    }
+}
+
+#[test]
+fn f64_finite_but_f32_infinite_inputs_are_refused_and_change_nothing() {
+    let mut l = Learner::new(&cfg("td3"), 2, 1, &[-1.0], &[1.0]).unwrap();
+    let mut act = [0.0];
+    l.step(&[0.1, 0.2], 0.0, false, false, &mut act).unwrap();
+    for _ in 0..100 {
+        l.step(&[0.1, 0.2], -0.5, false, false, &mut act).unwrap();
+    }
+    let before = tfms3::checkpoint::to_bytes(&l);
+    for bad in [1e300, 1e39, -1e39, f64::MAX, -f64::MAX] {
+        let e = l.step(&[0.1, 0.2], bad, false, false, &mut act).unwrap_err();
+        assert_eq!(e.kind, ErrorKind::NonFinite, "reward {bad}");
+        assert!(e.message.contains("reward") && e.message.contains("32-bit"), "{}", e.message);
+        let e = l.step(&[0.1, bad], 0.0, false, false, &mut act).unwrap_err();
+        assert_eq!(e.kind, ErrorKind::NonFinite, "observation {bad}");
+        assert!(e.message.contains("observation[1]"), "{}", e.message);
+        assert_eq!(tfms3::checkpoint::to_bytes(&l), before, "a refused call changes nothing");
+    }
+    // f32::MAX itself is finite and accepted.
+    l.step(&[0.1, 0.2], f32::MAX as f64, false, false, &mut act).unwrap();
+}
+
+#[test]
+fn bounds_must_be_finite_as_f32_and_so_must_their_span() {
+    for (lo, hi) in [(-1e39, 1.0), (-1.0, 1e308), (-3e38, 3e38)] {
+        let e = Learner::new(&cfg("td3"), 2, 1, &[lo], &[hi]).err().expect("refused");
+        assert_eq!(e.kind, ErrorKind::NonFinite, "[{lo}, {hi}]: {}", e.message);
+    }
+    assert!(Learner::new(&cfg("td3"), 2, 1, &[-1e38], &[1e38]).is_ok());
+}
+
+#[test]
+fn a_huge_reward_from_an_env_in_library_driven_training_is_named_at_once() {
+    // The C boundary checks env callbacks; here the Rust env gives 1e300 at step 17: the
+    // error names the reward (not a NaN observation 17 steps later).
+    let mut l = Learner::new(&cfg("td3"), 2, 1, &[-1.0], &[1.0]).unwrap();
+    let mut env = Plant { reward: 1e300, at: 17, n: 0 };
+    let mut on_ep = |_: &EpisodeInfo| true;
+    let e = l.train(&mut env, 100, &mut on_ep).unwrap_err();
+    assert_eq!(e.kind, ErrorKind::NonFinite);
+    assert!(e.message.contains("reward"), "{}", e.message);
+    assert_eq!(l.stats().env_steps, 16);
+}
+
+#[test]
+fn a_round_whose_log_cannot_be_written_changes_nothing_but_its_steps() {
+    let mut l = Learner::new(&cfg("random"), 2, 1, &[-1.0], &[1.0]).unwrap();
+    let mut env = Plant { reward: 0.0, at: u64::MAX, n: 0 };
+    let mut on_ep = |_: &EpisodeInfo| true;
+    // Co-simulation steps up to the due round, then the round with an unwritable log.
+    let mut act = [0.0];
+    let mut obs = [0.0; 2];
+    env.reset(0, &mut obs).unwrap();
+    l.step(&obs, 0.0, false, false, &mut act).unwrap();
+    while !l.search_due() {
+        let out = env.step(&act, &mut obs).unwrap();
+        if l.step(&obs, out.reward, out.terminated, out.truncated, &mut act).unwrap().is_some() {
+            env.reset(0, &mut obs).unwrap();
+            l.step(&obs, 0.0, false, false, &mut act).unwrap();
+        }
+    }
+    l.search.log_path = Some("/nonexistent-dir/search.jsonl".into());
+    let actor = l.agent.td3.actor.clone();
+    let rng = l.search.rng.clone();
+    let mut copy = Plant { reward: 0.0, at: u64::MAX, n: 0 };
+    let e = l.search_round(&mut copy).unwrap_err();
+    assert_eq!(e.kind, ErrorKind::Io, "{}", e.message);
+    assert_eq!(l.agent.td3.actor, actor, "theta* not applied");
+    assert_eq!(l.stats().search_rounds, 0);
+    assert_eq!(l.search.rng, rng);
+    assert_eq!(l.stats().search_env_steps, (3 + 2) * 10, "the steps it spent stay counted");
+    // With a writable log the same round runs.
+    l.search.log_path = None;
+    l.search_round(&mut copy).unwrap();
+    assert_eq!(l.stats().search_rounds, 1);
+    let _ = l.train(&mut env, 10, &mut on_ep);
+}
+
+#[test]
+fn a_non_finite_state_is_never_saved() {
+    let mut l = Learner::new(&cfg("td3"), 2, 1, &[-1.0], &[1.0]).unwrap();
+    let p = std::env::temp_dir().join(format!("tfms3_poisoned_{}.tfms3", std::process::id()));
+    let _ = std::fs::remove_file(&p);
+    l.agent.td3.critic[3] = f32::NAN;
+    let e = tfms3::checkpoint::save(&l, &p).unwrap_err();
+    assert_eq!(e.kind, ErrorKind::NonFinite);
+    assert!(e.message.contains("critic[3]"), "{}", e.message);
+    assert!(!p.exists());
+}
