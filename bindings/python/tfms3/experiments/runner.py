@@ -15,9 +15,10 @@ checkpoint.tfms3).
 
 A finished trial (``status.json`` says done) is skipped; a killed one (a checkpoint exists)
 resumes from its checkpoint with ``--resume``, which drops the CSV rows written after it,
-so nothing is counted twice. The host checkpoints on SIGTERM, and it gets SIGTERM when its
-Ray worker dies (PR_SET_PDEATHSIG), so stopping the driver loses at most the steps since
-the last episode end.
+so nothing is counted twice. Stopping the driver with SIGINT or SIGTERM stops the hosts
+gracefully: each gets SIGTERM, finishes its episode and checkpoints (up to 3 minutes are
+given), so little is lost. A driver killed with SIGKILL loses the steps since each trial's
+last periodic checkpoint (`checkpoint_every`; Ray then kills the hosts outright).
 """
 
 from __future__ import annotations
@@ -173,6 +174,8 @@ def run_trial(trial: Dict[str, Any], trial_dir: str, host: str, assets: str) -> 
         log.flush()
         proc = subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                 preexec_fn=die_with_parent)
+        status(state="running", host=socket.gethostname(), started=t0, start_step=start_step, resumed=resume,
+               command=args, pid=proc.pid)
         try:
             rc = proc.wait()
         except BaseException:
@@ -242,9 +245,17 @@ def run_spec(spec: Spec, root: Path, address: Optional[str] = None, num_cpus: Op
     started_here = not ray.is_initialized()
     ray.init(**kw)
     failed = 0
+    import signal
+    import socket
+
+    def _stop(signum, _frame):
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    # Background jobs start with SIGINT ignored; both signals stop the grid gracefully.
+    old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    futures: Dict[Any, Trial] = {}
     try:
         remote = ray.remote(num_cpus=1, max_retries=0)(run_trial)
-        futures = {}
         for t in todo:
             payload = {**t.to_json(), "host_args": t.host_args()}
             futures[remote.remote(payload, str(root / t.name), str(host_p), str(assets_p))] = t
@@ -276,7 +287,43 @@ def run_spec(spec: Spec, root: Path, address: Optional[str] = None, num_cpus: Op
                       f"{waiting} waiting", file=out, flush=True)
                 for t in running:
                     print(progress_line(root, t), file=out, flush=True)
+    except KeyboardInterrupt:
+        # SIGTERM to this machine's running hosts: each ends its episode and checkpoints.
+        me = socket.gethostname()
+        pids = []
+        for t in futures.values():
+            st = _read_json(root / t.name / "status.json") or {}
+            if st.get("state") == "running" and st.get("host") == me and st.get("pid"):
+                pids.append(int(st["pid"]))
+        print(f"tfms3.experiments: stopping: SIGTERM to {len(pids)} host(s), waiting for their checkpoints",
+              file=out, flush=True)
+        for pid in pids:
+            try:
+                os.kill(pid, signal.SIGTERM)
+            except OSError:
+                pass
+        deadline = time.time() + 180
+        for sig in old:
+            signal.signal(sig, signal.SIG_IGN)  # a second signal must not cut the wait short
+        while time.time() < deadline and any(_alive(p) for p in pids):
+            time.sleep(1)
+        raise
     finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
         if started_here:
             ray.shutdown()
     return failed
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except OSError:
+        return False
+    # A zombie (exited, not yet reaped by its Ray worker) counts as gone.
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] != "Z"
+    except OSError:
+        return False
