@@ -6,7 +6,8 @@
 # copy of both per grid in runs/<name>/bin/ (kept across resumes, with the commit it was built
 # from in BUILD.txt), so that rebuilding the checkout while a grid runs changes nothing in it.
 # The driver's output goes to runs/driver.log; `python -m tfms3.experiments status SPEC` says
-# where a grid stands.
+# where a grid stands. Stop it with `pkill -TERM -f "tfms3.experiments run"`: the hosts end
+# their episodes and checkpoint, and the queue stops; the same command resumes it.
 # NICE (default 10) lowers the grid's priority so that builds and tests on the same cores
 # stay responsive.
 set -euo pipefail
@@ -32,8 +33,11 @@ for spec in "${specs[@]}"; do
         { echo "commit $(git rev-parse HEAD)$(git diff --quiet HEAD -- src crates examples_c envs || echo ' (+ local changes)')";
           date -u '+built %Y-%m-%dT%H:%M:%SZ'; sha256sum "$run/bin/tfms3-mujoco"; } > "$run/bin/BUILD.txt"
     fi
-    cmd+="TFMS3_LIB=$(q "$ROOT/$run/bin/libtfms3.so") PYTHONPATH=$(q "$ROOT/bindings/python") \
-nice -n ${NICE:-10} .venv/bin/python -m tfms3.experiments run $(q "$spec") --out $(q "$run") --host $(q "$run/bin/tfms3-mujoco") $extra; "
+    # The driver's own copy of the current library (the Python bindings check its layout; the
+    # frozen one in bin/ may be older): only the host binary must stay the grid's own.
+    cp target/release/libtfms3.so "$run/bin/driver-libtfms3.so.tmp" && mv "$run/bin/driver-libtfms3.so.tmp" "$run/bin/driver-libtfms3.so"
+    cmd+="TFMS3_LIB=$(q "$ROOT/$run/bin/driver-libtfms3.so") PYTHONPATH=$(q "$ROOT/bindings/python") \
+nice -n ${NICE:-10} .venv/bin/python -m tfms3.experiments run $(q "$spec") --out $(q "$run") --host $(q "$run/bin/tfms3-mujoco") $extra; rc=\$?; [ \$rc -eq 130 ] && exit 130; "
     echo "experiment $name: $run"
 done
 mkdir -p runs
