@@ -83,9 +83,20 @@ $(BUILD)/test_stream: tests/c/test_stream.c envs/point_mass.h include/tfms3.h $(
 	@mkdir -p $(BUILD)
 	$(CC) -std=c11 $(CFLAGS) -D_POSIX_C_SOURCE=200809L -Iinclude -Ienvs $< $(STATICLIB) $(NATIVE_LIBS) -o $@
 
-test-c: check-header $(BUILD)/test_core $(BUILD)/test_stream
+$(BUILD)/test_threads: tests/c/test_threads.c envs/point_mass.h include/tfms3.h $(STATICLIB)
+	@mkdir -p $(BUILD)
+	$(CC) -std=c11 $(CFLAGS) -D_POSIX_C_SOURCE=200809L -Iinclude -Ienvs $< $(STATICLIB) $(NATIVE_LIBS) -o $@
+
+# Under ThreadSanitizer (C side; the Rust side is not instrumented on a stable toolchain).
+$(BUILD)/test_threads_tsan: tests/c/test_threads.c envs/point_mass.h include/tfms3.h $(STATICLIB)
+	@mkdir -p $(BUILD)
+	$(CC) -std=c11 -O1 -g -fsanitize=thread -D_POSIX_C_SOURCE=200809L -Iinclude -Ienvs $< $(STATICLIB) $(NATIVE_LIBS) -o $@
+
+test-c: check-header $(BUILD)/test_core $(BUILD)/test_stream $(BUILD)/test_threads $(BUILD)/test_threads_tsan
 	$(BUILD)/test_core
 	$(BUILD)/test_stream
+	$(BUILD)/test_threads
+	TSAN_OPTIONS=halt_on_error=1 $(BUILD)/test_threads_tsan
 
 test-cpp: $(BUILD)/test_link_cpp
 	$(BUILD)/test_link_cpp

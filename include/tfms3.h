@@ -173,10 +173,20 @@ typedef enum tfms3_status {
    * The operation was stopped by a host callback asking to stop.
    */
   TFMS3_INTERRUPTED = 11,
+  /**
+   * The agent is already in a call (from another thread, or re-entered from one of its
+   * own callbacks): nothing was done and the agent is unchanged.
+   */
+  TFMS3_BUSY = 12,
 } tfms3_status;
 
 /**
  * An agent: TD3 networks, optimizers, replay buffer, search state. Opaque.
+ *
+ * Every call holds the agent's in-use flag for its duration: a second call while one runs
+ * (another thread, or a callback calling back into the same agent) gets `TFMS3_BUSY` and
+ * changes nothing, instead of racing on the agent. The learner sits in an `UnsafeCell`
+ * so that no `&mut` to it exists before the flag is held.
  */
 typedef struct tfms3_agent tfms3_agent;
 
@@ -808,7 +818,8 @@ enum tfms3_status tfms3_load(const char *path, struct tfms3_agent **agent_out);
  * Number of actor parameters D (the dimension of theta).
  *
  * # Safety
- * `agent` valid or NULL (returns 0).
+ * `agent` valid or NULL (returns 0). Also 0 while the agent is in another call (then
+ * `tfms3_last_error_message` says so).
  */
 uint64_t tfms3_actor_param_count(const struct tfms3_agent *agent);
 
@@ -895,7 +906,8 @@ enum tfms3_status tfms3_search_log_path(struct tfms3_agent *agent, const char *p
  * `tfms3_step_info.search_due`).
  *
  * # Safety
- * `agent` valid or NULL (returns false).
+ * `agent` valid or NULL (returns false). Also false while the agent is in another call
+ * (then `tfms3_last_error_message` says so).
  */
 bool tfms3_search_due(const struct tfms3_agent *agent);
 

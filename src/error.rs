@@ -27,6 +27,9 @@ pub enum ErrorKind {
     NotFound,
     /// The operation was stopped by a host callback asking to stop.
     Interrupted,
+    /// The agent is already in a call: from a second thread, or from one of its own
+    /// callbacks calling back into it. Nothing was done.
+    Busy,
 }
 
 /// Library error: a kind plus a human-readable message.
@@ -41,6 +44,9 @@ pub type Result<T> = std::result::Result<T, Error>;
 impl Error {
     pub fn new(kind: ErrorKind, message: impl Into<String>) -> Self {
         Error { kind, message: message.into() }
+    }
+    pub fn busy(message: impl Into<String>) -> Self {
+        Self::new(ErrorKind::Busy, message)
     }
     pub fn invalid(message: impl Into<String>) -> Self {
         Self::new(ErrorKind::InvalidArgument, message)

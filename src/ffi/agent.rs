@@ -9,18 +9,55 @@ use crate::agent::{EpisodeInfo, Stats};
 use crate::config::Config;
 use crate::error::{Error, Result};
 use crate::learner::Learner;
+use std::cell::UnsafeCell;
 use std::ffi::{c_char, c_int, c_void};
+use std::sync::atomic::{AtomicBool, Ordering};
 
 /// An agent: TD3 networks, optimizers, replay buffer, search state. Opaque.
+///
+/// Every call holds the agent's in-use flag for its duration: a second call while one runs
+/// (another thread, or a callback calling back into the same agent) gets `TFMS3_BUSY` and
+/// changes nothing, instead of racing on the agent. The learner sits in an `UnsafeCell`
+/// so that no `&mut` to it exists before the flag is held.
 pub struct tfms3_agent {
-    pub(crate) learner: Learner,
+    busy: AtomicBool,
+    learner: UnsafeCell<Learner>,
 }
 
-pub(crate) unsafe fn agent_mut<'a>(a: *mut tfms3_agent) -> Result<&'a mut tfms3_agent> {
-    a.as_mut().ok_or_else(|| Error::null("agent"))
+impl tfms3_agent {
+    pub(crate) fn new(learner: Learner) -> tfms3_agent {
+        tfms3_agent { busy: AtomicBool::new(false), learner: UnsafeCell::new(learner) }
+    }
 }
-pub(crate) unsafe fn agent_ref<'a>(a: *const tfms3_agent) -> Result<&'a tfms3_agent> {
-    a.as_ref().ok_or_else(|| Error::null("agent"))
+
+/// The agent, held for one call (the flag is released on drop, panics included).
+pub(crate) struct Held<'a> {
+    busy: &'a AtomicBool,
+    pub(crate) learner: &'a mut Learner,
+}
+
+impl Drop for Held<'_> {
+    fn drop(&mut self) {
+        self.busy.store(false, Ordering::Release);
+    }
+}
+
+pub(crate) unsafe fn hold<'a>(a: *const tfms3_agent) -> Result<Held<'a>> {
+    let a = a.as_ref().ok_or_else(|| Error::null("agent"))?;
+    if a.busy.compare_exchange(false, true, Ordering::Acquire, Ordering::Relaxed).is_err() {
+        return Err(Error::busy(
+            "the agent is already in a call (from another thread, or from one of its own callbacks): \
+             nothing was done; an agent takes one call at a time",
+        ));
+    }
+    Ok(Held { busy: &a.busy, learner: &mut *a.learner.get() })
+}
+
+pub(crate) unsafe fn agent_mut<'a>(a: *mut tfms3_agent) -> Result<Held<'a>> {
+    hold(a)
+}
+pub(crate) unsafe fn agent_ref<'a>(a: *const tfms3_agent) -> Result<Held<'a>> {
+    hold(a)
 }
 
 /// Counters, reported everywhere progress is reported.
@@ -135,7 +172,7 @@ pub unsafe extern "C" fn tfms3_agent_new(
         let lo = slice(act_low, act_dim as usize, "act_low")?;
         let hi = slice(act_high, act_dim as usize, "act_high")?;
         let learner = Learner::new(&c, obs_dim as usize, act_dim as usize, lo, hi)?;
-        *agent_out = Box::into_raw(Box::new(tfms3_agent { learner }));
+        *agent_out = Box::into_raw(Box::new(tfms3_agent::new(learner)));
         Ok(())
     })
 }
@@ -147,7 +184,17 @@ pub unsafe extern "C" fn tfms3_agent_new(
 #[no_mangle]
 pub unsafe extern "C" fn tfms3_agent_free(agent: *mut tfms3_agent) {
     if !agent.is_null() {
-        guard_or_default(|| drop(Box::from_raw(agent)));
+        guard_or_default(|| {
+            // Freeing an agent that is in a call (from inside one of its callbacks, or while
+            // another thread uses it) is refused: it stays valid, free it after the call.
+            match hold(agent) {
+                Ok(held) => {
+                    std::mem::forget(held);
+                    drop(Box::from_raw(agent))
+                }
+                Err(e) => super::set_error(&format!("tfms3_agent_free refused: {}", e.message)),
+            }
+        });
     }
 }
 
@@ -477,7 +524,7 @@ pub unsafe extern "C" fn tfms3_load(path: *const c_char, agent_out: *mut *mut tf
         *agent_out = std::ptr::null_mut();
         let p = cstr(path, "path")?;
         let learner = crate::checkpoint::load(std::path::Path::new(p))?;
-        *agent_out = Box::into_raw(Box::new(tfms3_agent { learner }));
+        *agent_out = Box::into_raw(Box::new(tfms3_agent::new(learner)));
         Ok(())
     })
 }
@@ -485,10 +532,17 @@ pub unsafe extern "C" fn tfms3_load(path: *const c_char, agent_out: *mut *mut tf
 /// Number of actor parameters D (the dimension of theta).
 ///
 /// # Safety
-/// `agent` valid or NULL (returns 0).
+/// `agent` valid or NULL (returns 0). Also 0 while the agent is in another call (then
+/// `tfms3_last_error_message` says so).
 #[no_mangle]
 pub unsafe extern "C" fn tfms3_actor_param_count(agent: *const tfms3_agent) -> u64 {
-    guard_or_default(|| agent.as_ref().map_or(0, |a| a.learner.agent.td3.actor.len() as u64))
+    guard_or_default(|| match hold(agent) {
+        Ok(a) => a.learner.agent.td3.actor.len() as u64,
+        Err(e) => {
+            super::set_error(&e.message);
+            0
+        }
+    })
 }
 
 /// Copy the actor's flat parameter vector (layer by layer: W (out x in, row-major), b)

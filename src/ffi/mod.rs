@@ -31,7 +31,7 @@ thread_local! {
     static LAST_ERROR: RefCell<CString> = RefCell::new(CString::new("no error").unwrap());
 }
 
-fn set_error(msg: &str) {
+pub(crate) fn set_error(msg: &str) {
     let clean: String = msg.chars().filter(|&c| c != '\0').collect();
     LAST_ERROR.with(|e| *e.borrow_mut() = CString::new(clean).unwrap());
 }

@@ -67,10 +67,17 @@ pub unsafe extern "C" fn tfms3_search_log_path(agent: *mut tfms3_agent, path: *c
 /// `tfms3_step_info.search_due`).
 ///
 /// # Safety
-/// `agent` valid or NULL (returns false).
+/// `agent` valid or NULL (returns false). Also false while the agent is in another call
+/// (then `tfms3_last_error_message` says so).
 #[no_mangle]
 pub unsafe extern "C" fn tfms3_search_due(agent: *const tfms3_agent) -> bool {
-    guard_or_default(|| agent.as_ref().is_some_and(|a| a.learner.search_due()))
+    guard_or_default(|| match super::agent::hold(agent) {
+        Ok(a) => a.learner.search_due(),
+        Err(e) => {
+            super::set_error(&e.message);
+            false
+        }
+    })
 }
 
 /// Run one TFM-S3 search round (Algorithm 2) now, with rollouts through `env` (typically

@@ -33,13 +33,16 @@ pub enum tfms3_status {
     TFMS3_PANIC = 10,
     /// The operation was stopped by a host callback asking to stop.
     TFMS3_INTERRUPTED = 11,
+    /// The agent is already in a call (from another thread, or re-entered from one of its
+    /// own callbacks): nothing was done and the agent is unchanged.
+    TFMS3_BUSY = 12,
 }
 
 use tfms3_status::*;
 
 impl tfms3_status {
     /// Every status, in numeric order (`ALL[i] as c_int == i`).
-    pub(crate) const ALL: [tfms3_status; 12] = [
+    pub(crate) const ALL: [tfms3_status; 13] = [
         TFMS3_OK,
         TFMS3_NULL_POINTER,
         TFMS3_INVALID_ARGUMENT,
@@ -52,6 +55,7 @@ impl tfms3_status {
         TFMS3_NOT_FOUND,
         TFMS3_PANIC,
         TFMS3_INTERRUPTED,
+        TFMS3_BUSY,
     ];
 
     pub(crate) fn from_c(v: c_int) -> Option<tfms3_status> {
@@ -72,6 +76,7 @@ impl tfms3_status {
             TFMS3_NOT_FOUND => c"TFMS3_NOT_FOUND",
             TFMS3_PANIC => c"TFMS3_PANIC",
             TFMS3_INTERRUPTED => c"TFMS3_INTERRUPTED",
+            TFMS3_BUSY => c"TFMS3_BUSY",
         }
     }
 }
@@ -89,6 +94,7 @@ impl From<ErrorKind> for tfms3_status {
             ErrorKind::InvalidState => TFMS3_INVALID_STATE,
             ErrorKind::NotFound => TFMS3_NOT_FOUND,
             ErrorKind::Interrupted => TFMS3_INTERRUPTED,
+            ErrorKind::Busy => TFMS3_BUSY,
         }
     }
 }
@@ -111,6 +117,6 @@ mod tests {
             assert_eq!(tfms3_status::from_c(i as c_int), Some(*s));
         }
         assert_eq!(tfms3_status::from_c(-1), None);
-        assert_eq!(tfms3_status::from_c(12), None);
+        assert_eq!(tfms3_status::from_c(13), None);
     }
 }

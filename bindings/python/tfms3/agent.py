@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import ctypes
+import functools
 import json
 import os
 import re
+import threading
 from ctypes import byref, c_double, c_float, c_size_t
 from dataclasses import dataclass
 from typing import Any, Callable, Dict, Optional, Tuple, Union
@@ -193,6 +195,11 @@ class Agent:
               low: Optional[np.ndarray], high: Optional[np.ndarray]) -> None:
         self._L = _lib.lib()
         self._free = self._L.tfms3_agent_free
+        # Calls from several threads are serialized here (ctypes releases the GIL during a
+        # call); a callback re-entering the agent in the same thread passes this re-entrant
+        # lock and the library answers TFMS3_BUSY. _depth > 0 while a call runs.
+        self._lock = threading.RLock()
+        self._depth = 0
         self._handle = h
         #: Observation size.
         self.obs_dim = obs_dim
@@ -236,10 +243,28 @@ class Agent:
         return obs_dim.value, act_dim.value
 
     def close(self) -> None:
-        """Free the handle (idempotent). Any later call raises :class:`InvalidStateError`."""
-        h, self._handle = self._handle, None
-        if h:
-            self._free(h)
+        """Free the handle (idempotent). Any later call raises :class:`InvalidStateError`.
+
+        Raises:
+            BusyError: a call of this agent is running (close() from one of its callbacks,
+                or from another thread during train()); the agent stays open.
+        """
+        lock = self.__dict__.get("_lock")
+        if lock is None:  # a half-built object (__init__ failed)
+            h, self._handle = self._handle, None
+            if h:
+                self._free(h)
+            return
+        if not lock.acquire(blocking=False):
+            raise error_for_status(12, "close(): a call of this agent is running in another thread")
+        try:
+            if self._depth:
+                raise error_for_status(12, "close() inside a call of this agent (from one of its callbacks)")
+            h, self._handle = self._handle, None
+            if h:
+                self._free(h)
+        finally:
+            lock.release()
 
     def __enter__(self) -> "Agent":
         return self
@@ -469,3 +494,27 @@ def _raise_callback(exc: BaseException, status: int) -> None:
     err = CallbackFailedError(f"{lib_msg}: Python callback raised {type(exc).__name__}: {exc}",
                               CallbackFailedError.STATUS, original=exc)
     raise err from exc
+
+
+def _serialized(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """Run a method of :class:`Agent` under its lock, counting the call depth (see close)."""
+
+    @functools.wraps(fn)
+    def call(self: Agent, *args: Any, **kwargs: Any) -> Any:
+        with self._lock:
+            self._depth += 1
+            try:
+                return fn(self, *args, **kwargs)
+            finally:
+                self._depth -= 1
+
+    return call
+
+
+for _name in ("step", "episode_reset", "act", "train", "evaluate", "search_round", "save"):
+    setattr(Agent, _name, _serialized(getattr(Agent, _name)))
+for _name in ("search_due", "search_log_path", "stats", "config", "surrogate_weights", "actor_params",
+              "actor_param_count"):
+    _p = getattr(Agent, _name)
+    setattr(Agent, _name, property(_serialized(_p.fget), _serialized(_p.fset) if _p.fset else None, doc=_p.__doc__))
+del _name, _p

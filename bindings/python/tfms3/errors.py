@@ -23,6 +23,7 @@ __all__ = [
     "NotFoundError",
     "PanicError",
     "StoppedError",
+    "BusyError",
     "error_for_status",
 ]
 
@@ -137,6 +138,13 @@ class StoppedError(Error):
     STATUS, STATUS_NAME = 11, "TFMS3_INTERRUPTED"
 
 
+class BusyError(Error):
+    """The agent is already in a call: re-entered from one of its own callbacks (the
+    library refuses it and changes nothing), or :meth:`Agent.close` while a call runs."""
+
+    STATUS, STATUS_NAME = 12, "TFMS3_BUSY"
+
+
 _BY_STATUS: Dict[int, Type[Error]] = {
     cls.STATUS: cls
     for cls in (
@@ -151,6 +159,7 @@ _BY_STATUS: Dict[int, Type[Error]] = {
         NotFoundError,
         PanicError,
         StoppedError,
+        BusyError,
     )
     if cls.STATUS is not None
 }

@@ -1,0 +1,75 @@
+"""Misuse across threads and callbacks is detected, not undefined (issue 15.4): calls from
+two threads are serialized by the binding, a callback re-entering its agent gets BusyError
+from the library (and the agent is unchanged), close() while a call runs is refused."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+
+import tfms3
+from conftest import SMALL, PointMass
+
+
+def test_two_threads_training_one_agent_are_serialized(pm_env):
+    with tfms3.Agent(1, 1, -1.0, 1.0, seed=1, **SMALL) as a:
+        envs = [tfms3.CallbackEnv(PointMass(), 1, 1, -1.0, 1.0) for _ in range(2)]
+        errors = []
+
+        def work(env):
+            try:
+                a.train(env, 600)
+            except BaseException as e:  # noqa: BLE001 - reported below
+                errors.append(e)
+
+        ts = [threading.Thread(target=work, args=(e,)) for e in envs]
+        for t in ts:
+            t.start()
+        for t in ts:
+            t.join()
+        assert errors == []
+        assert a.stats.env_steps == 1200, "every step of both threads, none lost or doubled"
+
+
+def test_a_callback_reentering_its_agent_gets_busy_and_changes_nothing():
+    with tfms3.Agent(1, 1, -1.0, 1.0, seed=2, **SMALL) as a:
+        seen = []
+
+        class Reenter(PointMass):
+            def step(self, action):
+                if not seen:
+                    try:
+                        a.act(np.array([0.2]))
+                    except tfms3.BusyError as e:
+                        seen.append(e)
+                    with pytest.raises(tfms3.BusyError, match="inside a call"):
+                        a.close()
+                return super().step(action)
+
+        a.train(tfms3.CallbackEnv(Reenter(), 1, 1, -1.0, 1.0), 100)
+        assert len(seen) == 1 and seen[0].status_name == "TFMS3_BUSY"
+        assert a.stats.env_steps == 100, "the agent was neither closed nor disturbed"
+        a.act(np.array([0.2]))
+
+
+def test_close_from_another_thread_during_train_is_refused():
+    a = tfms3.Agent(1, 1, -1.0, 1.0, seed=3, **SMALL)
+    started = threading.Event()
+
+    class Slow(PointMass):
+        def step(self, action):
+            started.set()
+            return super().step(action)
+
+    t = threading.Thread(target=a.train, args=(tfms3.CallbackEnv(Slow(), 1, 1, -1.0, 1.0), 3000))
+    t.start()
+    started.wait(10)
+    with pytest.raises(tfms3.BusyError, match="another thread"):
+        a.close()
+    t.join()
+    assert a.stats.env_steps == 3000
+    a.close()
+    with pytest.raises(tfms3.InvalidStateError):
+        a.stats
