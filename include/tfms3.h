@@ -849,6 +849,20 @@ enum tfms3_status tfms3_set_actor_params(struct tfms3_agent *agent,
 struct tfms3_config tfms3_config_default(void);
 
 /**
+ * The bytes an agent with this configuration and these sizes needs once its replay buffer
+ * is full (networks, optimizer state, buffer, batch workspaces, the search's history and
+ * basis), computed without allocating. `tfms3_agent_new` refuses a configuration that needs
+ * more than this process may use (the machine's memory or `ulimit -v`).
+ *
+ * # Safety
+ * `cfg` points to a `tfms3_config`; `bytes_out` writable.
+ */
+enum tfms3_status tfms3_memory_bytes(const struct tfms3_config *cfg,
+                                     uint32_t obs_dim,
+                                     uint32_t act_dim,
+                                     uint64_t *bytes_out);
+
+/**
  * Set one hyperparameter by name from text, e.g. `("lr_actor", "1e-3")`,
  * `("hidden_sizes", "256,256")`, `("variant", "tfms3")`. Unknown keys and out-of-range
  * values give `TFMS3_INVALID_ARGUMENT` with a message naming the key; `cfg` is then

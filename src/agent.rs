@@ -113,6 +113,8 @@ impl Agent {
                 high[i] - low[i]
             )));
         }
+        // Before any allocation: a configuration that cannot fit fails here, with the count.
+        crate::memory::check(cfg, obs_dim, act_dim)?;
         let mut rng_init = Rng::stream(cfg.seed, 1);
         let td3 = Td3::new(cfg, obs_dim, act_dim, low, high, &mut rng_init);
         Ok(Agent {

@@ -14,6 +14,7 @@ pub mod env;
 pub mod error;
 pub mod ffi;
 pub mod learner;
+pub mod memory;
 pub mod nn;
 pub mod replay_buffer;
 pub mod rng;

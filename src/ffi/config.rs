@@ -266,6 +266,28 @@ impl super::PanicOrDefault for tfms3_config {
     }
 }
 
+/// The bytes an agent with this configuration and these sizes needs once its replay buffer
+/// is full (networks, optimizer state, buffer, batch workspaces, the search's history and
+/// basis), computed without allocating. `tfms3_agent_new` refuses a configuration that needs
+/// more than this process may use (the machine's memory or `ulimit -v`).
+///
+/// # Safety
+/// `cfg` points to a `tfms3_config`; `bytes_out` writable.
+#[no_mangle]
+pub unsafe extern "C" fn tfms3_memory_bytes(
+    cfg: *const tfms3_config,
+    obs_dim: u32,
+    act_dim: u32,
+    bytes_out: *mut u64,
+) -> tfms3_status {
+    guard(|| {
+        let c = Config::try_from(cfg.as_ref().ok_or_else(|| Error::null("cfg"))?)?;
+        let out = bytes_out.as_mut().ok_or_else(|| Error::null("bytes_out"))?;
+        *out = u64::try_from(crate::memory::bytes_needed(&c, obs_dim as usize, act_dim as usize)).unwrap_or(u64::MAX);
+        Ok(())
+    })
+}
+
 /// Set one hyperparameter by name from text, e.g. `("lr_actor", "1e-3")`,
 /// `("hidden_sizes", "256,256")`, `("variant", "tfms3")`. Unknown keys and out-of-range
 /// values give `TFMS3_INVALID_ARGUMENT` with a message naming the key; `cfg` is then

@@ -73,3 +73,12 @@ def test_close_from_another_thread_during_train_is_refused():
     a.close()
     with pytest.raises(tfms3.InvalidStateError):
         a.stats
+
+
+def test_memory_bytes_and_a_config_that_cannot_fit():
+    n = tfms3.memory_bytes(17, 6, variant="td3")
+    assert 168_000_000 < n < 260_000_000  # a full 1M-transition buffer dominates
+    huge = dict(variant="td3", hidden_sizes=(20000, 20000), buffer_size=10**9)
+    assert tfms3.memory_bytes(17, 6, **huge) > 1.5e11  # 168 GB of buffer + 24 GB of networks
+    with pytest.raises(tfms3.InvalidArgumentError, match="GiB"):
+        tfms3.Agent(17, 6, -1.0, 1.0, **huge)

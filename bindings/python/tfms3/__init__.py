@@ -11,7 +11,7 @@ first use.
 """
 
 from ._lib import BINDINGS_VERSION, candidate_paths, library_path, load_library, version
-from .agent import Agent, EpisodeInfo, SearchResult, Stats, StepInfo, config_text, default_config
+from .agent import Agent, EpisodeInfo, SearchResult, Stats, StepInfo, config_text, default_config, memory_bytes
 from .env import CallbackEnv, PyEnv
 from . import errors as _errors
 from .errors import *  # noqa: F401,F403  (the exception classes, one per status)
@@ -28,6 +28,7 @@ __all__ = [
     "SearchResult",
     "config_text",
     "default_config",
+    "memory_bytes",
     "load_library",
     "library_path",
     "candidate_paths",

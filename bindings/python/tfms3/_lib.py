@@ -211,6 +211,7 @@ _PROTOTYPES = {
     "tfms3_config_get": (c_int, [POINTER(Config), c_char_p, POINTER(c_char), c_size_t]),
     "tfms3_config_to_json": (c_int, [POINTER(Config), POINTER(c_char), c_size_t, POINTER(c_size_t)]),
     "tfms3_config_validate": (c_int, [POINTER(Config)]),
+    "tfms3_memory_bytes": (c_int, [POINTER(Config), c_uint32, c_uint32, POINTER(c_uint64)]),
     "tfms3_agent_new": (c_int, [POINTER(Config), c_uint32, c_uint32, _DP, _DP, POINTER(AGENT_P)]),
     "tfms3_agent_free": (None, [AGENT_P]),
     "tfms3_agent_config": (c_int, [AGENT_P, POINTER(Config)]),

@@ -149,6 +149,16 @@ def default_config() -> Dict[str, Any]:
     return _config_json(_lib.lib().tfms3_config_default())
 
 
+def memory_bytes(obs_dim: int, act_dim: int, seed: int = 0, **config: Any) -> int:
+    """Bytes an :class:`Agent` with this configuration needs once its replay buffer is full,
+    computed without allocating (``tfms3_memory_bytes``). ``Agent(...)`` refuses a
+    configuration that needs more than the process may use."""
+    cfg = _make_config(int(seed), config)
+    out = ctypes.c_uint64(0)
+    _lib.check(_lib.lib().tfms3_memory_bytes(byref(cfg), int(obs_dim), int(act_dim), byref(out)))
+    return int(out.value)
+
+
 def _dp(a: np.ndarray) -> Any:
     return a.ctypes.data_as(ctypes.POINTER(c_double))
 
