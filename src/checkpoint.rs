@@ -187,7 +187,61 @@ fn from_bytes_v(bytes: &[u8], version: u32) -> Result<Learner> {
     if r.remaining() != 0 {
         return Err(Error::corrupt(format!("checkpoint: {} unexpected trailing bytes", r.remaining())));
     }
+    check_semantics(&learner, &cfg)?;
     Ok(learner)
+}
+
+/// A checkpoint's values, not only its bytes: a file with a valid checksum can still hold
+/// NaN weights, an optimizer state no run produces, or counters that contradict each other
+/// (hostile or from a buggy writer). Each is refused with what is wrong.
+fn check_semantics(l: &Learner, cfg: &Config) -> Result<()> {
+    let bad = |m: String| Err(Error::corrupt(format!("checkpoint: {m}")));
+    if let Err(e) = l.check_state() {
+        return bad(e.message);
+    }
+    let (a, t, s) = (&l.agent, &l.agent.td3, &l.agent.stats);
+    for (name, opt, lr) in [("actor", &t.actor_opt, cfg.lr_actor), ("critic", &t.critic_opt, cfg.lr_critic)] {
+        if opt.lr.to_bits() != lr.to_bits() {
+            return bad(format!("{name} Adam learning rate {} differs from the config's {lr}", opt.lr));
+        }
+        if let Some(i) = opt.v.iter().position(|v| *v < 0.0) {
+            return bad(format!("{name} Adam second moment [{i}] = {} is negative", opt.v[i]));
+        }
+    }
+    // Counters: every update follows a stored transition (training, or a stored search
+    // rollout), every actor update is an update, optimizer steps are updates.
+    let transitions = s.env_steps.checked_add(s.search_env_steps);
+    let Some(transitions) = transitions.filter(|n| *n < 1 << 62) else {
+        return bad(format!("step counters out of range (env_steps {}, search_env_steps {})", s.env_steps, s.search_env_steps));
+    };
+    if s.updates > transitions || s.actor_updates > s.updates || t.total_it > s.updates {
+        return bad(format!(
+            "inconsistent update counters (updates {}, actor updates {}, TD3 iterations {}, transitions {transitions})",
+            s.updates, s.actor_updates, t.total_it
+        ));
+    }
+    if t.critic_opt.t > s.updates || t.actor_opt.t > s.actor_updates {
+        return bad(format!(
+            "Adam step counts (actor {}, critic {}) exceed the updates done ({} / {})",
+            t.actor_opt.t, t.critic_opt.t, s.actor_updates, s.updates
+        ));
+    }
+    if s.episodes > transitions || a.buffer.len() as u64 > transitions {
+        return bad(format!("{} episodes / {} stored transitions for {transitions} steps", s.episodes, a.buffer.len()));
+    }
+    if !s.last_episode_return.is_finite() || a.episode.as_ref().is_some_and(|e| !e.ret.is_finite() || e.obs.iter().any(|v| !v.is_finite())) {
+        return bad("a non-finite episode return or observation".into());
+    }
+    let b = &a.buffer;
+    for (name, v) in [("observations", &b.obs), ("actions", &b.act), ("rewards", &b.reward), ("next observations", &b.next_obs)] {
+        if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+            return bad(format!("replay buffer {name}[{i}] is {}", v[i]));
+        }
+    }
+    if let Some(i) = b.not_done.iter().position(|x| *x != 0.0 && *x != 1.0) {
+        return bad(format!("replay buffer not_done[{i}] is {} (must be 0 or 1)", b.not_done[i]));
+    }
+    Ok(())
 }
 
 /// Write the checkpoint file atomically.
@@ -219,6 +273,8 @@ pub fn save(learner: &Learner, path: &Path) -> Result<()> {
 
 /// Read a checkpoint file into a new learner.
 pub fn load(path: &Path) -> Result<Learner> {
+    // Only regular files: reading a FIFO would block forever, a device would never end.
+    crate::error::check_regular_file(path, "checkpoint")?;
     let data = std::fs::read(path).map_err(|e| {
         if e.kind() == std::io::ErrorKind::NotFound {
             Error::not_found(format!("checkpoint {} not found", path.display()))

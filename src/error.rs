@@ -102,6 +102,35 @@ pub fn check_finite(values: &[f64], what: &str) -> Result<()> {
     }
 }
 
+/// `path` names a regular file (symlinks followed): a missing one is NotFound, a directory,
+/// FIFO, socket or device is InvalidArgument saying which, so that nothing blocks on a FIFO
+/// or reads /dev/zero forever.
+pub fn check_regular_file(path: &std::path::Path, what: &str) -> Result<()> {
+    use std::os::unix::fs::FileTypeExt;
+    let m = match std::fs::metadata(path) {
+        Ok(m) => m,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            return Err(Error::not_found(format!("{what} {} not found", path.display())))
+        }
+        Err(e) => return Err(Error::io(format!("{what} {}: {e}", path.display()))),
+    };
+    let t = m.file_type();
+    let kind = if t.is_file() {
+        return Ok(());
+    } else if t.is_dir() {
+        "a directory"
+    } else if t.is_fifo() {
+        "a FIFO"
+    } else if t.is_socket() {
+        "a socket"
+    } else if t.is_block_device() || t.is_char_device() {
+        "a device"
+    } else {
+        "not a regular file"
+    };
+    Err(Error::invalid(format!("{what} {} is {kind}, not a regular file", path.display())))
+}
+
 /// Whether `v` converts to a finite f32.
 pub fn f32_finite(v: f64) -> bool {
     v.is_finite() && v.abs() <= f32::MAX as f64

@@ -141,3 +141,63 @@ fn a_non_finite_state_is_never_saved() {
     assert!(e.message.contains("critic[3]"), "{}", e.message);
     assert!(!p.exists());
 }
+
+/// Checkpoints are validated for their values, not only their bytes: each hostile case below
+/// has a valid framing and checksum and is refused as corrupt, naming what is wrong.
+#[test]
+fn hostile_checkpoint_values_are_refused() {
+    let mut l = Learner::new(&cfg("td3"), 2, 1, &[-1.0], &[1.0]).unwrap();
+    let mut env = Plant { reward: 0.0, at: u64::MAX, n: 0 };
+    let mut on_ep = |_: &EpisodeInfo| true;
+    l.train(&mut env, 120, &mut on_ep).unwrap();
+    let frame = |l: &Learner| {
+        let payload = tfms3::checkpoint::to_bytes(l);
+        let mut f = b"TFMS3CKP".to_vec();
+        f.extend_from_slice(&4u32.to_le_bytes());
+        f.extend_from_slice(&(payload.len() as u64).to_le_bytes());
+        f.extend_from_slice(&payload);
+        f.extend_from_slice(&crc32fast::hash(&payload).to_le_bytes());
+        f
+    };
+    assert!(tfms3::checkpoint::parse_file(&frame(&l)).is_ok());
+    type Poison = Box<dyn Fn(&mut Learner)>;
+    let cases: Vec<(&str, Poison)> = vec![
+        ("actor[", Box::new(|l| l.agent.td3.actor[0] = f32::NAN)),
+        ("critic target[", Box::new(|l| l.agent.td3.critic_target[5] = f32::INFINITY)),
+        ("learning rate", Box::new(|l| l.agent.td3.actor_opt.lr = f64::NAN)),
+        ("learning rate", Box::new(|l| l.agent.td3.critic_opt.lr = 1e30)),
+        ("negative", Box::new(|l| l.agent.td3.critic_opt.v[2] = -1.0)),
+        ("Adam step counts", Box::new(|l| l.agent.td3.actor_opt.t = u64::MAX)),
+        ("step counters", Box::new(|l| l.agent.stats.env_steps = u64::MAX)),
+        ("update counters", Box::new(|l| l.agent.stats.actor_updates = l.agent.stats.updates + 1)),
+        ("rewards[", Box::new(|l| l.agent.buffer.reward[3] = f32::NAN)),
+        ("not_done[", Box::new(|l| l.agent.buffer.not_done[1] = 0.5)),
+        ("episode", Box::new(|l| l.agent.stats.last_episode_return = f64::INFINITY)),
+    ];
+    for (what, poison) in cases {
+        let mut bad = tfms3::checkpoint::from_bytes(&tfms3::checkpoint::to_bytes(&l)).unwrap();
+        poison(&mut bad);
+        let e = tfms3::checkpoint::parse_file(&frame(&bad)).err().unwrap_or_else(|| panic!("{what}: accepted"));
+        assert_eq!(e.kind, ErrorKind::CorruptFile, "{what}: {}", e.message);
+        assert!(e.message.contains(what), "{what}: {}", e.message);
+    }
+}
+
+#[test]
+fn only_regular_files_are_loaded() {
+    let dir = std::env::temp_dir().join(format!("tfms3_reg_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let fifo = dir.join("fifo");
+    let c = std::ffi::CString::new(fifo.to_str().unwrap()).unwrap();
+    // SAFETY: mkfifo reads a NUL-terminated path.
+    assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
+    for (p, kind) in [(&dir, "a directory"), (&fifo, "a FIFO"), (&std::path::PathBuf::from("/dev/zero"), "a device")] {
+        let e = tfms3::checkpoint::load(p).err().expect("refused");
+        assert_eq!(e.kind, ErrorKind::InvalidArgument, "{}", e.message);
+        assert!(e.message.contains(kind), "{}", e.message);
+    }
+    assert_eq!(tfms3::checkpoint::load(&dir.join("missing")).err().unwrap().kind, ErrorKind::NotFound);
+    let e = tabpfn_v2::weights::resolve_model_path_with(Some(&fifo), &|_| None).unwrap_err();
+    assert!(e.to_string().contains("not a regular file"), "{e}");
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -65,6 +65,11 @@ pub fn resolve_model_path_with(explicit: Option<&Path>, env: &dyn Fn(&str) -> Op
         if p.is_file() {
             return Ok(p.to_path_buf());
         }
+        if let Ok(m) = std::fs::metadata(p) {
+            // It exists but is no regular file: say so (a FIFO would block, /dev/zero never ends).
+            let kind = if m.is_dir() { "a directory" } else { "not a regular file (a FIFO, socket or device)" };
+            return Err(Error::invalid(format!("TabPFN checkpoint {} is {kind}", p.display())));
+        }
         return Err(Error::not_found(format!(
             "TabPFN checkpoint {} does not exist; {}",
             p.display(),
