@@ -259,10 +259,27 @@ pub fn save(learner: &Learner, path: &Path) -> Result<()> {
     let name = path.file_name().ok_or_else(|| Error::io(format!("{}: not a file path", path.display())))?;
     let tmp = dir.join(format!(".{}.tmp.{}", name.to_string_lossy(), std::process::id()));
     let io = |e: std::io::Error| Error::io(format!("writing {}: {e}", path.display()));
-    {
+    // Temporary files of earlier saves to this path whose process is gone (killed during a
+    // save) are removed, so they do not pile up.
+    let prefix = format!(".{}.tmp.", name.to_string_lossy());
+    if let Ok(entries) = std::fs::read_dir(dir) {
+        for e in entries.flatten() {
+            let n = e.file_name().to_string_lossy().to_string();
+            if let Some(pid) = n.strip_prefix(&prefix).and_then(|p| p.parse::<u32>().ok()) {
+                if pid != std::process::id() && !Path::new(&format!("/proc/{pid}")).exists() {
+                    let _ = std::fs::remove_file(e.path());
+                }
+            }
+        }
+    }
+    let written = (|| -> Result<()> {
         let mut f = std::fs::File::create(&tmp).map_err(io)?;
         f.write_all(&file).map_err(io)?;
-        f.sync_all().map_err(io)?;
+        f.sync_all().map_err(io)
+    })();
+    if let Err(e) = written {
+        let _ = std::fs::remove_file(&tmp); // a failed save leaves nothing behind
+        return Err(e);
     }
     std::fs::rename(&tmp, path).map_err(|e| {
         let _ = std::fs::remove_file(&tmp);

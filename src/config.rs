@@ -300,8 +300,32 @@ config_table! {
     stream_critic_updates: bool = false, Bool();
 }
 
+/// A float literal; one that is not zero but rounds to 0 or to a subnormal ("1e-400",
+/// "1e-310") is refused rather than silently taken as (almost) zero.
+fn parse_float(key: &str, v: &str) -> Result<f64> {
+    let t = v.trim();
+    let x: f64 = t.parse().map_err(|_| Error::invalid(format!("{key}: '{v}' is not a number")))?;
+    let mantissa = t.split(['e', 'E']).next().unwrap_or("");
+    let nonzero = mantissa.chars().any(|ch| ch.is_ascii_digit() && ch != '0');
+    if nonzero && (x == 0.0 || !x.is_normal()) && x.is_finite() {
+        return Err(Error::invalid(format!("{key}: '{v}' underflows to {x:e} (too small to be represented)")));
+    }
+    Ok(x)
+}
+
+/// `_` only as a thousands separator ("1_000_000"), as people write it; "4_2" is a typo.
+fn digit_groups_ok(t: &str) -> bool {
+    let mut groups = t.split('_');
+    let first = groups.next().unwrap_or("");
+    !first.is_empty() && first.len() <= 3 && groups.all(|g| g.len() == 3)
+}
+
 fn parse_int(key: &str, v: &str, lo: u64, hi: u64) -> Result<u64> {
-    let t = v.trim().replace('_', "");
+    let raw = v.trim();
+    if raw.contains('_') && !digit_groups_ok(raw) {
+        return Err(Error::invalid(format!("{key}: '{v}' puts '_' where a thousands separator cannot be (write 1_000_000 or 1000000)")));
+    }
+    let t = raw.replace('_', "");
     let x: u64 = match t.parse::<u64>() {
         Ok(x) => x,
         // Accept integral floats such as "1e6" or "25000.0".
@@ -383,7 +407,7 @@ impl Key {
         match &self.field {
             Field::Int { lo, hi, set, .. } => set(c, parse_int(k, value, *lo, *hi)?),
             Field::Float { lo, hi, lo_open, set, .. } => {
-                let x: f64 = value.trim().parse().map_err(|_| Error::invalid(format!("{k}: '{value}' is not a number")))?;
+                let x = parse_float(k, value)?;
                 check_float(k, x, *lo, *hi, *lo_open)?;
                 set(c, x)
             }
@@ -391,7 +415,14 @@ impl Key {
             Field::Device { set, .. } => set(c, Device::parse(k, value)?),
             Field::Choice { names, set, .. } => set(c, parse_choice(k, value, names)?),
             Field::Widths { max_len, lo, hi, set, .. } => {
-                let parts: Vec<&str> = value.split(|ch| ch == ',' || ch == 'x' || ch == ' ').filter(|s| !s.is_empty()).collect();
+                // Comma-separated, nothing else: "256,,256" or "16 x 16" are mistakes to report,
+                // not layouts to guess.
+                let parts: Vec<&str> = value.split(',').map(str::trim).collect();
+                if let Some(i) = parts.iter().position(|p| p.is_empty()) {
+                    return Err(Error::invalid(format!(
+                        "{k}: '{value}' has an empty width at position {i} (write widths as \"256,256\")"
+                    )));
+                }
                 if parts.is_empty() || parts.len() > *max_len {
                     return Err(Error::invalid(format!("{k}: '{value}' must list 1 to {max_len} widths, e.g. \"256,256\"")));
                 }
@@ -656,7 +687,9 @@ mod tests {
         let e = c.set("hidden_sizes", "").unwrap_err();
         assert!(e.message.contains("hidden_sizes"));
         assert_eq!(c, Config::default(), "a failed set changes nothing");
-        c.set("hidden_sizes", "64x32").unwrap();
+        // Widths are comma-separated only: "64x32" is refused, not guessed.
+        assert!(c.set("hidden_sizes", "64x32").unwrap_err().message.contains("hidden_sizes"));
+        c.set("hidden_sizes", "64,32").unwrap();
         assert_eq!(c.hidden_sizes, [64, 32]);
         c.set_pair("variant=random").unwrap();
         assert_eq!(c.variant, Variant::Random);

@@ -201,3 +201,42 @@ fn only_regular_files_are_loaded() {
     assert!(e.to_string().contains("not a regular file"), "{e}");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn config_text_is_parsed_strictly() {
+    let mut c = Config::default();
+    for (k, v, what) in [
+        ("hidden_sizes", "256,,256", "empty width"),
+        ("hidden_sizes", "16 x 16", "not a non-negative integer"),
+        ("hidden_sizes", "64,", "empty width"),
+        ("batch_size", "4_2", "thousands separator"),
+        ("tau", "1e-400", "underflows"),
+        ("lr_actor", "3e-320", "underflows"),
+    ] {
+        let before = c.clone();
+        let e = c.set(k, v).unwrap_err();
+        assert!(e.message.contains(what) && e.message.contains(k), "{k}={v}: {}", e.message);
+        assert_eq!(c, before, "a failed set changes nothing");
+    }
+    for (k, v) in [("hidden_sizes", "64, 32"), ("buffer_size", "1_000_000"), ("tau", "0"), ("tau", "0.0e5"), ("start_steps", "1e4")] {
+        c.set(k, v).unwrap_or_else(|e| panic!("{k}={v}: {}", e.message));
+    }
+    assert_eq!(c.hidden_sizes, vec![64, 32]);
+    assert_eq!(c.buffer_size, 1_000_000);
+}
+
+#[test]
+fn temporary_files_of_dead_saves_are_swept_and_failed_saves_leave_none() {
+    let l = Learner::new(&cfg("td3"), 2, 1, &[-1.0], &[1.0]).unwrap();
+    let dir = std::env::temp_dir().join(format!("tfms3_tmp_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let stale = dir.join(".a.tfms3.tmp.999999999"); // no such process
+    std::fs::write(&stale, b"half a checkpoint").unwrap();
+    let other = dir.join(".b.tfms3.tmp.999999999"); // another checkpoint's: left alone
+    std::fs::write(&other, b"x").unwrap();
+    tfms3::checkpoint::save(&l, &dir.join("a.tfms3")).unwrap();
+    assert!(!stale.exists() && other.exists());
+    let names: Vec<String> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into()).collect();
+    assert_eq!(names.len(), 2, "{names:?}");
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -82,3 +82,24 @@ def test_memory_bytes_and_a_config_that_cannot_fit():
     assert tfms3.memory_bytes(17, 6, **huge) > 1.5e11  # 168 GB of buffer + 24 GB of networks
     with pytest.raises(tfms3.InvalidArgumentError, match="GiB"):
         tfms3.Agent(17, 6, -1.0, 1.0, **huge)
+
+
+def test_python_arguments_are_not_silently_narrowed(tmp_path, pm_env):
+    with tfms3.Agent(1, 1, -1.0, 1.0, seed=4, **SMALL) as a:
+        with pytest.raises(tfms3.InvalidArgumentError, match="steps"):
+            a.train(pm_env, 2**64 + 5)
+        with pytest.raises(tfms3.InvalidArgumentError, match="episodes"):
+            a.evaluate(pm_env, episodes=2**32 + 1)
+        with pytest.raises(tfms3.InvalidArgumentError, match="NUL"):
+            a.save(str(tmp_path / "x.ckpt") + "\0junk")
+        assert not (tmp_path / "x.ckpt").exists()
+        a.step(np.array([0.1]))
+        with pytest.raises(tfms3.InvalidArgumentError, match="terminated"):
+            a.step(np.array([0.2]), 0.0, terminated="no")
+        with pytest.raises(tfms3.InvalidArgumentError, match="reward"):
+            a.step(np.array([0.2]), "1.0")
+        with pytest.raises(tfms3.NonFiniteError, match="32-bit"):
+            a.step(np.array([0.2]), 1e300)
+        assert a.stats.env_steps == 0, "nothing refused was stored"
+        a.step(np.array([0.2]), 0.5, terminated=np.bool_(False))
+        assert a.stats.env_steps == 1

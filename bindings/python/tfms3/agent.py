@@ -159,6 +159,39 @@ def memory_bytes(obs_dim: int, act_dim: int, seed: int = 0, **config: Any) -> in
     return int(out.value)
 
 
+def _int_arg(name: str, v: Any, lo: int, hi: int) -> int:
+    """An integer argument checked against the C type's range (ctypes would silently wrap
+    2**64 + 5 to 5)."""
+    if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)):
+        raise InvalidArgumentError(f"{name} must be an integer, got {type(v).__name__} {v!r}")
+    if not lo <= int(v) <= hi:
+        raise InvalidArgumentError(f"{name} = {v} is out of range [{lo}, {hi}]")
+    return int(v)
+
+
+def _flag_arg(name: str, v: Any) -> bool:
+    """A boolean flag: True/False (or numpy bools, 0 and 1); 'no' is not False."""
+    if isinstance(v, (bool, np.bool_)):
+        return bool(v)
+    if isinstance(v, (int, np.integer)) and int(v) in (0, 1):
+        return bool(v)
+    raise InvalidArgumentError(f"{name} must be True or False, got {type(v).__name__} {v!r}")
+
+
+def _real_arg(name: str, v: Any) -> float:
+    if isinstance(v, (bool, np.bool_, str, bytes)) or not isinstance(v, (int, float, np.integer, np.floating)):
+        raise InvalidArgumentError(f"{name} must be a real number, got {type(v).__name__} {v!r}")
+    return float(v)
+
+
+def _path_arg(path: PathLike) -> bytes:
+    """A path as bytes for the C API; a NUL inside would silently cut it there."""
+    b = os.fsencode(os.fspath(path))
+    if b"\0" in b:
+        raise InvalidArgumentError(f"path {os.fspath(path)!r} contains a NUL character")
+    return b
+
+
 def _dp(a: np.ndarray) -> Any:
     return a.ctypes.data_as(ctypes.POINTER(c_double))
 
@@ -231,7 +264,7 @@ class Agent:
         """
         L = _lib.lib()
         h = _lib.AGENT_P()
-        _lib.check(L.tfms3_load(os.fsencode(os.fspath(path)), byref(h)))
+        _lib.check(L.tfms3_load(_path_arg(path), byref(h)))
         self = cls.__new__(cls)
         self._init(h, 0, 0, None, None)
         try:
@@ -337,12 +370,13 @@ class Agent:
             is zeros and ``info.episode_done`` is set.
         """
         o = self._obs(obs)
-        r = float(reward)
+        r = _real_arg("reward", reward)
         if not np.isfinite(r):
             raise NonFiniteError(f"reward is {r}")
+        term, trunc = _flag_arg("terminated", terminated), _flag_arg("truncated", truncated)
         a = np.empty(self.act_dim)
         info = _lib.CStepInfo()
-        _lib.check(self._L.tfms3_step(self._h(), _dp(o), self.obs_dim, r, bool(terminated), bool(truncated),
+        _lib.check(self._L.tfms3_step(self._h(), _dp(o), self.obs_dim, r, term, trunc,
                                       _dp(a), self.act_dim, byref(info)))
         return a, StepInfo(info.episode_done, info.search_due, info.env_steps, info.episode_return,
                            info.episode_length, "candidate" if info.phase == 1 else "training", info.round,
@@ -374,8 +408,7 @@ class Agent:
         Returns:
             ``True`` when all steps ran, ``False`` when ``on_episode`` stopped it.
         """
-        if int(steps) < 0:
-            raise InvalidArgumentError(f"steps must be >= 0, got {steps}")
+        steps = _int_arg("steps", steps, 0, 2**64 - 1)
         e = self._env(env)
         cb_error: list = []
 
@@ -389,7 +422,7 @@ class Agent:
                 return 1
 
         cfun = _lib.EPISODE_FN(_cb) if on_episode is not None else ctypes.cast(None, _lib.EPISODE_FN)
-        status = self._call_env(e, self._L.tfms3_train, int(steps), cfun, None)
+        status = self._call_env(e, self._L.tfms3_train, steps, cfun, None)
         if cb_error:
             _raise_callback(cb_error[0], status)
         if status == StoppedError.STATUS:
@@ -400,11 +433,11 @@ class Agent:
     def evaluate(self, env: Any, episodes: int = 10, seed: int = 0) -> Tuple[float, float]:
         """Mean and population std of the deterministic policy's return over ``episodes``
         episodes reset with seeds ``seed``, ``seed + 1``, ... Nothing in the agent changes."""
-        if int(episodes) <= 0:
-            raise InvalidArgumentError(f"episodes must be >= 1, got {episodes}")
+        episodes = _int_arg("episodes", episodes, 1, 2**32 - 1)
+        seed = _int_arg("seed", seed, 0, 2**64 - 1)
         e = self._env(env)
         mean, std = c_double(), c_double()
-        _lib.check(self._call_env(e, self._L.tfms3_evaluate, int(episodes), int(seed), byref(mean), byref(std)))
+        _lib.check(self._call_env(e, self._L.tfms3_evaluate, episodes, seed, byref(mean), byref(std)))
         return mean.value, std.value
 
     def search_round(self, env: Any) -> SearchResult:
@@ -433,14 +466,14 @@ class Agent:
     @search_log_path.setter
     def search_log_path(self, path: Optional[PathLike]) -> None:
         p = None if path is None else os.fspath(path)
-        _lib.check(self._L.tfms3_search_log_path(self._h(), None if p is None else os.fsencode(p)))
+        _lib.check(self._L.tfms3_search_log_path(self._h(), None if p is None else _path_arg(p)))
         self._search_log = p
 
     # -- state -----------------------------------------------------------------------------
 
     def save(self, path: PathLike) -> None:
         """Save the full training state to ``path`` (atomically, with a checksum)."""
-        _lib.check(self._L.tfms3_save(self._h(), os.fsencode(os.fspath(path))))
+        _lib.check(self._L.tfms3_save(self._h(), _path_arg(path)))
 
     @property
     def stats(self) -> Stats:
