@@ -457,7 +457,10 @@ def _cost(groups) -> List[str]:
             nr.append(len(r["rounds"]))
             su.append(sum((rd.get("time_s") or {}).get("surrogate") or 0.0 for rd in r["rounds"]))
             ro.append(sum((rd.get("time_s") or {}).get("rollouts") or 0.0 for rd in r["rounds"]))
-        f = lambda v, nd=0: _fmt(float(np.nanmean(v)), nd) if v else "n/a"  # noqa: E731
+        def f(v, nd=0):
+            a = np.asarray(v, float)
+            return _fmt(float(np.mean(a[np.isfinite(a)])), nd) if np.isfinite(a).any() else "n/a"
+
         lines.append(f"| {label} | {f(walls, 1)} | {f(tr)} | {f(se)} | {f(ho)} | {f(di)} | {f(nr, 1)} | "
                      f"{f(su, 2)} | {f(ro, 1)} |")
     return lines
@@ -466,7 +469,9 @@ def _cost(groups) -> List[str]:
 def _setup(trials, spec_text: Optional[str]) -> List[str]:
     t0 = trials[0]
     # The schedule line from a trial that searches (td3 trials carry no search keys).
-    searching = [t for t in trials if t["trial"]["variant"] != "td3" and t["config"].get("config")]
+    # (a screening variant first: it carries the screening keys too)
+    searching = sorted((t for t in trials if t["trial"]["variant"] != "td3" and t["config"].get("config")),
+                       key=lambda t: t["trial"]["variant"] not in ("tfms3", "oneshot"))
     cfg = (searching[0] if searching else t0)["config"].get("config", {})
     weights = sorted({json.dumps(t["config"].get("surrogate_weights")) for t in trials
                       if t["config"].get("surrogate_weights")})
