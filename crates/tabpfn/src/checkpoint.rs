@@ -262,6 +262,16 @@ impl<'a> Checkpoint<'a> {
         if numel == 0 {
             return Ok(Vec::new());
         }
+        // No view may claim more elements than the bytes behind it: a zero-stride (broadcast)
+        // tensor of 2^24 buckets on a 120 kB storage would otherwise be materialized into
+        // gigabytes. TabPFN checkpoints hold no broadcast tensors.
+        if numel > t.storage.numel {
+            return Err(Error::corrupt(format!(
+                "tensor '{what}': {numel} elements (size {:?}, stride {:?}) over a storage of {} (a broadcast view, \
+                 refused)",
+                t.size, t.stride, t.storage.numel
+            )));
+        }
         if last >= t.storage.numel {
             return Err(Error::corrupt(format!(
                 "tensor '{what}': view (offset {}, size {:?}, stride {:?}) exceeds its storage of {} elements",
@@ -272,7 +282,7 @@ impl<'a> Checkpoint<'a> {
             let i = i as usize * 4;
             f32::from_le_bytes([bytes[i], bytes[i + 1], bytes[i + 2], bytes[i + 3]])
         };
-        let n = numel as usize; // <= last + 1 <= storage elements, so it fits
+        let n = numel as usize; // <= storage elements (checked), so it fits
         let mut contiguous = true;
         let mut expect = 1u64;
         for (&s, &st) in t.size.iter().zip(&t.stride).rev() {
@@ -283,10 +293,9 @@ impl<'a> Checkpoint<'a> {
         }
         if contiguous {
             let start = t.offset as usize * 4;
-            return Ok(bytes[start..start + n * 4]
-                .chunks_exact(4)
-                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-                .collect());
+            let v: Vec<f32> =
+                bytes[start..start + n * 4].chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+            return finite_weights(v, what);
         }
         let mut out = Vec::with_capacity(n);
         let nd = t.size.len();
@@ -302,7 +311,7 @@ impl<'a> Checkpoint<'a> {
                 idx[d] = 0;
             }
         }
-        Ok(out)
+        finite_weights(out, what)
     }
 
     /// The tensor node `id`, or an error naming `what`.
@@ -311,5 +320,14 @@ impl<'a> Checkpoint<'a> {
             Node::Tensor(t) => Ok(t),
             other => Err(Error::corrupt(format!("'{what}' is a {}, expected a tensor", pickle::kind(other)))),
         }
+    }
+}
+
+/// Every weight finite and within +-1e30: NaN or infinite weights (or ones large enough to
+/// overflow f32 in the first product, e.g. 3e38) would turn every prediction into NaN.
+fn finite_weights(v: Vec<f32>, what: &str) -> Result<Vec<f32>> {
+    match v.iter().position(|x| !x.is_finite() || x.abs() > 1e30) {
+        None => Ok(v),
+        Some(i) => Err(Error::corrupt(format!("tensor '{what}': element {i} is {} (weights must be finite, |w| <= 1e30)", v[i]))),
     }
 }

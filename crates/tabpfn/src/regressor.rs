@@ -797,7 +797,7 @@ impl TabPfnRegressor {
         if ens.constant().is_some() {
             return ens.combine(&[], n_test, self.cfg.softmax_temperature);
         }
-        let logits = self.all_member_logits(ens, x)?;
+        let logits = finite_logits(self.all_member_logits(ens, x)?)?;
         ens.combine(&logits, n_test, self.cfg.softmax_temperature)
     }
 
@@ -813,7 +813,7 @@ impl TabPfnRegressor {
         if ens.constant().is_some() {
             return Err(Error::state("the train target was constant: the prediction is a point mass"));
         }
-        let logits = self.all_member_logits(ens, x)?;
+        let logits = finite_logits(self.all_member_logits(ens, x)?)?;
         let (probs, borders) = ens.probabilities(&logits, n_test, self.cfg.softmax_temperature)?;
         let nb = borders.len() - 1;
         Ok(probs.chunks_exact(nb).zip(y).map(|(p, &v)| bar_log_density(p, borders, v)).collect())
@@ -985,4 +985,18 @@ mod tests {
         assert_eq!(mb.borders[4], 2.0);
         assert!(mb.borders.iter().all(|v| v.is_finite()));
     }
+}
+
+/// Non-finite logits (an overflow in the forward, e.g. from train targets of +-1e308 after
+/// scaling) are an error, never all-NaN predictions returned as a success.
+fn finite_logits(l: Vec<Vec<f32>>) -> Result<Vec<Vec<f32>>> {
+    for (m, v) in l.iter().enumerate() {
+        if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+            return Err(Error::new(
+                crate::ErrorKind::NonFinite,
+                format!("ensemble member {m}: logit {i} is {} (the forward overflowed; check the inputs' scale)", v[i]),
+            ));
+        }
+    }
+    Ok(l)
 }

@@ -208,8 +208,12 @@ fn written_files_are_accepted_only_as_intended() {
     b.2.swap(3, 4);
     refuse(&cfg, &t, "strictly increasing");
     let mut t = tensors.clone();
-    t[0].2[0] = f32::NAN; // a NaN weight is data, not corruption
-    assert!(TabPfnModel::from_bytes(&to_bytes(&cfg, &t).unwrap()).is_ok());
+    t[0].2[0] = f32::NAN; // a NaN weight would make every prediction NaN: refused at load
+    let e = TabPfnModel::from_bytes(&to_bytes(&cfg, &t).unwrap()).err().expect("refused");
+    assert!(e.message().contains(&t[0].0) && e.message().contains("finite"), "{}", e.message());
+    let mut t = tensors.clone();
+    t[1].2[0] = 3e38; // finite, but it overflows f32 in the first product
+    assert!(TabPfnModel::from_bytes(&to_bytes(&cfg, &t).unwrap()).is_err());
     // corruption of a written file: CRC and truncation
     let out = to_bytes(&cfg, &tensors).unwrap();
     let z = ZipArchive::new(&out).unwrap();
