@@ -10,9 +10,11 @@
  * - Handles: tfms3_agent_new()/tfms3_load() create an agent, tfms3_agent_free() frees it.
  *   The library never keeps pointers passed to it beyond the call and never frees memory
  *   it did not allocate.
- * - Threading: one agent must not be used from two threads at once; distinct agents are
- *   independent. tfms3_last_error_message() is per thread. Callbacks (env reset/step,
- *   on_episode) run on the calling thread and must not call into the same agent.
+ * - Threading: an agent takes one call at a time. A call made while another runs (from a
+ *   second thread, or from one of the agent's own callbacks) returns TFMS3_BUSY and
+ *   changes nothing; tfms3_agent_free() of an agent in a call is refused (it stays valid).
+ *   Distinct agents are independent. tfms3_last_error_message() is per thread. Callbacks
+ *   (env reset/step, on_episode) run on the calling thread.
  * - Arrays are doubles (observations, actions, bounds) except actor parameters (float).
  *   Every array argument comes with its length, which is checked.
  * - No Rust panic crosses this boundary: an internal error returns TFMS3_PANIC.

@@ -9,8 +9,9 @@
 //!
 //! Ownership: `tfms3_agent_new` / `tfms3_load` return a handle the caller frees with
 //! `tfms3_agent_free`. The library never keeps a pointer passed to it beyond the call.
-//! Threading: an agent is single-threaded (do not call into one agent from two threads at
-//! once); distinct agents are independent and may be used from different threads.
+//! Threading: an agent takes one call at a time; each call holds its in-use flag
+//! (`agent::Held`), a second call meanwhile gets `TFMS3_BUSY`. Distinct agents are
+//! independent and may be used from different threads.
 #![allow(non_camel_case_types)]
 #![allow(clippy::missing_safety_doc)]
 
