@@ -21,7 +21,7 @@ VERSION_MINOR := $(word 2,$(subst ., ,$(VERSION)))
 SONAME := libtfms3.so.$(VERSION_MAJOR)
 CLI := $(LIBDIR)/tfms3
 
-.PHONY: all lib header check-header fuzz-loader test-tch test test-all main-run test-rust test-c test-cpp test-install install uninstall clean help setup main test-wheel
+.PHONY: all lib header check-header fuzz-loader fuzz-long test-tch test test-all main-run test-rust test-c test-cpp test-install install uninstall clean help setup main test-wheel
 
 # Sections: MuJoCo C hosts + training CLI, Python bindings, FMUs.
 include make/envs.mk
@@ -130,6 +130,14 @@ test: setup
 FUZZ_SECONDS ?= 30
 fuzz-loader:
 	bash crates/tabpfn/fuzz/run.sh $(FUZZ_SECONDS)
+	bash fuzz/run.sh $(FUZZ_SECONDS)
+
+# Long runs of both loaders (>= 1M executions each on this machine's CPU; the counts go in
+# bench/RESULTS.md). Not part of `make test`.
+FUZZ_LONG_SECONDS ?= 180
+fuzz-long:
+	bash crates/tabpfn/fuzz/run.sh $(FUZZ_LONG_SECONDS)
+	bash fuzz/run.sh $(FUZZ_LONG_SECONDS)
 
 # ---- libtorch backend (optional cargo feature `tch`) ----------------------------------
 # scripts/setup_libtorch.sh installs libtorch 2.15.0 (the PyPI torch wheel, with the official

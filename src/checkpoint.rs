@@ -125,6 +125,17 @@ fn from_bytes_v(bytes: &[u8], version: u32) -> Result<Learner> {
     if obs_dim == 0 || act_dim == 0 || obs_dim > 1 << 20 || act_dim > 1 << 16 || low.len() != act_dim || high.len() != act_dim {
         return Err(Error::corrupt("checkpoint: bad dimensions"));
     }
+    // Sizes are bounded by the file: the networks the config describes are stored in it
+    // (actor, critics, targets, Adam moments, the actor's gradient), so a config asking for
+    // more parameters than the bytes left can hold is hostile; refused before allocating.
+    let (na, nc) = crate::memory::param_counts(&cfg, obs_dim, act_dim);
+    let stored = 4 * (5 * na + 4 * 2 * nc);
+    if stored > r.remaining() as u128 {
+        return Err(Error::corrupt(format!(
+            "checkpoint: its config describes networks of {stored} bytes, the file holds {} more bytes",
+            r.remaining()
+        )));
+    }
     let mut learner =
         Learner::new(&cfg, obs_dim, act_dim, &low, &high).map_err(|e| Error::corrupt(format!("checkpoint: {}", e.message)))?;
     let Learner { agent: a, search } = &mut learner;

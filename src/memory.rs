@@ -12,6 +12,19 @@
 use crate::config::{Config, Variant};
 use crate::error::{Error, Result};
 
+/// Parameter counts (actor, one critic) of the networks this configuration builds.
+pub fn param_counts(cfg: &Config, obs_dim: usize, act_dim: usize) -> (u128, u128) {
+    let mlp = |sizes: &[usize]| -> u128 { sizes.windows(2).map(|w| (w[0] as u128 + 1) * w[1] as u128).sum() };
+    let hidden: Vec<usize> = cfg.hidden_sizes.iter().map(|&h| h as usize).collect();
+    let mut a = vec![obs_dim];
+    a.extend(&hidden);
+    a.push(act_dim);
+    let mut c = vec![obs_dim + act_dim];
+    c.extend(&hidden);
+    c.push(1);
+    (mlp(&a), mlp(&c))
+}
+
 /// Bytes of an agent with this configuration and these sizes when its buffer is full.
 pub fn bytes_needed(cfg: &Config, obs_dim: usize, act_dim: usize) -> u128 {
     let f = 4u128;

@@ -48,7 +48,8 @@ fn sizes_that_cannot_fit_are_refused_before_allocating() {
     file.extend_from_slice(&crc32fast::hash(&payload).to_le_bytes());
     let e = tfms3::checkpoint::parse_file(&file).err().expect("refused");
     assert_eq!(e.kind, ErrorKind::CorruptFile, "{}", e.message);
-    assert!(e.message.contains("GiB"), "{}", e.message);
+    // Refused before anything is allocated: the networks it describes cannot be in the file.
+    assert!(e.message.contains("networks of") && e.message.contains("bytes"), "{}", e.message);
     // A default agent still fits.
     Learner::new(&base, 17, 6, &[-1.0; 6], &[1.0; 6]).unwrap();
 }
