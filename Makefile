@@ -73,7 +73,7 @@ test-rust:
 
 $(BUILD)/test_core: tests/c/test_core.c envs/point_mass.h include/tfms3.h $(STATICLIB)
 	@mkdir -p $(BUILD)
-	$(CC) -std=c11 $(CFLAGS) -Iinclude -Ienvs $< $(STATICLIB) $(NATIVE_LIBS) -o $@
+	$(CC) -std=c11 $(CFLAGS) -Iinclude -Ienvs -Itests/c $< $(STATICLIB) $(NATIVE_LIBS) -o $@
 
 $(BUILD)/test_link_cpp: tests/cpp/test_link.cpp envs/point_mass.h include/tfms3.h $(STATICLIB)
 	@mkdir -p $(BUILD)
@@ -81,16 +81,16 @@ $(BUILD)/test_link_cpp: tests/cpp/test_link.cpp envs/point_mass.h include/tfms3.
 
 $(BUILD)/test_stream: tests/c/test_stream.c envs/point_mass.h include/tfms3.h $(STATICLIB)
 	@mkdir -p $(BUILD)
-	$(CC) -std=c11 $(CFLAGS) -D_POSIX_C_SOURCE=200809L -Iinclude -Ienvs $< $(STATICLIB) $(NATIVE_LIBS) -o $@
+	$(CC) -std=c11 $(CFLAGS) -D_POSIX_C_SOURCE=200809L -Iinclude -Ienvs -Itests/c $< $(STATICLIB) $(NATIVE_LIBS) -o $@
 
 $(BUILD)/test_threads: tests/c/test_threads.c envs/point_mass.h include/tfms3.h $(STATICLIB)
 	@mkdir -p $(BUILD)
-	$(CC) -std=c11 $(CFLAGS) -D_POSIX_C_SOURCE=200809L -Iinclude -Ienvs $< $(STATICLIB) $(NATIVE_LIBS) -o $@
+	$(CC) -std=c11 $(CFLAGS) -D_POSIX_C_SOURCE=200809L -Iinclude -Ienvs -Itests/c $< $(STATICLIB) $(NATIVE_LIBS) -o $@
 
 # Under ThreadSanitizer (C side; the Rust side is not instrumented on a stable toolchain).
 $(BUILD)/test_threads_tsan: tests/c/test_threads.c envs/point_mass.h include/tfms3.h $(STATICLIB)
 	@mkdir -p $(BUILD)
-	$(CC) -std=c11 -O1 -g -fsanitize=thread -D_POSIX_C_SOURCE=200809L -Iinclude -Ienvs $< $(STATICLIB) $(NATIVE_LIBS) -o $@
+	$(CC) -std=c11 -O1 -g -fsanitize=thread -D_POSIX_C_SOURCE=200809L -Iinclude -Ienvs -Itests/c $< $(STATICLIB) $(NATIVE_LIBS) -o $@
 
 test-c: check-header $(BUILD)/test_core $(BUILD)/test_stream $(BUILD)/test_threads $(BUILD)/test_threads_tsan
 	$(BUILD)/test_core

@@ -10,18 +10,7 @@
 #include "point_mass.h"
 #include "tfms3.h"
 
-static int passed = 0, failed = 0;
-#define CHECK(cond, ...)                                                   \
-    do {                                                                   \
-        if (cond) {                                                        \
-            passed++;                                                      \
-        } else {                                                           \
-            failed++;                                                      \
-            printf("FAIL %s:%d: %s: ", __FILE__, __LINE__, #cond);         \
-            printf(__VA_ARGS__);                                           \
-            printf("\n");                                                  \
-        }                                                                  \
-    } while (0)
+#include "check.h"
 #define CHECK_STATUS(expr, want)                                                                  \
     do {                                                                                          \
         tfms3_status s_ = (expr);                                                                 \
