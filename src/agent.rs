@@ -188,12 +188,7 @@ impl Agent {
     /// Store the transition (obs, action) -> (next_obs, reward) of the episode in progress
     /// and count it.
     pub(crate) fn store(&mut self, next_obs: &[f32], reward: f64, terminated: bool) {
-        let ep = self.episode.as_mut().expect("store without an episode");
-        self.buffer.push(&ep.obs, &ep.action, reward as f32, next_obs, terminated);
-        ep.ret += reward;
-        ep.len += 1;
-        ep.obs.clear();
-        ep.obs.extend_from_slice(next_obs);
+        self.advance(next_obs, reward, terminated, true);
         self.stats.env_steps += 1;
     }
 
@@ -201,7 +196,14 @@ impl Agent {
     /// return and length move on as in `store`, the replay buffer gets it only with `push`
     /// (`stream_store`), and it counts as a search step, not a training step.
     pub(crate) fn store_search(&mut self, next_obs: &[f32], reward: f64, terminated: bool, push: bool) {
-        let ep = self.episode.as_mut().expect("store_search without an episode");
+        self.advance(next_obs, reward, terminated, push);
+        self.stats.search_env_steps += 1;
+    }
+
+    /// The episode in progress moves to `next_obs` (return, length), the transition going
+    /// into the replay buffer with `push`.
+    fn advance(&mut self, next_obs: &[f32], reward: f64, terminated: bool, push: bool) {
+        let ep = self.episode.as_mut().expect("a transition without an episode");
         if push {
             self.buffer.push(&ep.obs, &ep.action, reward as f32, next_obs, terminated);
         }
@@ -209,7 +211,6 @@ impl Agent {
         ep.len += 1;
         ep.obs.clear();
         ep.obs.extend_from_slice(next_obs);
-        self.stats.search_env_steps += 1;
     }
 
     /// A critic-only TD3 update (`stream_critic_updates`), counted in `updates`.
@@ -292,11 +293,6 @@ impl Agent {
         let (mut ret, mut steps) = (0.0, 0u64);
         // The episode's transitions, stored only once it has ended without an error.
         let mut kept: Vec<(Vec<f32>, Vec<f32>, f32, Vec<f32>, bool)> = Vec::new();
-        if store {
-            if let Some(i) = obs64.iter().position(|v| !(*v as f32).is_finite()) {
-                return Err(Error::non_finite(format!("reset observation of a search rollout [{i}] is {} (not finite as f32)", obs64[i])));
-            }
-        }
         loop {
             for (d, s) in o.iter_mut().zip(&obs64) {
                 *d = *s as f32;
@@ -311,16 +307,8 @@ impl Agent {
             ret += out.reward;
             steps += 1;
             if store {
-                // Checked after the cast: 1e300 is a finite f64 but an infinite f32.
-                let next: Vec<f32> = obs64.iter().map(|&v| v as f32).collect();
-                let r = out.reward as f32;
-                if let Some(i) = next.iter().position(|v| !v.is_finite()) {
-                    return Err(Error::non_finite(format!("observation from a search rollout [{i}] is {} (not finite as f32)", obs64[i])));
-                }
-                if !r.is_finite() {
-                    return Err(Error::non_finite(format!("reward from a search rollout is {} (not finite as f32)", out.reward)));
-                }
-                kept.push((o.clone(), a.clone(), r, next, out.terminated));
+                // (finite as f32: checked just above)
+                kept.push((o.clone(), a.clone(), out.reward as f32, to_f32(&obs64), out.terminated));
             }
             if out.terminated || out.truncated {
                 for (s, act, r, s2, term) in &kept {

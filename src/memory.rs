@@ -28,19 +28,12 @@ pub fn param_counts(cfg: &Config, obs_dim: usize, act_dim: usize) -> (u128, u128
 /// Bytes of an agent with this configuration and these sizes when its buffer is full.
 pub fn bytes_needed(cfg: &Config, obs_dim: usize, act_dim: usize) -> u128 {
     let f = 4u128;
-    let mlp = |sizes: &[usize]| -> u128 { sizes.windows(2).map(|w| (w[0] as u128 + 1) * w[1] as u128).sum() };
-    let hidden: Vec<usize> = cfg.hidden_sizes.iter().map(|&h| h as usize).collect();
-    let mut a = vec![obs_dim];
-    a.extend(&hidden);
-    a.push(act_dim);
-    let mut c = vec![obs_dim + act_dim];
-    c.extend(&hidden);
-    c.push(1);
-    let (na, nc) = (mlp(&a), mlp(&c));
+    let (na, nc) = param_counts(cfg, obs_dim, act_dim);
     let nets = 5 * na + 5 * 2 * nc;
     let buffer = cfg.buffer_size as u128 * (2 * obs_dim as u128 + act_dim as u128 + 2);
-    let widest = a.iter().chain(&c).copied().max().unwrap_or(1) as u128;
-    let layers = (a.len() + c.len()) as u128;
+    let hidden_max = cfg.hidden_sizes.iter().copied().max().unwrap_or(1) as usize;
+    let widest = hidden_max.max(obs_dim + act_dim).max(1) as u128;
+    let layers = 2 * (cfg.hidden_sizes.len() as u128 + 2);
     let batch = cfg.batch_size as u128 * widest * layers * 6; // tapes of 3 nets, gradients, inputs
     let search = if cfg.variant == Variant::Td3 {
         0
