@@ -16,6 +16,13 @@
 //! transformer PFN sits on a long loss plateau before in-context learning sets in
 //! (../shared/docs/pfn-training-probe.md); easy tasks first shorten it.
 //!
+//! An optional linear phase ([`LinearPhase`]) comes before that curriculum: nearly noise-free
+//! linear landscapes only, the one task family on which the probe saw the plateau end (after
+//! about 2,000 steps), and afterwards a share of linear batches for the rest of the run. At
+//! the paper's radius a round's landscape is close to linear plus noise (ridge regression is
+//! the best screen of the real pools, docs/pfn-evaluation.md), so the share also belongs in
+//! the prior itself.
+//!
 //! Everything is a function of `(seed, step)`: a resumed run draws the same batches.
 
 use crate::prior::{sample_task, PriorConfig};
@@ -80,6 +87,42 @@ pub fn prior_at(full: &PriorConfig, p: f64) -> PriorConfig {
     }
 }
 
+/// The linear phase before the curriculum (v2 of the shipped model; v1 ran without one, which
+/// the default reproduces exactly).
+#[derive(Clone, Debug, PartialEq, Default)]
+pub struct LinearPhase {
+    /// Steps of linear tasks before the curriculum of [`prior_at`] starts (which then runs
+    /// from step `warm_steps`).
+    pub warm_steps: u64,
+    /// After the warm phase, the probability that a batch is drawn from the linear prior.
+    pub p_batch: f64,
+}
+
+impl LinearPhase {
+    pub fn is_off(&self) -> bool {
+        self.warm_steps == 0 && self.p_batch == 0.0
+    }
+}
+
+/// The linear prior at warm-phase progress `p` in [0, 1]: linear trends only, noise 1-10 %
+/// of the latent's std (up to 30 % at the end), no outliers or heavy tails; at most 4
+/// dimensions at 0, `full`'s largest at 1.
+pub fn linear_prior(full: &PriorConfig, p: f64) -> PriorConfig {
+    let p = p.clamp(0.0, 1.0);
+    let max_dim = (4.0 + (full.dims.1 as f64 - 4.0).max(0.0) * p).round() as usize;
+    PriorConfig {
+        dims: (full.dims.0, max_dim.clamp(full.dims.0, full.dims.1)),
+        p_gp: 0.0,
+        p_linear: 1.0,
+        p_quadratic: 0.0,
+        noise: (0.01, 0.1 + 0.2 * p),
+        p_hetero: 0.0,
+        p_heavy: 0.0,
+        p_outliers: 0.0,
+        ..full.clone()
+    }
+}
+
 /// The curriculum progress of `step`.
 pub fn progress(cfg: &BatchConfig, step: u64) -> f64 {
     if cfg.ramp_steps == 0 {
@@ -120,8 +163,17 @@ fn prepare(prior: &PriorConfig, transform: FeatureTransform, rng: &mut Rng) -> O
 }
 
 /// The batch of training step `step` under `seed` (a pure function of its arguments).
-pub fn sample_batch(cfg: &BatchConfig, full: &PriorConfig, seed: u64, step: u64) -> ModelBatch {
-    sample_batch_at(cfg, &prior_at(full, progress(cfg, step)), Rng::stream(seed ^ 0x5046_4e5f_6261_7463, step))
+pub fn sample_batch(cfg: &BatchConfig, full: &PriorConfig, linear: &LinearPhase, seed: u64, step: u64) -> ModelBatch {
+    let mut rng = Rng::stream(seed ^ 0x5046_4e5f_6261_7463, step);
+    let prior = if step < linear.warm_steps {
+        linear_prior(full, step as f64 / linear.warm_steps as f64)
+    // Only a run with a linear share draws this coin: without one the stream is v1's.
+    } else if linear.p_batch > 0.0 && rng.uniform() < linear.p_batch {
+        linear_prior(full, 1.0)
+    } else {
+        prior_at(full, progress(cfg, step - linear.warm_steps))
+    };
+    sample_batch_at(cfg, &prior, rng)
 }
 
 /// A batch from `prior` (no curriculum), drawn with `rng`.
@@ -199,16 +251,41 @@ mod tests {
     fn batches_are_deterministic_and_shaped() {
         let cfg = BatchConfig { batch_size: 4, n_test: 16, ..Default::default() };
         let prior = PriorConfig::default();
-        let a = sample_batch(&cfg, &prior, 5, 123);
-        assert_eq!(a, sample_batch(&cfg, &prior, 5, 123));
-        assert_ne!(a, sample_batch(&cfg, &prior, 5, 124));
+        let off = LinearPhase::default();
+        let a = sample_batch(&cfg, &prior, &off, 5, 123);
+        assert_eq!(a, sample_batch(&cfg, &prior, &off, 5, 123));
+        assert_ne!(a, sample_batch(&cfg, &prior, &off, 5, 124));
         let (b, n, m, f) = (a.batch, a.n_train, a.n_test, a.n_features);
         assert_eq!((a.x_train.len(), a.y_train.len(), a.x_test.len(), a.y_test.len()), (b * n * f, b * n, b * m * f, b * m));
         assert!(a.x_train.iter().chain(&a.y_test).all(|v| v.is_finite()));
         // Early in the curriculum at most 4 dimensions.
         for s in 0..20 {
-            assert!(sample_batch(&cfg, &prior, 1, s).dim <= 4);
+            assert!(sample_batch(&cfg, &prior, &off, 1, s).dim <= 4);
         }
+    }
+
+    #[test]
+    fn the_linear_phase_comes_first_then_the_curriculum() {
+        let cfg = BatchConfig { batch_size: 2, n_test: 8, ramp_steps: 100, ..Default::default() };
+        let full = PriorConfig::default();
+        let lin = LinearPhase { warm_steps: 50, p_batch: 0.0 };
+        // Warm phase: the linear prior; its dimension ramps from 4.
+        assert!((0..10).all(|s| sample_batch(&cfg, &full, &lin, 3, s).dim <= linear_prior(&full, s as f64 / 50.0).dims.1));
+        assert_eq!(linear_prior(&full, 0.0).dims.1, 4);
+        let p = linear_prior(&full, 0.5);
+        assert_eq!((p.p_gp, p.p_linear, p.p_outliers), (0.0, 1.0, 0.0));
+        // After it the curriculum starts from its own beginning (at most 4 dimensions again).
+        assert!((50..60).all(|s| sample_batch(&cfg, &full, &lin, 3, s).dim <= prior_at(&full, progress(&cfg, s - 50)).dims.1));
+        assert!(sample_batch(&cfg, &full, &lin, 3, 50).dim <= 4);
+        // With no share and no warm phase the batches are exactly the plain curriculum's.
+        let off = LinearPhase::default();
+        for s in [0, 70, 500] {
+            let rng = Rng::stream(3 ^ 0x5046_4e5f_6261_7463, s);
+            assert_eq!(sample_batch(&cfg, &full, &off, 3, s), sample_batch_at(&cfg, &prior_at(&full, progress(&cfg, s)), rng));
+        }
+        // A share redraws some batches after the warm phase.
+        let share = LinearPhase { warm_steps: 0, p_batch: 0.5 };
+        assert!((0..40).any(|s| sample_batch(&cfg, &full, &share, 3, 1000 + s) != sample_batch(&cfg, &full, &off, 3, 1000 + s)));
     }
 
     #[test]

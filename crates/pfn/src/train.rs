@@ -21,7 +21,7 @@
 //! `eval.csv` (held-out measurements), the latest checkpoint pair and, at the end,
 //! `model.ckpt`.
 
-use crate::batch::{fit_borders, sample_batch, sample_batch_at, BatchConfig, ModelBatch};
+use crate::batch::{fit_borders, sample_batch, sample_batch_at, BatchConfig, LinearPhase, ModelBatch};
 use crate::eval::spearman;
 use crate::prior::PriorConfig;
 use std::io::Write;
@@ -49,6 +49,8 @@ pub struct RunConfig {
     pub num_buckets: usize,
     pub batch: BatchConfig,
     pub prior: PriorConfig,
+    /// The linear phase before the curriculum (off for v1).
+    pub linear: LinearPhase,
     /// Steps between checkpoints and between held-out evaluations.
     pub ckpt_every: u64,
     pub eval_every: u64,
@@ -73,6 +75,7 @@ impl Default for RunConfig {
             num_buckets: 128,
             batch: BatchConfig::default(),
             prior: PriorConfig::default(),
+            linear: LinearPhase::default(),
             ckpt_every: 100,
             eval_every: 250,
             eval_batches: 8,
@@ -91,6 +94,10 @@ impl RunConfig {
         s += &format!("emsize = {}\nnlayers = {}\nnhead = {}\nnhid_factor = {}\nnum_buckets = {}\n", c.emsize, c.nlayers, c.nhead, c.nhid_factor, c.num_buckets);
         s += &format!("batch = {:?}\nprior = {:?}\n", c.batch, c.prior);
         s += &format!("ckpt_every = {}\neval_every = {}\neval_batches = {}\n", c.ckpt_every, c.eval_every, c.eval_batches);
+        // Written only when on, so that a run made before the phase existed (v1) resumes.
+        if !c.linear.is_off() {
+            s += &format!("linear = {:?}\n", c.linear);
+        }
         s
     }
 
@@ -371,7 +378,7 @@ impl Trainer {
 
     /// One optimizer step on the batch of `self.step`. Returns (loss, grad norm, batch).
     pub fn train_step(&mut self) -> (f64, f64, ModelBatch) {
-        let b = sample_batch(&self.cfg.batch, &self.cfg.prior, self.cfg.seed, self.step);
+        let b = sample_batch(&self.cfg.batch, &self.cfg.prior, &self.cfg.linear, self.cfg.seed, self.step);
         let (xt, yt, xq, yq) = tensors(&b, self.model.device());
         let borders = Tensor::from_slice(self.model.borders()).to_device(self.model.device());
         let logits = self.model.forward_t(&xt, &yt, &xq);

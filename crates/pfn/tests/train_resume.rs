@@ -50,7 +50,7 @@ fn resume_is_exact_and_checkpoints_are_official_format() {
     // The pure-Rust model reads the file and computes what libtorch computes.
     let rust = tabpfn_v2::TabPfnModel::from_bytes(&ma).unwrap();
     let torch = tabpfn_v2::torch::TchModel::from_bytes(&ma, tch::Device::Cpu).unwrap();
-    let b0 = tfms3_pfn::batch::sample_batch(&tiny().batch, &tiny().prior, 0, 0);
+    let b0 = tfms3_pfn::batch::sample_batch(&tiny().batch, &tiny().prior, &tiny().linear, 0, 0);
     let (n, m, f) = (b0.n_train, b0.n_test, b0.n_features);
     let x = &b0.x_train[..n * f];
     let y = &b0.y_train[..n];
@@ -67,4 +67,16 @@ fn resume_is_exact_and_checkpoints_are_official_format() {
     assert!(e.contains("another configuration"), "{e}");
     std::fs::remove_dir_all(&a).ok();
     std::fs::remove_dir_all(&b).ok();
+}
+
+#[test]
+fn the_shipped_v1_run_still_resumes() {
+    // models/tfms3-pfn-v1-train continues the v1 run (MODEL_CARD.md); the trainer compares
+    // run.txt as text, so a new setting must leave v1's text as it was.
+    let mut c = RunConfig { seed: 0, steps: 5000, warmup_steps: 300, emsize: 48, nlayers: 4, nhead: 4, ..Default::default() };
+    c.batch.ramp_steps = 1500;
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../models/tfms3-pfn-v1-train/run.txt");
+    assert_eq!(std::fs::read_to_string(path).unwrap(), c.to_text());
+    c.linear.warm_steps = 10;
+    assert!(c.to_text().ends_with("linear = LinearPhase { warm_steps: 10, p_batch: 0.0 }\n"));
 }

@@ -41,6 +41,12 @@ struct Args {
     /// Steps over which the curriculum widens the prior.
     #[arg(long, default_value_t = RunConfig::default().batch.ramp_steps)]
     ramp: u64,
+    /// Steps of nearly noise-free linear tasks before the curriculum (0: none, as v1).
+    #[arg(long, default_value_t = 0)]
+    linear_warm: u64,
+    /// After them, the share of batches still drawn from the linear prior.
+    #[arg(long, default_value_t = 0.0)]
+    linear_share: f64,
     #[arg(long, default_value_t = RunConfig::default().emsize)]
     emsize: usize,
     #[arg(long, default_value_t = RunConfig::default().nlayers)]
@@ -76,6 +82,12 @@ fn main() {
     cfg.batch.batch_size = a.batch;
     cfg.batch.n_test = a.n_test;
     cfg.batch.ramp_steps = a.ramp;
+    cfg.linear.warm_steps = a.linear_warm;
+    cfg.linear.p_batch = a.linear_share;
+    if !(0.0..=1.0).contains(&a.linear_share) {
+        eprintln!("pfn-train: --linear-share must be in [0, 1]");
+        std::process::exit(2);
+    }
     cfg.emsize = a.emsize;
     cfg.nlayers = a.nlayers;
     cfg.nhead = a.nhead;
