@@ -240,3 +240,45 @@ fn temporary_files_of_dead_saves_are_swept_and_failed_saves_leave_none() {
     assert_eq!(names.len(), 2, "{names:?}");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn training_that_fails_midway_equals_training_that_stopped_just_before() {
+    // tfms3_train's promise: a failing env step is not stored and the agent keeps the steps
+    // before it. As bytes: the agent that failed at step k + 1 saves exactly what an agent
+    // that trained k steps saves (exploration noise drawn for the failed step included), in
+    // the random-action phase and in the update phase, for a bad reward and a failing env.
+    struct Failing(Plant);
+    impl Env for Failing {
+        fn obs_dim(&self) -> usize {
+            2
+        }
+        fn act_dim(&self) -> usize {
+            1
+        }
+        fn reset(&mut self, s: u64, obs: &mut [f64]) -> Result<()> {
+            self.0.reset(s, obs)
+        }
+        fn step(&mut self, a: &[f64], obs: &mut [f64]) -> Result<StepOut> {
+            if self.0.n + 1 == self.0.at {
+                return Err(tfms3::Error::new(ErrorKind::CallbackFailed, "env step failed"));
+            }
+            self.0.step(a, obs)
+        }
+    }
+    let mut on_ep = |_: &EpisodeInfo| true;
+    for at in [17u64, 73] {
+        let mut clean = Learner::new(&cfg("td3"), 2, 1, &[-1.0], &[1.0]).unwrap();
+        clean.train(&mut Plant { reward: 0.0, at: u64::MAX, n: 0 }, at - 1, &mut on_ep).unwrap();
+        let want = tfms3::checkpoint::to_bytes(&clean);
+
+        let mut l = Learner::new(&cfg("td3"), 2, 1, &[-1.0], &[1.0]).unwrap();
+        let e = l.train(&mut Plant { reward: f64::NAN, at, n: 0 }, 100, &mut on_ep).unwrap_err();
+        assert_eq!(e.kind, ErrorKind::NonFinite);
+        assert!(tfms3::checkpoint::to_bytes(&l) == want, "bad reward at step {at}: state differs from {} clean steps", at - 1);
+
+        let mut l = Learner::new(&cfg("td3"), 2, 1, &[-1.0], &[1.0]).unwrap();
+        let e = l.train(&mut Failing(Plant { reward: 0.0, at, n: 0 }), 100, &mut on_ep).unwrap_err();
+        assert_eq!(e.kind, ErrorKind::CallbackFailed, "{}", e.message);
+        assert!(tfms3::checkpoint::to_bytes(&l) == want, "env failure at step {at}: state differs from {} clean steps", at - 1);
+    }
+}
