@@ -3,8 +3,8 @@
  * the tfms3 C ABI (include/tfms3.h) and the C hosts in envs/.
  *
  * usage: tfms3-mujoco --env HalfCheetah-v5 --variant td3 --steps N --seed S --out DIR
- *                     [--eval-every E] [--eval-episodes 10] [--set key=value]... [--resume]
- *                     [--assets DIR] [--checkpoint-every C] [--quiet]
+ *                     [--eval-every E] [--eval-episodes 10] [--set key=value]... [--resume | --force]
+ *                     [--assets DIR] [--checkpoint-every C] [--quiet]   (--help lists them all)
  *
  * DIR receives
  *   config.json      run arguments + the agent configuration (tfms3_config_to_json)
@@ -13,8 +13,12 @@
  *   checkpoint.tfms3 full training state (tfms3_save, atomic), written at the first episode end
  *                    after every C training steps, on SIGINT/SIGTERM and at the end
  *   search.jsonl     one line per search round (tfms3 variants)
- * --resume loads DIR/checkpoint.tfms3 and continues to N steps; CSV rows written after that
- * checkpoint (by a killed run) are dropped so that nothing is counted twice. Checkpoints are
+ * An existing non-empty DIR is refused unless --resume or --force is given (--force starts the
+ * run over in DIR: an earlier checkpoint.tfms3 and search.jsonl are removed, so that neither a
+ * later --resume nor the rounds' log can mix in the earlier run; other files are rewritten).
+ * --resume loads DIR/checkpoint.tfms3 and continues to N steps; CSV rows and search.jsonl
+ * records written after that checkpoint (by a killed run) are dropped so that nothing is
+ * counted twice. Checkpoints are
  * taken between episodes, so a resumed run starts a fresh episode with a fresh env.
  * --margin-compat on (default) doubles the geom margins when linked against MuJoCo < 2.3, so
  * that contacts behave as in the MuJoCo >= 2.3 that gymnasium v5 uses (gym_env.h).
@@ -27,10 +31,13 @@
 #define GYM_ENV_WITH_TFMS3
 #include "gym_env.h"
 
+#include <dirent.h>
 #include <errno.h>
+#include <getopt.h>
 #include <inttypes.h>
 #include <math.h>
 #include <signal.h>
+#include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -46,7 +53,7 @@ typedef struct args {
     uint32_t eval_episodes;
     const char *sets[MAX_SETS];
     int n_sets;
-    bool resume, quiet;
+    bool resume, force, quiet;
     bool margin_compat; /* gym_env_set_margin_compat (only acts on MuJoCo < 2.3) */
 } args;
 
@@ -81,11 +88,68 @@ static double now_s(void) {
 
 static void usage(FILE *f) {
     fprintf(f,
-            "usage: tfms3-mujoco --env {HalfCheetah-v5|Ant-v5|Humanoid-v5} --variant {td3|tfms3|oneshot|random}\n"
-            "                    [--surrogate {tabpfn|pfn|gp}] [--device {cpu|cuda|cuda:N}]\n"
-            "                    --steps N --seed S --out DIR [--eval-every E] [--eval-episodes 10]\n"
-            "                    [--set key=value]... [--resume] [--assets DIR] [--checkpoint-every C]\n"
-            "                    [--margin-compat on|off] [--quiet]\n");
+            "usage: tfms3-mujoco --env ENV --steps N --seed S --out DIR [options]\n"
+            "\n"
+            "Trains a tfms3 agent on a Gymnasium v5 MuJoCo task and writes config.json, progress.csv,\n"
+            "eval.csv, search.jsonl and checkpoint.tfms3 in DIR.\n"
+            "\n"
+            "required:\n"
+            "  --env ENV               task: HalfCheetah-v5, Ant-v5 or Humanoid-v5\n"
+            "  --steps N               training env steps to reach (with --resume: the total)\n"
+            "  --seed S                seed of the agent and the training env; eval episodes use S+100, S+101, ...\n"
+            "  --out DIR               run folder, created if missing; an existing non-empty one is refused\n"
+            "                          unless --resume or --force is given\n"
+            "options:\n"
+            "  --variant V             td3, tfms3, oneshot or random (default: td3)\n"
+            "  --surrogate S           tabpfn, pfn or gp (default: the library's, tabpfn)\n"
+            "  --device D              TabPFN device: cpu, cuda or cuda:N (default: the library's, cpu)\n"
+            "  --set KEY=VALUE         a configuration key (see the README); repeatable, at most %d\n"
+            "  --eval-every E          evaluate at step 0 and every E training steps; 0: never (default: 10000)\n"
+            "  --eval-episodes K       deterministic episodes per evaluation, 1..100000 (default: 10)\n"
+            "  --checkpoint-every C    checkpoint at the first episode end after every C steps; 0: only on\n"
+            "                          SIGINT/SIGTERM and at the end (default: 50000)\n"
+            "  --resume                continue from DIR/checkpoint.tfms3 (CSV rows and search.jsonl rounds\n"
+            "                          after it are dropped; --set is ignored); without a checkpoint, start\n"
+            "                          fresh in DIR\n"
+            "  --force                 start over in an existing non-empty DIR: its checkpoint.tfms3 and\n"
+            "                          search.jsonl are removed, config.json and the CSVs rewritten\n"
+            "  --assets DIR            folder of gymnasium's MuJoCo XMLs (default: $TFMS3_ASSETS, else build/assets)\n"
+            "  --margin-compat on|off  double the geom margins on MuJoCo < 2.3, as gymnasium v5 sees them\n"
+            "                          (default: on)\n"
+            "  --quiet                 no progress lines\n"
+            "  -h, --help              this text, then exit\n"
+            "  --version               the tfms3 and MuJoCo versions, then exit\n"
+            "\n"
+            "environment:\n"
+            "  TFMS3_ASSETS            default of --assets\n"
+            "  TFMS3_TABPFN_MODEL      tabpfn-v2-regressor.ckpt for --surrogate tabpfn when the key tabpfn_model\n"
+            "                          is empty; else the official cache ($TABPFN_MODEL_CACHE_DIR,\n"
+            "                          $XDG_CACHE_HOME/tabpfn or ~/.cache/tabpfn); else the shipped PFN\n"
+            "\n"
+            "exit status: 0 done, 1 a run-time failure, 2 bad arguments or a refused --out, 130 interrupted\n"
+            "(SIGINT/SIGTERM; the checkpoint is written, continue with --resume)\n",
+            MAX_SETS);
+}
+
+static void print_version(void) {
+    char header[64];
+    snprintf(header, sizeof header, "%d.%d.%d", TFMS3_VERSION_MAJOR, TFMS3_VERSION_MINOR, TFMS3_VERSION_PATCH);
+    printf("tfms3-mujoco %s\n", tfms3_version());
+    /* A host linked against another library than its header describes is worth a bug report. */
+    printf("tfms3 library %s (header %s%s)\n", tfms3_version(), header,
+           strcmp(header, tfms3_version()) ? ", which differs" : "");
+    printf("MuJoCo %s (mj_version %d, header %d)\n", mj_versionString(), mj_version(), mjVERSION_HEADER);
+}
+
+/* Every parse error is one line, so that scripts and the experiments driver's log tail show it whole. */
+static int arg_error(const char *fmt, ...) {
+    va_list ap;
+    va_start(ap, fmt);
+    fputs("tfms3-mujoco: ", stderr);
+    vfprintf(stderr, fmt, ap);
+    fputs(" (see --help)\n", stderr);
+    va_end(ap);
+    return -1;
 }
 
 static int parse_u64(const char *s, uint64_t *out) {
@@ -98,6 +162,66 @@ static int parse_u64(const char *s, uint64_t *out) {
     return 0;
 }
 
+/* getopt_long values of the options without a short form. */
+enum {
+    OPT_ENV = 256,
+    OPT_VARIANT,
+    OPT_SURROGATE,
+    OPT_DEVICE,
+    OPT_OUT,
+    OPT_ASSETS,
+    OPT_STEPS,
+    OPT_SEED,
+    OPT_EVAL_EVERY,
+    OPT_CHECKPOINT_EVERY,
+    OPT_EVAL_EPISODES,
+    OPT_SET,
+    OPT_MARGIN_COMPAT,
+    OPT_RESUME,
+    OPT_FORCE,
+    OPT_QUIET,
+    OPT_VERSION,
+};
+
+static const struct option long_options[] = {
+    {"env", required_argument, NULL, OPT_ENV},
+    {"variant", required_argument, NULL, OPT_VARIANT},
+    {"surrogate", required_argument, NULL, OPT_SURROGATE},
+    {"device", required_argument, NULL, OPT_DEVICE},
+    {"out", required_argument, NULL, OPT_OUT},
+    {"assets", required_argument, NULL, OPT_ASSETS},
+    {"steps", required_argument, NULL, OPT_STEPS},
+    {"seed", required_argument, NULL, OPT_SEED},
+    {"eval-every", required_argument, NULL, OPT_EVAL_EVERY},
+    {"checkpoint-every", required_argument, NULL, OPT_CHECKPOINT_EVERY},
+    {"eval-episodes", required_argument, NULL, OPT_EVAL_EPISODES},
+    {"set", required_argument, NULL, OPT_SET},
+    {"margin-compat", required_argument, NULL, OPT_MARGIN_COMPAT},
+    {"resume", no_argument, NULL, OPT_RESUME},
+    {"force", no_argument, NULL, OPT_FORCE},
+    {"quiet", no_argument, NULL, OPT_QUIET},
+    {"help", no_argument, NULL, 'h'},
+    {"version", no_argument, NULL, OPT_VERSION},
+    {NULL, 0, NULL, 0},
+};
+
+static const char *option_name(int val) {
+    for (const struct option *o = long_options; o->name; o++)
+        if (o->val == val) return o->name;
+    return "?";
+}
+
+/* How many long options start with the name in `arg` ("--eval" or "--eval=3" -> 2): getopt_long
+ * reports unknown and ambiguous abbreviations alike. */
+static int prefix_matches(const char *arg) {
+    if (strncmp(arg, "--", 2) != 0) return 0;
+    arg += 2;
+    size_t n = strcspn(arg, "=");
+    int k = 0;
+    for (const struct option *o = long_options; o->name; o++) k += strncmp(o->name, arg, n) == 0;
+    return k;
+}
+
 static int parse_args(int argc, char **argv, args *a) {
     memset(a, 0, sizeof *a);
     a->variant = "td3";
@@ -107,81 +231,60 @@ static int parse_args(int argc, char **argv, args *a) {
     a->checkpoint_every = 50000;
     a->margin_compat = true;
     bool have_steps = false, have_seed = false;
-    for (int i = 1; i < argc; i++) {
-        const char *k = argv[i];
-        const char *v = i + 1 < argc ? argv[i + 1] : NULL;
-        uint64_t u;
-#define NEED_VALUE()                                             \
-    do {                                                         \
-        if (!v) {                                                \
-            fprintf(stderr, "tfms3-mujoco: %s needs a value\n", k); \
-            return -1;                                           \
-        }                                                        \
-        i++;                                                     \
-    } while (0)
-#define NEED_U64(dst)                                                         \
-    do {                                                                      \
-        NEED_VALUE();                                                         \
-        if (parse_u64(v, &u)) {                                               \
-            fprintf(stderr, "tfms3-mujoco: %s: '%s' is not a non-negative integer\n", k, v); \
-            return -1;                                                        \
-        }                                                                     \
-        dst = u;                                                              \
-    } while (0)
-        if (!strcmp(k, "--env")) { NEED_VALUE(); a->env_name = v; }
-        else if (!strcmp(k, "--variant")) { NEED_VALUE(); a->variant = v; }
-        else if (!strcmp(k, "--surrogate")) { NEED_VALUE(); a->surrogate = v; }
-        else if (!strcmp(k, "--device")) { NEED_VALUE(); a->device = v; }
-        else if (!strcmp(k, "--out")) { NEED_VALUE(); a->out = v; }
-        else if (!strcmp(k, "--assets")) { NEED_VALUE(); a->assets = v; }
-        else if (!strcmp(k, "--steps")) { NEED_U64(a->steps); have_steps = true; }
-        else if (!strcmp(k, "--seed")) { NEED_U64(a->seed); have_seed = true; }
-        else if (!strcmp(k, "--eval-every")) NEED_U64(a->eval_every);
-        else if (!strcmp(k, "--checkpoint-every")) NEED_U64(a->checkpoint_every);
-        else if (!strcmp(k, "--eval-episodes")) {
-            NEED_U64(u);
-            if (u == 0 || u > 100000) {
-                fprintf(stderr, "tfms3-mujoco: --eval-episodes must be in 1..100000\n");
-                return -1;
-            }
+    /* Our own messages instead of getopt's, which would not name --help. */
+    opterr = 0;
+    int c;
+    while ((c = getopt_long(argc, argv, ":h", long_options, NULL)) != -1) {
+        const char *v = optarg;
+        uint64_t u = 0;
+        bool is_u64 = c == OPT_STEPS || c == OPT_SEED || c == OPT_EVAL_EVERY || c == OPT_CHECKPOINT_EVERY ||
+                      c == OPT_EVAL_EPISODES;
+        if (is_u64 && parse_u64(v, &u))
+            return arg_error("--%s: '%s' is not a non-negative integer", option_name(c), v);
+        switch (c) {
+        case OPT_ENV: a->env_name = v; break;
+        case OPT_VARIANT: a->variant = v; break;
+        case OPT_SURROGATE: a->surrogate = v; break;
+        case OPT_DEVICE: a->device = v; break;
+        case OPT_OUT: a->out = v; break;
+        case OPT_ASSETS: a->assets = v; break;
+        case OPT_STEPS: a->steps = u; have_steps = true; break;
+        case OPT_SEED: a->seed = u; have_seed = true; break;
+        case OPT_EVAL_EVERY: a->eval_every = u; break;
+        case OPT_CHECKPOINT_EVERY: a->checkpoint_every = u; break;
+        case OPT_EVAL_EPISODES:
+            if (u == 0 || u > 100000) return arg_error("--eval-episodes must be in 1..100000");
             a->eval_episodes = (uint32_t)u;
-        } else if (!strcmp(k, "--set")) {
-            NEED_VALUE();
-            if (!strchr(v, '=') || v[0] == '=') {
-                fprintf(stderr, "tfms3-mujoco: --set expects key=value, got '%s'\n", v);
-                return -1;
-            }
-            if (a->n_sets == MAX_SETS) {
-                fprintf(stderr, "tfms3-mujoco: at most %d --set options\n", MAX_SETS);
-                return -1;
-            }
+            break;
+        case OPT_SET:
+            if (!strchr(v, '=') || v[0] == '=') return arg_error("--set expects key=value, got '%s'", v);
+            if (a->n_sets == MAX_SETS) return arg_error("at most %d --set options", MAX_SETS);
             a->sets[a->n_sets++] = v;
-        } else if (!strcmp(k, "--margin-compat")) {
-            NEED_VALUE();
+            break;
+        case OPT_MARGIN_COMPAT:
             if (!strcmp(v, "on")) a->margin_compat = true;
             else if (!strcmp(v, "off")) a->margin_compat = false;
-            else {
-                fprintf(stderr, "tfms3-mujoco: --margin-compat expects on or off\n");
-                return -1;
-            }
-        } else if (!strcmp(k, "--resume")) a->resume = true;
-        else if (!strcmp(k, "--quiet")) a->quiet = true;
-        else if (!strcmp(k, "--help") || !strcmp(k, "-h")) { usage(stdout); exit(0); }
-        else {
-            fprintf(stderr, "tfms3-mujoco: unknown option '%s'\n", k);
-            return -1;
+            else return arg_error("--margin-compat expects on or off, got '%s'", v);
+            break;
+        case OPT_RESUME: a->resume = true; break;
+        case OPT_FORCE: a->force = true; break;
+        case OPT_QUIET: a->quiet = true; break;
+        case 'h': usage(stdout); exit(0);
+        case OPT_VERSION: print_version(); exit(0);
+        case ':': return arg_error("%s needs a value", argv[optind - 1]);
+        default: /* '?': unknown or ambiguous, or a value given to a flag (--quiet=1) */
+            if (optopt >= OPT_ENV || (optopt == 'h' && !strncmp(argv[optind - 1], "--", 2)))
+                return arg_error("'%s' takes no value", argv[optind - 1]);
+            if (optopt) return arg_error("unknown option '-%c'", optopt);
+            if (prefix_matches(argv[optind - 1]) > 1)
+                return arg_error("ambiguous option '%s'", argv[optind - 1]);
+            return arg_error("unknown option '%s'", argv[optind - 1]);
         }
-#undef NEED_U64
-#undef NEED_VALUE
     }
-    if (!a->env_name || !a->out || !have_steps || !have_seed) {
-        fprintf(stderr, "tfms3-mujoco: --env, --steps, --seed and --out are required\n");
-        return -1;
-    }
-    if (a->seed > UINT64_MAX - 100000) {
-        fprintf(stderr, "tfms3-mujoco: --seed too large\n");
-        return -1;
-    }
+    if (optind < argc) return arg_error("unexpected argument '%s'", argv[optind]);
+    if (!a->env_name || !a->out || !have_steps || !have_seed)
+        return arg_error("--env, --steps, --seed and --out are required");
+    if (a->seed > UINT64_MAX - 100000) return arg_error("--seed too large");
     return 0;
 }
 
@@ -236,6 +339,37 @@ static int truncate_csv(const char *path, uint64_t max_step, double *last_wall, 
     bad |= fclose(out);
     if (bad || rename(tmp, path) != 0) return -1;
     if (rows_kept) *rows_kept = kept;
+    return 0;
+}
+
+/* search.jsonl after a resume: drop the records of rounds past the checkpoint's `rounds` (a
+ * process killed after a round but before the next checkpoint logged rounds that the resumed
+ * run repeats), so that each round is in the file once. */
+static int truncate_jsonl(const char *path, uint64_t rounds) {
+    FILE *in = fopen(path, "r");
+    if (!in) return 0;
+    char tmp[4200];
+    if (snprintf(tmp, sizeof tmp, "%s.tmp", path) >= (int)sizeof tmp) {
+        fclose(in);
+        return -1;
+    }
+    FILE *out = fopen(tmp, "w");
+    if (!out) {
+        fclose(in);
+        return -1;
+    }
+    char *line = NULL;
+    size_t cap = 0;
+    while (getline(&line, &cap, in) > 0) {
+        const char *k = strstr(line, "\"round\":");
+        if (k && strtoull(k + 8, NULL, 10) > rounds) continue;
+        fputs(line, out);
+    }
+    free(line);
+    fclose(in);
+    int bad = ferror(out);
+    bad |= fclose(out);
+    if (bad || rename(tmp, path) != 0) return -1;
     return 0;
 }
 
@@ -362,6 +496,19 @@ static int do_eval(tfms3_agent *agent, const tfms3_env *eval_env, const args *a,
 
 static void mujoco_warning(const char *msg) { fprintf(stderr, "mujoco warning: %s\n", msg); }
 
+/* 1 when `path` is a directory holding anything, 0 when it is missing or empty, -1 when it
+ * cannot be read (or is not a directory). */
+static int dir_nonempty(const char *path) {
+    DIR *d = opendir(path);
+    if (!d) return errno == ENOENT ? 0 : -1;
+    int found = 0;
+    const struct dirent *e;
+    while (!found && (e = readdir(d)))
+        found = strcmp(e->d_name, ".") != 0 && strcmp(e->d_name, "..") != 0;
+    closedir(d);
+    return found;
+}
+
 /* mkdir -p: create `path` and its missing parents. */
 static int mkdir_p(const char *path) {
     char buf[4096];
@@ -384,9 +531,22 @@ static int mkdir_p(const char *path) {
 
 int main(int argc, char **argv) {
     args a;
-    if (parse_args(argc, argv, &a)) {
-        usage(stderr);
-        return 2;
+    if (parse_args(argc, argv, &a)) return 2;
+    /* A typo'd --out or a rerun must not silently overwrite a finished run. */
+    if (!a.resume && !a.force) {
+        int ne = dir_nonempty(a.out);
+        if (ne < 0) {
+            fprintf(stderr, "tfms3-mujoco: --out %s: %s\n", a.out,
+                    errno == ENOTDIR ? "not a directory" : strerror(errno));
+            return 2;
+        }
+        if (ne) {
+            fprintf(stderr,
+                    "tfms3-mujoco: --out %s exists and is not empty: give --resume to continue its run, or --force "
+                    "to overwrite it\n",
+                    a.out);
+            return 2;
+        }
     }
     mju_user_warning = mujoco_warning;
     if (mkdir_p(a.out) != 0) {
@@ -449,6 +609,12 @@ int main(int argc, char **argv) {
             fprintf(stderr, "tfms3-mujoco: --resume: the checkpoint's configuration is used; --set ignored\n");
     } else {
         if (a.resume) fprintf(stderr, "tfms3-mujoco: --resume: no checkpoint in %s, starting fresh\n", a.out);
+        /* A fresh run owns DIR's log and checkpoint: an earlier run's would otherwise be appended
+         * to, or resumed from if this run is killed before its first checkpoint. */
+        if ((unlink(p_search) != 0 && errno != ENOENT) || (unlink(p_ckpt) != 0 && errno != ENOENT)) {
+            fprintf(stderr, "tfms3-mujoco: cannot remove the earlier run's files in %s: %s\n", a.out, strerror(errno));
+            goto out;
+        }
         tfms3_config cfg = tfms3_config_default();
         char seed_s[32];
         snprintf(seed_s, sizeof seed_s, "%" PRIu64, a.seed);
@@ -497,8 +663,9 @@ int main(int argc, char **argv) {
     }
     r.start_steps = s.env_steps;
     if (resumed) {
-        if (truncate_csv(p_prog, s.env_steps, &r.wall_offset, NULL) || truncate_csv(p_eval, s.env_steps, NULL, NULL)) {
-            fprintf(stderr, "tfms3-mujoco: cannot rewrite the CSV files in %s\n", a.out);
+        if (truncate_csv(p_prog, s.env_steps, &r.wall_offset, NULL) || truncate_csv(p_eval, s.env_steps, NULL, NULL) ||
+            truncate_jsonl(p_search, s.search_rounds)) {
+            fprintf(stderr, "tfms3-mujoco: cannot rewrite the CSV and search.jsonl files in %s\n", a.out);
             goto out;
         }
         fprintf(stderr, "tfms3-mujoco: resumed from %s at %" PRIu64 " steps, %" PRIu64 " episodes\n", p_ckpt,

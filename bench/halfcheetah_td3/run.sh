@@ -19,7 +19,7 @@ export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
 mkdir -p "$OUT"
 for s in $SEEDS; do
     t0=$(date +%s)
-    build/tfms3-mujoco --env HalfCheetah-v5 --variant td3 --steps "$STEPS" --seed "$s" --out "$OUT/tfms3/seed$s" \
+    build/tfms3-mujoco --env HalfCheetah-v5 --variant td3 --steps "$STEPS" --seed "$s" --force --out "$OUT/tfms3/seed$s" \
         --eval-every 5000 --eval-episodes 10 --quiet
     echo $(( $(date +%s) - t0 )) > "$OUT/tfms3/seed$s/wall_s.txt"
     "$VENV/bin/python" bench/halfcheetah_td3/torch_td3_gym.py --steps "$STEPS" --seed "$s" --out "$OUT/torch/seed$s"

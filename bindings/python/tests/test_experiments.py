@@ -204,3 +204,93 @@ def test_two_trials_on_local_ray_then_resume_and_report(tmp_path, capsys):
     assert f"{last:,.1f} ± 0.0" in md
     assert (tmp_path / "report" / "spec.toml").is_file()
     assert np.isfinite(last)
+
+
+OLD_HELP = """usage: tfms3-mujoco --env {HalfCheetah-v5|Ant-v5|Humanoid-v5} --variant {td3|tfms3|oneshot|random}
+                    --steps N --seed S --out DIR [--eval-every E] [--eval-episodes 10]
+                    [--set key=value]... [--resume] [--assets DIR] [--checkpoint-every C]
+                    [--margin-compat on|off] [--quiet]"""
+NEW_HELP = OLD_HELP + """
+  --resume                continue from DIR/checkpoint.tfms3
+  --force                 reuse an existing non-empty DIR, overwriting its files"""
+
+
+def _fake_host(d, help_text, help_rc=0):
+    """``d/tfms3-mujoco``: prints ``help_text`` for --help, counts its calls, records its arguments."""
+    d.mkdir(parents=True, exist_ok=True)
+    host = d / "tfms3-mujoco"
+    host.write_text('#!/bin/sh\nd="$(dirname "$0")"\necho x >> "$d/calls"\n'
+                    "if [ \"$1\" = --help ]; then\ncat <<'HELP'\n" + help_text + "\nHELP\n"
+                    f"exit {help_rc}\nfi\n" 'printf "%s\\n" "$@" > "$d/argv"\n')
+    host.chmod(0o755)
+    return host
+
+
+def _calls(host):
+    p = host.parent / "calls"
+    return len(p.read_text().splitlines()) if p.exists() else 0
+
+
+def test_force_support_is_read_from_the_help_once_per_binary(tmp_path):
+    from tfms3.experiments import runner
+
+    new = _fake_host(tmp_path / "new", NEW_HELP)
+    old = _fake_host(tmp_path / "old", OLD_HELP)
+    broken = _fake_host(tmp_path / "broken", NEW_HELP, help_rc=1)
+    assert runner.host_supports_force(new) is True
+    assert runner.host_supports_force(str(new)) is True
+    assert _calls(new) == 1  # cached
+    assert runner.host_supports_force(old) is False
+    assert runner.host_supports_force(old) is False
+    assert _calls(old) == 1
+    assert runner.host_supports_force(broken) is False  # --help failing: no --force
+    assert runner.host_supports_force(tmp_path / "missing") is False
+    # A rebuilt binary at the same path is asked again.
+    _fake_host(tmp_path / "old", OLD_HELP + "\n  --force                 overwrite")
+    assert runner.host_supports_force(old) is True
+
+
+def test_the_built_host_says_it_knows_force():
+    from tfms3.experiments import runner
+
+    host = runner.REPO / "build" / "tfms3-mujoco"
+    if not host.is_file():
+        pytest.skip("build/tfms3-mujoco not built (make tfms3-mujoco)")
+    assert runner.host_supports_force(host) is True
+
+
+@pytest.mark.parametrize("help_text, new_args", [
+    (NEW_HELP, ["--force"]),
+    (OLD_HELP, []),  # a frozen older host: never an option it does not know
+])
+def test_run_trial_passes_force_to_new_trials_only_on_hosts_that_know_it(tmp_path, help_text, new_args):
+    from tfms3.experiments.runner import run_trial
+
+    host = _fake_host(tmp_path, help_text)
+    trial = {"name": "t", "host_args": ["--env", "HalfCheetah-v5", "--steps", "10", "--seed", "0"]}
+    fixed = trial["host_args"]
+    d = tmp_path / "runs" / "t"
+    d.mkdir(parents=True)
+    (d / "trial.json").write_text("{}")  # what run_spec leaves there before the host starts
+    assert run_trial(trial, str(d), str(host), "/assets")["state"] == "done"
+    argv = (tmp_path / "argv").read_text().splitlines()
+    assert argv == fixed + ["--out", str(d), "--assets", "/assets"] + new_args
+    assert json.loads((d / "status.json").read_text())["command"][1:] == argv
+    # A trial with a checkpoint resumes, with no --force.
+    (d / "checkpoint.tfms3").write_bytes(b"")
+    run_trial(trial, str(d), str(host), "/assets")
+    assert (tmp_path / "argv").read_text().splitlines() == fixed + ["--out", str(d), "--assets", "/assets", "--resume"]
+    # run_spec's answer, when given, is used as it is.
+    (d / "checkpoint.tfms3").unlink()
+    run_trial({**trial, "host_force": False}, str(d), str(host), "/assets")
+    assert (tmp_path / "argv").read_text().splitlines() == fixed + ["--out", str(d), "--assets", "/assets"]
+
+
+def test_report_keeps_one_record_per_round_the_last_written():
+    # A host killed between a round and its next checkpoint logs the round twice (once before
+    # the kill, once by the resumed process); the report must count it once, as the run did.
+    from tfms3.experiments.report import _unique_rounds
+
+    recs = [{"round": 1, "v": "a"}, {"round": 2, "v": "lost"}, {"round": 2, "v": "kept"}, {"round": 3, "v": "c"}]
+    out = _unique_rounds(recs)
+    assert [(r["round"], r["v"]) for r in out] == [(1, "a"), (2, "kept"), (3, "c")]

@@ -23,7 +23,7 @@ import json
 import math
 from collections import OrderedDict
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Dict, Iterable, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -69,6 +69,18 @@ def _jsonl(path: Path) -> List[Dict[str, Any]]:
     return out
 
 
+def _unique_rounds(records: Iterable[Dict[str, Any]]) -> List[Dict[str, Any]]:
+    """One record per round, the last one written: a host killed after a round but before its
+    next checkpoint logged a round that the resumed process ran again (hosts built before
+    `--resume` trimmed search.jsonl leave both; the later one is the run's)."""
+    by_round: "OrderedDict[Any, Dict[str, Any]]" = OrderedDict()
+    for i, r in enumerate(records):
+        key = r.get("round", ("line", i))
+        by_round.pop(key, None)
+        by_round[key] = r
+    return sorted(by_round.values(), key=lambda r: (r.get("round") is None, r.get("round") or 0))
+
+
 def load_trials(root: Path) -> List[Dict[str, Any]]:
     """Every trial folder under ``root`` with its files parsed."""
     trials = []
@@ -87,7 +99,7 @@ def load_trials(root: Path) -> List[Dict[str, Any]]:
             cfg = json.loads((d / "config.json").read_text())
         except (OSError, ValueError):
             pass
-        rounds = [r for r in _jsonl(d / "search.jsonl") if "iterations" in r]
+        rounds = _unique_rounds(r for r in _jsonl(d / "search.jsonl") if "iterations" in r)
         trials.append({"dir": d, "trial": t, "status": st, "config": cfg, "eval": _csv(d / "eval.csv"),
                        "progress": _csv(d / "progress.csv"), "rounds": rounds,
                        "done": st.get("state") == "done"})

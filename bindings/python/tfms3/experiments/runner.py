@@ -15,10 +15,14 @@ checkpoint.tfms3).
 
 A finished trial (``status.json`` says done) is skipped; a killed one (a checkpoint exists)
 resumes from its checkpoint with ``--resume``, which drops the CSV rows written after it,
-so nothing is counted twice. Stopping the driver with SIGINT or SIGTERM stops the hosts
-gracefully: each gets SIGTERM, finishes its episode and checkpoints (up to 3 minutes are
-given), so little is lost. A driver killed with SIGKILL loses the steps since each trial's
-last periodic checkpoint (`checkpoint_every`; Ray then kills the hosts outright).
+so nothing is counted twice. A new trial (or one that failed before its first checkpoint)
+starts over in its folder with ``--force``, since the files above already fill it and the host
+refuses a non-empty ``--out`` otherwise; hosts built before ``--force`` existed (the frozen
+copies in ``runs/<grid>/bin/``) get no ``--force``, as they neither know nor need it.
+Stopping the driver with SIGINT or SIGTERM stops the hosts gracefully: each gets SIGTERM,
+finishes its episode and checkpoints (up to 3 minutes are given), so little is lost. A driver
+killed with SIGKILL loses the steps since each trial's last periodic checkpoint
+(`checkpoint_every`; Ray then kills the hosts outright).
 """
 
 from __future__ import annotations
@@ -32,7 +36,7 @@ from typing import Any, Dict, List, Optional, Sequence
 
 from .spec import Spec, Trial
 
-__all__ = ["find_host", "find_assets", "trial_status", "run_spec", "run_trial"]
+__all__ = ["find_host", "find_assets", "host_supports_force", "trial_status", "run_spec", "run_trial"]
 
 REPO = Path(__file__).resolve().parents[4]
 
@@ -56,6 +60,34 @@ def find_assets(explicit: Optional[str] = None) -> Path:
             return Path(c).resolve()
     raise FileNotFoundError("gymnasium's MuJoCo assets not found: run scripts/setup.sh (build/assets), "
                             "or give --assets DIR / TFMS3_ASSETS")
+
+
+# (real path, mtime_ns, size) of a host binary -> whether its --help lists --force.
+_FORCE_SUPPORT: Dict[Any, bool] = {}
+
+
+def host_supports_force(host: Any) -> bool:
+    """Whether the tfms3-mujoco binary ``host`` knows ``--force``, from its ``--help``; asked
+    once per binary (a rebuilt one is asked again). Stdlib only, as run_trial uses it on the
+    Ray workers."""
+    import os as _os
+    import re
+    import subprocess
+
+    try:
+        st = _os.stat(host)
+    except OSError:
+        return False
+    key = (_os.path.realpath(host), st.st_mtime_ns, st.st_size)
+    if key not in _FORCE_SUPPORT:
+        try:
+            r = subprocess.run([str(host), "--help"], stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                               stderr=subprocess.STDOUT, timeout=120)
+        except (OSError, subprocess.SubprocessError):
+            return False  # not cached: a busy machine may answer the next time
+        text = r.stdout.decode("utf-8", "replace")
+        _FORCE_SUPPORT[key] = r.returncode == 0 and re.search(r"(^|\s)--force\b", text) is not None
+    return _FORCE_SUPPORT[key]
 
 
 def _read_json(p: Path) -> Optional[Dict[str, Any]]:
@@ -130,7 +162,8 @@ def progress_line(root: Path, t: Trial) -> str:
 
 def run_trial(trial: Dict[str, Any], trial_dir: str, host: str, assets: str) -> Dict[str, Any]:
     """Run (or resume) one trial to its end. Self-contained (stdlib only): Ray ships it by
-    value to workers that may not have tfms3 installed."""
+    value to workers that may not have tfms3 installed. ``trial["host_force"]``, when given,
+    says whether ``host`` knows ``--force`` (run_spec asks once per grid); else it is asked here."""
     import ctypes
     import json as _json
     import os as _os
@@ -143,7 +176,11 @@ def run_trial(trial: Dict[str, Any], trial_dir: str, host: str, assets: str) -> 
     _os.makedirs(d, exist_ok=True)
     ckpt = _os.path.join(d, "checkpoint.tfms3")
     resume = _os.path.isfile(ckpt)
-    args = [host] + trial["host_args"] + ["--out", d, "--assets", assets] + (["--resume"] if resume else [])
+    force = False
+    if not resume:
+        force = trial["host_force"] if "host_force" in trial else host_supports_force(host)
+    args = ([host] + trial["host_args"] + ["--out", d, "--assets", assets]
+            + (["--resume"] if resume else []) + (["--force"] if force else []))
     start_step = 0
     if resume:
         try:  # the progress line's rate counts this process's steps only
@@ -256,8 +293,9 @@ def run_spec(spec: Spec, root: Path, address: Optional[str] = None, num_cpus: Op
     futures: Dict[Any, Trial] = {}
     try:
         remote = ray.remote(num_cpus=1, max_retries=0)(run_trial)
+        host_force = host_supports_force(host_p)
         for t in todo:
-            payload = {**t.to_json(), "host_args": t.host_args()}
+            payload = {**t.to_json(), "host_args": t.host_args(), "host_force": host_force}
             futures[remote.remote(payload, str(root / t.name), str(host_p), str(assets_p))] = t
         n_done = counts["done"]
         last = time.time()
