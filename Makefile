@@ -21,7 +21,7 @@ VERSION_MINOR := $(word 2,$(subst ., ,$(VERSION)))
 SONAME := libtfms3.so.$(VERSION_MAJOR)
 CLI := $(LIBDIR)/tfms3
 
-.PHONY: all lib header check-header fuzz-loader fuzz-long test-tch test test-all main-run test-rust test-c test-cpp test-install install uninstall clean help setup main test-wheel
+.PHONY: all lib header check-header fuzz-loader fuzz-long soak test-tch test test-all main-run test-rust test-c test-cpp test-install install uninstall clean help setup main test-wheel
 
 # Sections: MuJoCo C hosts + training CLI, Python bindings, FMUs.
 include make/envs.mk
@@ -44,6 +44,8 @@ help:
 	@echo "make install PREFIX=/usr/local  header, libs (stripped), pkg-config + CMake files, CLIs"
 	@echo "make test-install  pkg-config (shared, --static) and CMake consumers of an installed tree"
 	@echo "make test-wheel    build the Python wheel, install it in a fresh venv, train from outside"
+	@echo "make fuzz-long     both loader fuzzers for FUZZ_LONG_SECONDS each (counts for bench/RESULTS.md)"
+	@echo "make soak          SOAK_SECONDS of kill -9 and NaN/huge injections; byte-identical resume, no temp files, flat RSS"
 
 lib: $(STATICLIB)
 
@@ -138,6 +140,14 @@ FUZZ_LONG_SECONDS ?= 180
 fuzz-long:
 	bash crates/tabpfn/fuzz/run.sh $(FUZZ_LONG_SECONDS)
 	bash fuzz/run.sh $(FUZZ_LONG_SECONDS)
+
+# Soak test (issue 15): cycles of an uninterrupted run and the same run through random kill -9
+# (some timed into a save) and NaN/inf/huge injections, for SOAK_SECONDS of faults; checks
+# byte-identical results, no temp files left, flat RSS; figures in runs/soak/summary.json for
+# bench/RESULTS.md. Not part of `make test`.
+SOAK_SECONDS ?= 1800
+soak: lib setup
+	$(PY) scripts/soak.py --seconds $(SOAK_SECONDS)
 
 # ---- libtorch backend (optional cargo feature `tch`) ----------------------------------
 # scripts/setup_libtorch.sh installs libtorch 2.15.0 (the PyPI torch wheel, with the official
