@@ -94,8 +94,13 @@ $(BUILD)/test_threads_tsan: tests/c/test_threads.c envs/point_mass.h include/tfm
 	@mkdir -p $(BUILD)
 	$(CC) -std=c11 -O1 -g -fsanitize=thread -D_POSIX_C_SOURCE=200809L -Iinclude -Ienvs -Itests/c $< $(STATICLIB) $(NATIVE_LIBS) -o $@
 
-test-c: check-header $(BUILD)/test_core $(BUILD)/test_stream $(BUILD)/test_threads $(BUILD)/test_threads_tsan
+$(BUILD)/test_tabpfn: tests/c/test_tabpfn.c include/tfms3.h $(STATICLIB)
+	@mkdir -p $(BUILD)
+	$(CC) -std=c11 $(CFLAGS) -D_POSIX_C_SOURCE=200809L -Iinclude -Itests/c $< $(STATICLIB) $(NATIVE_LIBS) -o $@
+
+test-c: check-header $(BUILD)/test_core $(BUILD)/test_stream $(BUILD)/test_threads $(BUILD)/test_threads_tsan $(BUILD)/test_tabpfn
 	$(BUILD)/test_core
+	$(BUILD)/test_tabpfn
 	$(BUILD)/test_stream
 	$(BUILD)/test_threads
 	TSAN_OPTIONS=halt_on_error=1 $(BUILD)/test_threads_tsan

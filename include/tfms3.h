@@ -122,6 +122,17 @@
 #define TFMS3_DEVICE_CUDA0 1
 
 /**
+ * Number of quantiles `tfms3_tabpfn_predict_full` writes per row, at the levels
+ * 0.1, 0.2, ..., 0.9 (tabpfn's default list).
+ */
+#define TFMS3_TABPFN_N_QUANTILES 9
+
+/**
+ * Largest accepted `n_estimators` (the agent's `tabpfn_n_estimators` has the same bound).
+ */
+#define TFMS3_TABPFN_MAX_ESTIMATORS 256
+
+/**
  * Status code returned by every fallible C function. `TFMS3_OK` (0) is success;
  * every other value comes with a message from `tfms3_last_error_message()`.
  */
@@ -191,6 +202,13 @@ typedef enum tfms3_status {
  * so that no `&mut` to it exists before the flag is held.
  */
 typedef struct tfms3_agent tfms3_agent;
+
+/**
+ * A TabPFN v2 regressor: a checkpoint, its settings and (after `tfms3_tabpfn_fit`) the
+ * fitted ensemble. Opaque. Like an agent it takes one call at a time: a second call
+ * meanwhile gets `TFMS3_BUSY` and changes nothing.
+ */
+typedef struct tfms3_tabpfn tfms3_tabpfn;
 
 /**
  * Every hyperparameter of TD3 and of the TFM-S3 search.
@@ -949,6 +967,117 @@ enum tfms3_status tfms3_search_round(struct tfms3_agent *agent,
  * "TFMS3_UNKNOWN_STATUS" for a value that is not a `tfms3_status`).
  */
 const char *tfms3_status_name(int status);
+
+/**
+ * Create a TabPFN v2 regressor over the checkpoint at `model_path` (a TabPFN v2 regressor
+ * `.ckpt`, e.g. the official `tabpfn-v2-regressor.ckpt`), or over the PFN shipped inside
+ * libtfms3 (`models/tfms3-pfn-v1.ckpt`) when `model_path` is NULL. `n_estimators` (the
+ * ensemble size, 1..=`TFMS3_TABPFN_MAX_ESTIMATORS`; tabpfn's default is 8) and
+ * `random_state` (the seed of the ensemble configuration) are tabpfn's parameters of the
+ * same names. The other settings are those of `tfms3 tabpfn-predict` by default (official
+ * members, fingerprint on, 1 thread); change them with `tfms3_tabpfn_set`.
+ *
+ * On success `*out` receives a handle to free with `tfms3_tabpfn_free`; on failure it is
+ * set to NULL. Errors: `TFMS3_NOT_FOUND` (no such file), `TFMS3_IO_ERROR`,
+ * `TFMS3_CORRUPT_FILE` (not a valid TabPFN v2 regressor checkpoint),
+ * `TFMS3_INVALID_ARGUMENT` (`n_estimators` out of range, a path that is not a regular file).
+ *
+ * # Safety
+ * `model_path` NUL-terminated or NULL; `out` writable.
+ */
+enum tfms3_status tfms3_tabpfn_new(const char *model_path,
+                                   size_t n_estimators,
+                                   uint64_t random_state,
+                                   struct tfms3_tabpfn **out);
+
+/**
+ * Free a regressor. NULL is a no-op.
+ *
+ * # Safety
+ * `tabpfn` must come from `tfms3_tabpfn_new` and not be used afterwards.
+ */
+void tfms3_tabpfn_free(struct tfms3_tabpfn *tabpfn);
+
+/**
+ * Change a setting by name (`value` as text), as `tfms3 tabpfn-predict`'s options:
+ *
+ * * `n_estimators`: ensemble size, 1..=`TFMS3_TABPFN_MAX_ESTIMATORS`;
+ * * `random_state`: seed of the ensemble configuration (a non-negative integer);
+ * * `members`: `official` (default: quantile + SVD and safepower members, as tabpfn 2.2.1)
+ *   or `safepower` (only safepower members: what the search runs on the shipped PFN,
+ *   with `n_estimators` = 1);
+ * * `fingerprint`: `true` (default) or `false`: the salted row-hash feature;
+ * * `n_threads`: threads the ensemble members run on, 1..=256 (default 1; same result).
+ *
+ * A change discards the current fit (`tfms3_tabpfn_predict` then needs a new
+ * `tfms3_tabpfn_fit`); an invalid key or value gives `TFMS3_INVALID_ARGUMENT` and changes
+ * nothing.
+ *
+ * # Safety
+ * `tabpfn` valid; `key` and `value` NUL-terminated.
+ */
+enum tfms3_status tfms3_tabpfn_set(struct tfms3_tabpfn *tabpfn, const char *key, const char *value);
+
+/**
+ * Fit on `n` rows of `d` features: `x` is `n x d` row-major (NaN = a missing value; any
+ * other value finite as a 32-bit float), `y` holds the `n` targets (finite as a 32-bit
+ * float). Only preprocessing runs here; the model runs at predict time. A new fit replaces
+ * the previous one; a failing fit leaves the previous one in place.
+ *
+ * Errors: `TFMS3_DIMENSION_MISMATCH` (`n` or `d` is 0), `TFMS3_NON_FINITE`,
+ * `TFMS3_INVALID_ARGUMENT` (`n * d` overflows).
+ *
+ * # Safety
+ * `tabpfn` valid; `x` readable for `n * d` doubles, `y` for `n`.
+ */
+enum tfms3_status tfms3_tabpfn_fit(struct tfms3_tabpfn *tabpfn,
+                                   const double *x,
+                                   size_t n,
+                                   size_t d,
+                                   const double *y);
+
+/**
+ * Predict the `m` rows of `x` (`m x d` row-major, `d` as at fit; NaN = missing): writes
+ * the predictive mean of each row to `mean_out` (`m` doubles). `m` = 0 writes nothing.
+ *
+ * Errors: `TFMS3_INVALID_STATE` (no fit yet), `TFMS3_DIMENSION_MISMATCH` (`d` differs from
+ * the fit's), `TFMS3_NON_FINITE`, `TFMS3_INVALID_ARGUMENT` (`m * d` overflows). Nothing is
+ * written on failure.
+ *
+ * # Safety
+ * `tabpfn` valid; `x` readable for `m * d` doubles; `mean_out` writable for `m`.
+ */
+enum tfms3_status tfms3_tabpfn_predict(struct tfms3_tabpfn *tabpfn,
+                                       const double *x,
+                                       size_t m,
+                                       size_t d,
+                                       double *mean_out);
+
+/**
+ * `tfms3_tabpfn_predict` with the whole predictive distribution, as the CLI's output
+ * columns: the mean (`mean_out`, `m` doubles), the median (`median_out`, `m`) and the
+ * quantiles at 0.1, 0.2, ..., 0.9 (`quantiles_out`, `m x TFMS3_TABPFN_N_QUANTILES`
+ * row-major). Each output may be NULL (not written); one model call gives all three.
+ *
+ * # Safety
+ * As `tfms3_tabpfn_predict`; each non-NULL output writable for its size.
+ */
+enum tfms3_status tfms3_tabpfn_predict_full(struct tfms3_tabpfn *tabpfn,
+                                            const double *x,
+                                            size_t m,
+                                            size_t d,
+                                            double *mean_out,
+                                            double *median_out,
+                                            double *quantiles_out);
+
+/**
+ * The number of features the regressor was fitted on (0 before a fit, or after a settings
+ * change), to `*d_out`.
+ *
+ * # Safety
+ * `tabpfn` valid; `d_out` writable.
+ */
+enum tfms3_status tfms3_tabpfn_n_features(struct tfms3_tabpfn *tabpfn, size_t *d_out);
 
 #ifdef __cplusplus
 }  // extern "C"

@@ -8,7 +8,8 @@
 //! failures as a status with a per-thread message (`tfms3_last_error_message`).
 //!
 //! Ownership: `tfms3_agent_new` / `tfms3_load` return a handle the caller frees with
-//! `tfms3_agent_free`. The library never keeps a pointer passed to it beyond the call.
+//! `tfms3_agent_free`; `tfms3_tabpfn_new` (the TabPFN regressor on its own, tabpfn.rs) one
+//! freed with `tfms3_tabpfn_free`. The library never keeps a pointer passed to it beyond the call.
 //! Threading: an agent takes one call at a time; each call holds its in-use flag
 //! (`agent::Held`), a second call meanwhile gets `TFMS3_BUSY`. Distinct agents are
 //! independent and may be used from different threads.
@@ -25,6 +26,7 @@ pub mod config;
 pub mod env;
 pub mod search;
 pub mod status;
+pub mod tabpfn;
 
 pub use status::tfms3_status;
 

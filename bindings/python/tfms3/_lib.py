@@ -37,7 +37,7 @@ from ctypes import (
     c_void_p,
 )
 from pathlib import Path
-from typing import List, Optional, Union
+from typing import Any, List, Optional, Union
 
 from .errors import Error, LibraryError, error_for_status
 
@@ -234,6 +234,25 @@ _PROTOTYPES = {
 }
 
 
+class TabPFNHandle(Structure):
+    """Opaque ``struct tfms3_tabpfn``."""
+
+
+TABPFN_P = POINTER(TabPFNHandle)
+
+# Entry points newer than the library a running experiment driver may still load: they are
+# bound when present, and only their users fail (with a clear error) when they are not.
+_OPTIONAL_PROTOTYPES = {
+    "tfms3_tabpfn_new": (c_int, [c_char_p, c_size_t, c_uint64, POINTER(TABPFN_P)]),
+    "tfms3_tabpfn_free": (None, [TABPFN_P]),
+    "tfms3_tabpfn_set": (c_int, [TABPFN_P, c_char_p, c_char_p]),
+    "tfms3_tabpfn_fit": (c_int, [TABPFN_P, _DP, c_size_t, c_size_t, _DP]),
+    "tfms3_tabpfn_predict": (c_int, [TABPFN_P, _DP, c_size_t, c_size_t, _DP]),
+    "tfms3_tabpfn_predict_full": (c_int, [TABPFN_P, _DP, c_size_t, c_size_t, _DP, _DP, _DP]),
+    "tfms3_tabpfn_n_features": (c_int, [TABPFN_P, POINTER(c_size_t)]),
+}
+
+
 # ---- finding and loading --------------------------------------------------------------
 
 def _package_candidates() -> List[Path]:
@@ -287,6 +306,34 @@ def _declare(lib: ctypes.CDLL) -> None:
             raise LibraryError(f"{lib._name} does not export {name}: not a matching libtfms3") from e
         fn.restype = restype
         fn.argtypes = argtypes
+    for name, (restype, argtypes) in _OPTIONAL_PROTOTYPES.items():
+        fn = getattr(lib, name, None)
+        if fn is not None:
+            fn.restype = restype
+            fn.argtypes = argtypes
+
+
+def optional(name: str) -> Any:
+    """The optional entry point ``name`` of the loaded library (declared in
+    ``_OPTIONAL_PROTOTYPES``).
+
+    Raises:
+        LibraryError: the loaded libtfms3 is older than that entry point.
+    """
+    if name not in _OPTIONAL_PROTOTYPES:
+        raise KeyError(name)
+    fn = getattr(lib(), name, None)
+    if fn is None:
+        raise LibraryError(
+            f"{_lib_path} does not export {name}: this libtfms3 predates it; rebuild the library "
+            "(`cargo build --release --lib` or `make lib`) or point TFMS3_LIB at a newer one"
+        )
+    return fn
+
+
+def has(name: str) -> bool:
+    """Whether the loaded library exports the optional entry point ``name``."""
+    return getattr(lib(), name, None) is not None
 
 
 def _check_layout(lib: ctypes.CDLL) -> None:
@@ -407,6 +454,8 @@ __all__ = [
     "library_path",
     "candidate_paths",
     "check",
+    "optional",
+    "has",
     "last_error",
     "version",
     "Error",
