@@ -77,17 +77,28 @@ def test_gym_adapter_trains_in_stream_mode(tmp_path):
         assert len(rows) == s.episodes and all(int(r.split(",")[3]) == 200 for r in rows)
 
 
+@pytest.mark.parametrize("mode", ["rollout", "stream"])
 @pytest.mark.parametrize("sched", [
     dict(search_start=200, start_steps=1000, grad_window=64),   # due long before any snapshot
     dict(search_start=600, start_steps=500, grad_window=1),     # a window of one snapshot
     dict(search_start=600, start_steps=500, grad_window=4, subspace_rank=15),  # rank > snapshots
-])
-def test_gym_adapter_early_schedules(tmp_path, sched):
+], ids=["before-window", "window-1", "rank-gt-snapshots"])
+def test_gym_adapter_early_schedules(tmp_path, sched, mode):
     # Regression: a round due before the gradient window is full used to raise NameError.
     cfg = dict(SMALL, variant="tfms3", surrogate="gp", search_period=300, context_size=3, inner_iters=1,
-               candidates=8, **sched)
+               candidates=8, search_mode=mode, **sched)
     run = tgym.train("Pendulum-v1", steps=900, seed=0, out=tmp_path / "p", eval_every=900, eval_episodes=1,
                      progress=False, **cfg)
-    with run.agent:
+    with run.agent as agent:
         lines = [json.loads(l) for l in (tmp_path / "p" / "search.jsonl").read_text().splitlines()]
         assert lines, "every due round is either run or logged as skipped"
+        done = [l for l in lines if "skipped" not in l]
+        assert len(done) == agent.stats.search_rounds
+        if mode == "rollout":
+            assert len(run.searches) == len(done)
+        if sched["start_steps"] > 900:  # no actor update, so no snapshot: every round skipped
+            assert not done and all("grad" in l["skipped"] or "snapshot" in l["skipped"] for l in lines)
+        else:
+            assert done, "the window fills before the end"
+            # The rank is at most the number of snapshots, whatever subspace_rank asks.
+            assert all(1 <= l["rank"] <= sched["grad_window"] for l in done)

@@ -13,6 +13,7 @@ first use.
 from ._lib import BINDINGS_VERSION, candidate_paths, library_path, load_library, version
 from .agent import Agent, EpisodeInfo, SearchResult, Stats, StepInfo, config_text, default_config, memory_bytes
 from .env import CallbackEnv, PyEnv
+from . import callbacks  # noqa: F401  (tfms3.callbacks.BaseCallback without gymnasium)
 from .tabpfn import TabPFNRegressor
 from . import errors as _errors
 from .errors import *  # noqa: F401,F403  (the exception classes, one per status)

@@ -21,6 +21,7 @@ from .errors import (
     DimensionMismatchError,
     Error,
     InvalidArgumentError,
+    InvalidStateError,
     NonFiniteError,
     StoppedError,
     error_for_status,
@@ -528,6 +529,72 @@ class Agent:
             raise NonFiniteError("actor_params has non-finite entries (or values beyond float32's range)")
         _lib.check(self._L.tfms3_set_actor_params(self._h(), p32.ctypes.data_as(ctypes.POINTER(c_float)), n))
 
+    # -- actor export ------------------------------------------------------------------------
+
+    @property
+    def actor_layer_sizes(self) -> Tuple[int, ...]:
+        """``(obs_dim, *hidden_sizes, act_dim)``: the widths of the actor MLP."""
+        return (self.obs_dim, *(int(h) for h in self.config["hidden_sizes"]), self.act_dim)
+
+    def actor_state_dict(self) -> Dict[str, np.ndarray]:
+        """The actor as a PyTorch ``nn.Sequential`` state dict (float32 numpy copies).
+
+        The actor is ``Linear, ReLU, ..., Linear, Tanh`` over :attr:`actor_layer_sizes`, so the
+        keys are ``"0.weight"`` (out x in), ``"0.bias"``, ``"2.weight"``, ... (ReLU and Tanh
+        have no parameters and take the odd indices)::
+
+            sizes = agent.actor_layer_sizes
+            layers = []
+            for i in range(len(sizes) - 1):
+                layers += [nn.Linear(sizes[i], sizes[i + 1]), nn.ReLU()]
+            net = nn.Sequential(*layers[:-1], nn.Tanh())
+            net.load_state_dict({k: torch.from_numpy(v) for k, v in agent.actor_state_dict().items()})
+
+        ``net(obs)`` is in [-1, 1]; :meth:`act` scales it to the action bounds:
+        ``action = mid + half * net(obs)`` with ``mid = (act_high + act_low) / 2`` and
+        ``half = (act_high - act_low) / 2``, in float32 (:meth:`actor_action_scale`). The
+        observation goes in as float32, unnormalised.
+        """
+        sizes = self.actor_layer_sizes
+        flat = self.actor_params
+        n = sum(a * b + b for a, b in zip(sizes[:-1], sizes[1:]))
+        if n != flat.size:  # the layout documented in tfms3.h no longer matches the config
+            raise InvalidStateError(f"actor has {flat.size} parameters, layer sizes {sizes} give {n}")
+        out: Dict[str, np.ndarray] = {}
+        off = 0
+        for i, (n_in, n_out) in enumerate(zip(sizes[:-1], sizes[1:])):
+            out[f"{2 * i}.weight"] = flat[off:off + n_in * n_out].reshape(n_out, n_in).copy()
+            off += n_in * n_out
+            out[f"{2 * i}.bias"] = flat[off:off + n_out].copy()
+            off += n_out
+        return out
+
+    def actor_action_scale(self) -> Tuple[np.ndarray, np.ndarray]:
+        """``(mid, half)`` (float32): :meth:`act` returns ``mid + half * tanh_output``."""
+        low, high = np.asarray(self.act_low, np.float64), np.asarray(self.act_high, np.float64)
+        # Rounded to float32 from the float64 midpoint and half range, as the library does.
+        return (0.5 * (low + high)).astype(np.float32), (0.5 * (high - low)).astype(np.float32)
+
+    def save_actor_safetensors(self, path: PathLike) -> None:
+        """Write :meth:`actor_state_dict` as a safetensors file, which
+        ``nn.Sequential.load_state_dict(safetensors.torch.load_file(path))`` loads. The
+        metadata holds ``layer_sizes``, ``act_low``, ``act_high`` (JSON) and the action
+        scaling, so the file alone rebuilds the policy. Needs ``pip install 'tfms3[export]'``."""
+        try:
+            from safetensors.numpy import save_file
+        except ImportError as e:
+            raise ImportError("save_actor_safetensors needs safetensors: pip install 'tfms3[export]'") from e
+        meta = {
+            "format": "pt",
+            "architecture": "nn.Sequential(Linear, ReLU, ..., Linear, Tanh)",
+            "layer_sizes": json.dumps(list(self.actor_layer_sizes)),
+            "act_low": json.dumps(np.asarray(self.act_low, np.float64).tolist()),
+            "act_high": json.dumps(np.asarray(self.act_high, np.float64).tolist()),
+            "action": "mid + half * output, mid = (act_high + act_low) / 2, half = (act_high - act_low) / 2 (float32)",
+            "tfms3_version": _lib.version(),
+        }
+        save_file(self.actor_state_dict(), os.fspath(path), metadata=meta)
+
 
 def _raise_callback(exc: BaseException, status: int) -> None:
     """Re-raise an exception caught inside a Python callback after the C call failed."""
@@ -554,7 +621,8 @@ def _serialized(fn: Callable[..., Any]) -> Callable[..., Any]:
     return call
 
 
-for _name in ("step", "episode_reset", "act", "train", "evaluate", "search_round", "save"):
+for _name in ("step", "episode_reset", "act", "train", "evaluate", "search_round", "save", "actor_state_dict",
+              "save_actor_safetensors"):
     setattr(Agent, _name, _serialized(getattr(Agent, _name)))
 for _name in ("search_due", "search_log_path", "stats", "config", "surrogate_weights", "actor_params",
               "actor_param_count"):
