@@ -30,7 +30,8 @@ fn cpu_line() -> String {
             }
         }
     }
-    format!("{model} [{}]", feats.join(" "))
+    // The kernels' path: TABPFN_SIMD=avx2 (or portable) measures a lower one on this CPU.
+    format!("{model} [{}], kernels: {}", feats.join(" "), tabpfn_v2::simd_level_name())
 }
 
 /// CPU time of the calling thread, in ms (robust against other processes on a busy machine;
@@ -40,6 +41,23 @@ fn thread_cpu_ms() -> f64 {
     // SAFETY: a valid out pointer.
     unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
     ts.tv_sec as f64 * 1e3 + ts.tv_nsec as f64 * 1e-6
+}
+
+/// With `PFN_BENCH_DUMP=<file>`, writes the predictions (mean, median, quantiles per row, one
+/// row per line) so that a kernel change can be checked against the previous build's output.
+fn dump(out: &tabpfn_v2::RegressorOutput) {
+    let Ok(path) = std::env::var("PFN_BENCH_DUMP") else { return };
+    let mut s = String::new();
+    for i in 0..out.mean.len() {
+        s += &format!("{:e} {:e}", out.mean[i], out.median[i]);
+        for q in out.quantiles[i] {
+            s += &format!(" {q:e}");
+        }
+        s.push('\n');
+    }
+    std::fs::write(&path, s).unwrap_or_else(|e| panic!("{path}: {e}"));
+    // Only the first (shipped model) call is dumped.
+    std::env::remove_var("PFN_BENCH_DUMP");
 }
 
 /// Median and minimum of `repeats` timed calls of (fit, predict, fit + predict, fit + predict
@@ -61,6 +79,9 @@ fn time(model: &Arc<TabPfnModel>, members: usize, kinds: MemberKinds, repeats: u
         let t2 = Instant::now();
         let c1 = thread_cpu_ms();
         assert_eq!(out.mean.len(), m);
+        if i == 0 {
+            dump(&out);
+        }
         if i > 0 {
             tf.push((t1 - t0).as_secs_f64() * 1e3);
             tp.push((t2 - t1).as_secs_f64() * 1e3);

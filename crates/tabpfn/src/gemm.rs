@@ -112,6 +112,11 @@ pub(crate) fn gemm(c: &mut [f32], ldc: usize, a: &[f32], lda: usize, m: usize, b
         }
         return;
     }
+    #[cfg(target_arch = "x86_64")]
+    if crate::simd::level() == crate::simd::Level::Avx2 {
+        // SAFETY: AVX2 and FMA were detected at run time; the sizes were checked above.
+        return unsafe { avx2::gemm(c, ldc, a, lda, m, b, ep) };
+    }
     let full = m / MR;
     // Full strips of MR rows read A in place.
     if full > 0 {
@@ -137,16 +142,10 @@ fn strips(c: &mut [f32], ldc: usize, a: &[f32], lda: usize, n_strips: usize, row
     debug_assert!(a.len() >= (n_strips * MR - 1) * lda + b.k);
     debug_assert!(c.len() >= ((n_strips - 1) * MR + rows - 1) * ldc + b.n);
     #[cfg(target_arch = "x86_64")]
-    {
-        if std::is_x86_feature_detected!("avx512f") {
-            // SAFETY: AVX-512F was detected at run time; `gemm` checked that `a` holds MR
-            // readable rows per strip and `c` the stored rows and columns.
-            return unsafe { avx512::strips(c, ldc, a, lda, n_strips, rows, b, ep) };
-        }
-        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-            // SAFETY: AVX2 and FMA were detected at run time; bounds as above.
-            return unsafe { avx2::strips(c, ldc, a, lda, n_strips, rows, b, ep) };
-        }
+    if crate::simd::level() == crate::simd::Level::Avx512 {
+        // SAFETY: AVX-512F was detected at run time; `gemm` checked that `a` holds MR
+        // readable rows per strip and `c` the stored rows and columns.
+        return unsafe { avx512::strips(c, ldc, a, lda, n_strips, rows, b, ep) };
     }
     strips_portable(c, ldc, a, lda, n_strips, rows, b, ep)
 }
@@ -435,75 +434,104 @@ mod avx512 {
 
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
-    use super::{Epilogue, PackedB, MR, NR};
+    use super::{Epilogue, PackedB, KC, NR};
     use std::arch::x86_64::*;
 
-    /// AVX2/FMA version of `strips_portable` (same blocking and summation order, so the
-    /// same bits as the AVX-512 kernel): 2 rows x 32 columns per kernel call.
+    /// Rows per micro-tile: 6 rows x 16 columns is 12 accumulators, and a step of k is 2
+    /// panel loads, 6 broadcasts and 12 FMAs (the FMA ports, not the loads, are the limit).
+    const MR2: usize = 6;
+    /// Columns per micro-tile: half a panel.
+    const NR2: usize = 16;
+
+    /// AVX2/FMA GEMM over all `m` rows, A read in place (at these sizes, k = 48 or 96,
+    /// a packed copy of A costs a third of the products), with the blocking and summation
+    /// order of `strips_portable`: one FMA chain per output within a block of [`KC`] steps
+    /// of k, blocks added into C. So the bits equal the other kernels'.
     ///
-    /// Safety: as `avx512::strips` (MR is even, so both rows of a pair are readable).
+    /// Safety: AVX2 and FMA available; `gemm`'s bounds checks passed.
     #[target_feature(enable = "avx2,fma")]
-    #[allow(clippy::too_many_arguments)]
-    pub(super) unsafe fn strips(
-        c: &mut [f32],
-        ldc: usize,
-        a: &[f32],
-        lda: usize,
-        n_strips: usize,
-        rows: usize,
-        b: &PackedB,
-        ep: Epilogue,
-    ) {
-        super::for_each_block(b, n_strips, rows, ep, |bl| {
-            for r in (0..bl.stored).step_by(2) {
-                let ap = a.as_ptr().add((bl.s * MR + r) * lda + bl.k0);
-                let cp = c.as_mut_ptr().add((bl.s * MR + r) * ldc + bl.j0);
-                kernel(bl.kc, ap, lda, b.data.as_ptr().add(bl.panel), cp, ldc, (bl.stored - r).min(2), bl.nc, bl.add, bl.gelu);
+    pub(super) unsafe fn gemm(c: &mut [f32], ldc: usize, a: &[f32], lda: usize, m: usize, b: &PackedB, ep: Epilogue) {
+        let (k, n) = (b.k, b.n);
+        let mut k0 = 0;
+        while k0 < k {
+            let kc = KC.min(k - k0);
+            let add = k0 > 0 || ep == Epilogue::Add;
+            let gelu = k0 + kc == k && ep == Epilogue::Gelu;
+            let mut i = 0;
+            while i < m {
+                let rows = MR2.min(m - i);
+                let ap = a.as_ptr().add(i * lda + k0);
+                for j0 in (0..n).step_by(NR2) {
+                    let panel = b.data.as_ptr().add(((j0 / NR) * k + k0) * NR + j0 % NR);
+                    let cp = c.as_mut_ptr().add(i * ldc + j0);
+                    let nc = NR2.min(n - j0);
+                    match rows {
+                        6 => tile::<6>(kc, ap, lda, panel, cp, ldc, nc, add, gelu),
+                        5 => tile::<5>(kc, ap, lda, panel, cp, ldc, nc, add, gelu),
+                        4 => tile::<4>(kc, ap, lda, panel, cp, ldc, nc, add, gelu),
+                        3 => tile::<3>(kc, ap, lda, panel, cp, ldc, nc, add, gelu),
+                        2 => tile::<2>(kc, ap, lda, panel, cp, ldc, nc, add, gelu),
+                        _ => tile::<1>(kc, ap, lda, panel, cp, ldc, nc, add, gelu),
+                    }
+                }
+                i += rows;
             }
-        });
+            k0 += kc;
+        }
     }
 
+    /// One `R x nc` tile of C (R <= 6, nc <= 16) from R rows of A at `ap` (stride `lda`)
+    /// and 16 columns of a panel (row stride [`NR`]) over `kc >= 1` steps.
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
-    unsafe fn kernel(
-        k: usize,
-        a0: *const f32,
+    unsafe fn tile<const R: usize>(
+        kc: usize,
+        ap: *const f32,
         lda: usize,
         panel: *const f32,
         cp: *mut f32,
         ldc: usize,
-        rows: usize,
         nc: usize,
         add: bool,
         gelu: bool,
     ) {
-        let mut acc = [[_mm256_setzero_ps(); 4]; 2];
+        let mut acc = [[_mm256_setzero_ps(); 2]; R];
         let mut bp = panel;
-        for kk in 0..k {
-            let bv = [_mm256_loadu_ps(bp), _mm256_loadu_ps(bp.add(8)), _mm256_loadu_ps(bp.add(16)), _mm256_loadu_ps(bp.add(24))];
-            for (r, accr) in acc.iter_mut().enumerate() {
-                let av = _mm256_set1_ps(*a0.add(r * lda + kk));
-                for (x, &bj) in accr.iter_mut().zip(&bv) {
-                    *x = _mm256_fmadd_ps(av, bj, *x);
-                }
+        for kk in 0..kc {
+            let b0 = _mm256_loadu_ps(bp);
+            let b1 = _mm256_loadu_ps(bp.add(8));
+            for (r, x) in acc.iter_mut().enumerate() {
+                let av = _mm256_broadcast_ss(&*ap.add(r * lda + kk));
+                x[0] = _mm256_fmadd_ps(av, b0, x[0]);
+                x[1] = _mm256_fmadd_ps(av, b1, x[1]);
             }
             bp = bp.add(NR);
         }
-        for (r, accr) in acc.iter().enumerate().take(rows) {
-            let mut tmp = [0f32; NR];
-            for (q, &x) in accr.iter().enumerate() {
-                _mm256_storeu_ps(tmp.as_mut_ptr().add(8 * q), x);
-            }
-            let dst = std::slice::from_raw_parts_mut(cp.add(r * ldc), nc);
-            if add {
-                for (d, &v) in dst.iter_mut().zip(&tmp) {
-                    *d += v;
+        for (r, x) in acc.iter().enumerate() {
+            let dst = cp.add(r * ldc);
+            if nc == NR2 {
+                let (mut v0, mut v1) = (x[0], x[1]);
+                if add {
+                    v0 = _mm256_add_ps(v0, _mm256_loadu_ps(dst));
+                    v1 = _mm256_add_ps(v1, _mm256_loadu_ps(dst.add(8)));
                 }
+                _mm256_storeu_ps(dst, v0);
+                _mm256_storeu_ps(dst.add(8), v1);
             } else {
-                dst.copy_from_slice(&tmp[..nc]);
+                let mut tmp = [0f32; NR2];
+                _mm256_storeu_ps(tmp.as_mut_ptr(), x[0]);
+                _mm256_storeu_ps(tmp.as_mut_ptr().add(8), x[1]);
+                let d = std::slice::from_raw_parts_mut(dst, nc);
+                if add {
+                    for (dv, &v) in d.iter_mut().zip(&tmp) {
+                        *dv = v + *dv;
+                    }
+                } else {
+                    d.copy_from_slice(&tmp[..nc]);
+                }
             }
             if gelu {
-                crate::simd::gelu_inline(dst);
+                crate::simd::gelu_inline(std::slice::from_raw_parts_mut(dst, nc));
             }
         }
     }
@@ -576,24 +604,30 @@ mod tests {
         }
     }
 
-    /// The portable kernel (CPUs without AVX-512) gives the same bits as the dispatched
-    /// one: both run one sequential FMA chain per output.
+    /// Every kernel this CPU can run (AVX-512, AVX2/FMA, portable) gives the same bits: all
+    /// run one sequential FMA chain per output and block. Shapes: the shipped PFN's
+    /// (k, n = 48, 96, 144, 128), row tails of both tilings, several k blocks, a last panel
+    /// of 8 and of 13 columns.
     #[test]
-    fn portable_kernel_is_bit_identical() {
-        let (m, k, n) = (2 * MR, 600, 45);
-        let a = rnd(m * k, 5);
-        let b = PackedB::linear(&rnd(n * k, 6), n, k);
-        for ep in [Epilogue::Store, Epilogue::Add, Epilogue::Gelu] {
-            let (mut c1, mut c2) = (rnd(m * n, 7), rnd(m * n, 7));
-            gemm(&mut c1, n, &a, k, m, &b, ep);
-            strips_portable(&mut c2, n, &a, k, 2, MR, &b, ep);
-            assert_eq!(c1, c2, "{ep:?}");
-            #[cfg(target_arch = "x86_64")]
-            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-                let mut c3 = rnd(m * n, 7);
-                // SAFETY: AVX2/FMA detected; a has 2 * MR rows of k, c has m rows of n.
-                unsafe { avx2::strips(&mut c3, n, &a, k, 2, MR, &b, ep) };
-                assert_eq!(c1, c3, "avx2 {ep:?}");
+    fn every_kernel_is_bit_identical() {
+        use crate::simd::{level, with_level, Level};
+        let shapes = [(28, 600, 45), (384, 48, 144), (100, 96, 48), (37, 48, 96), (5, 96, 128), (17, 20, 13), (6, 300, 200)];
+        for &(m, k, n) in &shapes {
+            let lda = k + 1;
+            let a = rnd(m * lda, 5 + m as u32);
+            let b = PackedB::linear(&rnd(n * k, 6 + k as u32), n, k);
+            for ep in [Epilogue::Store, Epilogue::Add, Epilogue::Gelu] {
+                let run = |cap: Level| {
+                    let mut c = rnd(m * n, 7);
+                    with_level(cap, || gemm(&mut c, n, &a, lda, m, &b, ep));
+                    c
+                };
+                let want = run(Level::Portable);
+                for cap in [Level::Avx2, Level::Avx512] {
+                    if level() >= cap {
+                        assert_eq!(run(cap), want, "{m}x{k}x{n} {ep:?} {cap:?}");
+                    }
+                }
             }
         }
     }

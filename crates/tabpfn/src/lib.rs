@@ -86,6 +86,7 @@ pub mod writer;
 #[cfg(feature = "tch")]
 pub mod torch;
 
+pub use simd::simd_level_name;
 pub use error::{Error, ErrorKind, Result};
 pub use model::{TabPfnConfig, TabPfnModel};
 pub use regressor::{

@@ -3,9 +3,80 @@
 //! softmax. Each public function dispatches once to a copy compiled for AVX-512 or
 //! AVX2+FMA when the CPU supports it (same math, wider vectors).
 
+/// The widest instruction set the kernels may use on this CPU.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub(crate) enum Level {
+    /// The baseline target (no run-time features).
+    Portable,
+    /// AVX2 + FMA.
+    Avx2,
+    /// AVX-512F (+ AVX2, FMA).
+    Avx512,
+}
+
+#[cfg(test)]
+thread_local! {
+    /// Test-only cap on [`level`], so that the unit tests run the lower paths on a CPU that
+    /// has the higher ones (per thread: tests run in parallel).
+    static CAP: std::cell::Cell<Level> = const { std::cell::Cell::new(Level::Avx512) };
+}
+
+/// Runs `f` with the kernels limited to `cap` on this thread (tests only).
+#[cfg(test)]
+pub(crate) fn with_level<R>(cap: Level, f: impl FnOnce() -> R) -> R {
+    let old = CAP.with(|c| c.replace(cap));
+    let r = f();
+    CAP.with(|c| c.set(old));
+    r
+}
+
+/// The instruction set detected at run time, capped by the environment variable
+/// `TABPFN_SIMD` (`avx512`, `avx2` or `portable`, read once) and, in tests, by
+/// [`with_level`]. The cap lets a benchmark or a user run the AVX2 path on an AVX-512 CPU
+/// (every path gives the same bits, so it changes only the speed).
+#[inline]
+pub(crate) fn level() -> Level {
+    #[allow(unused_mut)]
+    let mut l = *DETECTED.get_or_init(detect);
+    #[cfg(test)]
+    {
+        l = l.min(CAP.with(|c| c.get()));
+    }
+    l
+}
+
+static DETECTED: std::sync::OnceLock<Level> = std::sync::OnceLock::new();
+
+fn detect() -> Level {
+    #[allow(unused_mut)]
+    let mut l = Level::Portable;
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx512f") && std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            l = Level::Avx512;
+        } else if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            l = Level::Avx2;
+        }
+    }
+    match std::env::var("TABPFN_SIMD").as_deref() {
+        Ok("portable") => Level::Portable,
+        Ok("avx2") => l.min(Level::Avx2),
+        _ => l,
+    }
+}
+
+/// The name of the instruction set the kernels use (for benchmarks' headers).
+pub fn simd_level_name() -> &'static str {
+    match level() {
+        Level::Portable => "portable",
+        Level::Avx2 => "avx2+fma",
+        Level::Avx512 => "avx512f",
+    }
+}
+
 /// Defines `pub(crate) fn $name(args)` that calls the `#[inline(always)]` function `$imp`
 /// from a copy compiled for AVX-512 or AVX2+FMA when the CPU has them (detected at run
-/// time), else from the baseline target.
+/// time, see [`level`]), else from the baseline target.
 macro_rules! dispatch {
     ($name:ident, $imp:ident, ($($a:ident : $t:ty),*)) => {
         pub(crate) fn $name($($a: $t),*) {
@@ -15,13 +86,12 @@ macro_rules! dispatch {
                 unsafe fn avx512($($a: $t),*) { $imp($($a),*) }
                 #[target_feature(enable = "avx2,fma")]
                 unsafe fn avx2($($a: $t),*) { $imp($($a),*) }
-                if std::is_x86_feature_detected!("avx512f") && std::is_x86_feature_detected!("fma") {
+                match $crate::simd::level() {
                     // SAFETY: the required CPU features were detected at run time.
-                    return unsafe { avx512($($a),*) };
-                }
-                if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+                    $crate::simd::Level::Avx512 => return unsafe { avx512($($a),*) },
                     // SAFETY: the required CPU features were detected at run time.
-                    return unsafe { avx2($($a),*) };
+                    $crate::simd::Level::Avx2 => return unsafe { avx2($($a),*) },
+                    $crate::simd::Level::Portable => {}
                 }
             }
             $imp($($a),*)

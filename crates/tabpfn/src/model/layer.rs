@@ -34,9 +34,10 @@ pub(super) struct Workspace {
 }
 
 /// Floats per token column of the stored head-0 item-attention K/V of `n` train rows:
-/// the keys transposed (D x n), then the values (n x D).
+/// the keys as the attention kernel's tile (D x `key_pad(n)`, zero-padded), then the
+/// values (n x D).
 pub(super) fn kv_block(n: usize, d: usize) -> usize {
-    2 * n * d
+    d * (kernels::key_pad(n) + n)
 }
 
 /// Stores head 0's keys/values of `n` train tokens (token `u` at `src[u*stride..]`, key at
@@ -45,13 +46,10 @@ pub(super) fn kv_block(n: usize, d: usize) -> usize {
 /// Keeps what `MultiHeadAttention.compute_qkv(reuse_first_head_kv=True)` reads of the train rows: head 0's
 /// keys and values (`tabpfn.architectures.base.attention.full_attention`, tabpfn 2.2.1).
 fn store_kv0(dst: &mut [f32], src: &[f32], n: usize, stride: usize, k_off: usize, v_off: usize, d: usize) {
-    let (kt, v) = dst[..2 * n * d].split_at_mut(n * d);
+    let (kt, v) = dst[..kv_block(n, d)].split_at_mut(d * kernels::key_pad(n));
+    kernels::transpose_keys(kt, src, k_off, stride, n, d);
     for u in 0..n {
-        let row = &src[u * stride..];
-        for dd in 0..d {
-            kt[dd * n + u] = row[k_off + dd];
-        }
-        v[u * d..(u + 1) * d].copy_from_slice(&row[v_off..v_off + d]);
+        v[u * d..(u + 1) * d].copy_from_slice(&src[u * stride + v_off..u * stride + v_off + d]);
     }
 }
 
@@ -63,7 +61,7 @@ impl Workspace {
             qkv: vec![0f32; tokens * 3 * d.e],
             att: vec![0f32; tokens * d.e],
             hid: vec![0f32; budget.max(d.t).min(tokens.max(1)) * d.hid],
-            scores: vec![0f32; keys.max(d.t) + 16],
+            scores: vec![0f32; kernels::scratch_len(keys.max(d.t), d.d)],
         }
     }
 }
