@@ -235,3 +235,93 @@ fn hostile_model_files_give_a_status() {
     }
     std::fs::remove_dir_all(&dir).ok();
 }
+
+fn set(h: &Handle, key: &str, value: &str) -> tfms3_status {
+    let (k, v) = (CString::new(key).unwrap(), CString::new(value).unwrap());
+    unsafe { tfms3_tabpfn_set(h.0, k.as_ptr(), v.as_ptr()) }
+}
+
+fn try_fit(h: &Handle, n: usize, d: usize) -> tfms3_status {
+    let x: Vec<f64> = (0..n * d).map(|i| (i as f64 * 0.37).sin()).collect();
+    let y: Vec<f64> = (0..n).map(|i| (i % 13) as f64).collect();
+    unsafe { tfms3_tabpfn_fit(h.0, x.as_ptr(), n, d, y.as_ptr()) }
+}
+
+fn n_features(h: &Handle) -> usize {
+    let mut d = usize::MAX;
+    ok(unsafe { tfms3_tabpfn_n_features(h.0, &mut d) });
+    d
+}
+
+/// tabpfn 2.2.1's limits at fit, as in the CLI: more than TFMS3_TABPFN_MAX_FEATURES features,
+/// TFMS3_TABPFN_MAX_SAMPLES rows or (the handle runs on the CPU) TFMS3_TABPFN_MAX_CPU_SAMPLES
+/// rows is TFMS3_INVALID_ARGUMENT naming the setting, and leaves the previous fit; the setting
+/// `ignore_pretraining_limits` lifts them. (A fit only preprocesses, so even 10001 rows are
+/// quick; nothing here predicts over a large context.)
+#[test]
+fn pretraining_limits_and_their_setting() {
+    use tfms3::search::tabpfn::{MAX_CPU_SAMPLES, MAX_NUMBER_OF_FEATURES, MAX_NUMBER_OF_SAMPLES};
+    assert_eq!(
+        (TFMS3_TABPFN_MAX_SAMPLES, TFMS3_TABPFN_MAX_FEATURES, TFMS3_TABPFN_MAX_CPU_SAMPLES),
+        (MAX_NUMBER_OF_SAMPLES, MAX_NUMBER_OF_FEATURES, MAX_CPU_SAMPLES)
+    );
+    assert_eq!((TFMS3_TABPFN_MAX_SAMPLES, TFMS3_TABPFN_MAX_FEATURES, TFMS3_TABPFN_MAX_CPU_SAMPLES), (10_000, 500, 1_000));
+    assert_eq!(TFMS3_TABPFN_MAX_ESTIMATORS, tfms3::search::tabpfn::MAX_ESTIMATORS);
+    let h = Handle::new(None, 1, 0, &[("members", "safepower")]);
+    ok(try_fit(&h, 20, 2));
+    // TABPFN_ALLOW_CPU_LARGE_DATASET is not set in this test process unless the caller set it
+    // (setting it here would race the other tests' threads), so the cpu rule is checked only
+    // when it is absent; the CLI tests cover the variable.
+    let cpu_rule = std::env::var_os("TABPFN_ALLOW_CPU_LARGE_DATASET").is_none();
+    let refused: &[(usize, usize, &str)] = &[
+        (3, TFMS3_TABPFN_MAX_FEATURES + 1, "501 features"),
+        (TFMS3_TABPFN_MAX_SAMPLES + 1, 1, "10001 training rows"),
+        (TFMS3_TABPFN_MAX_CPU_SAMPLES + 1, 1, "1001 training rows on the cpu"),
+    ];
+    for &(n, d, what) in refused {
+        if what.contains("cpu") && !cpu_rule {
+            continue;
+        }
+        assert_eq!(try_fit(&h, n, d), TFMS3_INVALID_ARGUMENT, "{n} x {d}");
+        let e = last_error();
+        assert!(e.contains(what) && e.contains("\"ignore_pretraining_limits\", \"true\""), "{e}");
+        assert_eq!(n_features(&h), 2, "a refused fit keeps the previous one");
+    }
+    // at the limits: accepted
+    ok(try_fit(&h, TFMS3_TABPFN_MAX_CPU_SAMPLES, 1));
+    ok(try_fit(&h, 3, TFMS3_TABPFN_MAX_FEATURES));
+    // the setting: strict booleans; lifts every limit; false restores them
+    for bad in ["yes", "", "TRUE", "2"] {
+        assert_eq!(set(&h, "ignore_pretraining_limits", bad), TFMS3_INVALID_ARGUMENT, "{bad:?}");
+    }
+    ok(set(&h, "ignore_pretraining_limits", "true"));
+    for &(n, d, _) in refused {
+        ok(try_fit(&h, n, d));
+        assert_eq!(n_features(&h), d);
+    }
+    // the last fit, 1001 rows: it predicts (one row, so that this stays quick)
+    let mut mean = [f64::NAN];
+    ok(unsafe { tfms3_tabpfn_predict(h.0, [0.5].as_ptr(), 1, 1, mean.as_mut_ptr()) });
+    assert!(mean[0].is_finite());
+    ok(set(&h, "ignore_pretraining_limits", "0"));
+    assert_eq!(try_fit(&h, TFMS3_TABPFN_MAX_SAMPLES + 1, 1), TFMS3_INVALID_ARGUMENT);
+    // the unknown-key message lists the new key
+    assert_eq!(set(&h, "ignore_limits", "true"), TFMS3_INVALID_ARGUMENT);
+    assert!(last_error().contains("ignore_pretraining_limits"));
+}
+
+/// The C API's caps are the CLI's: n_estimators 1..=256, n_threads 1..=256.
+#[test]
+fn caps_equal_the_clis() {
+    use tfms3::search::tabpfn::{MAX_ESTIMATORS, MAX_THREADS};
+    let mut h = std::ptr::null_mut();
+    for n in [0, MAX_ESTIMATORS + 1, usize::MAX] {
+        assert_eq!(unsafe { tfms3_tabpfn_new(std::ptr::null(), n, 0, &mut h) }, TFMS3_INVALID_ARGUMENT, "{n}");
+        assert!(h.is_null());
+    }
+    let h = Handle::new(None, MAX_ESTIMATORS, 0, &[]);
+    for (key, v) in [("n_estimators", "0"), ("n_estimators", "257"), ("n_threads", "0"), ("n_threads", "257")] {
+        assert_eq!(set(&h, key, v), TFMS3_INVALID_ARGUMENT, "{key} = {v}");
+    }
+    ok(set(&h, "n_threads", &MAX_THREADS.to_string()));
+}

@@ -5,7 +5,10 @@
 
 use super::{cstr, guard, guard_or_default, set_error, slice, slice_mut, tfms3_status};
 use crate::error::{check_finite, f32_finite, Error, Result};
-use crate::search::tabpfn::SHIPPED_PFN;
+use crate::search::tabpfn::{
+    ENV_ALLOW_CPU_LARGE_DATASET, MAX_CPU_SAMPLES, MAX_ESTIMATORS, MAX_NUMBER_OF_FEATURES, MAX_NUMBER_OF_SAMPLES, MAX_THREADS,
+    SHIPPED_PFN,
+};
 use std::cell::UnsafeCell;
 use std::ffi::c_char;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -17,14 +20,32 @@ use tabpfn_v2::{MemberKinds, RegressorConfig, TabPfnModel, TabPfnRegressor};
 pub const TFMS3_TABPFN_N_QUANTILES: usize = 9;
 /// Largest accepted `n_estimators` (the agent's `tabpfn_n_estimators` has the same bound).
 pub const TFMS3_TABPFN_MAX_ESTIMATORS: usize = 256;
+/// Most training rows `tfms3_tabpfn_fit` accepts without the `ignore_pretraining_limits`
+/// setting: tabpfn 2.2.1's `MAX_NUMBER_OF_SAMPLES`.
+pub const TFMS3_TABPFN_MAX_SAMPLES: usize = 10_000;
+/// Most features `tfms3_tabpfn_fit` accepts without the `ignore_pretraining_limits` setting:
+/// tabpfn 2.2.1's `MAX_NUMBER_OF_FEATURES`.
+pub const TFMS3_TABPFN_MAX_FEATURES: usize = 500;
+/// Most training rows `tfms3_tabpfn_fit` accepts on the CPU (where this handle runs) without
+/// `ignore_pretraining_limits` or `TABPFN_ALLOW_CPU_LARGE_DATASET=1`: tabpfn 2.2.1's CPU rule.
+pub const TFMS3_TABPFN_MAX_CPU_SAMPLES: usize = 1_000;
 
-// The constant is part of the ABI; keep it tied to the crate's list.
+// cbindgen copies a constant's expression, not its value, so the header's constants are
+// literals that repeat the shared Rust ones; these asserts keep the two from drifting apart.
 const _: () = assert!(TFMS3_TABPFN_N_QUANTILES == tabpfn_v2::QUANTILES.len());
+const _: () = assert!(TFMS3_TABPFN_MAX_ESTIMATORS == MAX_ESTIMATORS);
+const _: () = assert!(TFMS3_TABPFN_MAX_SAMPLES == MAX_NUMBER_OF_SAMPLES);
+const _: () = assert!(TFMS3_TABPFN_MAX_FEATURES == MAX_NUMBER_OF_FEATURES);
+const _: () = assert!(TFMS3_TABPFN_MAX_CPU_SAMPLES == MAX_CPU_SAMPLES);
 
 /// The regressor's state behind the handle's in-use flag.
 struct Inner {
     model: Arc<TabPfnModel>,
     cfg: RegressorConfig,
+    /// The `ignore_pretraining_limits` setting (tabpfn's parameter of that name): it lives here,
+    /// not in `RegressorConfig`, because the limits are a policy of the entry points, not of
+    /// the pipeline.
+    ignore_pretraining_limits: bool,
     /// The regressor of the last successful fit. It is rebuilt at every fit (cheap: the
     /// model is shared) so that a failing fit leaves the previous one usable.
     fitted: Option<TabPfnRegressor>,
@@ -83,11 +104,43 @@ fn check_features(x: &[f64], what: &str) -> Result<()> {
 }
 
 fn check_estimators(n: usize) -> Result<()> {
-    if (1..=TFMS3_TABPFN_MAX_ESTIMATORS).contains(&n) {
+    if (1..=MAX_ESTIMATORS).contains(&n) {
         Ok(())
     } else {
-        Err(Error::invalid(format!("n_estimators = {n}: must be in 1..={TFMS3_TABPFN_MAX_ESTIMATORS}")))
+        Err(Error::invalid(format!("n_estimators = {n}: must be in 1..={MAX_ESTIMATORS}")))
     }
+}
+
+/// tabpfn 2.2.1's refusals at fit (`validate_Xy_fit` and `check_cpu_warning`, in that
+/// order), for `n` training rows of `d` features on the CPU or not. `how_to_override` ends
+/// the message: the CLI names its flag, the C API its setting. The official limits are
+/// pretraining ranges, but they are also what keeps a fit's cost (quadratic in the rows)
+/// bounded, which is why every entry point that takes outside data checks them.
+pub fn check_pretraining_limits(n: usize, d: usize, on_cpu: bool, ignore: bool, how_to_override: &str) -> Result<()> {
+    if ignore {
+        return Ok(());
+    }
+    if d > MAX_NUMBER_OF_FEATURES {
+        return Err(Error::invalid(format!(
+            "{d} features is more than the {MAX_NUMBER_OF_FEATURES} that TabPFN v2 was pretrained for \
+             (tabpfn 2.2.1 refuses them too); {how_to_override} to fit anyway"
+        )));
+    }
+    if n > MAX_NUMBER_OF_SAMPLES {
+        return Err(Error::invalid(format!(
+            "{n} training rows is more than the {MAX_NUMBER_OF_SAMPLES} that TabPFN v2 was pretrained for \
+             (tabpfn 2.2.1 refuses them too); {how_to_override} to fit anyway (the cost grows \
+             quadratically with the rows)"
+        )));
+    }
+    if on_cpu && n > MAX_CPU_SAMPLES && !crate::search::tabpfn::cpu_large_dataset_allowed() {
+        return Err(Error::invalid(format!(
+            "{n} training rows on the cpu: more than {MAX_CPU_SAMPLES} is refused by default, as in \
+             tabpfn 2.2.1, because the cost grows quadratically with the rows; {how_to_override} \
+             or set {ENV_ALLOW_CPU_LARGE_DATASET}=1 to fit anyway"
+        )));
+    }
+    Ok(())
 }
 
 fn load_model(path: Option<&str>) -> Result<TabPfnModel> {
@@ -133,7 +186,7 @@ pub unsafe extern "C" fn tfms3_tabpfn_new(
         let path = if model_path.is_null() { None } else { Some(cstr(model_path, "model_path")?) };
         let model = Arc::new(load_model(path)?);
         let cfg = RegressorConfig { n_estimators, random_state, ..RegressorConfig::default() };
-        let inner = Inner { model, cfg, fitted: None };
+        let inner = Inner { model, cfg, ignore_pretraining_limits: false, fitted: None };
         *out = Box::into_raw(Box::new(tfms3_tabpfn { busy: AtomicBool::new(false), inner: UnsafeCell::new(inner) }));
         Ok(())
     })
@@ -165,7 +218,11 @@ pub unsafe extern "C" fn tfms3_tabpfn_free(tabpfn: *mut tfms3_tabpfn) {
 ///   or `safepower` (only safepower members: what the search runs on the shipped PFN,
 ///   with `n_estimators` = 1);
 /// * `fingerprint`: `true` (default) or `false`: the salted row-hash feature;
-/// * `n_threads`: threads the ensemble members run on, 1..=256 (default 1; same result).
+/// * `n_threads`: threads the ensemble members run on, 1..=256 (default 1; same result);
+/// * `ignore_pretraining_limits`: `false` (default) or `true`, tabpfn's parameter of that
+///   name: whether `tfms3_tabpfn_fit` accepts more than `TFMS3_TABPFN_MAX_SAMPLES` rows,
+///   `TFMS3_TABPFN_MAX_FEATURES` features, or (this handle runs on the CPU)
+///   `TFMS3_TABPFN_MAX_CPU_SAMPLES` rows.
 ///
 /// A change discards the current fit (`tfms3_tabpfn_predict` then needs a new
 /// `tfms3_tabpfn_fit`); an invalid key or value gives `TFMS3_INVALID_ARGUMENT` and changes
@@ -181,6 +238,7 @@ pub unsafe extern "C" fn tfms3_tabpfn_set(tabpfn: *mut tfms3_tabpfn, key: *const
         let value = cstr(value, "value")?;
         let v = value.trim();
         let mut cfg = h.inner.cfg.clone();
+        let mut ignore_limits = h.inner.ignore_pretraining_limits;
         let bad = |what: &str| Error::invalid(format!("tabpfn setting {key} = {value:?}: {what}"));
         match key {
             "n_estimators" => {
@@ -195,27 +253,35 @@ pub unsafe extern "C" fn tfms3_tabpfn_set(tabpfn: *mut tfms3_tabpfn, key: *const
                     _ => return Err(bad("must be official or safepower")),
                 }
             }
-            "fingerprint" => {
-                cfg.fingerprint = match v {
-                    "true" | "1" => true,
-                    "false" | "0" => false,
-                    _ => return Err(bad("must be true or false")),
-                }
-            }
+            "fingerprint" => cfg.fingerprint = parse_bool(v).ok_or_else(|| bad("must be true or false"))?,
             "n_threads" => {
-                cfg.n_threads =
-                    v.parse().ok().filter(|n| (1..=256).contains(n)).ok_or_else(|| bad("must be an integer in 1..=256"))?
+                cfg.n_threads = v
+                    .parse()
+                    .ok()
+                    .filter(|n| (1..=MAX_THREADS).contains(n))
+                    .ok_or_else(|| bad(&format!("must be an integer in 1..={MAX_THREADS}")))?
             }
+            "ignore_pretraining_limits" => ignore_limits = parse_bool(v).ok_or_else(|| bad("must be true or false"))?,
             _ => {
                 return Err(Error::invalid(format!(
-                    "unknown tabpfn setting {key:?} (known: n_estimators, random_state, members, fingerprint, n_threads)"
+                    "unknown tabpfn setting {key:?} (known: n_estimators, random_state, members, fingerprint, \
+                     n_threads, ignore_pretraining_limits)"
                 )))
             }
         }
         h.inner.cfg = cfg;
+        h.inner.ignore_pretraining_limits = ignore_limits;
         h.inner.fitted = None;
         Ok(())
     })
+}
+
+fn parse_bool(v: &str) -> Option<bool> {
+    match v {
+        "true" | "1" => Some(true),
+        "false" | "0" => Some(false),
+        _ => None,
+    }
 }
 
 /// Fit on `n` rows of `d` features: `x` is `n x d` row-major (NaN = a missing value; any
@@ -223,8 +289,15 @@ pub unsafe extern "C" fn tfms3_tabpfn_set(tabpfn: *mut tfms3_tabpfn, key: *const
 /// float). Only preprocessing runs here; the model runs at predict time. A new fit replaces
 /// the previous one; a failing fit leaves the previous one in place.
 ///
+/// The official tabpfn 2.2.1 limits apply, as there: more than `TFMS3_TABPFN_MAX_FEATURES`
+/// features, more than `TFMS3_TABPFN_MAX_SAMPLES` rows, or (the CPU rule) more than
+/// `TFMS3_TABPFN_MAX_CPU_SAMPLES` rows are refused unless the `ignore_pretraining_limits`
+/// setting is true (`tfms3_tabpfn_set`); the CPU rule also yields to the environment variable
+/// `TABPFN_ALLOW_CPU_LARGE_DATASET=1`. They keep the cost bounded: a fit-and-predict grows
+/// quadratically with the rows.
+///
 /// Errors: `TFMS3_DIMENSION_MISMATCH` (`n` or `d` is 0), `TFMS3_NON_FINITE`,
-/// `TFMS3_INVALID_ARGUMENT` (`n * d` overflows).
+/// `TFMS3_INVALID_ARGUMENT` (`n * d` overflows, a limit above is exceeded).
 ///
 /// # Safety
 /// `tabpfn` valid; `x` readable for `n * d` doubles, `y` for `n`.
@@ -244,6 +317,14 @@ pub unsafe extern "C" fn tfms3_tabpfn_fit(
         if d == 0 {
             return Err(Error::dim("d = 0: at least one feature is needed"));
         }
+        // Before touching x: a refused size must cost nothing.
+        check_pretraining_limits(
+            n,
+            d,
+            true,
+            h.inner.ignore_pretraining_limits,
+            "call tfms3_tabpfn_set(t, \"ignore_pretraining_limits\", \"true\")",
+        )?;
         let len = matrix_len(n, d, "x")?;
         let xs = slice(x, len, "x")?;
         let ys = slice(y, n, "y")?;

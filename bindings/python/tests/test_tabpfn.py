@@ -226,7 +226,7 @@ def test_sklearn_protocol_and_determinism():
     reg = TabPFNRegressor(n_estimators=2, random_state=5)
     p = reg.get_params()
     assert p == dict(n_estimators=2, model_path=None, random_state=5, members="official", fingerprint=True,
-                     n_threads=1)
+                     n_threads=1, ignore_pretraining_limits=False)
     a = reg.fit(x, y).predict(xt)
     # a clone (what sklearn.base.clone does) predicts the same bits; so does a refit
     b = TabPFNRegressor(**reg.get_params()).fit(x, y).predict(xt)
@@ -320,3 +320,16 @@ def test_older_library_without_tabpfn_still_loads(monkeypatch):
     # the rest of the package works on it
     with tfms3.Agent(1, 1, -1.0, 1.0, variant="td3", hidden_sizes=(8,)) as a:
         assert a.act([0.1]).shape == (1,)
+
+
+def test_pretraining_limits_as_tabpfn(monkeypatch):
+    # tabpfn 2.2.1 refuses more than 1000 training rows on the CPU unless told otherwise.
+    monkeypatch.delenv("TABPFN_ALLOW_CPU_LARGE_DATASET", raising=False)
+    rng = np.random.default_rng(0)
+    X, y = rng.normal(size=(1001, 2)), rng.normal(size=1001)
+    with pytest.raises(tfms3.InvalidArgumentError, match="ignore_pretraining_limits"):
+        tfms3.TabPFNRegressor(n_estimators=1, members="safepower").fit(X, y)
+    reg = tfms3.TabPFNRegressor(n_estimators=1, members="safepower", ignore_pretraining_limits=True).fit(X, y)
+    assert reg.predict(X[:3]).shape == (3,)
+    with pytest.raises(tfms3.InvalidArgumentError):
+        tfms3.TabPFNRegressor(ignore_pretraining_limits="yes")

@@ -62,8 +62,9 @@ def _check_params(p: Dict[str, Any]) -> None:
             raise InvalidArgumentError(f"model_path {os.fspath(mp)!r} contains a NUL character")
     if p["members"] not in ("official", "safepower"):
         raise InvalidArgumentError(f"members must be 'official' or 'safepower', got {p['members']!r}")
-    if not isinstance(p["fingerprint"], (bool, np.bool_)):
-        raise InvalidArgumentError(f"fingerprint must be True or False, got {p['fingerprint']!r}")
+    for flag in ("fingerprint", "ignore_pretraining_limits"):
+        if not isinstance(p[flag], (bool, np.bool_)):
+            raise InvalidArgumentError(f"{flag} must be True or False, got {p[flag]!r}")
 
 
 def _matrix(X: Any, what: str) -> np.ndarray:
@@ -118,6 +119,10 @@ class TabPFNRegressor:
             PFN, with ``n_estimators=1``).
         fingerprint: the salted row-hash feature of tabpfn (on by default).
         n_threads: threads the ensemble members run on (same result for any value).
+        ignore_pretraining_limits: as tabpfn's parameter of that name: lift the limits of
+            500 features, 10000 training rows and (on the CPU) 1000 training rows, which a fit
+            otherwise refuses with :class:`InvalidArgumentError`
+            (``$TABPFN_ALLOW_CPU_LARGE_DATASET=1`` lifts the CPU one alone, as in tabpfn).
 
     Inputs: ``X`` a 2-D numeric array (rows x features; NaN = a missing value), ``y`` 1-D
     finite. Bad input raises the tfms3 error of its kind (:class:`DimensionMismatchError`,
@@ -130,13 +135,15 @@ class TabPFNRegressor:
     """
 
     def __init__(self, n_estimators: int = 8, model_path: Optional[PathLike] = None, random_state: int = 0,
-                 members: str = "official", fingerprint: bool = True, n_threads: int = 1) -> None:
+                 members: str = "official", fingerprint: bool = True, n_threads: int = 1,
+                 ignore_pretraining_limits: bool = False) -> None:
         self.n_estimators = n_estimators
         self.model_path = model_path
         self.random_state = random_state
         self.members = members
         self.fingerprint = fingerprint
         self.n_threads = n_threads
+        self.ignore_pretraining_limits = ignore_pretraining_limits
         _check_params(self.get_params())
         self._handle: Any = None
         self._handle_model: Optional[str] = None
@@ -151,7 +158,7 @@ class TabPFNRegressor:
     def get_params(self, deep: bool = True) -> Dict[str, Any]:
         """The constructor arguments (scikit-learn's ``get_params``)."""
         return {k: getattr(self, k) for k in ("n_estimators", "model_path", "random_state", "members",
-                                              "fingerprint", "n_threads")}
+                                              "fingerprint", "n_threads", "ignore_pretraining_limits")}
 
     def set_params(self, **params: Any) -> "TabPFNRegressor":
         """Change constructor arguments; takes effect at the next :meth:`fit`, which a
@@ -171,7 +178,8 @@ class TabPFNRegressor:
 
     def __repr__(self) -> str:
         defaults = TabPFNRegressor.__init__.__defaults__ or ()
-        names = ("n_estimators", "model_path", "random_state", "members", "fingerprint", "n_threads")
+        names = ("n_estimators", "model_path", "random_state", "members", "fingerprint", "n_threads",
+                 "ignore_pretraining_limits")
         args = [f"{k}={getattr(self, k)!r}" for k, d in zip(names, defaults) if getattr(self, k) != d]
         return f"TabPFNRegressor({', '.join(args)})"
 
@@ -226,7 +234,8 @@ class TabPFNRegressor:
                            ("random_state", str(int(self.random_state))),
                            ("members", self.members),
                            ("fingerprint", "true" if self.fingerprint else "false"),
-                           ("n_threads", str(int(self.n_threads)))):
+                           ("n_threads", str(int(self.n_threads))),
+                           ("ignore_pretraining_limits", "true" if self.ignore_pretraining_limits else "false")):
             _lib.check(setter(self._handle, key.encode(), value.encode()))
         return self._handle
 
