@@ -34,8 +34,8 @@ all: lib
 
 help:
 	@echo "make lib           build target/release/libtfms3.{a,so} and the header"
-	@echo "make header        regenerate include/tfms3.h (cbindgen)"
-	@echo "make check-header  fail if include/tfms3.h is stale"
+	@echo "make header        regenerate include/tfms3.h (cbindgen) and bindings/python/tfms3/_structs.py"
+	@echo "make check-header  fail if include/tfms3.h or _structs.py is stale"
 	@echo "make test          every test (Rust, C, C++, envs, Python, FMU)"
 	@echo "make main          the README's main job (short TFM-S3 training run + plot)"
 	@echo "make fmu           build/fmu/TFMS3Controller.fmu and the plant FMUs; make test-fmu"
@@ -53,14 +53,21 @@ $(STATICLIB) $(SHAREDLIB): $(shell find src crates/tabpfn/src -name '*.rs') Carg
 	$(CARGO) build --release --lib
 	@touch $(STATICLIB)
 
+# The Python bindings' ctypes structs are generated from the header (stdlib-only script, so no
+# venv is needed here); check-header fails when either is stale.
+PYTHON3 ?= python3
+GEN_STRUCTS := $(PYTHON3) bindings/python/gen_structs.py
+
 header: lib
 	cp $(LIBDIR)/tfms3.h include/tfms3.h
+	$(GEN_STRUCTS)
 
 check-header: lib
 	@if ! cmp -s $(LIBDIR)/tfms3.h include/tfms3.h; then \
 	  echo "include/tfms3.h is stale: run 'make header' and commit it"; \
 	  diff -u include/tfms3.h $(LIBDIR)/tfms3.h | head -40; exit 1; \
 	else echo "include/tfms3.h is up to date"; fi
+	@$(GEN_STRUCTS) --check
 	@v=$$(sed -n 's/^#define TFMS3_VERSION_\(MAJOR\|MINOR\|PATCH\) \([0-9][0-9]*\)$$/\2/p' include/tfms3.h | paste -sd.); \
 	if [ "$$v" != "$(VERSION)" ]; then \
 	  echo "include/tfms3.h: TFMS3_VERSION_* say '$$v', Cargo.toml $(VERSION): update after_includes in cbindgen.toml"; exit 1; fi
@@ -72,6 +79,9 @@ check-header: lib
 # ---- tests -------------------------------------------------------------------------
 test-rust:
 	$(CARGO) test --release
+	@# The TabPFN forward once more on the AVX2 path (an AVX-512 CI machine would otherwise
+	@# test only its own; the unit tests compare every path bit for bit as well).
+	TABPFN_SIMD=avx2 $(CARGO) test --release --test tabpfn_model --test tabpfn_regressor
 
 $(BUILD)/test_core: tests/c/test_core.c envs/point_mass.h include/tfms3.h $(STATICLIB)
 	@mkdir -p $(BUILD)

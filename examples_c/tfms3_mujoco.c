@@ -590,6 +590,7 @@ int main(int argc, char **argv) {
     int rc = 1;
     tfms3_status st;
     tfms3_agent *agent = NULL;
+    tfms3_config *cfg = NULL;
     FILE *evalf = NULL;
     bool resumed = false;
     if (a.resume && access(p_ckpt, F_OK) == 0) {
@@ -615,13 +616,16 @@ int main(int argc, char **argv) {
             fprintf(stderr, "tfms3-mujoco: cannot remove the earlier run's files in %s: %s\n", a.out, strerror(errno));
             goto out;
         }
-        tfms3_config cfg = tfms3_config_default();
+        if ((st = tfms3_config_new(&cfg)) != TFMS3_OK) {
+            fail_tfms3("tfms3_config_new", st);
+            goto out;
+        }
         char seed_s[32];
         snprintf(seed_s, sizeof seed_s, "%" PRIu64, a.seed);
-        if ((st = tfms3_config_set(&cfg, "variant", a.variant)) != TFMS3_OK ||
-            (st = tfms3_config_set(&cfg, "seed", seed_s)) != TFMS3_OK ||
-            (a.surrogate && (st = tfms3_config_set(&cfg, "surrogate", a.surrogate)) != TFMS3_OK) ||
-            (a.device && (st = tfms3_config_set(&cfg, "tabpfn_device", a.device)) != TFMS3_OK)) {
+        if ((st = tfms3_config_set(cfg, "variant", a.variant)) != TFMS3_OK ||
+            (st = tfms3_config_set(cfg, "seed", seed_s)) != TFMS3_OK ||
+            (a.surrogate && (st = tfms3_config_set(cfg, "surrogate", a.surrogate)) != TFMS3_OK) ||
+            (a.device && (st = tfms3_config_set(cfg, "tabpfn_device", a.device)) != TFMS3_OK)) {
             fail_tfms3("tfms3_config_set", st);
             goto out;
         }
@@ -630,18 +634,18 @@ int main(int argc, char **argv) {
             snprintf(kv, sizeof kv, "%s", a.sets[i]);
             char *eq = strchr(kv, '=');
             *eq = '\0';
-            if ((st = tfms3_config_set(&cfg, kv, eq + 1)) != TFMS3_OK) {
+            if ((st = tfms3_config_set(cfg, kv, eq + 1)) != TFMS3_OK) {
                 fprintf(stderr, "tfms3-mujoco: --set %s: ", a.sets[i]);
                 fail_tfms3("tfms3_config_set", st);
                 goto out;
             }
         }
-        st = tfms3_agent_new(&cfg, env.obs_dim, env.act_dim, env.act_low, env.act_high, &agent);
+        st = tfms3_agent_new(cfg, env.obs_dim, env.act_dim, env.act_low, env.act_high, &agent);
         if (st != TFMS3_OK) {
             fail_tfms3("tfms3_agent_new", st);
             goto out;
         }
-        if (write_config_json(p_cfg, &a, &cfg, agent) != 0) {
+        if (write_config_json(p_cfg, &a, cfg, agent) != 0) {
             fprintf(stderr, "tfms3-mujoco: cannot write %s\n", p_cfg);
             goto out;
         }
@@ -733,6 +737,7 @@ out:
     if (r.progress) fclose(r.progress);
     if (evalf) fclose(evalf);
     tfms3_agent_free(agent);
+    tfms3_config_free(cfg);
     gym_env_free(eval_gym);
     gym_env_free(train_env);
     return rc;

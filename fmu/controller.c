@@ -25,6 +25,8 @@
 #include "tfms3.h"
 
 #define CKPT_RESOURCE "agent.tfms3"
+/* Longest checkpoint / save path, with its NUL. */
+#define CTRL_PATH_MAX 4096
 
 typedef struct ctrl_state {
     /* Plain data: copied as is into FMU states. */
@@ -48,7 +50,7 @@ typedef struct ctrl_state {
 typedef struct ctrl {
     ctrl_state st;
     tfms3_agent *agent;
-    char save_path[TFMS3_PATH_MAX];
+    char save_path[CTRL_PATH_MAX];
 } ctrl;
 
 static const char *str_param(fmu_instance *c, int vr) { return c->s[vr] ? c->s[vr] : ""; }
@@ -73,9 +75,9 @@ static int set_key(fmu_instance *c, tfms3_config *cfg, const char *key, const ch
     return 1;
 }
 
+/* Sets every hyperparameter parameter (and `config`'s entries) on `cfg`. */
 static int build_config(fmu_instance *c, tfms3_config *cfg) {
     char buf[64];
-    *cfg = tfms3_config_default();
     static const struct { const char *key; int vr; } strs[] = {
         {"variant", FMU_VR_VARIANT}, {"surrogate", FMU_VR_SURROGATE}, {"search_mode", FMU_VR_SEARCH_MODE}};
     for (size_t k = 0; k < sizeof strs / sizeof strs[0]; k++)
@@ -202,7 +204,7 @@ fmi2Status model_init(fmu_instance *c) {
 
     /* Checkpoint: absolute, relative to resources/, or the packaged resources/agent.tfms3. */
     const char *ck = str_param(c, FMU_VR_CHECKPOINT);
-    char path[TFMS3_PATH_MAX] = "";
+    char path[CTRL_PATH_MAX] = "";
     if (ck[0] == '/') {
         snprintf(path, sizeof path, "%s", ck);
     } else if (ck[0]) {
@@ -226,9 +228,15 @@ fmi2Status model_init(fmu_instance *c) {
         if (!check_dims(c, m->agent, path)) return fmi2Error;
         fmu_log(c, fmi2OK, "loaded agent from '%s' (its hyperparameters are used; the FMU's are ignored)", path);
     } else {
-        tfms3_config cfg;
-        if (!build_config(c, &cfg)) return fmi2Error;
-        tfms3_status s = tfms3_agent_new(&cfg, FMU_OBS_DIM, FMU_ACT_DIM, FMU_ACT_LOW, FMU_ACT_HIGH, &m->agent);
+        tfms3_config *cfg = NULL;
+        tfms3_status s = tfms3_config_new(&cfg);
+        if (s != TFMS3_OK) return lib_error(c, "creating the configuration", s);
+        if (!build_config(c, cfg)) {
+            tfms3_config_free(cfg);
+            return fmi2Error;
+        }
+        s = tfms3_agent_new(cfg, FMU_OBS_DIM, FMU_ACT_DIM, FMU_ACT_LOW, FMU_ACT_HIGH, &m->agent);
+        tfms3_config_free(cfg);
         if (s != TFMS3_OK) {
             m->agent = NULL;
             return lib_error(c, "creating the agent", s);
@@ -306,8 +314,9 @@ fmi2Status model_step(fmu_instance *c, double t, double h) {
             /* Stream mode starts the round itself at the end of the episode; only rollout mode
              * (set through `config`) needs an environment the FMU does not own. */
             char mode[16] = "";
-            tfms3_config cfg;
-            if (tfms3_agent_config(m->agent, &cfg) == TFMS3_OK) tfms3_config_get(&cfg, "search_mode", mode, sizeof mode);
+            tfms3_config *cfg = NULL;
+            if (tfms3_agent_config(m->agent, &cfg) == TFMS3_OK) tfms3_config_get(cfg, "search_mode", mode, sizeof mode);
+            tfms3_config_free(cfg);
             if (strcmp(mode, "stream") != 0) {
                 m->st.warned_search = 1;
                 fmu_log(c, fmi2Warning, "a search round is due, but search_mode = rollout needs a second environment "

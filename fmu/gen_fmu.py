@@ -31,7 +31,7 @@ from xml.sax.saxutils import quoteattr
 
 TOOL = "tfms3 fmu/gen_fmu.py"
 
-# Library defaults (tfms3_config_default); the test suite checks they match the library.
+# Library defaults (tfms3_config_new); the test suite checks they match the library.
 CONTROLLER_INT_PARAMS = [
     # name, start, description
     ("mode", 0, "0 = train (tfms3_step: explore, store, update), 1 = act (tfms3_act: deterministic policy)"),

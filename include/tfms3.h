@@ -7,14 +7,21 @@
  * - Every fallible function returns a tfms3_status; TFMS3_OK (0) is success. On failure
  *   tfms3_last_error_message() returns a message for the calling thread, and the agent
  *   is left as it was before the call (nothing half-stored).
- * - Handles: tfms3_agent_new()/tfms3_load() create an agent, tfms3_agent_free() frees it.
- *   The library never keeps pointers passed to it beyond the call and never frees memory
- *   it did not allocate.
+ * - Handles (opaque, created by a _new and freed by the matching _free; _free(NULL) is a
+ *   no-op): tfms3_config_new()/_clone()/tfms3_agent_config() create a configuration,
+ *   tfms3_config_free() frees it; tfms3_agent_new()/tfms3_load() create an agent,
+ *   tfms3_agent_free() frees it; tfms3_tabpfn_new()/tfms3_tabpfn_free(). No struct is
+ *   passed by value. A configuration is changed by key name only (tfms3_config_set), so
+ *   new keys come without an ABI break. The library never keeps pointers passed to it
+ *   beyond the call (tfms3_agent_new copies the configuration) and never frees memory it
+ *   did not allocate.
  * - Threading: an agent takes one call at a time. A call made while another runs (from a
  *   second thread, or from one of the agent's own callbacks) returns TFMS3_BUSY and
  *   changes nothing; tfms3_agent_free() of an agent in a call is refused (it stays valid).
- *   Distinct agents are independent. tfms3_last_error_message() is per thread. Callbacks
- *   (env reset/step, on_episode) run on the calling thread.
+ *   Distinct agents are independent. A configuration may be shared between threads: calls
+ *   that read it run in parallel and tfms3_config_set() waits for them (it never returns
+ *   TFMS3_BUSY); free it only when no other call uses it. tfms3_last_error_message() is
+ *   per thread. Callbacks (env reset/step, on_episode) run on the calling thread.
  * - Arrays are doubles (observations, actions, bounds) except actor parameters (float).
  *   Every array argument comes with its length, which is checked.
  * - No Rust panic crosses this boundary: an internal error returns TFMS3_PANIC.
@@ -47,81 +54,6 @@
 #define TFMS3_PHASE_CANDIDATE 1
 
 /**
- * Maximum number of hidden layers in `hidden_sizes`.
- */
-#define TFMS3_MAX_HIDDEN 8
-
-/**
- * Size of the `tabpfn_model` path buffer, including the terminating NUL.
- */
-#define TFMS3_PATH_MAX 1024
-
-/**
- * `variant`: plain TD3, no search.
- */
-#define TFMS3_VARIANT_TD3 0
-
-/**
- * `variant`: TFM-S3 (K initial rollouts, then T surrogate-guided ones; Algorithm 2).
- */
-#define TFMS3_VARIANT_TFMS3 1
-
-/**
- * `variant`: one-shot ablation (K + T - 1 initial rollouts, then one surrogate-guided rollout: the same budget as tfms3).
- */
-#define TFMS3_VARIANT_ONESHOT 2
-
-/**
- * `variant`: random search (K + T random subspace candidates, best kept).
- */
-#define TFMS3_VARIANT_RANDOM 3
-
-/**
- * `surrogate`: the pretrained TabPFN v2 regressor (the paper's choice).
- */
-#define TFMS3_SURROGATE_TABPFN 0
-
-/**
- * `surrogate`: a Gaussian process (ARD Matern-5/2, marginal-likelihood hyperparameters).
- */
-#define TFMS3_SURROGATE_GP 1
-
-/**
- * `surrogate = "pfn"`: the PFN that ships with tfms3 (`models/`).
- */
-#define TFMS3_SURROGATE_PFN 2
-
-/**
- * `accept`: always take the best evaluated candidate (the paper).
- */
-#define TFMS3_ACCEPT_BEST 0
-
-/**
- * `accept`: take it only if its held-out mean beats the base policy's.
- */
-#define TFMS3_ACCEPT_VALIDATED 1
-
-/**
- * `search_mode`: candidates rolled out by the library in a second env (default).
- */
-#define TFMS3_SEARCH_MODE_ROLLOUT 0
-
-/**
- * `search_mode`: candidates evaluated on the live `tfms3_step` stream, one per episode.
- */
-#define TFMS3_SEARCH_MODE_STREAM 1
-
-/**
- * `tabpfn_device`: the pure-Rust forward on the CPU.
- */
-#define TFMS3_DEVICE_CPU 0
-
-/**
- * `tabpfn_device`: CUDA device 0; `TFMS3_DEVICE_CUDA0 + N` is `cuda:N`.
- */
-#define TFMS3_DEVICE_CUDA0 1
-
-/**
  * Number of quantiles `tfms3_tabpfn_predict_full` writes per row, at the levels
  * 0.1, 0.2, ..., 0.9 (tabpfn's default list).
  */
@@ -131,6 +63,24 @@
  * Largest accepted `n_estimators` (the agent's `tabpfn_n_estimators` has the same bound).
  */
 #define TFMS3_TABPFN_MAX_ESTIMATORS 256
+
+/**
+ * Most training rows `tfms3_tabpfn_fit` accepts without the `ignore_pretraining_limits`
+ * setting: tabpfn 2.2.1's `MAX_NUMBER_OF_SAMPLES`.
+ */
+#define TFMS3_TABPFN_MAX_SAMPLES 10000
+
+/**
+ * Most features `tfms3_tabpfn_fit` accepts without the `ignore_pretraining_limits` setting:
+ * tabpfn 2.2.1's `MAX_NUMBER_OF_FEATURES`.
+ */
+#define TFMS3_TABPFN_MAX_FEATURES 500
+
+/**
+ * Most training rows `tfms3_tabpfn_fit` accepts on the CPU (where this handle runs) without
+ * `ignore_pretraining_limits` or `TABPFN_ALLOW_CPU_LARGE_DATASET=1`: tabpfn 2.2.1's CPU rule.
+ */
+#define TFMS3_TABPFN_MAX_CPU_SAMPLES 1000
 
 /**
  * Status code returned by every fallible C function. `TFMS3_OK` (0) is success;
@@ -204,199 +154,23 @@ typedef enum tfms3_status {
 typedef struct tfms3_agent tfms3_agent;
 
 /**
+ * Every hyperparameter of TD3 and of the TFM-S3 search. Opaque.
+ *
+ * `tfms3_config_new()` gives the defaults; change keys by name with `tfms3_config_set()`
+ * (the keys are listed in the README), pass it to `tfms3_agent_new()` (which copies it, so
+ * the config may be changed or freed right after), free it with `tfms3_config_free()`.
+ * A config may be used from several threads at once: `tfms3_config_set` waits for the
+ * calls reading it, which run in parallel. Freeing it while another call uses it is
+ * undefined behaviour, as for every handle.
+ */
+typedef struct tfms3_config tfms3_config;
+
+/**
  * A TabPFN v2 regressor: a checkpoint, its settings and (after `tfms3_tabpfn_fit`) the
  * fitted ensemble. Opaque. Like an agent it takes one call at a time: a second call
  * meanwhile gets `TFMS3_BUSY` and changes nothing.
  */
 typedef struct tfms3_tabpfn tfms3_tabpfn;
-
-/**
- * Every hyperparameter of TD3 and of the TFM-S3 search.
- *
- * Get the defaults from `tfms3_config_default()`, change fields directly or by name with
- * `tfms3_config_set()`, then pass it to `tfms3_agent_new()` (which copies it).
- */
-typedef struct tfms3_config {
-  /**
-   * `seed`: seed of every random number the agent draws (default 0).
-   */
-  uint64_t seed;
-  /**
-   * `start_steps`: initial uniform-random steps before the policy acts (25000).
-   */
-  uint64_t start_steps;
-  /**
-   * `batch_size`: mini-batch size of every update (256).
-   */
-  uint32_t batch_size;
-  /**
-   * `policy_delay`: critic updates per actor / target update (2).
-   */
-  uint32_t policy_delay;
-  /**
-   * `gamma`: discount (0.99).
-   */
-  double gamma;
-  /**
-   * `tau`: target network Polyak factor (0.005).
-   */
-  double tau;
-  /**
-   * `lr_actor`: Adam learning rate of the actor (3e-4).
-   */
-  double lr_actor;
-  /**
-   * `lr_critic`: Adam learning rate of the critics (3e-4).
-   */
-  double lr_critic;
-  /**
-   * `policy_noise`: target policy smoothing noise std, in units of the action scale (0.2).
-   */
-  double policy_noise;
-  /**
-   * `noise_clip`: clip of the target policy noise, in units of the action scale (0.5).
-   */
-  double noise_clip;
-  /**
-   * `expl_noise`: Gaussian exploration noise std, in units of the action scale (0.1).
-   */
-  double expl_noise;
-  /**
-   * `hidden_sizes`: widths of the hidden layers of actor and critics ("256,256").
-   */
-  uint32_t hidden_sizes[TFMS3_MAX_HIDDEN];
-  /**
-   * Number of valid entries in `hidden_sizes` (1..=8).
-   */
-  uint32_t num_hidden;
-  /**
-   * `buffer_size`: replay buffer capacity in transitions (1000000).
-   */
-  uint64_t buffer_size;
-  /**
-   * `variant`: one of `TFMS3_VARIANT_*` ("td3", "tfms3", "oneshot", "random"); default tfms3.
-   */
-  uint32_t variant;
-  /**
-   * `surrogate`: one of `TFMS3_SURROGATE_*` ("tabpfn", "gp", "pfn"); default tabpfn (the
-   * official weights when found, else the shipped PFN).
-   */
-  uint32_t surrogate;
-  /**
-   * `search_start`: M_start, env step of the first search round (150000).
-   */
-  uint64_t search_start;
-  /**
-   * `search_period`: M, env steps between search rounds (10000).
-   */
-  uint64_t search_period;
-  /**
-   * `subspace_rank`: r, subspace dimension (15).
-   */
-  uint32_t subspace_rank;
-  /**
-   * `grad_window`: Q, number of actor-gradient snapshots kept (64).
-   */
-  uint32_t grad_window;
-  /**
-   * `grad_stride`: keep one actor gradient out of every `grad_stride` updates (1).
-   */
-  uint32_t grad_stride;
-  /**
-   * `context_size`: K, initial context rollouts, the center z = 0 included (16).
-   */
-  uint32_t context_size;
-  /**
-   * `inner_iters`: T, surrogate-guided refinement iterations (16).
-   */
-  uint32_t inner_iters;
-  /**
-   * `candidates`: N, candidates screened by the surrogate per iteration (256).
-   */
-  uint32_t candidates;
-  /**
-   * `trust_radius`: r_local, radius of the l2 ball candidates are projected onto (0.01).
-   */
-  double trust_radius;
-  /**
-   * `sample_sigma`: sigma, std of the Gaussian candidate perturbations (0.005).
-   */
-  double sample_sigma;
-  /**
-   * `episodes_per_candidate`: deterministic episodes averaged into one J(theta) (1).
-   */
-  uint32_t episodes_per_candidate;
-  /**
-   * `common_seed`: 1 = every candidate of a round uses the same reset seed(s) (1).
-   */
-  uint32_t common_seed;
-  /**
-   * `holdout_episodes`: H, fresh-seed episodes re-evaluating theta* and theta_base (0 = off).
-   */
-  uint32_t holdout_episodes;
-  /**
-   * `accept`: one of `TFMS3_ACCEPT_*` ("best", "validated"); default best.
-   */
-  uint32_t accept;
-  /**
-   * `tabpfn_n_estimators`: TabPFN ensemble members (8).
-   */
-  uint32_t tabpfn_n_estimators;
-  /**
-   * `tabpfn_threads`: threads the TabPFN screening runs its ensemble members on (1);
-   * the predictions do not depend on it.
-   */
-  uint32_t tabpfn_threads;
-  /**
-   * `tabpfn_model`: path of `tabpfn-v2-regressor.ckpt`, NUL-terminated; empty = look up
-   * `TFMS3_TABPFN_MODEL`, then the official package's cache folder.
-   */
-  char tabpfn_model[TFMS3_PATH_MAX];
-  /**
-   * `tabpfn_device`: `TFMS3_DEVICE_CPU` (0, the pure-Rust forward) or
-   * `TFMS3_DEVICE_CUDA0 + N` for `cuda:N` (libtorch; needs a build with the `tch`
-   * feature and a GPU, checked at agent creation). Text: "cpu", "cuda", "cuda:N".
-   */
-  uint32_t tabpfn_device;
-  /**
-   * `pfn_n_estimators`: ensemble members of the shipped PFN (1).
-   */
-  uint32_t pfn_n_estimators;
-  /**
-   * `diag_every`: ground-truth pool diagnostic every k-th round (0 = off); outside every
-   * budget (own RNG stream, own counter `diagnostic_env_steps`).
-   */
-  uint32_t diag_every;
-  /**
-   * `diag_pool`: how many of the N screened candidates the diagnostic rolls out (256).
-   */
-  uint32_t diag_pool;
-  /**
-   * `diag_episodes`: E fresh reset seeds each pool candidate is also averaged over (0).
-   */
-  uint32_t diag_episodes;
-  /**
-   * `search_to_replay`: 1 = the K + T search rollouts' transitions go into the replay
-   * buffer (the paper discards them; held-out and diagnostic episodes never do) (0).
-   */
-  uint32_t search_to_replay;
-  /**
-   * `search_mode`: one of `TFMS3_SEARCH_MODE_*` ("rollout", "stream"); default rollout.
-   */
-  uint32_t search_mode;
-  /**
-   * `stream_window`: stream mode, W steps per candidate evaluation instead of an episode (0).
-   */
-  uint64_t stream_window;
-  /**
-   * `stream_store`: stream mode, 1 = candidate transitions go into the replay buffer (1).
-   */
-  uint32_t stream_store;
-  /**
-   * `stream_critic_updates`: stream mode, 1 = the critics keep training during a round (0).
-   */
-  uint32_t stream_critic_updates;
-} tfms3_config;
 
 /**
  * Counters, reported everywhere progress is reported.
@@ -655,12 +429,27 @@ const char *tfms3_version(void);
 const char *tfms3_last_error_message(void);
 
 /**
+ * The sizes, alignments and field offsets of every struct this header declares, for
+ * bindings that cannot include the header (ctypes, cffi's ABI mode) and mirror the structs
+ * from it: they compare their layout with the library they loaded, which may have been
+ * built from another header of the same version. One JSON object (NUL-terminated) in
+ * `buf`: `{"tfms3_stats":{"size":80,"align":8,"offsets":{"env_steps":0,...}},...}`.
+ * `needed_out` (may be NULL) receives the size needed; call with `buf_len = 0` to ask.
+ *
+ * # Safety
+ * `buf` writable for `buf_len` bytes (may be NULL when `buf_len` is 0).
+ */
+enum tfms3_status tfms3_struct_layouts(char *buf, size_t buf_len, size_t *needed_out);
+
+/**
  * Create an agent for observations of `obs_dim` doubles and actions of `act_dim` doubles
- * in `[act_low[i], act_high[i]]` (finite, low < high). `cfg` is copied (NULL = defaults).
+ * in `[act_low[i], act_high[i]]` (finite, low < high). `cfg` is copied (NULL = defaults):
+ * the agent does not see later changes to it, and it may be freed at once.
  * On success `*agent_out` receives a handle to free with `tfms3_agent_free`.
  *
  * # Safety
- * `act_low`/`act_high` readable for `act_dim` doubles; `agent_out` writable.
+ * `cfg` a valid config or NULL; `act_low`/`act_high` readable for `act_dim` doubles;
+ * `agent_out` writable.
  */
 enum tfms3_status tfms3_agent_new(const struct tfms3_config *cfg,
                                   uint32_t obs_dim,
@@ -678,12 +467,15 @@ enum tfms3_status tfms3_agent_new(const struct tfms3_config *cfg,
 void tfms3_agent_free(struct tfms3_agent *agent);
 
 /**
- * Copy the agent's configuration (as used) into `*cfg_out`.
+ * The agent's configuration (as used) as a new config in `*cfg_out`, to free with
+ * `tfms3_config_free`; on failure `*cfg_out` is set to NULL. Changing it does not change
+ * the agent.
  *
  * # Safety
  * `agent` valid; `cfg_out` writable.
  */
-enum tfms3_status tfms3_agent_config(const struct tfms3_agent *agent, struct tfms3_config *cfg_out);
+enum tfms3_status tfms3_agent_config(const struct tfms3_agent *agent,
+                                     struct tfms3_config **cfg_out);
 
 /**
  * Which weights the agent's TabPFN-architecture surrogate runs on, as one JSON object
@@ -864,9 +656,33 @@ enum tfms3_status tfms3_set_actor_params(struct tfms3_agent *agent,
                                          uint64_t len);
 
 /**
- * The default configuration: Fujimoto's TD3 defaults and the paper's search defaults.
+ * A new configuration with the defaults: Fujimoto's TD3 defaults and the paper's search
+ * defaults. On success `*cfg_out` receives a handle to free with `tfms3_config_free`; on
+ * failure it is set to NULL.
+ *
+ * # Safety
+ * `cfg_out` writable.
  */
-struct tfms3_config tfms3_config_default(void);
+enum tfms3_status tfms3_config_new(struct tfms3_config **cfg_out);
+
+/**
+ * A new configuration with the same values as `cfg` (to derive variants of one base
+ * configuration). On success `*cfg_out` receives a handle to free with `tfms3_config_free`;
+ * on failure it is set to NULL.
+ *
+ * # Safety
+ * `cfg` a valid config; `cfg_out` writable.
+ */
+enum tfms3_status tfms3_config_clone(const struct tfms3_config *cfg, struct tfms3_config **cfg_out);
+
+/**
+ * Free a configuration. NULL is a no-op. Agents created from it keep their own copy.
+ *
+ * # Safety
+ * `cfg` must come from `tfms3_config_new` / `_clone` / `tfms3_agent_config`, no other call
+ * may be using it, and it must not be used afterwards.
+ */
+void tfms3_config_free(struct tfms3_config *cfg);
 
 /**
  * The bytes an agent with this configuration and these sizes needs once its replay buffer
@@ -875,7 +691,7 @@ struct tfms3_config tfms3_config_default(void);
  * more than this process may use (the machine's memory or `ulimit -v`).
  *
  * # Safety
- * `cfg` points to a `tfms3_config`; `bytes_out` writable.
+ * `cfg` a valid config; `bytes_out` writable.
  */
 enum tfms3_status tfms3_memory_bytes(const struct tfms3_config *cfg,
                                      uint32_t obs_dim,
@@ -886,20 +702,22 @@ enum tfms3_status tfms3_memory_bytes(const struct tfms3_config *cfg,
  * Set one hyperparameter by name from text, e.g. `("lr_actor", "1e-3")`,
  * `("hidden_sizes", "256,256")`, `("variant", "tfms3")`. Unknown keys and out-of-range
  * values give `TFMS3_INVALID_ARGUMENT` with a message naming the key; `cfg` is then
- * unchanged. The keys are listed in the README and in `tfms3_config`'s field comments.
+ * unchanged. The keys are listed in the README (`tfms3 config-keys` prints them).
  * Rules across keys (e.g. `accept = validated` needs `holdout_episodes > 0`) are checked by
  * `tfms3_config_validate()` and `tfms3_agent_new()`, so keys can be set in any order.
  *
  * # Safety
- * `cfg` must point to a `tfms3_config`; `key` and `value` to NUL-terminated strings.
+ * `cfg` a valid config; `key` and `value` NUL-terminated strings.
  */
 enum tfms3_status tfms3_config_set(struct tfms3_config *cfg, const char *key, const char *value);
 
 /**
- * Write the value of one key as text (NUL-terminated) into `buf` of `buf_len` bytes.
+ * Write the value of one key as text (NUL-terminated, what `tfms3_config_set` parses back)
+ * into `buf` of `buf_len` bytes. An unknown key gives `TFMS3_INVALID_ARGUMENT`; a buffer too
+ * small gives `TFMS3_INVALID_ARGUMENT` and writes nothing.
  *
  * # Safety
- * `cfg` valid; `key` NUL-terminated; `buf` writable for `buf_len` bytes.
+ * `cfg` a valid config; `key` NUL-terminated; `buf` writable for `buf_len` bytes.
  */
 enum tfms3_status tfms3_config_get(const struct tfms3_config *cfg,
                                    const char *key,
@@ -911,7 +729,7 @@ enum tfms3_status tfms3_config_get(const struct tfms3_config *cfg,
  * `needed_out` (may be NULL) receives the size needed; call with `buf_len = 0` to ask.
  *
  * # Safety
- * `cfg` valid; `buf` writable for `buf_len` bytes (may be NULL when `buf_len` is 0).
+ * `cfg` a valid config; `buf` writable for `buf_len` bytes (may be NULL when `buf_len` is 0).
  */
 enum tfms3_status tfms3_config_to_json(const struct tfms3_config *cfg,
                                        char *buf,
@@ -919,10 +737,11 @@ enum tfms3_status tfms3_config_to_json(const struct tfms3_config *cfg,
                                        size_t *needed_out);
 
 /**
- * Check every field of a configuration (useful after filling the struct by hand).
+ * Check the rules across keys (e.g. `accept = validated` needs `holdout_episodes > 0`),
+ * which `tfms3_agent_new()` checks too; each key's own range was checked when it was set.
  *
  * # Safety
- * `cfg` must be valid or NULL.
+ * `cfg` a valid config or NULL (`TFMS3_NULL_POINTER`).
  */
 enum tfms3_status tfms3_config_validate(const struct tfms3_config *cfg);
 
@@ -1007,7 +826,11 @@ void tfms3_tabpfn_free(struct tfms3_tabpfn *tabpfn);
  *   or `safepower` (only safepower members: what the search runs on the shipped PFN,
  *   with `n_estimators` = 1);
  * * `fingerprint`: `true` (default) or `false`: the salted row-hash feature;
- * * `n_threads`: threads the ensemble members run on, 1..=256 (default 1; same result).
+ * * `n_threads`: threads the ensemble members run on, 1..=256 (default 1; same result);
+ * * `ignore_pretraining_limits`: `false` (default) or `true`, tabpfn's parameter of that
+ *   name: whether `tfms3_tabpfn_fit` accepts more than `TFMS3_TABPFN_MAX_SAMPLES` rows,
+ *   `TFMS3_TABPFN_MAX_FEATURES` features, or (this handle runs on the CPU)
+ *   `TFMS3_TABPFN_MAX_CPU_SAMPLES` rows.
  *
  * A change discards the current fit (`tfms3_tabpfn_predict` then needs a new
  * `tfms3_tabpfn_fit`); an invalid key or value gives `TFMS3_INVALID_ARGUMENT` and changes
@@ -1024,8 +847,15 @@ enum tfms3_status tfms3_tabpfn_set(struct tfms3_tabpfn *tabpfn, const char *key,
  * float). Only preprocessing runs here; the model runs at predict time. A new fit replaces
  * the previous one; a failing fit leaves the previous one in place.
  *
+ * The official tabpfn 2.2.1 limits apply, as there: more than `TFMS3_TABPFN_MAX_FEATURES`
+ * features, more than `TFMS3_TABPFN_MAX_SAMPLES` rows, or (the CPU rule) more than
+ * `TFMS3_TABPFN_MAX_CPU_SAMPLES` rows are refused unless the `ignore_pretraining_limits`
+ * setting is true (`tfms3_tabpfn_set`); the CPU rule also yields to the environment variable
+ * `TABPFN_ALLOW_CPU_LARGE_DATASET=1`. They keep the cost bounded: a fit-and-predict grows
+ * quadratically with the rows.
+ *
  * Errors: `TFMS3_DIMENSION_MISMATCH` (`n` or `d` is 0), `TFMS3_NON_FINITE`,
- * `TFMS3_INVALID_ARGUMENT` (`n * d` overflows).
+ * `TFMS3_INVALID_ARGUMENT` (`n * d` overflows, a limit above is exceeded).
  *
  * # Safety
  * `tabpfn` valid; `x` readable for `n * d` doubles, `y` for `n`.

@@ -9,12 +9,12 @@
 //! keyword arguments and the FMU parameters. Unknown keys and out-of-range values are
 //! errors that name the key.
 //!
-//! The C struct `tfms3_config` is a mirror of this one, with conversions, in src/ffi.
+//! The C handle `tfms3_config` (src/ffi/config.rs) wraps this struct; C reaches it by key only.
 
 use crate::error::{Error, Result};
 
 /// A key whose value is one of a fixed list of names. The position in `NAMES` is the
-/// value's number (the C ABI's `TFMS3_VARIANT_*` etc. are these positions).
+/// value's number (`set` accepts it as well as the name).
 pub trait Choice: Copy + Sized + 'static {
     const NAMES: &'static [&'static str];
     fn index(self) -> usize;
@@ -129,7 +129,7 @@ impl Device {
 
 /// Most hidden layers `hidden_sizes` may list.
 pub const MAX_HIDDEN_LAYERS: usize = 8;
-/// Longest `tabpfn_model` path in bytes (the C struct's buffer holds one more, the NUL).
+/// Longest `tabpfn_model` path in bytes.
 pub const MAX_PATH_BYTES: usize = 1023;
 
 /// A key's type and range, and how to reach its field.
@@ -551,10 +551,58 @@ impl Config {
                 )));
             }
         }
+        self.check_surrogate_context()?;
         if self.accept == Accept::Validated && self.holdout_episodes == 0 && self.variant != Variant::Td3 {
             return Err(Error::invalid(
                 "accept = validated needs holdout_episodes > 0: it takes theta* only if its held-out mean beats theta_base's",
             ));
+        }
+        Ok(())
+    }
+
+    /// The largest context a round's surrogate is fitted on: K rows for one-shot, K + T - 1
+    /// for TFM-S3 (the last iteration's fit holds every earlier pick); 0 without a surrogate.
+    pub fn max_surrogate_context(&self) -> u64 {
+        match self.variant {
+            Variant::Tfms3 => self.context_size as u64 + (self.inner_iters as u64).saturating_sub(1),
+            Variant::Oneshot => self.context_size as u64,
+            Variant::Td3 | Variant::Random => 0,
+        }
+    }
+
+    /// A TabPFN surrogate (the official weights or the shipped PFN) is held to tabpfn 2.2.1's
+    /// pretraining limits, as every other TabPFN entry point is: `subspace_rank` features at
+    /// most `MAX_NUMBER_OF_FEATURES`, a context of at most `MAX_NUMBER_OF_SAMPLES` rows, and
+    /// on the CPU `MAX_CPU_SAMPLES` (the attention over the context is quadratic in its rows;
+    /// `$TABPFN_ALLOW_CPU_LARGE_DATASET` lifts that one, as in the official package).
+    fn check_surrogate_context(&self) -> Result<()> {
+        use crate::search::tabpfn::{cpu_large_dataset_allowed, MAX_CPU_SAMPLES, MAX_NUMBER_OF_FEATURES, MAX_NUMBER_OF_SAMPLES};
+        let rows = self.max_surrogate_context();
+        if rows == 0 || self.surrogate == SurrogateKind::Gp {
+            return Ok(());
+        }
+        let what = format!("surrogate = {} (TabPFN v2, tabpfn 2.2.1's pretraining limits)", self.surrogate.name());
+        if self.subspace_rank as usize > MAX_NUMBER_OF_FEATURES {
+            return Err(Error::invalid(format!(
+                "subspace_rank = {}: {what} takes at most {MAX_NUMBER_OF_FEATURES} features; use a smaller rank or surrogate = gp",
+                self.subspace_rank
+            )));
+        }
+        let ctx = if self.variant == Variant::Tfms3 {
+            format!("context_size + inner_iters - 1 = {} + {} - 1 = {rows}", self.context_size, self.inner_iters)
+        } else {
+            format!("context_size = {rows}")
+        };
+        if rows > MAX_NUMBER_OF_SAMPLES as u64 {
+            return Err(Error::invalid(format!(
+                "{ctx} context rows: {what} fits at most {MAX_NUMBER_OF_SAMPLES}; use fewer or surrogate = gp"
+            )));
+        }
+        if self.tabpfn_device == Device::Cpu && rows > MAX_CPU_SAMPLES as u64 && !cpu_large_dataset_allowed() {
+            return Err(Error::invalid(format!(
+                "{ctx} context rows: {what} fits at most {MAX_CPU_SAMPLES} on tabpfn_device = cpu (the cost is quadratic \
+                 in the rows); use fewer, tabpfn_device = cuda, or set TABPFN_ALLOW_CPU_LARGE_DATASET=1"
+            )));
         }
         Ok(())
     }
@@ -673,6 +721,41 @@ mod tests {
         let mut c = Config::default();
         c.trust_radius = 0.0;
         assert!(c.validate().unwrap_err().message.contains("trust_radius"));
+    }
+
+    #[test]
+    fn a_tabpfn_context_beyond_the_pretraining_limits_fails_at_validate() {
+        let mut c = Config::default();
+        c.validate().unwrap();
+        c.context_size = 990;
+        c.inner_iters = 11; // 990 + 10 = 1000 rows: the CPU limit itself
+        c.validate().unwrap();
+        c.inner_iters = 12;
+        let e = c.validate().unwrap_err().message;
+        assert!(e.contains("context_size + inner_iters - 1") && e.contains("1001") && e.contains("1000"), "{e}");
+        // The GP has no such limit; one-shot fits K rows only; td3 has no surrogate.
+        c.surrogate = SurrogateKind::Gp;
+        c.validate().unwrap();
+        c.surrogate = SurrogateKind::Pfn;
+        assert!(c.validate().is_err());
+        c.variant = Variant::Oneshot;
+        c.validate().unwrap();
+        c.variant = Variant::Td3;
+        c.context_size = 65536;
+        c.validate().unwrap();
+        // Off the CPU the limit is 10000 rows.
+        c.variant = Variant::Tfms3;
+        c.tabpfn_device = Device::Cuda(0);
+        c.context_size = 9000;
+        c.validate().unwrap();
+        c.context_size = 10_001;
+        c.inner_iters = 1;
+        assert!(c.validate().unwrap_err().message.contains("10000"));
+        let mut c = Config::default();
+        c.subspace_rank = 501;
+        assert!(c.validate().unwrap_err().message.contains("subspace_rank = 501"));
+        c.surrogate = SurrogateKind::Gp;
+        c.validate().unwrap();
     }
 
     #[test]

@@ -2,7 +2,7 @@
 //! and co-simulation), acting, evaluation, checkpoints and the actor's parameters. Each
 //! wraps one `Learner` method.
 
-use super::config::tfms3_config;
+use super::config::{config_ref, tfms3_config};
 use super::env::{env_ref, tfms3_env};
 use super::{cstr, guard, guard_or_default, out_ref, slice, slice_mut, tfms3_status, write_str};
 use crate::agent::{EpisodeInfo, Stats};
@@ -146,11 +146,13 @@ impl From<&EpisodeInfo> for tfms3_episode_info {
 // ------------------------------------------------------------------------------------
 
 /// Create an agent for observations of `obs_dim` doubles and actions of `act_dim` doubles
-/// in `[act_low[i], act_high[i]]` (finite, low < high). `cfg` is copied (NULL = defaults).
+/// in `[act_low[i], act_high[i]]` (finite, low < high). `cfg` is copied (NULL = defaults):
+/// the agent does not see later changes to it, and it may be freed at once.
 /// On success `*agent_out` receives a handle to free with `tfms3_agent_free`.
 ///
 /// # Safety
-/// `act_low`/`act_high` readable for `act_dim` doubles; `agent_out` writable.
+/// `cfg` a valid config or NULL; `act_low`/`act_high` readable for `act_dim` doubles;
+/// `agent_out` writable.
 #[no_mangle]
 pub unsafe extern "C" fn tfms3_agent_new(
     cfg: *const tfms3_config,
@@ -165,10 +167,7 @@ pub unsafe extern "C" fn tfms3_agent_new(
             return Err(Error::null("agent_out"));
         }
         *agent_out = std::ptr::null_mut();
-        let c = match cfg.as_ref() {
-            Some(c) => Config::try_from(c)?,
-            None => Config::default(),
-        };
+        let c = if cfg.is_null() { Config::default() } else { config_ref(cfg)?.clone() };
         let lo = slice(act_low, act_dim as usize, "act_low")?;
         let hi = slice(act_high, act_dim as usize, "act_high")?;
         let learner = Learner::new(&c, obs_dim as usize, act_dim as usize, lo, hi)?;
@@ -198,16 +197,20 @@ pub unsafe extern "C" fn tfms3_agent_free(agent: *mut tfms3_agent) {
     }
 }
 
-/// Copy the agent's configuration (as used) into `*cfg_out`.
+/// The agent's configuration (as used) as a new config in `*cfg_out`, to free with
+/// `tfms3_config_free`; on failure `*cfg_out` is set to NULL. Changing it does not change
+/// the agent.
 ///
 /// # Safety
 /// `agent` valid; `cfg_out` writable.
 #[no_mangle]
-pub unsafe extern "C" fn tfms3_agent_config(agent: *const tfms3_agent, cfg_out: *mut tfms3_config) -> tfms3_status {
+pub unsafe extern "C" fn tfms3_agent_config(agent: *const tfms3_agent, cfg_out: *mut *mut tfms3_config) -> tfms3_status {
     guard(|| {
-        let a = agent_ref(agent)?;
-        *out_ref(cfg_out, "cfg_out")? = tfms3_config::from(a.learner.config());
-        Ok(())
+        if !cfg_out.is_null() {
+            *cfg_out = std::ptr::null_mut();
+        }
+        let c = agent_ref(agent)?.learner.config().clone();
+        super::config::give(c, cfg_out)
     })
 }
 

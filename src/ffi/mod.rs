@@ -7,12 +7,15 @@
 //! the few that return a plain value. They validate their pointers and sizes and report
 //! failures as a status with a per-thread message (`tfms3_last_error_message`).
 //!
-//! Ownership: `tfms3_agent_new` / `tfms3_load` return a handle the caller frees with
-//! `tfms3_agent_free`; `tfms3_tabpfn_new` (the TabPFN regressor on its own, tabpfn.rs) one
-//! freed with `tfms3_tabpfn_free`. The library never keeps a pointer passed to it beyond the call.
+//! Ownership: `tfms3_config_new` / `_clone` / `tfms3_agent_config` return a config handle
+//! the caller frees with `tfms3_config_free` (config.rs says why it is a handle and not a
+//! struct); `tfms3_agent_new` / `tfms3_load` an agent freed with `tfms3_agent_free`;
+//! `tfms3_tabpfn_new` (the TabPFN regressor on its own, tabpfn.rs) one freed with
+//! `tfms3_tabpfn_free`. The library never keeps a pointer passed to it beyond the call.
 //! Threading: an agent takes one call at a time; each call holds its in-use flag
 //! (`agent::Held`), a second call meanwhile gets `TFMS3_BUSY`. Distinct agents are
-//! independent and may be used from different threads.
+//! independent and may be used from different threads. A config sits behind a read-write
+//! lock (no callbacks, short calls), so it can be shared.
 #![allow(non_camel_case_types)]
 #![allow(clippy::missing_safety_doc)]
 
@@ -150,4 +153,95 @@ pub extern "C" fn tfms3_version() -> *const c_char {
 #[no_mangle]
 pub extern "C" fn tfms3_last_error_message() -> *const c_char {
     LAST_ERROR.with(|e| e.borrow().as_ptr())
+}
+
+/// The sizes, alignments and field offsets of every struct this header declares, for
+/// bindings that cannot include the header (ctypes, cffi's ABI mode) and mirror the structs
+/// from it: they compare their layout with the library they loaded, which may have been
+/// built from another header of the same version. One JSON object (NUL-terminated) in
+/// `buf`: `{"tfms3_stats":{"size":80,"align":8,"offsets":{"env_steps":0,...}},...}`.
+/// `needed_out` (may be NULL) receives the size needed; call with `buf_len = 0` to ask.
+///
+/// # Safety
+/// `buf` writable for `buf_len` bytes (may be NULL when `buf_len` is 0).
+#[no_mangle]
+pub unsafe extern "C" fn tfms3_struct_layouts(buf: *mut c_char, buf_len: usize, needed_out: *mut usize) -> tfms3_status {
+    guard(|| {
+        let s = struct_layouts();
+        if buf_len == 0 && !needed_out.is_null() {
+            *needed_out = s.len() + 1;
+            return Ok(());
+        }
+        write_str(&s, buf, buf_len, needed_out)
+    })
+}
+
+/// The JSON of `tfms3_struct_layouts`. The field lists are written here once more, but a
+/// field missing from them cannot go unnoticed: the Python bindings compare them with the
+/// fields of the header and refuse a library whose list differs.
+fn struct_layouts() -> String {
+    use agent::{tfms3_episode_info, tfms3_stats, tfms3_step_info};
+    use env::tfms3_env;
+    use search::tfms3_search_result;
+    macro_rules! layouts {
+        ($($ty:ident { $($f:ident),* $(,)? })*) => {{
+            let mut v: Vec<String> = Vec::new();
+            $(
+                let offsets: Vec<String> = vec![$(format!("\"{}\":{}", stringify!($f), std::mem::offset_of!($ty, $f))),*];
+                v.push(format!(
+                    "\"{}\":{{\"size\":{},\"align\":{},\"offsets\":{{{}}}}}",
+                    stringify!($ty), std::mem::size_of::<$ty>(), std::mem::align_of::<$ty>(), offsets.join(",")
+                ));
+            )*
+            format!("{{{}}}", v.join(","))
+        }};
+    }
+    layouts! {
+        tfms3_stats { env_steps, search_env_steps, episodes, updates, actor_updates, search_rounds,
+            last_episode_return, last_episode_length, diagnostic_env_steps, holdout_env_steps }
+        tfms3_episode_info { env_step, episode, episode_return, length, terminated, search_env_steps, search_rounds }
+        tfms3_step_info { episode_done, search_due, env_steps, episode_return, episode_length, phase, round,
+            candidate, candidates, candidate_return }
+        tfms3_env { user, obs_dim, act_dim, act_low, act_high, reset, step }
+        tfms3_search_result { base_return, y0, best_return, accepted, rollouts, env_steps, holdout_base,
+            holdout_best, rank }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    /// The committed header's structs and their fields (`make check-header` keeps it fresh).
+    fn header_structs() -> Vec<(String, Vec<String>)> {
+        let h = include_str!("../../include/tfms3.h");
+        let mut out = Vec::new();
+        let mut cur: Option<(String, Vec<String>)> = None;
+        for line in h.lines().map(str::trim) {
+            if let Some(name) = line.strip_prefix("typedef struct ").and_then(|r| r.strip_suffix(" {")) {
+                cur = Some((name.to_string(), Vec::new()));
+            } else if line.starts_with('}') {
+                out.extend(cur.take());
+            } else if let Some((_, fields)) = cur.as_mut() {
+                if line.ends_with(';') && !line.starts_with('*') && !line.starts_with("/*") {
+                    let last = line.trim_end_matches(';').rsplit([' ', '*']).next().unwrap();
+                    fields.push(last.split('[').next().unwrap().to_string());
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn struct_layouts_cover_every_struct_and_field_of_the_header() {
+        let s = super::struct_layouts();
+        let structs = header_structs();
+        assert!(structs.len() >= 5, "{structs:?}");
+        assert_eq!(s.matches("\"size\"").count(), structs.len(), "{s}");
+        for (name, fields) in structs {
+            let at = s.find(&format!("\"{name}\":{{")).unwrap_or_else(|| panic!("{name} missing from {s}"));
+            let part = &s[at..at + s[at..].find("}}").unwrap()];
+            let offsets = part.split("\"offsets\":{").nth(1).unwrap();
+            let listed: Vec<&str> = offsets.split(',').map(|kv| kv.split(':').next().unwrap().trim_matches('"')).collect();
+            assert_eq!(listed, fields, "{name}: the fields of tfms3_struct_layouts differ from the header's");
+        }
+    }
 }

@@ -2,6 +2,7 @@
  * TD3 learns the point mass through tfms3_train and through tfms3_step; every bad input
  * gives its status and leaves the agent unchanged; save/load and resume equivalence. */
 #include <math.h>
+#include <stddef.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -18,23 +19,32 @@
               s_ ? tfms3_last_error_message() : "", tfms3_status_name(want));                    \
     } while (0)
 
-static tfms3_config small_config(uint64_t seed) {
-    tfms3_config c = tfms3_config_default();
-    tfms3_config_set(&c, "variant", "td3");
-    tfms3_config_set(&c, "hidden_sizes", "64,64");
-    tfms3_config_set(&c, "start_steps", "500");
-    tfms3_config_set(&c, "batch_size", "64");
-    tfms3_config_set(&c, "lr_actor", "1e-3");
-    tfms3_config_set(&c, "lr_critic", "1e-3");
-    tfms3_config_set(&c, "buffer_size", "100000");
-    c.seed = seed;
+/* A small td3 configuration; free it with tfms3_config_free. */
+static tfms3_config *small_config(uint64_t seed) {
+    tfms3_config *c = NULL;
+    if (tfms3_config_new(&c) != TFMS3_OK) {
+        printf("config_new failed: %s\n", tfms3_last_error_message());
+        exit(2);
+    }
+    char seed_s[32];
+    snprintf(seed_s, sizeof seed_s, "%llu", (unsigned long long)seed);
+    const char *kv[][2] = {{"variant", "td3"}, {"hidden_sizes", "64,64"}, {"start_steps", "500"},
+                           {"batch_size", "64"}, {"lr_actor", "1e-3"}, {"lr_critic", "1e-3"},
+                           {"buffer_size", "100000"}, {"seed", seed_s}};
+    for (size_t i = 0; i < sizeof kv / sizeof kv[0]; i++) {
+        if (tfms3_config_set(c, kv[i][0], kv[i][1]) != TFMS3_OK) {
+            printf("config %s: %s\n", kv[i][0], tfms3_last_error_message());
+            exit(2);
+        }
+    }
     return c;
 }
 
 static tfms3_agent *new_agent(uint64_t seed) {
-    tfms3_config c = small_config(seed);
+    tfms3_config *c = small_config(seed);
     tfms3_agent *a = NULL;
-    tfms3_status s = tfms3_agent_new(&c, 1, 1, PM_LOW, PM_HIGH, &a);
+    tfms3_status s = tfms3_agent_new(c, 1, 1, PM_LOW, PM_HIGH, &a);
+    tfms3_config_free(c);
     if (s != TFMS3_OK) {
         printf("agent_new failed: %s\n", tfms3_last_error_message());
         exit(2);
@@ -58,50 +68,157 @@ static double initial_mean(uint64_t seed, int n) {
     return m;
 }
 
+/* The value of `key` as text (a static buffer: one call at a time). */
+static const char *get(const tfms3_config *c, const char *key) {
+    static char buf[256];
+    buf[0] = 0;
+    tfms3_status s = tfms3_config_get(c, key, buf, sizeof buf);
+    CHECK(s == TFMS3_OK, "get %s: %s", key, tfms3_last_error_message());
+    return buf;
+}
+
 static void test_config(void) {
-    tfms3_config c = tfms3_config_default();
-    CHECK(c.start_steps == 25000 && c.batch_size == 256 && c.num_hidden == 2 && c.hidden_sizes[0] == 256,
+    tfms3_config *c = NULL;
+    CHECK_STATUS(tfms3_config_new(&c), TFMS3_OK);
+    CHECK(c != NULL, "a handle");
+    CHECK(strcmp(get(c, "start_steps"), "25000") == 0 && strcmp(get(c, "batch_size"), "256") == 0 &&
+              strcmp(get(c, "hidden_sizes"), "256,256") == 0,
           "defaults");
-    CHECK(fabs(c.gamma - 0.99) < 1e-15 && fabs(c.tau - 0.005) < 1e-15 && c.policy_delay == 2, "defaults");
-    CHECK_STATUS(tfms3_config_set(&c, "gamma", "0.98"), TFMS3_OK);
-    CHECK(c.gamma == 0.98, "gamma set");
-    CHECK_STATUS(tfms3_config_set(&c, "gamma", "2"), TFMS3_INVALID_ARGUMENT);
+    CHECK(strcmp(get(c, "gamma"), "0.99") == 0 && strcmp(get(c, "tau"), "0.005") == 0 &&
+              strcmp(get(c, "policy_delay"), "2") == 0 && strcmp(get(c, "variant"), "tfms3") == 0,
+          "defaults");
+    CHECK_STATUS(tfms3_config_validate(c), TFMS3_OK);
+    CHECK_STATUS(tfms3_config_set(c, "gamma", "0.98"), TFMS3_OK);
+    CHECK(strcmp(get(c, "gamma"), "0.98") == 0, "gamma set: %s", get(c, "gamma"));
+    /* Bad values and unknown keys: refused with a message naming the key, nothing changed. */
+    CHECK_STATUS(tfms3_config_set(c, "gamma", "2"), TFMS3_INVALID_ARGUMENT);
     CHECK(strstr(tfms3_last_error_message(), "gamma") != NULL, "message names the key: %s",
           tfms3_last_error_message());
-    CHECK_STATUS(tfms3_config_set(&c, "bogus_key", "1"), TFMS3_INVALID_ARGUMENT);
+    CHECK(strcmp(get(c, "gamma"), "0.98") == 0, "a failed set changes nothing");
+    CHECK_STATUS(tfms3_config_set(c, "batch_size", "0"), TFMS3_INVALID_ARGUMENT);
+    CHECK_STATUS(tfms3_config_set(c, "batch_size", "-3"), TFMS3_INVALID_ARGUMENT);
+    CHECK_STATUS(tfms3_config_set(c, "hidden_sizes", "64,,64"), TFMS3_INVALID_ARGUMENT);
+    CHECK_STATUS(tfms3_config_set(c, "variant", "sarsa"), TFMS3_INVALID_ARGUMENT);
+    CHECK_STATUS(tfms3_config_set(c, "tabpfn_device", "tpu"), TFMS3_INVALID_ARGUMENT);
+    CHECK_STATUS(tfms3_config_set(c, "common_seed", "maybe"), TFMS3_INVALID_ARGUMENT);
+    CHECK(strcmp(get(c, "batch_size"), "256") == 0 && strcmp(get(c, "variant"), "tfms3") == 0, "unchanged");
+    CHECK_STATUS(tfms3_config_set(c, "bogus_key", "1"), TFMS3_INVALID_ARGUMENT);
     CHECK(strstr(tfms3_last_error_message(), "bogus_key") != NULL, "message names the key");
+    char buf[64] = "untouched";
+    CHECK_STATUS(tfms3_config_get(c, "bogus_key", buf, sizeof buf), TFMS3_INVALID_ARGUMENT);
+    CHECK(strstr(tfms3_last_error_message(), "bogus_key") != NULL && strcmp(buf, "untouched") == 0,
+          "get of an unknown key: %s", tfms3_last_error_message());
+    /* NULL arguments. */
+    CHECK_STATUS(tfms3_config_new(NULL), TFMS3_NULL_POINTER);
     CHECK_STATUS(tfms3_config_set(NULL, "gamma", "1"), TFMS3_NULL_POINTER);
-    CHECK_STATUS(tfms3_config_set(&c, NULL, "1"), TFMS3_NULL_POINTER);
-    CHECK_STATUS(tfms3_config_set(&c, "hidden_sizes", "32,16"), TFMS3_OK);
-    CHECK(c.num_hidden == 2 && c.hidden_sizes[1] == 16, "hidden sizes");
-    char buf[64];
-    CHECK_STATUS(tfms3_config_get(&c, "hidden_sizes", buf, sizeof buf), TFMS3_OK);
-    CHECK(strcmp(buf, "32,16") == 0, "get: %s", buf);
-    CHECK_STATUS(tfms3_config_get(&c, "hidden_sizes", buf, 3), TFMS3_INVALID_ARGUMENT);
+    CHECK(strstr(tfms3_last_error_message(), "cfg") != NULL, "names the argument: %s", tfms3_last_error_message());
+    CHECK_STATUS(tfms3_config_set(c, NULL, "1"), TFMS3_NULL_POINTER);
+    CHECK_STATUS(tfms3_config_set(c, "gamma", NULL), TFMS3_NULL_POINTER);
+    CHECK_STATUS(tfms3_config_get(NULL, "gamma", buf, sizeof buf), TFMS3_NULL_POINTER);
+    CHECK_STATUS(tfms3_config_get(c, NULL, buf, sizeof buf), TFMS3_NULL_POINTER);
+    CHECK_STATUS(tfms3_config_get(c, "gamma", NULL, 16), TFMS3_NULL_POINTER);
+    CHECK_STATUS(tfms3_config_validate(NULL), TFMS3_NULL_POINTER);
+    CHECK_STATUS(tfms3_config_to_json(NULL, buf, sizeof buf, NULL), TFMS3_NULL_POINTER);
+    tfms3_config *d = (tfms3_config *)&buf; /* not a handle: must be overwritten with NULL */
+    CHECK_STATUS(tfms3_config_clone(NULL, &d), TFMS3_NULL_POINTER);
+    CHECK(d == NULL, "*cfg_out is NULL after a failed clone");
+    CHECK_STATUS(tfms3_config_clone(c, NULL), TFMS3_NULL_POINTER);
+    uint64_t bytes = 0;
+    CHECK_STATUS(tfms3_memory_bytes(NULL, 3, 1, &bytes), TFMS3_NULL_POINTER);
+    CHECK_STATUS(tfms3_memory_bytes(c, 3, 1, NULL), TFMS3_NULL_POINTER);
+    CHECK_STATUS(tfms3_memory_bytes(c, 3, 1, &bytes), TFMS3_OK);
+    CHECK(bytes > 1000000, "a million transitions: %llu bytes", (unsigned long long)bytes);
+    tfms3_config_free(NULL); /* a no-op */
+
+    CHECK_STATUS(tfms3_config_set(c, "hidden_sizes", "32,16"), TFMS3_OK);
+    CHECK(strcmp(get(c, "hidden_sizes"), "32,16") == 0, "get: %s", get(c, "hidden_sizes"));
+    CHECK_STATUS(tfms3_config_get(c, "hidden_sizes", buf, 3), TFMS3_INVALID_ARGUMENT);
     size_t need = 0;
-    CHECK_STATUS(tfms3_config_to_json(&c, NULL, 0, &need), TFMS3_OK);
+    CHECK_STATUS(tfms3_config_to_json(c, NULL, 0, &need), TFMS3_OK);
     CHECK(need > 100, "json size %zu", need);
     char *js = malloc(need);
-    CHECK_STATUS(tfms3_config_to_json(&c, js, need, NULL), TFMS3_OK);
-    CHECK(strstr(js, "\"lr_actor\": 0.0003") != NULL, "json: %s", js);
+    CHECK_STATUS(tfms3_config_to_json(c, js, need, NULL), TFMS3_OK);
+    CHECK(strstr(js, "\"lr_actor\": 0.0003") != NULL && strstr(js, "\"hidden_sizes\": [32,16]") != NULL,
+          "json: %s", js);
+    CHECK_STATUS(tfms3_config_to_json(c, js, need - 1, NULL), TFMS3_INVALID_ARGUMENT);
     free(js);
-    c.batch_size = 0; /* filled in by hand: validated at agent_new */
-    tfms3_agent *a = NULL;
-    CHECK_STATUS(tfms3_agent_new(&c, 1, 1, PM_LOW, PM_HIGH, &a), TFMS3_INVALID_ARGUMENT);
+
+    /* A clone is independent of its source, and both live on after the other is freed. */
+    CHECK_STATUS(tfms3_config_clone(c, &d), TFMS3_OK);
+    CHECK(d != NULL && d != c, "a new handle");
+    CHECK(strcmp(get(d, "hidden_sizes"), "32,16") == 0 && strcmp(get(d, "gamma"), "0.98") == 0, "cloned values");
+    CHECK_STATUS(tfms3_config_set(d, "gamma", "0.5"), TFMS3_OK);
+    CHECK(strcmp(get(c, "gamma"), "0.98") == 0 && strcmp(get(d, "gamma"), "0.5") == 0, "independent");
+    tfms3_config_free(c);
+    CHECK(strcmp(get(d, "gamma"), "0.5") == 0, "the clone outlives its source");
+
+    /* Rules across keys: each set succeeds (any order), validate and agent_new refuse. */
+    CHECK_STATUS(tfms3_config_set(d, "accept", "validated"), TFMS3_OK);
+    CHECK_STATUS(tfms3_config_validate(d), TFMS3_INVALID_ARGUMENT);
+    CHECK(strstr(tfms3_last_error_message(), "holdout_episodes") != NULL, "%s", tfms3_last_error_message());
+    tfms3_agent *a = (tfms3_agent *)&buf;
+    CHECK_STATUS(tfms3_agent_new(d, 1, 1, PM_LOW, PM_HIGH, &a), TFMS3_INVALID_ARGUMENT);
     CHECK(a == NULL, "no agent on error");
+    CHECK_STATUS(tfms3_memory_bytes(d, 1, 1, &bytes), TFMS3_INVALID_ARGUMENT);
+    CHECK_STATUS(tfms3_config_set(d, "holdout_episodes", "2"), TFMS3_OK);
+    CHECK_STATUS(tfms3_config_validate(d), TFMS3_OK);
+    tfms3_config_free(d);
     CHECK(strcmp(tfms3_version(), "0.1.0") == 0, "version %s", tfms3_version());
 }
 
+/* tfms3_agent_config: a new handle with the values the agent uses; changing it or freeing it
+ * leaves the agent alone, and the agent does not see later changes to the config it came from. */
+static void test_agent_config(void) {
+    tfms3_config *c = small_config(7);
+    tfms3_agent *a = NULL;
+    CHECK_STATUS(tfms3_agent_new(c, 1, 1, PM_LOW, PM_HIGH, &a), TFMS3_OK);
+    CHECK_STATUS(tfms3_config_set(c, "seed", "8"), TFMS3_OK);
+    tfms3_config_free(c); /* the agent has its own copy */
+    tfms3_config *got = NULL;
+    CHECK_STATUS(tfms3_agent_config(a, &got), TFMS3_OK);
+    CHECK(got != NULL && strcmp(get(got, "seed"), "7") == 0 && strcmp(get(got, "hidden_sizes"), "64,64") == 0,
+          "the agent's values");
+    CHECK_STATUS(tfms3_config_set(got, "hidden_sizes", "8"), TFMS3_OK);
+    tfms3_config *again = NULL;
+    CHECK_STATUS(tfms3_agent_config(a, &again), TFMS3_OK);
+    CHECK(strcmp(get(again, "hidden_sizes"), "64,64") == 0, "the agent is unchanged");
+    CHECK(again != got, "each call gives a new handle");
+    tfms3_config_free(got);
+    tfms3_config_free(again);
+    got = (tfms3_config *)&a;
+    CHECK_STATUS(tfms3_agent_config(NULL, &got), TFMS3_NULL_POINTER);
+    CHECK(got == NULL, "*cfg_out is NULL after a failure");
+    CHECK_STATUS(tfms3_agent_config(a, NULL), TFMS3_NULL_POINTER);
+    tfms3_agent_free(a);
+}
+
+/* The layouts the library reports: what ctypes bindings compare their structs with. */
+static void test_struct_layouts(void) {
+    size_t need = 0;
+    CHECK_STATUS(tfms3_struct_layouts(NULL, 0, &need), TFMS3_OK);
+    char *js = malloc(need);
+    CHECK_STATUS(tfms3_struct_layouts(js, need, NULL), TFMS3_OK);
+    char want[128];
+    snprintf(want, sizeof want, "\"tfms3_stats\":{\"size\":%zu,", sizeof(tfms3_stats));
+    CHECK(strstr(js, want) != NULL, "%s in %s", want, js);
+    snprintf(want, sizeof want, "\"tfms3_env\":{\"size\":%zu,", sizeof(tfms3_env));
+    CHECK(strstr(js, want) != NULL, "%s in %s", want, js);
+    snprintf(want, sizeof want, "\"candidate_return\":%zu}", offsetof(tfms3_step_info, candidate_return));
+    CHECK(strstr(js, want) != NULL, "%s in %s", want, js);
+    free(js);
+}
+
 static void test_agent_new_bad_input(void) {
-    tfms3_config c = small_config(0);
+    tfms3_config *c = small_config(0);
     tfms3_agent *a = NULL;
     double lo[2] = {-1, -1}, hi[2] = {1, 1}, bad[2] = {1, NAN};
-    CHECK_STATUS(tfms3_agent_new(&c, 3, 2, lo, hi, NULL), TFMS3_NULL_POINTER);
-    CHECK_STATUS(tfms3_agent_new(&c, 3, 2, NULL, hi, &a), TFMS3_NULL_POINTER);
-    CHECK_STATUS(tfms3_agent_new(&c, 0, 2, lo, hi, &a), TFMS3_DIMENSION_MISMATCH);
-    CHECK_STATUS(tfms3_agent_new(&c, 3, 2, lo, bad, &a), TFMS3_NON_FINITE);
-    CHECK_STATUS(tfms3_agent_new(&c, 3, 2, hi, lo, &a), TFMS3_INVALID_ARGUMENT);
+    CHECK_STATUS(tfms3_agent_new(c, 3, 2, lo, hi, NULL), TFMS3_NULL_POINTER);
+    CHECK_STATUS(tfms3_agent_new(c, 3, 2, NULL, hi, &a), TFMS3_NULL_POINTER);
+    CHECK_STATUS(tfms3_agent_new(c, 0, 2, lo, hi, &a), TFMS3_DIMENSION_MISMATCH);
+    CHECK_STATUS(tfms3_agent_new(c, 3, 2, lo, bad, &a), TFMS3_NON_FINITE);
+    CHECK_STATUS(tfms3_agent_new(c, 3, 2, hi, lo, &a), TFMS3_INVALID_ARGUMENT);
     CHECK(a == NULL, "no agent");
+    tfms3_config_free(c);
     CHECK_STATUS(tfms3_agent_new(NULL, 3, 2, lo, hi, &a), TFMS3_OK); /* NULL cfg = defaults */
     CHECK(tfms3_actor_param_count(a) == 3 * 256 + 256 + 256 * 256 + 256 + 256 * 2 + 2, "D");
     /* The defaults (tfms3, surrogate tabpfn) screen with a TabPFN-architecture model from the
@@ -115,18 +232,19 @@ static void test_agent_new_bad_input(void) {
     CHECK_STATUS(tfms3_surrogate_weights(NULL, w, sizeof w, NULL), TFMS3_NULL_POINTER);
     tfms3_agent_free(a);
     /* surrogate = gp: no weights; a named checkpoint that is missing fails at creation. */
-    tfms3_config g = small_config(0);
-    CHECK_STATUS(tfms3_config_set(&g, "surrogate", "gp"), TFMS3_OK);
-    CHECK_STATUS(tfms3_agent_new(&g, 3, 2, lo, hi, &a), TFMS3_OK);
+    tfms3_config *g = small_config(0);
+    CHECK_STATUS(tfms3_config_set(g, "surrogate", "gp"), TFMS3_OK);
+    CHECK_STATUS(tfms3_agent_new(g, 3, 2, lo, hi, &a), TFMS3_OK);
     CHECK_STATUS(tfms3_surrogate_weights(a, w, sizeof w, NULL), TFMS3_OK);
     CHECK(strcmp(w, "null") == 0, "gp has no weights: %s", w);
     tfms3_agent_free(a);
     a = NULL;
-    CHECK_STATUS(tfms3_config_set(&g, "surrogate", "tabpfn"), TFMS3_OK);
-    CHECK_STATUS(tfms3_config_set(&g, "variant", "tfms3"), TFMS3_OK);
-    CHECK_STATUS(tfms3_config_set(&g, "tabpfn_model", "/nonexistent/x.ckpt"), TFMS3_OK);
-    CHECK_STATUS(tfms3_agent_new(&g, 3, 2, lo, hi, &a), TFMS3_NOT_FOUND);
+    CHECK_STATUS(tfms3_config_set(g, "surrogate", "tabpfn"), TFMS3_OK);
+    CHECK_STATUS(tfms3_config_set(g, "variant", "tfms3"), TFMS3_OK);
+    CHECK_STATUS(tfms3_config_set(g, "tabpfn_model", "/nonexistent/x.ckpt"), TFMS3_OK);
+    CHECK_STATUS(tfms3_agent_new(g, 3, 2, lo, hi, &a), TFMS3_NOT_FOUND);
     CHECK(a == NULL && strstr(tfms3_last_error_message(), "surrogate = pfn") != NULL, "%s", tfms3_last_error_message());
+    tfms3_config_free(g);
     tfms3_agent_free(NULL);
 }
 
@@ -389,6 +507,8 @@ static void test_version_macros(void) {
 
 int main(void) {
     test_config();
+    test_agent_config();
+    test_struct_layouts();
     test_agent_new_bad_input();
     test_step_bad_input_changes_nothing();
     test_callbacks_failing();

@@ -22,7 +22,8 @@
 #define EPC 2
 
 static tfms3_agent *new_agent(void) {
-    tfms3_config c = tfms3_config_default();
+    tfms3_config *c = NULL;
+    if (tfms3_config_new(&c) != TFMS3_OK) exit(1);
     const char *kv[][2] = {
         {"seed", "3"}, {"hidden_sizes", "16,16"}, {"start_steps", "200"}, {"batch_size", "32"},
         {"variant", "tfms3"}, {"surrogate", "gp"}, {"search_start", "1000"}, {"search_period", "1500"},
@@ -31,13 +32,15 @@ static tfms3_agent *new_agent(void) {
         {"episodes_per_candidate", "2"}, {"search_mode", "stream"},
     };
     for (size_t i = 0; i < sizeof kv / sizeof kv[0]; i++) {
-        if (tfms3_config_set(&c, kv[i][0], kv[i][1]) != TFMS3_OK) {
+        if (tfms3_config_set(c, kv[i][0], kv[i][1]) != TFMS3_OK) {
             fprintf(stderr, "config %s: %s\n", kv[i][0], tfms3_last_error_message());
             exit(1);
         }
     }
     tfms3_agent *a = NULL;
-    if (tfms3_agent_new(&c, 1, 1, PM_LOW, PM_HIGH, &a) != TFMS3_OK) {
+    tfms3_status st = tfms3_agent_new(c, 1, 1, PM_LOW, PM_HIGH, &a);
+    tfms3_config_free(c);
+    if (st != TFMS3_OK) {
         fprintf(stderr, "agent_new: %s\n", tfms3_last_error_message());
         exit(1);
     }

@@ -1,6 +1,7 @@
 /* test_threads.c - misuse the header forbids is detected, not undefined (issue 15.4):
  * a second thread calling into an agent while it trains, and callbacks calling back into
- * their own agent (act, train, save, free), all get TFMS3_BUSY and change nothing. */
+ * their own agent (act, train, save, free), all get TFMS3_BUSY and change nothing. A
+ * configuration, which the header allows to share, serves readers and a writer at once. */
 #include <pthread.h>
 #include <stdatomic.h>
 #include <stdio.h>
@@ -13,14 +14,22 @@
 
 #include "check.h"
 
+static tfms3_config *small_config(void) {
+    tfms3_config *c = NULL;
+    if (tfms3_config_new(&c) != TFMS3_OK) exit(1);
+    tfms3_config_set(c, "variant", "td3");
+    tfms3_config_set(c, "hidden_sizes", "32,32");
+    tfms3_config_set(c, "start_steps", "100");
+    tfms3_config_set(c, "batch_size", "32");
+    return c;
+}
+
 static tfms3_agent *new_agent(void) {
-    tfms3_config c = tfms3_config_default();
-    tfms3_config_set(&c, "variant", "td3");
-    tfms3_config_set(&c, "hidden_sizes", "32,32");
-    tfms3_config_set(&c, "start_steps", "100");
-    tfms3_config_set(&c, "batch_size", "32");
+    tfms3_config *c = small_config();
     tfms3_agent *a = NULL;
-    if (tfms3_agent_new(&c, 1, 1, PM_LOW, PM_HIGH, &a) != TFMS3_OK) exit(1);
+    tfms3_status st = tfms3_agent_new(c, 1, 1, PM_LOW, PM_HIGH, &a);
+    tfms3_config_free(c);
+    if (st != TFMS3_OK) exit(1);
     return a;
 }
 
@@ -109,7 +118,69 @@ static void test_reentrant_callbacks_get_busy(void) {
     tfms3_agent_free(r.agent);
 }
 
+/* The config's lock is Rust's (futex-based, not instrumented on a stable toolchain): under
+ * ThreadSanitizer it is invisible, and the accesses it orders would be reported as races. */
+#if defined(__SANITIZE_THREAD__)
+#define UNDER_TSAN 1
+#elif defined(__has_feature)
+#if __has_feature(thread_sanitizer)
+#define UNDER_TSAN 1
+#endif
+#endif
+
+typedef struct config_user {
+    tfms3_config *cfg;
+    int writer;
+    atomic_long not_ok;
+} config_user;
+
+/* The writer sets the seed over and over; readers read it, validate and create agents. */
+static void *config_thread(void *p) {
+    config_user *u = p;
+    char buf[32];
+    for (int i = 0; i < 100; i++) {
+        tfms3_status st;
+        if (u->writer) {
+            snprintf(buf, sizeof buf, "%d", i);
+            st = tfms3_config_set(u->cfg, "seed", buf);
+        } else if (i % 10 == 0) {
+            tfms3_agent *a = NULL;
+            st = tfms3_agent_new(u->cfg, 1, 1, PM_LOW, PM_HIGH, &a);
+            tfms3_agent_free(a);
+        } else {
+            st = tfms3_config_get(u->cfg, "seed", buf, sizeof buf);
+            if (st == TFMS3_OK) st = tfms3_config_validate(u->cfg);
+        }
+        if (st != TFMS3_OK) atomic_fetch_add(&u->not_ok, 1);
+    }
+    return NULL;
+}
+
+static void test_shared_config(void) {
+    tfms3_config *c = small_config();
+    config_user u[4];
+    pthread_t th[4];
+    for (int i = 0; i < 4; i++) {
+        u[i].cfg = c;
+        u[i].writer = i == 0;
+        atomic_init(&u[i].not_ok, 0);
+        pthread_create(&th[i], NULL, config_thread, &u[i]);
+    }
+    long not_ok = 0;
+    for (int i = 0; i < 4; i++) {
+        pthread_join(th[i], NULL);
+        not_ok += atomic_load(&u[i].not_ok);
+    }
+    CHECK(not_ok == 0, "%ld calls on a shared config failed (never TFMS3_BUSY)", not_ok);
+    char buf[32];
+    CHECK(tfms3_config_get(c, "seed", buf, sizeof buf) == TFMS3_OK && strcmp(buf, "99") == 0, "last set: %s", buf);
+    tfms3_config_free(c);
+}
+
 int main(void) {
+#ifndef UNDER_TSAN
+    test_shared_config();
+#endif
     test_second_thread_gets_busy();
     test_reentrant_callbacks_get_busy();
     printf("test_threads: %d passed, %d failed\n", passed, failed);

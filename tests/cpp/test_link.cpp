@@ -11,6 +11,10 @@ struct AgentDeleter {
     void operator()(tfms3_agent *a) const { tfms3_agent_free(a); }
 };
 using AgentPtr = std::unique_ptr<tfms3_agent, AgentDeleter>;
+struct ConfigDeleter {
+    void operator()(tfms3_config *c) const { tfms3_config_free(c); }
+};
+using ConfigPtr = std::unique_ptr<tfms3_config, ConfigDeleter>;
 
 int main() {
     int passed = 0, failed = 0;
@@ -22,12 +26,14 @@ int main() {
             std::printf("FAIL: %s (%s)\n", what, tfms3_last_error_message());
         }
     };
-    tfms3_config cfg = tfms3_config_default();
-    check(tfms3_config_set(&cfg, "variant", "td3") == TFMS3_OK, "config_set");
-    check(tfms3_config_set(&cfg, "hidden_sizes", "32,32") == TFMS3_OK, "hidden");
-    check(tfms3_config_set(&cfg, "start_steps", "100") == TFMS3_OK, "start_steps");
+    tfms3_config *raw_cfg = nullptr;
+    check(tfms3_config_new(&raw_cfg) == TFMS3_OK, "config_new");
+    ConfigPtr cfg(raw_cfg);
+    check(tfms3_config_set(cfg.get(), "variant", "td3") == TFMS3_OK, "config_set");
+    check(tfms3_config_set(cfg.get(), "hidden_sizes", "32,32") == TFMS3_OK, "hidden");
+    check(tfms3_config_set(cfg.get(), "start_steps", "100") == TFMS3_OK, "start_steps");
     tfms3_agent *raw = nullptr;
-    check(tfms3_agent_new(&cfg, 1, 1, PM_LOW, PM_HIGH, &raw) == TFMS3_OK, "agent_new");
+    check(tfms3_agent_new(cfg.get(), 1, 1, PM_LOW, PM_HIGH, &raw) == TFMS3_OK, "agent_new");
     AgentPtr agent(raw);
     point_mass p{};
     tfms3_env env = pm_env(&p);

@@ -30,6 +30,16 @@ def require(path):
     return str(path)
 
 
+class _ConfigHandle:
+    """A tfms3_config handle, freed with this object."""
+
+    def __init__(self, lib, h):
+        self.lib, self.h = lib, h
+
+    def __del__(self):
+        self.lib.tfms3_config_free(self.h)
+
+
 class Tfms3:
     """ctypes binding of libtfms3.so: the calls the reference computations use."""
 
@@ -37,8 +47,8 @@ class Tfms3:
         self.lib = ctypes.CDLL(require(path))
         L = self.lib
         L.tfms3_last_error_message.restype = ctypes.c_char_p
-        # tfms3_config is large (TFMS3_PATH_MAX path): treat it as an opaque, big enough buffer.
-        self.cfg_size = 8192
+        L.tfms3_config_new.argtypes = [ctypes.POINTER(ctypes.c_void_p)]
+        L.tfms3_config_free.argtypes = [ctypes.c_void_p]
         L.tfms3_config_set.argtypes = [ctypes.c_void_p, ctypes.c_char_p, ctypes.c_char_p]
         L.tfms3_config_get.argtypes = [ctypes.c_void_p, ctypes.c_char_p, ctypes.c_char_p, ctypes.c_size_t]
         L.tfms3_agent_new.argtypes = [ctypes.c_void_p, ctypes.c_uint32, ctypes.c_uint32,
@@ -58,31 +68,29 @@ class Tfms3:
         if status != 0:
             raise RuntimeError(f"{what}: {self.lib.tfms3_last_error_message().decode()}")
 
-    def config_fn(self):
-        # The C struct is returned by value; call through a wrapper type of the right size.
-        class Cfg(ctypes.Structure):
-            _fields_ = [("raw", ctypes.c_ubyte * self.cfg_size)]
-        f = self.lib.tfms3_config_default
-        f.restype = Cfg
-        return f
+    def config_new(self):
+        """tfms3_config_new(): the defaults, freed when the returned object goes."""
+        h = ctypes.c_void_p()
+        self.check(self.lib.tfms3_config_new(ctypes.byref(h)), "config_new")
+        return _ConfigHandle(self.lib, h)
 
     def config(self, **kv):
-        """tfms3_config_default() + variant td3 (like the FMU) + the given keys."""
-        cfg = self.config_fn()()
+        """tfms3_config_new() + variant td3 (like the FMU) + the given keys."""
+        cfg = self.config_new()
         for k, v in [("variant", "td3")] + list(kv.items()):
-            self.check(self.lib.tfms3_config_set(ctypes.byref(cfg), k.encode(), str(v).encode()), f"set {k}")
+            self.check(self.lib.tfms3_config_set(cfg.h, k.encode(), str(v).encode()), f"set {k}")
         return cfg
 
     def config_get(self, cfg, key):
         buf = ctypes.create_string_buffer(4096)
-        self.check(self.lib.tfms3_config_get(ctypes.byref(cfg), key.encode(), buf, 4096), f"get {key}")
+        self.check(self.lib.tfms3_config_get(cfg.h, key.encode(), buf, 4096), f"get {key}")
         return buf.value.decode()
 
     def agent_new(self, cfg, obs_dim, act_dim, low=-1.0, high=1.0):
         lo = (ctypes.c_double * act_dim)(*([low] * act_dim))
         hi = (ctypes.c_double * act_dim)(*([high] * act_dim))
         a = ctypes.c_void_p()
-        self.check(self.lib.tfms3_agent_new(ctypes.byref(cfg), obs_dim, act_dim, lo, hi, ctypes.byref(a)), "agent_new")
+        self.check(self.lib.tfms3_agent_new(cfg.h, obs_dim, act_dim, lo, hi, ctypes.byref(a)), "agent_new")
         return a
 
     def load(self, path):

@@ -83,8 +83,8 @@ def start_values(fmu):
 
 
 def test_parameter_starts_are_the_library_defaults(tfms3):
-    """The controller's hyperparameter start values must equal tfms3_config_default()."""
-    cfg = tfms3.config_fn()()
+    """The controller's hyperparameter start values must equal tfms3_config_new()'s."""
+    cfg = tfms3.config_new()
     variables = start_values(CONTROLLER)
     keys = ["seed", "start_steps", "batch_size", "policy_delay", "buffer_size", "gamma", "tau", "lr_actor",
             "lr_critic", "policy_noise", "noise_clip", "expl_noise", "hidden_sizes"]

@@ -153,6 +153,11 @@ def test_state_dict_loads_into_torch_sequential(tmp_path):
     except ImportError:
         if not TORCH_VENV_PY.exists():
             pytest.skip(f"torch is not importable here and there is no {TORCH_VENV_PY} (make test-tch makes it)")
+        # The trainer's venv ("min" mode of scripts/setup_libtorch.sh) holds libtorch for
+        # cargo only: there `import torch` fails; make test-tch's "py" mode has it.
+        probe = subprocess.run([str(TORCH_VENV_PY), "-c", "import numpy, torch"], capture_output=True, timeout=300)
+        if probe.returncode != 0:
+            pytest.skip(f"{TORCH_VENV_PY} cannot import torch and numpy (a libtorch-only venv; make test-tch adds them)")
         py = str(TORCH_VENV_PY)
     pkg = Path(tfms3.__file__).resolve().parent.parent
     tfms3._lib.lib()  # loaded, so that library_path() names the file this session tests

@@ -18,11 +18,11 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import json
 import os
 import sys
 import threading
 from ctypes import (
-    CFUNCTYPE,
     POINTER,
     Structure,
     c_bool,
@@ -39,13 +39,11 @@ from ctypes import (
 from pathlib import Path
 from typing import Any, List, Optional, Union
 
+from . import _structs
 from .errors import Error, LibraryError, error_for_status
 
 #: The library version these bindings were written for.
 BINDINGS_VERSION = "0.1.0"
-
-TFMS3_MAX_HIDDEN = 8
-TFMS3_PATH_MAX = 1024
 
 if sys.platform == "darwin":
     _LIB_NAME = "libtfms3.dylib"
@@ -55,166 +53,42 @@ else:
     _LIB_NAME = "libtfms3.so"
 
 
-# ---- C structs (field order and types exactly as in include/tfms3.h) -----------------
+# ---- C types: generated from include/tfms3.h (gen_structs.py writes _structs.py) ------
 
-class Config(Structure):
-    """``struct tfms3_config``."""
-
-    _fields_ = [
-        ("seed", c_uint64),
-        ("start_steps", c_uint64),
-        ("batch_size", c_uint32),
-        ("policy_delay", c_uint32),
-        ("gamma", c_double),
-        ("tau", c_double),
-        ("lr_actor", c_double),
-        ("lr_critic", c_double),
-        ("policy_noise", c_double),
-        ("noise_clip", c_double),
-        ("expl_noise", c_double),
-        ("hidden_sizes", c_uint32 * TFMS3_MAX_HIDDEN),
-        ("num_hidden", c_uint32),
-        ("buffer_size", c_uint64),
-        ("variant", c_uint32),
-        ("surrogate", c_uint32),
-        ("search_start", c_uint64),
-        ("search_period", c_uint64),
-        ("subspace_rank", c_uint32),
-        ("grad_window", c_uint32),
-        ("grad_stride", c_uint32),
-        ("context_size", c_uint32),
-        ("inner_iters", c_uint32),
-        ("candidates", c_uint32),
-        ("trust_radius", c_double),
-        ("sample_sigma", c_double),
-        ("episodes_per_candidate", c_uint32),
-        ("common_seed", c_uint32),
-        ("holdout_episodes", c_uint32),
-        ("accept", c_uint32),
-        ("tabpfn_n_estimators", c_uint32),
-        ("tabpfn_threads", c_uint32),
-        ("tabpfn_model", c_char * TFMS3_PATH_MAX),
-        ("tabpfn_device", c_uint32),
-        ("pfn_n_estimators", c_uint32),
-        ("diag_every", c_uint32),
-        ("diag_pool", c_uint32),
-        ("diag_episodes", c_uint32),
-        ("search_to_replay", c_uint32),
-        ("search_mode", c_uint32),
-        ("stream_window", c_uint64),
-        ("stream_store", c_uint32),
-        ("stream_critic_updates", c_uint32),
-    ]
-
-
-class CStats(Structure):
-    """``struct tfms3_stats``."""
-
-    _fields_ = [
-        ("env_steps", c_uint64),
-        ("search_env_steps", c_uint64),
-        ("episodes", c_uint64),
-        ("updates", c_uint64),
-        ("actor_updates", c_uint64),
-        ("search_rounds", c_uint64),
-        ("last_episode_return", c_double),
-        ("last_episode_length", c_uint64),
-        ("diagnostic_env_steps", c_uint64),
-        ("holdout_env_steps", c_uint64),
-    ]
-
-
-# Callbacks take raw addresses (c_void_p) for the arrays: cheaper than POINTER() objects.
-RESET_FN = CFUNCTYPE(c_int, c_void_p, c_uint64, c_void_p)
-STEP_FN = CFUNCTYPE(c_int, c_void_p, c_void_p, c_void_p, POINTER(c_double), POINTER(c_bool), POINTER(c_bool))
-
-
-class CEnv(Structure):
-    """``struct tfms3_env``."""
-
-    _fields_ = [
-        ("user", c_void_p),
-        ("obs_dim", c_uint32),
-        ("act_dim", c_uint32),
-        ("act_low", POINTER(c_double)),
-        ("act_high", POINTER(c_double)),
-        ("reset", RESET_FN),
-        ("step", STEP_FN),
-    ]
-
-
-class CEpisodeInfo(Structure):
-    """``struct tfms3_episode_info``."""
-
-    _fields_ = [
-        ("env_step", c_uint64),
-        ("episode", c_uint64),
-        ("episode_return", c_double),
-        ("length", c_uint64),
-        ("terminated", c_bool),
-        ("search_env_steps", c_uint64),
-        ("search_rounds", c_uint64),
-    ]
-
-
-EPISODE_FN = CFUNCTYPE(c_int, c_void_p, POINTER(CEpisodeInfo))
-
-
-class CStepInfo(Structure):
-    """``struct tfms3_step_info``."""
-
-    _fields_ = [
-        ("episode_done", c_bool),
-        ("search_due", c_bool),
-        ("env_steps", c_uint64),
-        ("episode_return", c_double),
-        ("episode_length", c_uint64),
-        ("phase", c_uint32),
-        ("round", c_uint64),
-        ("candidate", c_uint32),
-        ("candidates", c_uint32),
-        ("candidate_return", c_double),
-    ]
-
-
-class CSearchResult(Structure):
-    """``struct tfms3_search_result``."""
-
-    _fields_ = [
-        ("base_return", c_double),
-        ("y0", c_double),
-        ("best_return", c_double),
-        ("accepted", c_bool),
-        ("rollouts", c_uint32),
-        ("env_steps", c_uint64),
-        ("holdout_base", c_double),
-        ("holdout_best", c_double),
-        ("rank", c_uint32),
-    ]
-
-
-class AgentHandle(Structure):
-    """Opaque ``struct tfms3_agent``."""
-
+CStats = _structs.tfms3_stats
+CEnv = _structs.tfms3_env
+CEpisodeInfo = _structs.tfms3_episode_info
+CStepInfo = _structs.tfms3_step_info
+CSearchResult = _structs.tfms3_search_result
+RESET_FN = _structs.tfms3_reset_fn
+STEP_FN = _structs.tfms3_step_fn
+EPISODE_FN = _structs.tfms3_episode_fn
+AgentHandle = _structs.tfms3_agent
+TabPFNHandle = _structs.tfms3_tabpfn
 
 AGENT_P = POINTER(AgentHandle)
+TABPFN_P = POINTER(TabPFNHandle)
 _DP = POINTER(c_double)
 _FP = POINTER(c_float)
+
+# A `tfms3_config *` is declared c_void_p: the same declarations then take the handle of this
+# library and the address of the by-value struct of a library from before it (_LegacyConfig).
+_CFG = c_void_p
 
 # name: (restype, argtypes); restype c_int = a tfms3_status.
 _PROTOTYPES = {
     "tfms3_version": (c_char_p, []),
     "tfms3_last_error_message": (c_char_p, []),
     "tfms3_status_name": (c_char_p, [c_int]),
-    "tfms3_config_default": (Config, []),
-    "tfms3_config_set": (c_int, [POINTER(Config), c_char_p, c_char_p]),
-    "tfms3_config_get": (c_int, [POINTER(Config), c_char_p, POINTER(c_char), c_size_t]),
-    "tfms3_config_to_json": (c_int, [POINTER(Config), POINTER(c_char), c_size_t, POINTER(c_size_t)]),
-    "tfms3_config_validate": (c_int, [POINTER(Config)]),
-    "tfms3_memory_bytes": (c_int, [POINTER(Config), c_uint32, c_uint32, POINTER(c_uint64)]),
-    "tfms3_agent_new": (c_int, [POINTER(Config), c_uint32, c_uint32, _DP, _DP, POINTER(AGENT_P)]),
+    "tfms3_config_set": (c_int, [_CFG, c_char_p, c_char_p]),
+    "tfms3_config_get": (c_int, [_CFG, c_char_p, POINTER(c_char), c_size_t]),
+    "tfms3_config_to_json": (c_int, [_CFG, POINTER(c_char), c_size_t, POINTER(c_size_t)]),
+    "tfms3_config_validate": (c_int, [_CFG]),
+    "tfms3_memory_bytes": (c_int, [_CFG, c_uint32, c_uint32, POINTER(c_uint64)]),
+    "tfms3_agent_new": (c_int, [_CFG, c_uint32, c_uint32, _DP, _DP, POINTER(AGENT_P)]),
     "tfms3_agent_free": (None, [AGENT_P]),
-    "tfms3_agent_config": (c_int, [AGENT_P, POINTER(Config)]),
+    # tfms3_config ** (a new handle), or tfms3_config * (the struct to fill) before the handle.
+    "tfms3_agent_config": (c_int, [AGENT_P, c_void_p]),
     "tfms3_agent_stats": (c_int, [AGENT_P, POINTER(CStats)]),
     "tfms3_agent_dims": (c_int, [AGENT_P, POINTER(c_uint32), POINTER(c_uint32), POINTER(c_double), POINTER(c_double)]),
     "tfms3_train": (c_int, [AGENT_P, POINTER(CEnv), c_uint64, EPISODE_FN, c_void_p]),
@@ -234,15 +108,25 @@ _PROTOTYPES = {
 }
 
 
-class TabPFNHandle(Structure):
-    """Opaque ``struct tfms3_tabpfn``."""
+class _LegacyConfig(Structure):
+    """The ``struct tfms3_config`` that a library from before the config handle returns by
+    value (``tfms3_config_default``). Nothing here reads it: it only goes back by address to
+    the by-name functions, so no field is mirrored. Those structs were at most 1288 bytes;
+    8 KiB holds any of them (a larger buffer than the callee's struct is harmless)."""
+
+    _fields_ = [("_opaque", c_uint64 * 1024)]
 
 
-TABPFN_P = POINTER(TabPFNHandle)
-
-# Entry points newer than the library a running experiment driver may still load: they are
-# bound when present, and only their users fail (with a clear error) when they are not.
+# Entry points newer than the library a running experiment driver may still load (the grids
+# freeze a copy of the library they started with, the bindings come from the checkout): they
+# are bound when present, and only their users fail (with a clear error) when they are not.
 _OPTIONAL_PROTOTYPES = {
+    "tfms3_config_new": (c_int, [POINTER(c_void_p)]),
+    "tfms3_config_clone": (c_int, [_CFG, POINTER(c_void_p)]),
+    "tfms3_config_free": (None, [_CFG]),
+    "tfms3_struct_layouts": (c_int, [POINTER(c_char), c_size_t, POINTER(c_size_t)]),
+    # Only in a library from before the config handle.
+    "tfms3_config_default": (_LegacyConfig, []),
     "tfms3_tabpfn_new": (c_int, [c_char_p, c_size_t, c_uint64, POINTER(TABPFN_P)]),
     "tfms3_tabpfn_free": (None, [TABPFN_P]),
     "tfms3_tabpfn_set": (c_int, [TABPFN_P, c_char_p, c_char_p]),
@@ -251,6 +135,63 @@ _OPTIONAL_PROTOTYPES = {
     "tfms3_tabpfn_predict_full": (c_int, [TABPFN_P, _DP, c_size_t, c_size_t, _DP, _DP, _DP]),
     "tfms3_tabpfn_n_features": (c_int, [TABPFN_P, POINTER(c_size_t)]),
 }
+
+
+class Config:
+    """A ``tfms3_config`` of the loaded library, changed and read by key name only; freed
+    with this object. Pass it where the C API takes a ``tfms3_config *`` (ctypes uses
+    ``_as_parameter_``).
+
+    Args:
+        agent: a ``tfms3_agent *``: the agent's configuration as used
+            (``tfms3_agent_config``); ``None``: the defaults (``tfms3_config_new``).
+    """
+
+    def __init__(self, agent: Any = None) -> None:
+        L = lib()
+        self._L = L
+        self._h: Optional[c_void_p] = None
+        if getattr(L, "tfms3_config_new", None) is not None:
+            h = c_void_p()
+            if agent is None:
+                check(L.tfms3_config_new(ctypes.byref(h)))
+            else:
+                check(L.tfms3_agent_config(agent, ctypes.byref(h)))
+            self._h = h
+            self._as_parameter_: Any = h
+        else:
+            blob = L.tfms3_config_default() if agent is None else _LegacyConfig()
+            if agent is not None:
+                check(L.tfms3_agent_config(agent, ctypes.byref(blob)))
+            self._blob = blob
+            self._as_parameter_ = ctypes.addressof(blob)
+
+    def set(self, key: str, text: str) -> None:
+        """``tfms3_config_set``: raises the library's error (naming the key) on a bad one."""
+        check(self._L.tfms3_config_set(self, key.encode(), text.encode()))
+
+    def get(self, key: str) -> str:
+        """``tfms3_config_get``: the key's value as text."""
+        buf = ctypes.create_string_buffer(4096)
+        check(self._L.tfms3_config_get(self, key.encode(), buf, len(buf)))
+        return buf.value.decode()
+
+    def to_json(self) -> str:
+        """``tfms3_config_to_json``."""
+        needed = c_size_t(0)
+        check(self._L.tfms3_config_to_json(self, None, 0, ctypes.byref(needed)))
+        buf = ctypes.create_string_buffer(needed.value)
+        check(self._L.tfms3_config_to_json(self, buf, len(buf), ctypes.byref(needed)))
+        return buf.value.decode()
+
+    def validate(self) -> None:
+        """``tfms3_config_validate``: the rules across keys."""
+        check(self._L.tfms3_config_validate(self))
+
+    def __del__(self) -> None:
+        h, self._h = self._h, None
+        if h is not None and h.value is not None:
+            self._L.tfms3_config_free(h)
 
 
 # ---- finding and loading --------------------------------------------------------------
@@ -336,30 +277,48 @@ def has(name: str) -> bool:
     return getattr(lib(), name, None) is not None
 
 
+def layout_differences(reported: dict) -> List[str]:
+    """How the structs of _structs.py (generated from include/tfms3.h) differ from the layouts
+    a library reports (``tfms3_struct_layouts``): size, alignment and each field's offset.
+    Structs only the library has are not differences (a minor release may add some)."""
+    out = []
+    for name in _structs.STRUCTS:
+        cls = getattr(_structs, name)
+        r = reported.get(name)
+        if r is None:
+            out.append(f"the library has no struct {name}")
+            continue
+        if r.get("size") != ctypes.sizeof(cls) or r.get("align") != ctypes.alignment(cls):
+            out.append(f"{name} is {r.get('size')} bytes aligned to {r.get('align')} in the library, "
+                       f"{ctypes.sizeof(cls)} aligned to {ctypes.alignment(cls)} here")
+        ours = {f[0]: getattr(cls, f[0]).offset for f in cls._fields_}
+        if r.get("offsets") != ours:
+            out.append(f"{name}'s fields and offsets are {r.get('offsets')} in the library, {ours} here")
+    return out
+
+
 def _check_layout(lib: ctypes.CDLL) -> None:
-    """Compare a few struct fields with the library's by-name getter: catches a header
-    that changed without these bindings following."""
-    cfg = lib.tfms3_config_default()
-    cfg.seed = 123456789
-    cfg.tabpfn_n_estimators = 77
-    cfg.trust_radius = 0.125
-    cfg.tabpfn_device = 3  # TFMS3_DEVICE_CUDA0 + 2
-    cfg.diag_episodes = 7
-    cfg.search_to_replay = 1
-    cfg.stream_window = 12345
-    cfg.stream_critic_updates = 1  # the last field, so a size change shows
-    buf = ctypes.create_string_buffer(64)
-    for key, want in (("seed", "123456789"), ("tabpfn_n_estimators", "77"), ("trust_radius", "0.125"),
-                      ("tabpfn_device", "cuda:2"), ("diag_episodes", "7"),
-                      ("search_to_replay", "true"), ("stream_window", "12345"),
-                      ("stream_critic_updates", "true")):
-        if lib.tfms3_config_get(ctypes.byref(cfg), key.encode(), buf, len(buf)) != 0:
-            raise LibraryError(f"{lib._name}: tfms3_config_get('{key}') failed")
-        if buf.value.decode() != want:
-            raise LibraryError(
-                f"{lib._name}: struct tfms3_config layout differs from the Python bindings "
-                f"('{key}' reads back as {buf.value.decode()!r}, not {want!r})"
-            )
+    """The second line of defence behind the generated structs: `make check-header` keeps
+    _structs.py equal to include/tfms3.h, this compares it with the loaded library, which
+    may have been built from another header of the same version (a grid's frozen copy, a
+    stale build). A library older than ``tfms3_struct_layouts`` is not checked."""
+    fn = getattr(lib, "tfms3_struct_layouts", None)
+    if fn is None:
+        return
+    need = c_size_t(0)
+    buf = None
+    if fn(None, 0, ctypes.byref(need)) == 0:
+        buf = ctypes.create_string_buffer(need.value)
+        if fn(buf, len(buf), None) != 0:
+            buf = None
+    if buf is None:
+        raise LibraryError(f"{lib._name}: tfms3_struct_layouts failed")
+    diff = layout_differences(json.loads(buf.value.decode()))
+    if diff:
+        raise LibraryError(
+            f"{lib._name}: its structs differ from these bindings' (generated from include/tfms3.h): "
+            + "; ".join(diff) + ". Rebuild the library or use the bindings of its checkout"
+        )
 
 
 _lock = threading.Lock()

@@ -129,25 +129,19 @@ def config_text(key: str, value: Any) -> str:
 
 
 def _make_config(seed: int, config: Dict[str, Any]) -> _lib.Config:
-    L = _lib.lib()
-    cfg = L.tfms3_config_default()
+    cfg = _lib.Config()
     for key, value in [("seed", seed), *config.items()]:
-        _lib.check(L.tfms3_config_set(byref(cfg), key.encode(), config_text(key, value).encode()))
+        cfg.set(key, config_text(key, value))
     return cfg
 
 
 def _config_json(cfg: _lib.Config) -> Dict[str, Any]:
-    L = _lib.lib()
-    needed = c_size_t(0)
-    _lib.check(L.tfms3_config_to_json(byref(cfg), None, 0, byref(needed)))
-    buf = ctypes.create_string_buffer(needed.value)
-    _lib.check(L.tfms3_config_to_json(byref(cfg), buf, len(buf), byref(needed)))
-    return json.loads(buf.value.decode())
+    return json.loads(cfg.to_json())
 
 
 def default_config() -> Dict[str, Any]:
-    """Every hyperparameter with its default value (``tfms3_config_default``)."""
-    return _config_json(_lib.lib().tfms3_config_default())
+    """Every hyperparameter with its default value (``tfms3_config_new``)."""
+    return _config_json(_lib.Config())
 
 
 def memory_bytes(obs_dim: int, act_dim: int, seed: int = 0, **config: Any) -> int:
@@ -156,7 +150,7 @@ def memory_bytes(obs_dim: int, act_dim: int, seed: int = 0, **config: Any) -> in
     configuration that needs more than the process may use."""
     cfg = _make_config(int(seed), config)
     out = ctypes.c_uint64(0)
-    _lib.check(_lib.lib().tfms3_memory_bytes(byref(cfg), int(obs_dim), int(act_dim), byref(out)))
+    _lib.check(_lib.lib().tfms3_memory_bytes(cfg, int(obs_dim), int(act_dim), byref(out)))
     return int(out.value)
 
 
@@ -232,7 +226,7 @@ class Agent:
             raise NonFiniteError("action bounds must be finite")
         cfg = _make_config(int(seed), config)
         h = _lib.AGENT_P()
-        _lib.check(L.tfms3_agent_new(byref(cfg), int(obs_dim), n, _dp(low), _dp(high), byref(h)))
+        _lib.check(L.tfms3_agent_new(cfg, int(obs_dim), n, _dp(low), _dp(high), byref(h)))
         self._init(h, int(obs_dim), n, low.copy(), high.copy())
 
     def _init(self, h: Any, obs_dim: int, act_dim: int,
@@ -487,9 +481,7 @@ class Agent:
     @property
     def config(self) -> Dict[str, Any]:
         """Every hyperparameter as used (``tfms3_config_to_json`` of ``tfms3_agent_config``)."""
-        cfg = _lib.Config()
-        _lib.check(self._L.tfms3_agent_config(self._h(), byref(cfg)))
-        return _config_json(cfg)
+        return _config_json(_lib.Config(agent=self._h()))
 
     @property
     def surrogate_weights(self) -> Optional[Dict[str, Any]]:

@@ -132,8 +132,8 @@ class CallbackEnv:
             self.error = e
             return 1
 
-    def _step(self, _user: Any, action: int, obs_out: int, reward_out: Any,
-              terminated_out: Any, truncated_out: Any) -> int:
+    def _step(self, _user: Any, action: int, obs_out: int, reward_out: int,
+              terminated_out: int, truncated_out: int) -> int:
         try:
             a = np.frombuffer(self._act_type.from_address(action), dtype=np.float64).copy()
             out = self.step(a)
@@ -144,9 +144,9 @@ class CallbackEnv:
                 )
             obs, reward, terminated, truncated = out
             self._write_obs(obs, obs_out, "observation from step()")
-            reward_out[0] = float(reward)
-            terminated_out[0] = bool(terminated)
-            truncated_out[0] = bool(truncated)
+            ctypes.c_double.from_address(reward_out).value = float(reward)
+            ctypes.c_bool.from_address(terminated_out).value = bool(terminated)
+            ctypes.c_bool.from_address(truncated_out).value = bool(truncated)
             return 0
         except BaseException as e:  # noqa: BLE001
             self.error = e

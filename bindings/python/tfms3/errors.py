@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from typing import Dict, Optional, Type
 
+from . import _structs as _h
+
 __all__ = [
     "Error",
     "LibraryError",
@@ -62,25 +64,25 @@ class LibraryError(Error):
 class NullPointerError(Error):
     """A required pointer was NULL (TFMS3_NULL_POINTER)."""
 
-    STATUS, STATUS_NAME = 1, "TFMS3_NULL_POINTER"
+    STATUS, STATUS_NAME = _h.TFMS3_NULL_POINTER, "TFMS3_NULL_POINTER"
 
 
 class InvalidArgumentError(Error, ValueError):
     """An argument or configuration value is out of range, or a key is unknown."""
 
-    STATUS, STATUS_NAME = 2, "TFMS3_INVALID_ARGUMENT"
+    STATUS, STATUS_NAME = _h.TFMS3_INVALID_ARGUMENT, "TFMS3_INVALID_ARGUMENT"
 
 
 class DimensionMismatchError(Error, ValueError):
     """An array length does not match the agent or the environment."""
 
-    STATUS, STATUS_NAME = 3, "TFMS3_DIMENSION_MISMATCH"
+    STATUS, STATUS_NAME = _h.TFMS3_DIMENSION_MISMATCH, "TFMS3_DIMENSION_MISMATCH"
 
 
 class NonFiniteError(Error, ValueError):
     """An observation, reward, action bound or return was NaN or infinite."""
 
-    STATUS, STATUS_NAME = 4, "TFMS3_NON_FINITE"
+    STATUS, STATUS_NAME = _h.TFMS3_NON_FINITE, "TFMS3_NON_FINITE"
 
 
 class CallbackFailedError(Error):
@@ -91,7 +93,7 @@ class CallbackFailedError(Error):
     :attr:`original` attribute.
     """
 
-    STATUS, STATUS_NAME = 5, "TFMS3_CALLBACK_FAILED"
+    STATUS, STATUS_NAME = _h.TFMS3_CALLBACK_FAILED, "TFMS3_CALLBACK_FAILED"
 
     def __init__(self, message: str, status: Optional[int] = None,
                  original: Optional[BaseException] = None) -> None:
@@ -102,31 +104,31 @@ class CallbackFailedError(Error):
 class IoError(Error):
     """A file could not be read or written."""
 
-    STATUS, STATUS_NAME = 6, "TFMS3_IO_ERROR"
+    STATUS, STATUS_NAME = _h.TFMS3_IO_ERROR, "TFMS3_IO_ERROR"
 
 
 class CorruptFileError(Error):
     """A file is corrupt, truncated, of the wrong version or hostile."""
 
-    STATUS, STATUS_NAME = 7, "TFMS3_CORRUPT_FILE"
+    STATUS, STATUS_NAME = _h.TFMS3_CORRUPT_FILE, "TFMS3_CORRUPT_FILE"
 
 
 class InvalidStateError(Error):
     """The call is not valid in the agent's current state."""
 
-    STATUS, STATUS_NAME = 8, "TFMS3_INVALID_STATE"
+    STATUS, STATUS_NAME = _h.TFMS3_INVALID_STATE, "TFMS3_INVALID_STATE"
 
 
 class NotFoundError(Error):
     """A file (checkpoint, TabPFN model) was not found."""
 
-    STATUS, STATUS_NAME = 9, "TFMS3_NOT_FOUND"
+    STATUS, STATUS_NAME = _h.TFMS3_NOT_FOUND, "TFMS3_NOT_FOUND"
 
 
 class PanicError(Error):
     """A Rust panic was caught at the C boundary (a bug in tfms3; please report it)."""
 
-    STATUS, STATUS_NAME = 10, "TFMS3_PANIC"
+    STATUS, STATUS_NAME = _h.TFMS3_PANIC, "TFMS3_PANIC"
 
 
 class StoppedError(Error):
@@ -135,14 +137,14 @@ class StoppedError(Error):
     Named so that it does not shadow Python's built-in ``InterruptedError``.
     """
 
-    STATUS, STATUS_NAME = 11, "TFMS3_INTERRUPTED"
+    STATUS, STATUS_NAME = _h.TFMS3_INTERRUPTED, "TFMS3_INTERRUPTED"
 
 
 class BusyError(Error):
     """The agent is already in a call: re-entered from one of its own callbacks (the
     library refuses it and changes nothing), or :meth:`Agent.close` while a call runs."""
 
-    STATUS, STATUS_NAME = 12, "TFMS3_BUSY"
+    STATUS, STATUS_NAME = _h.TFMS3_BUSY, "TFMS3_BUSY"
 
 
 _BY_STATUS: Dict[int, Type[Error]] = {

@@ -165,16 +165,14 @@ def _check_config(sets: Dict[str, str], where: str) -> None:
     from .. import _lib
     from ..errors import Error as TFMS3Error
 
-    L = _lib.lib()
-    cfg = L.tfms3_config_default()
-    import ctypes
-
+    cfg = _lib.Config()
     for k, v in sets.items():
-        st = L.tfms3_config_set(ctypes.byref(cfg), k.encode(), v.encode())
-        if st != 0:
-            raise SpecError(f"{where}: {k} = {v!r}: {_lib.last_error() or 'rejected by tfms3_config_set'}")
+        try:
+            cfg.set(k, v)
+        except TFMS3Error:
+            raise SpecError(f"{where}: {k} = {v!r}: {_lib.last_error() or 'rejected by tfms3_config_set'}") from None
     try:
-        _lib.check(L.tfms3_config_validate(ctypes.byref(cfg)))
+        cfg.validate()
     except TFMS3Error as e:
         raise SpecError(f"{where}: {e}") from None
 
