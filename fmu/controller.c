@@ -152,12 +152,12 @@ static int check_dims(fmu_instance *c, tfms3_agent *a, const char *path) {
 static void write_outputs(fmu_instance *c, ctrl *m, const double *act, double seq) {
     for (int j = 0; j < FMU_ACT_DIM; j++) c->r[FMU_VR_ACTION + j] = act[j];
     c->r[FMU_VR_ACT_SEQ] = seq;
-    c->r[FMU_VR_TRAINING] = m->st.training ? 1.0 : 0.0;
+    c->i[FMU_VR_TRAINING] = m->st.training ? 1 : 0; /* Boolean */
     tfms3_stats stats;
     if (m->agent && tfms3_agent_stats(m->agent, &stats) == TFMS3_OK) c->r[FMU_VR_ENV_STEPS] = (double)stats.env_steps;
     c->r[FMU_VR_EPISODES] = m->st.episodes;
     c->r[FMU_VR_LAST_EPISODE_RETURN] = m->st.last_return;
-    c->r[FMU_VR_SEARCH_PHASE] = m->st.phase == TFMS3_PHASE_CANDIDATE ? 1.0 : 0.0;
+    c->i[FMU_VR_SEARCH_PHASE] = m->st.phase == TFMS3_PHASE_CANDIDATE ? 1 : 0; /* Boolean */
     c->r[FMU_VR_SEARCH_ROUND] = (double)m->st.round;
     c->r[FMU_VR_SEARCH_CANDIDATE] = (double)m->st.candidate;
     if (m->agent && tfms3_agent_stats(m->agent, &stats) == TFMS3_OK) c->r[FMU_VR_SEARCH_ROUNDS] = (double)stats.search_rounds;
@@ -172,14 +172,10 @@ fmi2Status model_init(fmu_instance *c) {
     }
     c->model = m;
     m->st.mode = c->i[FMU_VR_MODE];
-    m->st.sync = c->i[FMU_VR_SYNC];
+    m->st.sync = c->i[FMU_VR_SYNC] ? 1 : 0; /* Boolean: fmi2SetBoolean stores 0 or 1 */
     m->st.train_steps = c->i[FMU_VR_TRAIN_STEPS];
     if (m->st.mode != 0 && m->st.mode != 1) {
         fmu_log(c, fmi2Error, "parameter 'mode' = %d: must be 0 (train) or 1 (act)", m->st.mode);
-        return fmi2Error;
-    }
-    if (m->st.sync != 0 && m->st.sync != 1) {
-        fmu_log(c, fmi2Error, "parameter 'sync' = %d: must be 0 or 1", m->st.sync);
         return fmi2Error;
     }
     if (m->st.train_steps < 0) {
@@ -274,7 +270,7 @@ fmi2Status model_step(fmu_instance *c, double t, double h) {
     double obs[FMU_OBS_DIM], act[FMU_ACT_DIM] = {0};
     for (int i = 0; i < FMU_OBS_DIM; i++) obs[i] = c->r[FMU_VR_OBS + i];
     double reward = c->r[FMU_VR_REWARD];
-    bool term = c->r[FMU_VR_TERMINATED] > 0.5, trunc = c->r[FMU_VR_TRUNCATED] > 0.5;
+    bool term = c->i[FMU_VR_TERMINATED] != 0, trunc = c->i[FMU_VR_TRUNCATED] != 0; /* Booleans */
     if (m->st.training) {
         tfms3_step_info info;
         tfms3_status s;

@@ -8,9 +8,11 @@ The package holds SystemStructure.ssd at its root and both FMUs under resources/
 system wires plant.obs[i], reward, terminated, truncated, obs_seq -> controller inputs of the
 same names and controller.action[j], act_seq -> plant inputs; every other output of both
 components (episode returns, counters) gets a connector too, so that
-fmpy.ssp.simulation.simulate_ssp records it. All connectors are Real (FMPy's SSP master
-connects Real connectors). Sizes are checked: the controller's obs/action counts must equal
-the plant's. Simulate with fmpy.ssp.simulation.simulate_ssp(path, stop_time, step_size):
+fmpy.ssp.simulation.simulate_ssp records it. Connectors have the variables' types: Real, and
+Boolean for the flags (terminated, truncated, training, ...; FMPy's SSP master gets and sets
+them with fmi2GetBoolean / fmi2SetBoolean, its connectors start at 0.0 = false). Sizes and
+types are checked: the controller's obs/action counts must equal the plant's, and both ends
+of a connection must have the same type. Simulate with fmpy.ssp.simulation.simulate_ssp(path, stop_time, step_size):
 with the obs_seq/act_seq handshake one environment step takes two communication steps.
 """
 import argparse
@@ -18,6 +20,9 @@ import sys
 import xml.etree.ElementTree as ET
 import zipfile
 from xml.sax.saxutils import quoteattr
+
+
+CONNECTOR_TYPES = ("Real", "Boolean")
 
 
 def read_variables(fmu):
@@ -37,8 +42,10 @@ def build_ssd(plant_name, plant_src, pvars, ctrl_name, ctrl_src, cvars, system="
     cin = {n for n, c, _ in cvars if c == "input"}
     cout = {n for n, c, _ in cvars if c == "output"}
     for n, c, t in pvars + cvars:
-        if t != "Real":
-            raise SystemExit(f"variable {n} is {t}: FMPy's SSP master connects Real connectors only")
+        if t not in CONNECTOR_TYPES:
+            raise SystemExit(f"variable {n} is {t}: only Real and Boolean connectors are written")
+    ptype = {n: t for n, _, t in pvars}
+    ctype = {n: t for n, _, t in cvars}
     conns = []
     for n in sorted(cin):  # controller inputs come from plant outputs of the same name
         if n not in pout:
@@ -48,10 +55,14 @@ def build_ssd(plant_name, plant_src, pvars, ctrl_name, ctrl_src, cvars, system="
         if n not in cout:
             raise SystemExit(f"plant input {n} has no controller output (action sizes differ?)")
         conns.append((ctrl_name, n, plant_name, n))
+    for _, n, _, _ in conns:
+        if ptype[n] != ctype[n]:
+            raise SystemExit(f"{n} is {ptype[n]} in the plant but {ctype[n]} in the controller (FMUs of "
+                             "different tfms3 versions?)")
 
     def connectors(vars_):
-        return "\n".join(f'          <ssd:Connector name={quoteattr(n)} kind="{c}"><ssc:Real/></ssd:Connector>'
-                         for n, c, _ in vars_)
+        return "\n".join(f'          <ssd:Connector name={quoteattr(n)} kind="{c}"><ssc:{t}/></ssd:Connector>'
+                         for n, c, t in vars_)
 
     lines = ['<?xml version="1.0" encoding="UTF-8"?>',
              '<ssd:SystemStructureDescription xmlns:ssc="http://ssp-standard.org/SSP1/SystemStructureCommon"',

@@ -1,10 +1,10 @@
 /*
  * plant.c: an environment (plant_env.h) as a self-resetting FMI 2.0 Co-Simulation FMU.
  *
- * Outputs the observation, the reward and the terminated/truncated flags (Real 0/1) of the
+ * Outputs the observation, the reward and the terminated/truncated flags (Booleans) of the
  * last step, and obs_seq, the sequence number of the observation (1 = the reset observation
- * published at initialization). One env step is taken per doStep when sync = 0; with
- * sync = 1 (default) only when the controller's act_seq input equals obs_seq, i.e. when the
+ * published at initialization). One env step is taken per doStep when sync = false; with
+ * sync = true (default) only when the controller's act_seq input equals obs_seq, i.e. when the
  * action answers the current observation (see fmu/README.md). The step after a flagged
  * observation resets the env (the action is ignored) and publishes the reset observation
  * with reward 0 and both flags 0.
@@ -28,8 +28,8 @@ typedef struct plant {
 static void publish(fmu_instance *c, plant *m, const double *obs, double reward, bool term, bool trunc) {
     for (int i = 0; i < FMU_OBS_DIM; i++) c->r[FMU_VR_OBS + i] = obs[i];
     c->r[FMU_VR_REWARD] = reward;
-    c->r[FMU_VR_TERMINATED] = term ? 1.0 : 0.0;
-    c->r[FMU_VR_TRUNCATED] = trunc ? 1.0 : 0.0;
+    c->i[FMU_VR_TERMINATED] = term ? 1 : 0; /* Booleans live in i[] */
+    c->i[FMU_VR_TRUNCATED] = trunc ? 1 : 0;
     c->r[FMU_VR_OBS_SEQ] = m->seq;
 }
 
@@ -46,11 +46,7 @@ fmi2Status model_init(fmu_instance *c) {
         return fmi2Error;
     }
     c->model = m;
-    m->sync = c->i[FMU_VR_SYNC];
-    if (m->sync != 0 && m->sync != 1) {
-        fmu_log(c, fmi2Error, "parameter 'sync' = %d: must be 0 or 1", m->sync);
-        return fmi2Error;
-    }
+    m->sync = c->i[FMU_VR_SYNC] ? 1 : 0; /* Boolean */
     if (c->i[FMU_VR_SEED] < 0) {
         fmu_log(c, fmi2Error, "parameter 'seed' = %d: must be >= 0", c->i[FMU_VR_SEED]);
         return fmi2Error;

@@ -5,8 +5,9 @@
 #   make fmu        $(BUILD)/fmu/TFMS3Controller.fmu (OBS_DIM x ACT_DIM, bounds ACT_LOW/ACT_HIGH),
 #                   $(BUILD)/fmu/HalfCheetah.fmu (MuJoCo plant), $(BUILD)/fmu/PointMass.fmu
 #                   (make fmu FMU_MUJOCO_PLANTS="HalfCheetah Ant Humanoid" for more plants)
-#   make test-fmu   pytest tests/fmu (FMPy: validate, act-mode reproduction, bad parameters,
-#                   FMU states, SSP closed loops)
+#   make test-fmu   pytest tests/fmu (FMPy: validate, units/date/Booleans, act-mode reproduction,
+#                   bad parameters, FMU states, SSP closed loops, compiling from sources/ with
+#                   FMPy's CMake build: needs cmake and a C compiler)
 #   make test-fmu-asan  the same with the FMUs' C code under AddressSanitizer + UBSan
 #                   (built in $(BUILD)/asan/fmu; the sanitizer runtimes are preloaded into Python)
 #
@@ -44,6 +45,16 @@ FMU_CFLAGS ?= -std=c11 -O2 -g -fPIC -Wall -Wextra -Wshadow
 FMU_LDFLAGS := -shared -Wl,-S -Wl,--version-script=$(FMU_SRC)/exports.map -Wl,--gc-sections -Wl,-z,defs
 FMU_COMMON := $(FMU_SRC)/fmu_common.c $(FMU_SRC)/fmu_common.h $(FMU_SRC)/exports.map
 ENVS_C := $(ENVS_DIR)/gym_env.c $(ENVS_DIR)/half_cheetah.c $(ENVS_DIR)/ant.c $(ENVS_DIR)/humanoid.c
+# What each FMU ships in sources/ (FMI 2.0 source code; gen_fmu.py's SOURCES lists the same
+# files in <SourceFiles> and pack refuses a stage that lacks one). The generated fmu_model.h is
+# added by pack.
+FMU_SOURCES_CTRL := $(FMU_SRC)/controller.c $(FMU_SRC)/fmu_common.c $(FMU_SRC)/fmu_common.h include/tfms3.h
+FMU_SOURCES_MUJOCO := $(FMU_SRC)/plant.c $(FMU_SRC)/plant_mujoco.c $(FMU_SRC)/fmu_common.c $(FMU_SRC)/fmu_common.h \
+  $(FMU_SRC)/plant_env.h $(ENVS_C) $(ENVS_DIR)/gym_env.h include/tfms3.h
+FMU_SOURCES_PM := $(FMU_SRC)/plant.c $(FMU_SRC)/plant_point_mass.c $(FMU_SRC)/fmu_common.c $(FMU_SRC)/fmu_common.h \
+  $(FMU_SRC)/plant_env.h envs/point_mass.h include/tfms3.h
+# Version of generationTool (gen_fmu.py reads it from Cargo.toml).
+FMU_DESCRIBE_DEPS := $(FMU_SRC)/gen_fmu.py Cargo.toml
 , := ,
 CTRL_ARGS = --obs-dim $(OBS_DIM) --act-dim $(ACT_DIM) --low=$(ACT_LOW) --high=$(ACT_HIGH) $(foreach s,$(FMU_STARTS),--start $(s))
 # Test variants (independent of OBS_DIM/ACT_DIM/CHECKPOINT/FMU_STARTS): HalfCheetah sizes with
@@ -74,12 +85,13 @@ $(FMU_BUILD)/.controller.args: FORCE_FMU_ARGS
 
 # $(call fmu_controller,stage-name,out.fmu,NAME-OF-ARGS-VARIABLE,checkpoint,args-file)
 define fmu_controller
-$(FMU_STAGE)/$(1)/modelDescription.xml: $(FMU_SRC)/gen_fmu.py $(5) | fmu-check-deps
+$(FMU_STAGE)/$(1)/modelDescription.xml: $(FMU_DESCRIBE_DEPS) $(5) | fmu-check-deps
 	$(FMU_PY) $(FMU_SRC)/gen_fmu.py describe --kind controller $$($(3)) --out-dir $(FMU_STAGE)/$(1)
 $(FMU_STAGE)/$(1)/binaries/linux64/TFMS3Controller.so: $(FMU_STAGE)/$(1)/modelDescription.xml $(FMU_SRC)/controller.c $(FMU_COMMON) include/tfms3.h $(STATICLIB)
 	@mkdir -p $$(@D)
 	$(CC) $(FMU_CFLAGS) -I$(FMU_STAGE)/$(1) -I$(FMU_SRC) -I$(FMI_INCLUDE) -Iinclude $(FMU_SRC)/controller.c $(FMU_SRC)/fmu_common.c \
 	  $(FMU_LDFLAGS) $(STATICLIB) $(NATIVE_LIBS) -o $$@
+	cp $(FMU_SOURCES_CTRL) $(FMU_STAGE)/$(1)/sources/
 $(2): $(FMU_STAGE)/$(1)/binaries/linux64/TFMS3Controller.so $(4)
 	$(FMU_PY) $(FMU_SRC)/gen_fmu.py pack --dir $(FMU_STAGE)/$(1) --out $$@ $(if $(4),--checkpoint $(4))
 endef
@@ -92,12 +104,13 @@ $(eval $(call fmu_controller,TFMS3Controller_test,$(FMU_BUILD)/test/TFMS3Control
 # --- plants ----------------------------------------------------------------------------------
 # $(call fmu_mujoco_plant,ModelId,Gymnasium-id,asset.xml)
 define fmu_mujoco_plant
-$(FMU_STAGE)/$(1)/modelDescription.xml: $(FMU_SRC)/gen_fmu.py | fmu-check-deps
+$(FMU_STAGE)/$(1)/modelDescription.xml: $(FMU_DESCRIBE_DEPS) | fmu-check-deps
 	$(FMU_PY) $(FMU_SRC)/gen_fmu.py describe --kind mujoco --task $(2) --out-dir $$(@D)
-$(FMU_STAGE)/$(1)/binaries/linux64/$(1).so: $(FMU_STAGE)/$(1)/modelDescription.xml $(FMU_SRC)/plant.c $(FMU_SRC)/plant_mujoco.c $(FMU_SRC)/plant_env.h $(FMU_COMMON) $(ENVS_C) $(ENVS_DIR)/gym_env.h
+$(FMU_STAGE)/$(1)/binaries/linux64/$(1).so: $(FMU_STAGE)/$(1)/modelDescription.xml $(FMU_SRC)/plant.c $(FMU_SRC)/plant_mujoco.c $(FMU_SRC)/plant_env.h $(FMU_COMMON) $(ENVS_C) $(ENVS_DIR)/gym_env.h include/tfms3.h
 	@mkdir -p $$(@D)
 	$(CC) $(FMU_CFLAGS) -D_POSIX_C_SOURCE=200809L $(FMU_MUJOCO_CFLAGS) -I$(FMU_STAGE)/$(1) -I$(FMU_SRC) -I$(FMI_INCLUDE) -I$(ENVS_DIR) \
 	  $(FMU_SRC)/plant.c $(FMU_SRC)/plant_mujoco.c $(FMU_SRC)/fmu_common.c $(ENVS_C) $(FMU_LDFLAGS) $(FMU_MUJOCO_LIBS) -lm -o $$@
+	cp $(FMU_SOURCES_MUJOCO) $(FMU_STAGE)/$(1)/sources/
 $(FMU_BUILD)/$(1).fmu: $(FMU_STAGE)/$(1)/binaries/linux64/$(1).so
 	@test -f "$(FMU_ASSET_DIR)/$(3)" || { echo "$(3) not found in '$(FMU_ASSET_DIR)': run scripts/setup.sh or set FMU_ASSET_DIR"; exit 1; }
 	$(FMU_PY) $(FMU_SRC)/gen_fmu.py pack --dir $(FMU_STAGE)/$(1) --out $$@ --resource $(FMU_ASSET_DIR)/$(3)=$(3)
@@ -106,20 +119,24 @@ $(eval $(call fmu_mujoco_plant,HalfCheetah,HalfCheetah-v5,half_cheetah.xml))
 $(eval $(call fmu_mujoco_plant,Ant,Ant-v5,ant.xml))
 $(eval $(call fmu_mujoco_plant,Humanoid,Humanoid-v5,humanoid.xml))
 
-$(FMU_STAGE)/PointMass/modelDescription.xml: $(FMU_SRC)/gen_fmu.py | fmu-check-deps
+$(FMU_STAGE)/PointMass/modelDescription.xml: $(FMU_DESCRIBE_DEPS) | fmu-check-deps
 	$(FMU_PY) $(FMU_SRC)/gen_fmu.py describe --kind point_mass --out-dir $(@D)
-$(FMU_STAGE)/PointMass/binaries/linux64/PointMass.so: $(FMU_STAGE)/PointMass/modelDescription.xml $(FMU_SRC)/plant.c $(FMU_SRC)/plant_point_mass.c $(FMU_SRC)/plant_env.h $(FMU_COMMON) envs/point_mass.h
+$(FMU_STAGE)/PointMass/binaries/linux64/PointMass.so: $(FMU_STAGE)/PointMass/modelDescription.xml $(FMU_SRC)/plant.c $(FMU_SRC)/plant_point_mass.c $(FMU_SRC)/plant_env.h $(FMU_COMMON) envs/point_mass.h include/tfms3.h
 	@mkdir -p $(@D)
 	$(CC) $(FMU_CFLAGS) -I$(FMU_STAGE)/PointMass -I$(FMU_SRC) -I$(FMI_INCLUDE) -Iinclude -Ienvs \
 	  $(FMU_SRC)/plant.c $(FMU_SRC)/plant_point_mass.c $(FMU_SRC)/fmu_common.c $(FMU_LDFLAGS) -lm -o $@
+	cp $(FMU_SOURCES_PM) $(FMU_STAGE)/PointMass/sources/
 $(FMU_BUILD)/PointMass.fmu: $(FMU_STAGE)/PointMass/binaries/linux64/PointMass.so
 	$(FMU_PY) $(FMU_SRC)/gen_fmu.py pack --dir $(FMU_STAGE)/PointMass --out $@
 
 # --- tests -----------------------------------------------------------------------------------
 FMU_TEST_FMUS = $(FMU_BUILD)/test/TFMS3Controller.fmu $(FMU_BUILD)/pm/TFMS3Controller.fmu \
   $(FMU_BUILD)/pm_search/TFMS3Controller.fmu $(FMU_BUILD)/HalfCheetah.fmu $(FMU_BUILD)/PointMass.fmu
+# The compile-from-sources test (tests/fmu/test_sources.py) links the controller with these.
+FMU_TEST_ENV = TFMS3_STATICLIB=$(abspath $(STATICLIB)) TFMS3_NATIVE_LIBS="$(NATIVE_LIBS)" \
+  TFMS3_MUJOCO_LIBS="$(FMU_MUJOCO_LIBS)"
 test-fmu: $(FMU_TEST_FMUS) $(SHAREDLIB)
-	TFMS3_FMU_DIR=$(abspath $(FMU_BUILD)) TFMS3_LIB=$(abspath $(SHAREDLIB)) TFMS3_FMU_STAGE=$(abspath $(FMU_STAGE)) \
+	$(FMU_TEST_ENV) TFMS3_FMU_DIR=$(abspath $(FMU_BUILD)) TFMS3_LIB=$(abspath $(SHAREDLIB)) TFMS3_FMU_STAGE=$(abspath $(FMU_STAGE)) \
 	  $(PY) -m pytest -q -p no:cacheprovider tests/fmu
 
 # Extra flags of the recursive make (e.g. "-f Makefile -f make/fmu.mk" when fmu.mk is not included).
@@ -128,7 +145,7 @@ FMU_SAN_CFLAGS := -std=c11 -O1 -g -fPIC -fsanitize=address,undefined -fno-saniti
 test-fmu-asan: $(SHAREDLIB)
 	$(MAKE) $(FMU_SUBMAKE_FLAGS) $(patsubst $(FMU_BUILD)/%,$(BUILD)/asan/fmu/%,$(FMU_TEST_FMUS)) \
 	  BUILD=$(BUILD)/asan FMU_CFLAGS="$(FMU_SAN_CFLAGS)"
-	LD_PRELOAD="$$($(CC) -print-file-name=libasan.so) $$($(CC) -print-file-name=libubsan.so)" ASAN_OPTIONS=detect_leaks=0 \
+	$(FMU_TEST_ENV) LD_PRELOAD="$$($(CC) -print-file-name=libasan.so) $$($(CC) -print-file-name=libubsan.so)" ASAN_OPTIONS=detect_leaks=0 \
 	  TFMS3_FMU_DIR=$(abspath $(BUILD)/asan/fmu) TFMS3_LIB=$(abspath $(SHAREDLIB)) TFMS3_FMU_STAGE=$(abspath $(BUILD)/asan/fmu/stage) \
 	  $(PY) -m pytest -q -p no:cacheprovider tests/fmu
 

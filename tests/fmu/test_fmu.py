@@ -2,12 +2,16 @@
 
 - every FMU passes `fmpy validate`, has unique value references and names, exports all 34
   fmi2 functions and nothing else, and the controller binary does not need libtfms3.so;
+- physical variables carry units defined in <UnitDefinitions> (FMI 2.0 base-unit exponents),
+  generationDateAndTime is an xs:dateTime in UTC (SOURCE_DATE_EPOCH honoured), flags are
+  Booleans that get and set through FMPy, and sources/ holds every <SourceFiles> entry;
 - the controller's parameter start values equal the library defaults (tfms3_config_get);
 - act mode reproduces tfms3_act exactly, for a fresh agent and for a packaged checkpoint;
 - bad parameters fail initialization with a logged reason (no crash);
 - FMU states (get/set and serialize) restore the training agent bit for bit.
 """
 import ctypes
+import datetime
 import os
 import re
 import shutil
@@ -207,7 +211,7 @@ def test_corrupt_checkpoint_is_refused(tmp_path, log):
 @pytest.mark.parametrize("start,pattern", [
     ({"model_path": "/nonexistent/half_cheetah.xml"}, r"cannot load MJCF '/nonexistent/half_cheetah.xml'"),
     ({"max_episode_steps": -1}, r"'max_episode_steps' = -1"),
-    ({"sync": 3}, r"'sync' = 3"),
+    ({"seed": -1}, r"'seed' = -1"),
 ])
 def test_bad_plant_parameters_fail_initialization(start, pattern, log):
     with pytest.raises(Exception):
@@ -245,22 +249,25 @@ def test_fmu_state_restores_training_exactly():
     fmu, vr, unzipdir = open_slave(require(CONTROLLER_PM), "ctrl")
     try:
         fmu.setupExperiment(startTime=0)
-        fmu.setInteger([vr["sync"], vr["start_steps"], vr["batch_size"], vr["seed"]], [0, 50, 16, 4])
+        fmu.setBoolean([vr["sync"]], [False])
+        fmu.setInteger([vr["start_steps"], vr["batch_size"], vr["seed"]], [50, 16, 4])
         fmu.enterInitializationMode()
         fmu.exitInitializationMode()
         x, t, h = 0.5, 0.0, 0.1
-        ins = [vr["obs[0]"], vr["reward"], vr["terminated"], vr["truncated"]]
+        ins = [vr["obs[0]"], vr["reward"]]
+        flags = [vr["terminated"], vr["truncated"]]
 
         def run(k0, k1, x, first):
             acts = []
             for k in range(k0, k1):
-                trunc = 1.0 if (k + 1) % 25 == 0 else 0.0
-                fmu.setReal(ins, [x, -x * x if not first else 0.0, 0.0, trunc if not first else 0.0])
+                trunc = (k + 1) % 25 == 0
+                fmu.setReal(ins, [x, -x * x if not first else 0.0])
+                fmu.setBoolean(flags, [False, trunc and not first])
                 fmu.doStep(currentCommunicationPoint=k * h, communicationStepSize=h)
                 a = fmu.getReal([vr["action[0]"]])[0]
                 acts.append(a)
                 first = False
-                x = max(-2.0, min(2.0, x + 0.1 * a)) if trunc == 0.0 else 0.3
+                x = max(-2.0, min(2.0, x + 0.1 * a)) if not trunc else 0.3
             return acts, x
 
         _, x = run(0, 120, x, True)
@@ -347,14 +354,251 @@ def test_generator_rejects_bad_sizes_and_starts(args, message, tmp_path):
     assert not (tmp_path / "modelDescription.xml").exists()
 
 
+def describe(out, *extra, kind="controller", epoch=None):
+    env = dict(os.environ)
+    env.pop("SOURCE_DATE_EPOCH", None)
+    if epoch is not None:
+        env["SOURCE_DATE_EPOCH"] = str(epoch)
+    r = subprocess.run([sys.executable, str(ROOT / "fmu" / "gen_fmu.py"), "describe", "--kind", kind,
+                        "--out-dir", str(out), *extra], capture_output=True, text=True, env=env)
+    assert r.returncode == 0, r.stderr
+    return (out / "modelDescription.xml").read_text()
+
+
+def guid_of(xml):
+    return re.search(r'guid="([^"]+)"', xml).group(1)
+
+
 def test_generator_output_is_deterministic(tmp_path):
-    """Same arguments, same XML and GUID (reproducible builds); other sizes, another GUID."""
-    def describe(out, *extra):
-        subprocess.run([sys.executable, str(ROOT / "fmu" / "gen_fmu.py"), "describe", "--kind", "controller",
-                        "--out-dir", str(out), *extra], check=True, capture_output=True)
-        return (out / "modelDescription.xml").read_text()
-    a, b, c = describe(tmp_path / "a"), describe(tmp_path / "b"), describe(tmp_path / "c", "--obs-dim", "5")
+    """Same arguments and SOURCE_DATE_EPOCH, same XML (reproducible builds); the GUID does not
+    depend on the date; other sizes, another GUID."""
+    a = describe(tmp_path / "a", epoch=1700000000)
+    b = describe(tmp_path / "b", epoch=1700000000)
+    c = describe(tmp_path / "c", "--obs-dim", "5", epoch=1700000000)
+    d = describe(tmp_path / "d", epoch=1800000000)
     assert a == b
-    guid = lambda xml: re.search(r'guid="([^"]+)"', xml).group(1)
-    assert guid(a) != guid(c)
-    assert guid(a) == read_model_description(require(CONTROLLER)).guid  # the built FMU: default sizes
+    assert guid_of(a) != guid_of(c)
+    assert a != d and guid_of(a) == guid_of(d)
+    assert guid_of(a) == read_model_description(require(CONTROLLER)).guid  # the built FMU: default sizes
+
+
+# ---- units, generation date, Booleans, sources (issue 17 item 8) --------------------------
+
+# The SI exponents each unit must have (written here independently of gen_fmu.py's table).
+BASE_UNITS = {
+    "m": {"m": 1}, "s": {"s": 1}, "kg": {"kg": 1}, "rad": {"rad": 1},
+    "m/s": {"m": 1, "s": -1}, "rad/s": {"rad": 1, "s": -1},
+    "N": {"kg": 1, "m": 1, "s": -2}, "N.m": {"kg": 1, "m": 2, "s": -2},
+    "kg.m": {"kg": 1, "m": 1}, "kg.m2": {"kg": 1, "m": 2},
+}
+BASE_UNIT_ATTRS = ["kg", "m", "s", "A", "K", "mol", "cd", "rad"]
+# HalfCheetah-v5: qpos[1:9] (rootz, rooty, 6 hinges), qvel (2 slides, rooty, 6 hinges).
+HALF_CHEETAH_OBS_UNITS = ["m"] + ["rad"] * 7 + ["m/s"] * 2 + ["rad/s"] * 7
+FLAGS = {"terminated", "truncated", "training", "search_phase", "sync"}
+
+
+def xml_root(fmu):
+    with zipfile.ZipFile(require(fmu)) as z:
+        return ET.fromstring(z.read("modelDescription.xml"))
+
+
+@pytest.mark.parametrize("fmu", ALL_FMUS, ids=fmu_ids())
+def test_units_are_defined_and_consistent(fmu):
+    root = xml_root(fmu)
+    defined = {}
+    for u in root.iterfind("UnitDefinitions/Unit"):
+        base = u.find("BaseUnit")
+        assert base is not None, f"unit {u.get('name')} has no BaseUnit"
+        assert set(base.attrib) <= set(BASE_UNIT_ATTRS) | {"factor", "offset"}, base.attrib
+        exps = {k: int(v) for k, v in base.attrib.items() if k in BASE_UNIT_ATTRS and int(v) != 0}
+        assert u.get("name") not in defined, f"unit {u.get('name')} defined twice"
+        defined[u.get("name")] = exps
+        assert float(base.get("factor", "1")) == 1.0 and float(base.get("offset", "0")) == 0.0
+    for name, exps in defined.items():
+        assert name in BASE_UNITS and exps == BASE_UNITS[name], (name, exps)
+    used = {}
+    for sv in root.iter("ScalarVariable"):
+        typ = next(iter(sv))
+        if "unit" in typ.attrib:
+            assert typ.tag == "Real", f"{sv.get('name')}: unit on a {typ.tag}"
+            assert typ.get("unit") in defined, f"{sv.get('name')}: unit {typ.get('unit')} not in UnitDefinitions"
+            used[sv.get("name")] = typ.get("unit")
+    assert set(used.values()) == set(defined), "every defined unit is used"
+    # Dimensionless values carry no unit: rewards, returns, normalized actions, flags, counters.
+    for name in used:
+        assert name.startswith("obs["), f"{name} should be dimensionless"
+    md = read_model_description(require(fmu), validate=True)  # FMPy's schema validation
+    assert {u.name for u in md.unitDefinitions} == set(defined)
+    for u in md.unitDefinitions:
+        assert {k: getattr(u.baseUnit, k) for k in BASE_UNIT_ATTRS if getattr(u.baseUnit, k)} == BASE_UNITS[u.name]
+    if fmu == HALF_CHEETAH:
+        assert [used.get(f"obs[{i}]") for i in range(17)] == HALF_CHEETAH_OBS_UNITS
+        assert {v.name: v.unit for v in md.modelVariables}["obs[8]"] == "m/s"
+    elif fmu == POINT_MASS:
+        assert used == {"obs[0]": "m"}
+    else:  # the controller is generic: its signals are whatever plant it is wired to
+        assert used == {} and root.find("UnitDefinitions") is None
+
+
+def test_ant_and_humanoid_unit_layouts(tmp_path):
+    """The bigger MuJoCo observations: units per component, forces and torques included."""
+    ant = ET.fromstring(describe(tmp_path / "ant", "--task", "Ant-v5", kind="mujoco"))
+    units = [next(iter(sv)).get("unit") for sv in ant.iter("ScalarVariable") if sv.get("name").startswith("obs[")]
+    assert len(units) == 105
+    assert units[:13] == ["m"] + [None] * 4 + ["rad"] * 8  # z, quaternion, hinges
+    assert units[13:27] == ["m/s"] * 3 + ["rad/s"] * 11
+    assert units[27:] == (["N.m"] * 3 + ["N"] * 3) * 13  # cfrc_ext: torque, then force
+    hum = ET.fromstring(describe(tmp_path / "hum", "--task", "Humanoid-v5", kind="mujoco"))
+    units = [next(iter(sv)).get("unit") for sv in hum.iter("ScalarVariable") if sv.get("name").startswith("obs[")]
+    assert len(units) == 348
+    assert units[45:55] == ["kg.m2"] * 6 + ["kg.m"] * 3 + ["kg"]  # cinert of the first body
+    assert units[253:270] == ["N.m"] * 17  # qfrc_actuator of the hinges
+    for root in (ant, hum):
+        assert validate_model_description_xml(root, tmp_path) == []
+
+
+def validate_model_description_xml(root, tmp_path):
+    from fmpy.validation import validate_model_description
+    path = tmp_path / "md.xml"
+    path.write_bytes(ET.tostring(root))
+    md = read_model_description(str(path), validate=True)
+    return validate_model_description(md, validate_variable_names=True)
+
+
+def cargo_version():
+    return re.search(r'^version = "([^"]+)"', (ROOT / "Cargo.toml").read_text(), re.M).group(1)
+
+
+@pytest.mark.parametrize("fmu", ALL_FMUS, ids=fmu_ids())
+def test_generation_date_and_tool(fmu):
+    md = read_model_description(require(fmu), validate=True)
+    text = md.generationDateAndTime
+    assert re.fullmatch(r"\d{4}-\d\d-\d\dT\d\d:\d\d:\d\dZ", text or ""), text
+    t = datetime.datetime.strptime(text, "%Y-%m-%dT%H:%M:%SZ").replace(tzinfo=datetime.timezone.utc)
+    assert t.year >= 1970
+    assert md.generationTool == f"tfms3 {cargo_version()} (fmu/gen_fmu.py)"
+
+
+def test_source_date_epoch_sets_the_generation_date(tmp_path):
+    epoch = 1797609600  # 2026-12-18T16:00:00Z
+    xml = describe(tmp_path / "a", kind="point_mass", epoch=epoch)
+    assert 'generationDateAndTime="2026-12-18T16:00:00Z"' in xml
+    assert datetime.datetime.fromtimestamp(epoch, tz=datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ") \
+        == "2026-12-18T16:00:00Z"
+    before = datetime.datetime.now(tz=datetime.timezone.utc).replace(microsecond=0)
+    now = describe(tmp_path / "b", kind="point_mass")  # unset: the current time
+    t = datetime.datetime.strptime(re.search(r'generationDateAndTime="([^"]+)"', now).group(1),
+                                   "%Y-%m-%dT%H:%M:%SZ").replace(tzinfo=datetime.timezone.utc)
+    assert before <= t <= datetime.datetime.now(tz=datetime.timezone.utc)
+    for bad in ["yesterday", "-5", "1.5"]:
+        env = dict(os.environ, SOURCE_DATE_EPOCH=bad)
+        r = subprocess.run([sys.executable, str(ROOT / "fmu" / "gen_fmu.py"), "describe", "--kind", "point_mass",
+                            "--out-dir", str(tmp_path / "bad")], capture_output=True, text=True, env=env)
+        assert r.returncode != 0 and "SOURCE_DATE_EPOCH" in r.stderr, r.stderr
+
+
+def test_pack_is_reproducible_with_source_date_epoch(tmp_path):
+    """The same stage packed twice under SOURCE_DATE_EPOCH gives the same bytes."""
+    env = dict(os.environ, SOURCE_DATE_EPOCH="1797609600")
+    outs = []
+    for k in range(2):
+        out = tmp_path / f"pm{k}.fmu"
+        subprocess.run([sys.executable, str(ROOT / "fmu" / "gen_fmu.py"), "pack", "--dir",
+                        str(STAGE_DIR / "PointMass"), "--out", str(out)], check=True, capture_output=True, env=env)
+        outs.append(out.read_bytes())
+    assert outs[0] == outs[1]
+    with zipfile.ZipFile(tmp_path / "pm0.fmu") as z:
+        assert {i.date_time for i in z.infolist()} == {(2026, 12, 18, 16, 0, 0)}
+
+
+@pytest.mark.parametrize("fmu", ALL_FMUS, ids=fmu_ids())
+def test_flags_are_booleans(fmu):
+    md = read_model_description(require(fmu), validate=True)
+    types = {v.name: v.type for v in md.modelVariables}
+    present = FLAGS & set(types)
+    assert {"terminated", "truncated", "sync"} <= present
+    for name in present:
+        assert types[name] == "Boolean", (name, types[name])
+    starts = {v.name: v.start for v in md.modelVariables}
+    assert starts["sync"] in ("true", True)
+
+
+def test_booleans_get_and_set_through_fmpy(log):
+    """Plant: sync = false set with fmi2SetBoolean, truncated read with fmi2GetBoolean at the
+    50-step time limit; wrong-type access to a Boolean is refused with a reason."""
+    fmu, vr, unzipdir = open_slave(require(POINT_MASS), "plant", log)
+    try:
+        fmu.setupExperiment(startTime=0)
+        fmu.setBoolean([vr["sync"]], [False])
+        assert fmu.getBoolean([vr["sync"]]) == [False]
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+        assert fmu.getBoolean([vr["terminated"], vr["truncated"]]) == [False, False]
+        seen = []
+        for k in range(51):
+            fmu.setReal([vr["action[0]"]], [0.5])
+            fmu.doStep(currentCommunicationPoint=k * 0.1, communicationStepSize=0.1)
+            seen.append(fmu.getBoolean([vr["truncated"]])[0])  # FMPy returns fmi2Boolean: 0 / 1
+        assert seen[:49] == [0] * 49 and seen[49] == 1 and seen[50] == 0  # then the reset
+        with pytest.raises(Exception):
+            fmu.setBoolean([vr["truncated"]], [True])  # an output
+        with pytest.raises(Exception):
+            fmu.getReal([vr["truncated"]])  # a Boolean read as Real
+        with pytest.raises(Exception):
+            fmu.getBoolean([vr["reward"]])  # a Real read as Boolean
+        with pytest.raises(Exception):
+            fmu.getBoolean([10_000])
+        fmu.terminate()
+    finally:
+        fmu.freeInstance()
+        shutil.rmtree(unzipdir, ignore_errors=True)
+    text = log.text()
+    assert "'truncated' is an output and cannot be set" in text
+    assert "(truncated) has another type" in text and "(reward) has another type" in text
+    assert "unknown value reference 10000" in text
+
+
+def test_controller_boolean_inputs_end_episodes():
+    """terminated/truncated set with fmi2SetBoolean end the controller's episodes; training
+    (fmi2GetBoolean) is true in train mode and false in act mode."""
+    for mode, training in ((0, True), (1, False)):
+        fmu, vr, unzipdir = open_slave(require(CONTROLLER_PM), "ctrl")
+        try:
+            fmu.setupExperiment(startTime=0)
+            fmu.setBoolean([vr["sync"]], [False])
+            fmu.setInteger([vr["mode"]], [mode])
+            fmu.enterInitializationMode()
+            fmu.exitInitializationMode()
+            for k in range(12):
+                fmu.setReal([vr["obs[0]"], vr["reward"]], [0.1 * k, -1.0])
+                fmu.setBoolean([vr["terminated"], vr["truncated"]], [k == 5, k == 10])
+                fmu.doStep(currentCommunicationPoint=k * 0.1, communicationStepSize=0.1)
+            assert fmu.getBoolean([vr["training"], vr["search_phase"]]) == [training, False]
+            assert fmu.getReal([vr["episodes"]]) == [2.0]
+            fmu.terminate()
+        finally:
+            fmu.freeInstance()
+            shutil.rmtree(unzipdir, ignore_errors=True)
+
+
+@pytest.mark.parametrize("fmu", ALL_FMUS, ids=fmu_ids())
+def test_sources_folder_holds_every_source_file(fmu):
+    root = xml_root(fmu)
+    declared = [f.get("name") for f in root.iterfind("CoSimulation/SourceFiles/File")]
+    assert declared and all(n.endswith(".c") for n in declared)
+    with zipfile.ZipFile(require(fmu)) as z:
+        names = set(z.namelist())
+        for n in declared + ["fmu_model.h", "fmu_common.h", "README.txt"]:
+            assert f"sources/{n}" in names, n
+        header = z.read("sources/fmu_model.h").decode()
+    assert root.get("guid") in header  # the header the binary was compiled against
+
+
+def test_pack_refuses_a_stage_without_sources(tmp_path):
+    stage = tmp_path / "stage"
+    shutil.copytree(STAGE_DIR / "PointMass", stage)
+    (stage / "sources" / "plant.c").unlink()
+    r = subprocess.run([sys.executable, str(ROOT / "fmu" / "gen_fmu.py"), "pack", "--dir", str(stage),
+                        "--out", str(tmp_path / "x.fmu")], capture_output=True, text=True)
+    assert r.returncode != 0 and "lacks plant.c" in r.stderr, r.stderr
+    assert not (tmp_path / "x.fmu").exists() and not (tmp_path / "x.fmu.tmp").exists()
