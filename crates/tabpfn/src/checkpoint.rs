@@ -331,3 +331,45 @@ fn finite_weights(v: Vec<f32>, what: &str) -> Result<Vec<f32>> {
         Some(i) => Err(Error::corrupt(format!("tensor '{what}': element {i} is {} (weights must be finite, |w| <= 1e30)", v[i]))),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::Checkpoint;
+    use crate::pickle::Node;
+
+    /// Issue 15: a valid archive whose pickle gives a small storage a huge view (a zero
+    /// stride, as a broadcast, or a stride past its end) is refused before anything of the
+    /// view's size is allocated. The views are built on a real tensor of the tiny golden
+    /// checkpoint, so only the size and stride differ from a loadable file.
+    #[test]
+    fn a_view_larger_than_its_storage_is_refused_before_allocating() {
+        let bytes = std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/golden/model/tiny.ckpt")).unwrap();
+        let ck = Checkpoint::parse(&bytes).unwrap();
+        let t = ck.pickle.nodes.iter().find_map(|n| if let Node::Tensor(t) = n { Some(t.clone()) } else { None }).unwrap();
+        assert!(ck.tensor_f32(&t, "w").is_ok(), "the unmodified tensor loads");
+        // 2^24 buckets on zero stride: 64 MiB if materialized, from a storage of a few floats.
+        let mut broadcast = t.clone();
+        broadcast.offset = 0;
+        broadcast.size = vec![1 << 24];
+        broadcast.stride = vec![0];
+        let e = ck.tensor_f32(&broadcast, "w").unwrap_err().to_string();
+        assert!(e.contains("broadcast view") && e.contains("16777216"), "{e}");
+        // The same count in two dimensions, one of them zero-stride.
+        let mut two = t.clone();
+        two.offset = 0;
+        two.size = vec![1 << 12, 1 << 12];
+        two.stride = vec![0, 1];
+        assert!(ck.tensor_f32(&two, "w").unwrap_err().to_string().contains("broadcast view"));
+        // A view within the element count but past the storage's end.
+        let mut past = t.clone();
+        past.offset = t.storage.numel;
+        past.size = vec![1];
+        past.stride = vec![1];
+        assert!(ck.tensor_f32(&past, "w").unwrap_err().to_string().contains("exceeds its storage"));
+        // Sizes whose product overflows u64.
+        let mut huge = t.clone();
+        huge.size = vec![u64::MAX, 2];
+        huge.stride = vec![1, 1];
+        assert!(ck.tensor_f32(&huge, "w").unwrap_err().to_string().contains("overflows"));
+    }
+}
