@@ -21,7 +21,7 @@ VERSION_MINOR := $(word 2,$(subst ., ,$(VERSION)))
 SONAME := libtfms3.so.$(VERSION_MAJOR)
 CLI := $(LIBDIR)/tfms3
 
-.PHONY: all lib header check-header fuzz-loader fuzz-long soak test-tch test test-all main-run test-rust test-c test-cpp test-install install uninstall clean help setup main test-wheel
+.PHONY: all lib header check-header clippy fuzz-loader fuzz-long soak test-tch test test-all main-run test-rust test-c test-cpp test-install install uninstall clean help setup main test-wheel
 
 # Sections: MuJoCo C hosts + training CLI, Python bindings, FMUs.
 include make/envs.mk
@@ -33,9 +33,10 @@ include make/packaging.mk
 all: lib
 
 help:
-	@echo "make lib           build target/release/libtfms3.{a,so} and the header"
+	@echo "make lib           build target/release/libtfms3.{a,so}"
 	@echo "make header        regenerate include/tfms3.h (cbindgen) and bindings/python/tfms3/_structs.py"
 	@echo "make check-header  fail if include/tfms3.h or _structs.py is stale"
+	@echo "make clippy        cargo clippy of the workspace, every target, warnings (missing docs included) as errors"
 	@echo "make test          every test (Rust, C, C++, envs, Python, FMU)"
 	@echo "make main          the README's main job (short TFM-S3 training run + plot)"
 	@echo "make fmu           build/fmu/TFMS3Controller.fmu and the plant FMUs; make test-fmu"
@@ -49,7 +50,7 @@ help:
 
 lib: $(STATICLIB)
 
-$(STATICLIB) $(SHAREDLIB): $(shell find src crates/tabpfn/src -name '*.rs') Cargo.toml crates/tabpfn/Cargo.toml build.rs cbindgen.toml
+$(STATICLIB) $(SHAREDLIB): $(shell find src crates/tabpfn/src -name '*.rs') Cargo.toml crates/tabpfn/Cargo.toml build.rs
 	$(CARGO) build --release --lib
 	@touch $(STATICLIB)
 
@@ -58,11 +59,20 @@ $(STATICLIB) $(SHAREDLIB): $(shell find src crates/tabpfn/src -name '*.rs') Carg
 PYTHON3 ?= python3
 GEN_STRUCTS := $(PYTHON3) bindings/python/gen_structs.py
 
-header: lib
+# The header is a dev step (crates/header runs cbindgen on src/ffi), not part of the build:
+# consumers of the crate never run cbindgen. Always regenerated (phony: a second run is an
+# up-to-date `cargo run`, well under a second), so the check never compares a stale copy.
+.PHONY: $(LIBDIR)/tfms3.h
+GEN_HEADER := $(CARGO) run --quiet -p tfms3-header --
+$(LIBDIR)/tfms3.h: $(wildcard src/ffi/*.rs) cbindgen.toml crates/header/src/main.rs crates/header/Cargo.toml
+	@mkdir -p $(LIBDIR)
+	$(GEN_HEADER) $@
+
+header: $(LIBDIR)/tfms3.h
 	cp $(LIBDIR)/tfms3.h include/tfms3.h
 	$(GEN_STRUCTS)
 
-check-header: lib
+check-header: $(LIBDIR)/tfms3.h
 	@if ! cmp -s $(LIBDIR)/tfms3.h include/tfms3.h; then \
 	  echo "include/tfms3.h is stale: run 'make header' and commit it"; \
 	  diff -u include/tfms3.h $(LIBDIR)/tfms3.h | head -40; exit 1; \
@@ -178,7 +188,12 @@ test-tch:
 	  fi && \
 	  CARGO_TARGET_DIR=$(TCH_TARGET) $(CARGO) test --release -p tabpfn-v2 -p tfms3 -p tfms3-pfn --features tabpfn-v2/tch,tfms3/tch,tfms3-pfn/tch $(TCH_TEST_ARGS)
 
-test-all: check-header test-rust test-c test-cpp test-install test-envs-all test-tfms3-mujoco test-python test-fmu fuzz-loader test-tch test-wheel
+# Lints (warnings are errors; `#![warn(missing_docs)]` in each library crate makes that cover
+# the public items' docs). scripts/setup.sh installs the clippy component when it is missing.
+clippy:
+	$(CARGO) clippy --workspace --all-targets -- -D warnings
+
+test-all: check-header clippy test-rust test-c test-cpp test-install test-envs-all test-tfms3-mujoco test-python test-fmu fuzz-loader test-tch test-wheel
 
 # ---- install -----------------------------------------------------------------------
 # Layout (cargo-c's, by hand): lib/libtfms3.so.X.Y.Z with the links libtfms3.so.X (SONAME) and

@@ -1,9 +1,7 @@
-//! Generates the C header with cbindgen into `target/<profile>/tfms3.h`, from src/ffi alone:
-//! every `tfms3_*` type lives there, so nothing internal can leak into the header.
-//! `make header` copies it to `include/tfms3.h` (committed); `make check-header` fails
-//! when the committed header is stale.
-
-use std::path::PathBuf;
+//! Link arguments only: the cdylib's SONAME and (feature `tch`) libtorch's rpath. The C
+//! header is not generated here, so that building tfms3 never runs cbindgen: `make header`
+//! generates it with crates/header (`cargo run -p tfms3-header`) and `make check-header`
+//! checks the committed `include/tfms3.h` against it.
 
 fn main() {
     // Feature `tch`: libtorch's folder as an rpath (see crates/tabpfn/build.rs).
@@ -15,18 +13,6 @@ fn main() {
     }
     println!("cargo:rerun-if-env-changed=TCH_LINK_CUDA");
     println!("cargo:rustc-cdylib-link-arg=-Wl,-soname,libtfms3.so.0");
-    println!("cargo:rerun-if-changed=src/ffi");
-    println!("cargo:rerun-if-changed=cbindgen.toml");
-    let crate_dir = std::env::var("CARGO_MANIFEST_DIR").unwrap();
-    let out_dir = PathBuf::from(std::env::var("OUT_DIR").unwrap());
-    // OUT_DIR = target/<profile>/build/tfms3-<hash>/out
-    let profile_dir = out_dir.ancestors().nth(3).map(PathBuf::from).unwrap_or(out_dir.clone());
-    let config = cbindgen::Config::from_file(PathBuf::from(&crate_dir).join("cbindgen.toml"))
-        .expect("cbindgen.toml");
-    match cbindgen::Builder::new().with_src(PathBuf::from(&crate_dir).join("src/ffi/mod.rs")).with_config(config).generate() {
-        Ok(b) => {
-            b.write_to_file(profile_dir.join("tfms3.h"));
-        }
-        Err(e) => println!("cargo:warning=cbindgen failed: {e}"),
-    }
+    // Only the environment matters (no rerun-if-changed on files: none is read here).
+    println!("cargo:rerun-if-changed=build.rs");
 }

@@ -55,7 +55,7 @@ fn main() {
     cfg.set("start_steps", "256").unwrap();
     let mut agent = Learner::new(&cfg, 17, 6, &[-1.0; 6], &[1.0; 6]).unwrap();
     let mut env = Synthetic { t: 0, x: vec![0.0; 17] };
-    let mut no_cb = |_: &tfms3::agent::EpisodeInfo| true;
+    let mut no_cb = |_: &tfms3::EpisodeInfo| true;
     agent.train(&mut env, 256 + warmup, &mut no_cb).unwrap();
     let t0 = Instant::now();
     let c0 = thread_cpu_s();

@@ -3,6 +3,7 @@
 #  1. Debian's libmujoco-dev (MuJoCo 2.2.2 C headers + libmujoco.so) and cmake, installed only if missing.
 #  2. The project venv .venv with scripts/requirements.txt (re-installed only when that file changes).
 #  3. Gymnasium's MuJoCo XML assets copied into build/assets/ (git-ignored).
+#  4. The clippy component of the Rust toolchain (`make clippy`), added only if missing.
 # A second run only checks stamps and takes about a second.
 set -euo pipefail
 export DEBIAN_FRONTEND=noninteractive
@@ -56,5 +57,10 @@ if [ ! -f "$ASSET_STAMP" ] || [ "$ASSET_STAMP" -ot "$STAMP" ]; then
     cp "$src"/*.xml "$BUILD/assets/"
     touch "$ASSET_STAMP"
     log "copied $(ls "$src"/*.xml | wc -l) XML assets to $BUILD/assets"
+fi
+# 4. clippy (`make test` runs `make clippy`)
+if ! cargo clippy --version >/dev/null 2>&1; then
+    log "rustup component add clippy"
+    rustup component add clippy
 fi
 log "ok"

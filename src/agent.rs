@@ -24,17 +24,27 @@ use crate::td3::Td3;
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Stats {
     // Training.
+    /// Training environment steps (transitions stored in the replay buffer).
     pub env_steps: u64,
+    /// TD3 iterations (critic updates).
     pub updates: u64,
+    /// Actor (and target network) updates: every `policy_delay`-th iteration.
     pub actor_updates: u64,
     // Episodes.
+    /// Finished training episodes.
     pub episodes: u64,
+    /// Return of the last finished training episode.
     pub last_episode_return: f64,
+    /// Length in steps of the last finished training episode.
     pub last_episode_length: u64,
     // Search.
+    /// Completed search rounds.
     pub search_rounds: u64,
+    /// Environment steps of the search rounds' rollouts (held-out checks that decide a
+    /// round included).
     pub search_env_steps: u64,
     // Measurements (outside every budget).
+    /// Steps of the pool diagnostic (`diag_every`), outside every budget.
     pub diagnostic_env_steps: u64,
     /// Held-out check steps while the check only measures (`accept = best`); with
     /// `accept = validated` the check decides the round, so its steps are search steps.
@@ -48,7 +58,9 @@ pub struct Episode {
     pub obs: Vec<f32>,
     /// The action returned for `obs` and not yet answered (co-simulation mode).
     pub action: Vec<f32>,
+    /// Return so far.
     pub ret: f64,
+    /// Steps so far.
     pub len: u64,
 }
 
@@ -57,29 +69,45 @@ pub struct Episode {
 /// (`stats.episodes` is its index, 1 = first).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct EpisodeInfo {
+    /// The episode's undiscounted return.
     pub episode_return: f64,
+    /// Its length in steps.
     pub length: u64,
+    /// Whether it ended in a terminal state (else by truncation or a search round).
     pub terminated: bool,
+    /// The counters after its last transition.
     pub stats: Stats,
     /// A streaming search's candidate episode (not a training episode: `stats.episodes`
     /// does not count it).
     pub candidate: bool,
 }
 
+/// The TD3 agent: networks and optimizers, replay buffer, exploration, counters and the
+/// episode in progress. [`crate::Learner`] adds the search state; its fields are public so
+/// that tests can inspect the state, which is not a stable API.
 #[derive(Clone, Debug)]
 pub struct Agent {
+    /// The configuration it was created with (validated).
     pub cfg: Config,
+    /// Observation length.
     pub obs_dim: usize,
+    /// Action length.
     pub act_dim: usize,
+    /// Lower action bounds.
     pub act_low: Vec<f64>,
+    /// Upper action bounds.
     pub act_high: Vec<f64>,
+    /// Actor, twin critics, their targets and Adam states.
     pub td3: Td3,
+    /// The replay buffer.
     pub buffer: ReplayBuffer,
     /// Exploration noise and the initial random actions.
     pub rng_act: Rng,
     /// Mini-batch sampling and target policy noise.
     pub rng_train: Rng,
+    /// The counters.
     pub stats: Stats,
+    /// The episode in progress, if any.
     pub episode: Option<Episode>,
     /// Episodes started in library-driven mode (their reset seeds are `seed + 1000003 * k`).
     pub episodes_started: u64,
@@ -87,12 +115,17 @@ pub struct Agent {
     tape: Tape,
 }
 
+/// One stored transition: (obs, action, reward, next_obs, terminated).
+type Transition = (Vec<f32>, Vec<f32>, f32, Vec<f32>, bool);
+
 /// f64 observations as the f32 the networks and the buffer use.
 pub(crate) fn to_f32(v: &[f64]) -> Vec<f32> {
     v.iter().map(|&x| x as f32).collect()
 }
 
 impl Agent {
+    /// An agent for `cfg` (validated here) with observations of `obs_dim` values and
+    /// actions of `act_dim` values in `[low[i], high[i]]` (finite, low < high).
     pub fn new(cfg: &Config, obs_dim: usize, act_dim: usize, low: &[f64], high: &[f64]) -> Result<Agent> {
         cfg.validate()?;
         if obs_dim == 0 || act_dim == 0 || obs_dim > 1 << 20 || act_dim > 1 << 16 {
@@ -103,7 +136,7 @@ impl Agent {
         }
         check_finite(low, "act_low")?;
         check_finite(high, "act_high")?;
-        if let Some(i) = (0..act_dim).find(|&i| !(low[i] < high[i])) {
+        if let Some(i) = (0..act_dim).find(|&i| low[i] >= high[i]) {
             return Err(Error::invalid(format!("act_low[{i}] = {} must be < act_high[{i}] = {}", low[i], high[i])));
         }
         // The actor scales tanh by (high - low) / 2 in f32: that span must be finite too.
@@ -171,15 +204,15 @@ impl Agent {
     pub(crate) fn explore(&mut self, obs: &[f32]) -> Vec<f32> {
         let mut a = vec![0.0f32; self.act_dim];
         if self.stats.env_steps < self.cfg.start_steps {
-            for j in 0..self.act_dim {
-                a[j] = self.rng_act.uniform_range(self.act_low[j], self.act_high[j]) as f32;
+            for ((aj, &lo), &hi) in a.iter_mut().zip(&self.act_low).zip(&self.act_high) {
+                *aj = self.rng_act.uniform_range(lo, hi) as f32;
             }
         } else {
             self.td3.act_with(&self.td3.actor, obs, &mut self.tape, &mut a);
-            for j in 0..self.act_dim {
-                let h = 0.5 * (self.act_high[j] - self.act_low[j]);
-                let v = a[j] as f64 + self.rng_act.normal() * self.cfg.expl_noise * h;
-                a[j] = v.clamp(self.act_low[j], self.act_high[j]) as f32;
+            for ((aj, &lo), &hi) in a.iter_mut().zip(&self.act_low).zip(&self.act_high) {
+                let h = 0.5 * (hi - lo);
+                let v = *aj as f64 + self.rng_act.normal() * self.cfg.expl_noise * h;
+                *aj = v.clamp(lo, hi) as f32;
             }
         }
         a
@@ -215,7 +248,7 @@ impl Agent {
 
     /// A critic-only TD3 update (`stream_critic_updates`), counted in `updates`.
     pub(crate) fn critic_update(&mut self) {
-        if self.buffer.len() == 0 {
+        if self.buffer.is_empty() {
             return;
         }
         self.buffer.sample(self.cfg.batch_size as usize, &mut self.rng_train, &mut self.batch);
@@ -292,7 +325,7 @@ impl Agent {
         check_finite(&obs64, "observation from a rollout reset")?;
         let (mut ret, mut steps) = (0.0, 0u64);
         // The episode's transitions, stored only once it has ended without an error.
-        let mut kept: Vec<(Vec<f32>, Vec<f32>, f32, Vec<f32>, bool)> = Vec::new();
+        let mut kept: Vec<Transition> = Vec::new();
         loop {
             for (d, s) in o.iter_mut().zip(&obs64) {
                 *d = *s as f32;

@@ -166,16 +166,18 @@ fn from_bytes_v(bytes: &[u8], version: u32) -> Result<Learner> {
     a.rng_act = r_rng(&mut r)?;
     a.rng_train = r_rng(&mut r)?;
     search.rng = r_rng(&mut r)?;
-    let mut s = Stats::default();
-    s.env_steps = r.u64()?;
-    s.search_env_steps = r.u64()?;
-    s.episodes = r.u64()?;
-    s.updates = r.u64()?;
-    s.actor_updates = r.u64()?;
-    s.search_rounds = r.u64()?;
-    s.last_episode_length = r.u64()?;
-    s.last_episode_return = r.f64()?;
-    a.stats = s;
+    // Struct-literal fields are evaluated in the order written: the file's order.
+    a.stats = Stats {
+        env_steps: r.u64()?,
+        search_env_steps: r.u64()?,
+        episodes: r.u64()?,
+        updates: r.u64()?,
+        actor_updates: r.u64()?,
+        search_rounds: r.u64()?,
+        last_episode_length: r.u64()?,
+        last_episode_return: r.f64()?,
+        ..Stats::default()
+    };
     a.episode = if r.bool()? {
         let obs = r.f32s_exact(obs_dim, "episode observation")?;
         let action = r.f32s_exact(act_dim, "episode action")?;

@@ -16,9 +16,13 @@ use crate::error::{Error, Result};
 /// A key whose value is one of a fixed list of names. The position in `NAMES` is the
 /// value's number (`set` accepts it as well as the name).
 pub trait Choice: Copy + Sized + 'static {
+    /// The values' names, in the order of their numbers.
     const NAMES: &'static [&'static str];
+    /// The value's number (its position in `NAMES`).
     fn index(self) -> usize;
+    /// The value numbered `i`, if any.
     fn from_index(i: usize) -> Option<Self>;
+    /// The value's name.
     fn name(self) -> &'static str {
         Self::NAMES[self.index()]
     }
@@ -119,6 +123,7 @@ impl Device {
         }
     }
 
+    /// "cpu" or "cuda:N" (what `parse` reads back).
     pub fn name(self) -> String {
         match self {
             Device::Cpu => "cpu".into(),
@@ -135,26 +140,37 @@ pub const MAX_PATH_BYTES: usize = 1023;
 /// A key's type and range, and how to reach its field.
 pub enum Field {
     /// An unsigned integer in `[lo, hi]`.
+    // The variants' fields are the bounds their docs name and the `Config` field's getter and
+    // setter: one doc line each would only repeat that.
+    #[allow(missing_docs)]
     Int { lo: u64, hi: u64, get: fn(&Config) -> u64, set: fn(&mut Config, u64) },
     /// A finite float in `[lo, hi]` (`(lo, hi]` when `lo_open`).
+    #[allow(missing_docs)] // as Int
     Float { lo: f64, hi: f64, lo_open: bool, get: fn(&Config) -> f64, set: fn(&mut Config, f64) },
     /// true / false (text: true/false, on/off, yes/no, 1/0).
+    #[allow(missing_docs)] // as Int
     Bool { get: fn(&Config) -> bool, set: fn(&mut Config, bool) },
     /// One of `names` (text: the name, or its position).
+    #[allow(missing_docs)] // as Int
     Choice { names: &'static [&'static str], get: fn(&Config) -> usize, set: fn(&mut Config, usize) },
     /// 1 to `max_len` integers in `[lo, hi]` (text: "256,256").
+    #[allow(missing_docs)] // as Int
     Widths { max_len: usize, lo: u64, hi: u64, get: fn(&Config) -> &[u32], set: fn(&mut Config, Vec<u32>) },
     /// `cpu`, `cuda` or `cuda:N`.
+    #[allow(missing_docs)] // as Int
     Device { get: fn(&Config) -> Device, set: fn(&mut Config, Device) },
     /// A file path of at most `max_bytes` bytes without NUL; empty = not set.
+    #[allow(missing_docs)] // as Int
     Path { max_bytes: usize, get: fn(&Config) -> &str, set: fn(&mut Config, String) },
 }
 
 /// One row of the key table.
 pub struct Key {
+    /// The key's name (= the `Config` field's).
     pub name: &'static str,
     /// One line.
     pub doc: &'static str,
+    /// Its type, range and accessors.
     pub field: Field,
 }
 
@@ -526,15 +542,15 @@ impl Config {
     pub fn validate(&self) -> Result<()> {
         KEYS.iter().try_for_each(|k| k.check(self))?;
         // Rules across keys: a configuration that cannot work fails here, not at a round.
-        if self.diag_every > 0 {
-            if !matches!(self.variant, Variant::Tfms3 | Variant::Oneshot) || (self.variant == Variant::Tfms3 && self.inner_iters == 0) {
-                return Err(Error::invalid(format!(
-                    "diag_every = {}: the pool diagnostic rolls out the candidates a surrogate screened, so it needs \
-                     variant tfms3 (with inner_iters >= 1) or oneshot, not {}",
-                    self.diag_every,
-                    self.variant.name()
-                )));
-            }
+        if self.diag_every > 0
+            && (!matches!(self.variant, Variant::Tfms3 | Variant::Oneshot) || (self.variant == Variant::Tfms3 && self.inner_iters == 0))
+        {
+            return Err(Error::invalid(format!(
+                "diag_every = {}: the pool diagnostic rolls out the candidates a surrogate screened, so it needs \
+                 variant tfms3 (with inner_iters >= 1) or oneshot, not {}",
+                self.diag_every,
+                self.variant.name()
+            )));
         }
         if self.search_mode == SearchMode::Stream {
             let what = if self.holdout_episodes > 0 {
@@ -712,14 +728,11 @@ mod tests {
     #[test]
     fn validate_uses_the_table_ranges() {
         // set's range and validate's range are the same row (they used to disagree).
-        let mut c = Config::default();
-        c.policy_noise = 2e3;
+        let c = Config { policy_noise: 2e3, ..Config::default() };
         assert!(c.validate().unwrap_err().message.contains("policy_noise"));
-        let mut c = Config::default();
-        c.hidden_sizes = vec![];
+        let c = Config { hidden_sizes: vec![], ..Config::default() };
         assert!(c.validate().unwrap_err().message.contains("hidden_sizes"));
-        let mut c = Config::default();
-        c.trust_radius = 0.0;
+        let c = Config { trust_radius: 0.0, ..Config::default() };
         assert!(c.validate().unwrap_err().message.contains("trust_radius"));
     }
 
@@ -751,8 +764,7 @@ mod tests {
         c.context_size = 10_001;
         c.inner_iters = 1;
         assert!(c.validate().unwrap_err().message.contains("10000"));
-        let mut c = Config::default();
-        c.subspace_rank = 501;
+        let mut c = Config { subspace_rank: 501, ..Config::default() };
         assert!(c.validate().unwrap_err().message.contains("subspace_rank = 501"));
         c.surrogate = SurrogateKind::Gp;
         c.validate().unwrap();

@@ -35,46 +35,62 @@ pub enum ErrorKind {
 /// Library error: a kind plus a human-readable message.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Error {
+    /// The category.
     pub kind: ErrorKind,
+    /// What happened, naming the argument, key or file.
     pub message: String,
 }
 
+/// The library's result type.
 pub type Result<T> = std::result::Result<T, Error>;
 
+/// Constructors, one per [`ErrorKind`].
 impl Error {
+    /// An error of `kind`.
     pub fn new(kind: ErrorKind, message: impl Into<String>) -> Self {
         Error { kind, message: message.into() }
     }
+    /// An [`ErrorKind::Busy`] error.
     pub fn busy(message: impl Into<String>) -> Self {
         Self::new(ErrorKind::Busy, message)
     }
+    /// An [`ErrorKind::InvalidArgument`] error.
     pub fn invalid(message: impl Into<String>) -> Self {
         Self::new(ErrorKind::InvalidArgument, message)
     }
+    /// An [`ErrorKind::DimensionMismatch`] error.
     pub fn dim(message: impl Into<String>) -> Self {
         Self::new(ErrorKind::DimensionMismatch, message)
     }
+    /// An [`ErrorKind::NonFinite`] error.
     pub fn non_finite(message: impl Into<String>) -> Self {
         Self::new(ErrorKind::NonFinite, message)
     }
+    /// An [`ErrorKind::CallbackFailed`] error.
     pub fn callback(message: impl Into<String>) -> Self {
         Self::new(ErrorKind::CallbackFailed, message)
     }
+    /// An [`ErrorKind::Io`] error.
     pub fn io(message: impl Into<String>) -> Self {
         Self::new(ErrorKind::Io, message)
     }
+    /// An [`ErrorKind::CorruptFile`] error.
     pub fn corrupt(message: impl Into<String>) -> Self {
         Self::new(ErrorKind::CorruptFile, message)
     }
+    /// An [`ErrorKind::InvalidState`] error.
     pub fn state(message: impl Into<String>) -> Self {
         Self::new(ErrorKind::InvalidState, message)
     }
+    /// An [`ErrorKind::NotFound`] error.
     pub fn not_found(message: impl Into<String>) -> Self {
         Self::new(ErrorKind::NotFound, message)
     }
+    /// An [`ErrorKind::Interrupted`] error.
     pub fn interrupted(message: impl Into<String>) -> Self {
         Self::new(ErrorKind::Interrupted, message)
     }
+    /// An [`ErrorKind::NullPointer`] error: "`what` is NULL".
     pub fn null(what: &str) -> Self {
         Self::new(ErrorKind::NullPointer, format!("{what} is NULL"))
     }

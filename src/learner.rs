@@ -24,7 +24,11 @@ use crate::search::{schedule, RoundOutcome, SearchState};
 
 /// TD3 and its search state: everything a checkpoint holds.
 pub struct Learner {
+    /// TD3: networks, buffer, exploration, counters (public for white-box tests; not a
+    /// stable API).
     pub agent: Agent,
+    /// The search state: gradient history, RNG, due flag, surrogates, log (public for
+    /// white-box tests; not a stable API).
     pub search: SearchState,
 }
 
@@ -65,10 +69,12 @@ impl Learner {
         Ok(())
     }
 
+    /// The configuration the learner was created with.
     pub fn config(&self) -> &Config {
         &self.agent.cfg
     }
 
+    /// The counters (steps, updates, episodes, rounds).
     pub fn stats(&self) -> &Stats {
         &self.agent.stats
     }
@@ -227,7 +233,7 @@ impl Learner {
         if done.is_some() {
             action_out.fill(0.0);
         } else if let Some(sr) = &self.search.stream {
-            let a = self.agent.act_params(&sr.theta().to_vec(), &o);
+            let a = self.agent.act_params(sr.theta(), &o);
             write_action(action_out, &a);
             self.agent.episode.as_mut().unwrap().action = a;
         } else {

@@ -29,7 +29,9 @@ pub fn splitmix64(x: &mut u64) -> u64 {
 /// The complete state of an [`Rng`]: the four xoshiro words and the cached second normal.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct RngState {
+    /// The four xoshiro256++ state words.
     pub s: [u64; 4],
+    /// The second normal of the last Box-Muller pair, if not yet returned.
     pub cached_normal: Option<f64>,
 }
 

@@ -166,10 +166,10 @@ impl Td3 {
         ws.a.extend_from_slice(ws.tape_a.acts.last().unwrap());
         self.scale_actions(&mut ws.a);
         for row in ws.a.chunks_exact_mut(ad) {
-            for j in 0..ad {
-                let h = self.act_half[j] as f64;
+            for (((x, &half), &lo), &hi) in row.iter_mut().zip(&self.act_half).zip(&self.act_low).zip(&self.act_high) {
+                let h = half as f64;
                 let eps = (rng.normal() * self.policy_noise * h).clamp(-self.noise_clip * h, self.noise_clip * h);
-                row[j] = (row[j] + eps as f32).clamp(self.act_low[j], self.act_high[j]);
+                *x = (*x + eps as f32).clamp(lo, hi);
             }
         }
         concat_rows(&mut ws.x, &b.next_obs, &ws.a, n, od, ad);
@@ -205,7 +205,7 @@ impl Td3 {
         let mut ws = std::mem::take(&mut self.ws);
         self.update_critics(b, rng, &mut ws);
         let (n, od, ad, nc) = (b.n, self.obs_dim, self.act_dim, self.critic_net.n_params);
-        let actor_updated = self.total_it % self.policy_delay == 0;
+        let actor_updated = self.total_it.is_multiple_of(self.policy_delay);
         if actor_updated {
             // ---- actor update: maximise Q1(s, pi(s)) ----
             self.actor_net.forward(&self.actor, &b.obs, n, &mut ws.tape_a);

@@ -1,7 +1,7 @@
 //! The search round wired into the agent: schedule in both modes, budgets, applying theta*,
 //! failures mid-round, checkpoints with the gradient history.
 
-use tfms3::agent::EpisodeInfo;
+use tfms3::EpisodeInfo;
 use tfms3::env::{Env, StepOut};
 use tfms3::{Config, ErrorKind, Learner, Result};
 
@@ -373,7 +373,7 @@ fn pool_diagnostic_changes_nothing_it_measures() {
     let (on, log_on) = run(true);
     assert_eq!(off.agent.td3.actor, on.agent.td3.actor);
     assert_eq!(off.agent.td3.critic, on.agent.td3.critic);
-    let (so, sn) = (off.stats().clone(), on.stats().clone());
+    let (so, sn) = (*off.stats(), *on.stats());
     assert_eq!(so.search_rounds, 4);
     assert_eq!((so.env_steps, so.search_env_steps, so.updates), (sn.env_steps, sn.search_env_steps, sn.updates));
     assert_eq!(so.diagnostic_env_steps, 0);
@@ -426,7 +426,7 @@ fn holdout_with_accept_best_changes_nothing_it_measures() {
     let (on, log_on) = run("3");
     assert_eq!(off.agent.td3.actor, on.agent.td3.actor);
     assert_eq!(off.agent.td3.critic, on.agent.td3.critic);
-    let (so, sn) = (off.stats().clone(), on.stats().clone());
+    let (so, sn) = (*off.stats(), *on.stats());
     assert_eq!(so.search_rounds, 4);
     assert_eq!((so.env_steps, so.search_env_steps, so.updates), (sn.env_steps, sn.search_env_steps, sn.updates));
     assert_eq!(so.holdout_env_steps, 0);

@@ -30,7 +30,7 @@ fn sizes_that_cannot_fit_are_refused_before_allocating() {
     // The C ABI's byte count says the same before anything is allocated.
     let mut c = base.clone();
     c.set("hidden_sizes", "20000,20000").unwrap();
-    assert!(tfms3::memory::bytes_needed(&c, 17, 6) > 4_000_000 * 1024);
+    assert!(tfms3::internals::bytes_needed(&c, 17, 6) > 4_000_000 * 1024);
     // A hostile checkpoint: valid framing and CRC, a config asking for 65536-wide layers.
     let small = Learner::new(&base, 17, 6, &[-1.0; 6], &[1.0; 6]).unwrap();
     let bytes = tfms3::checkpoint::to_bytes(&small);

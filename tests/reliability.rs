@@ -3,7 +3,7 @@
 //! round (unwritable log) changes nothing but the steps it spent; a non-finite state is
 //! never saved.
 
-use tfms3::agent::EpisodeInfo;
+use tfms3::EpisodeInfo;
 use tfms3::env::{Env, StepOut};
 use tfms3::{Config, ErrorKind, Learner, Result};
 
@@ -48,7 +48,7 @@ impl Env for Plant {
         self.n += 1;
         obs.copy_from_slice(&[0.1 + 0.01 * a[0], -0.1]);
         let reward = if self.n == self.at { self.reward } else { -a[0] * a[0] };
-        Ok(StepOut { reward, terminated: false, truncated: self.n % 10 == 0 })
+        Ok(StepOut { reward, terminated: false, truncated: self.n.is_multiple_of(10) })
     }
 }
 

@@ -2,7 +2,7 @@
 //! handed to the library; schedule, budget, theta*, equivalence with rollout mode, save/load
 //! mid-round, episode resets during a candidate.
 
-use tfms3::agent::EpisodeInfo;
+use tfms3::EpisodeInfo;
 use tfms3::env::{Env, StepOut};
 use tfms3::{Config, ErrorKind, Learner, Result};
 
@@ -145,7 +145,7 @@ fn rounds_run_on_the_stream_with_the_exact_budget_and_take_the_best() {
     let mut host = Host::default();
     // No env is ever handed to the library: it can only act through `step`.
     drive(&mut l, &mut plant, 6 * 600, &mut host);
-    let s = l.stats().clone();
+    let s = *l.stats();
     assert!(s.search_rounds >= 2, "{s:?}");
     // Each round: (K + T) candidates x 2 episodes x 5 steps.
     let per_round = (6 + 4) * 2 * 5;
@@ -277,7 +277,7 @@ fn an_episode_reset_during_a_candidate_repeats_its_evaluation() {
     let mut l = learner(&c);
     let mut plant = Plant::new(5);
     let mut host = Host::default();
-    while !l.stream_position().is_some_and(|p| p.1 == 2) {
+    while l.stream_position().is_none_or(|p| p.1 != 2) {
         drive(&mut l, &mut plant, 1, &mut host);
     }
     // Two steps into candidate 2's episode, the host abandons it.
@@ -344,7 +344,7 @@ fn library_driven_training_in_stream_mode_runs_rounds_on_its_one_env() {
     };
     let updates_before = l.stats().updates;
     l.train(&mut plant, 800, &mut on_ep).unwrap();
-    let s = l.stats().clone();
+    let s = *l.stats();
     assert_eq!(s.env_steps, 800);
     assert!(s.search_rounds >= 1);
     assert_eq!(s.episodes, eps);

@@ -221,7 +221,7 @@ fn csv_error(path: &Path, text: &[u8], e: csv::Error) -> Error {
 /// The file at `path`, once it is known to be a regular file of at most `MAX_CSV_BYTES`.
 fn open_csv(path: &Path, flag: &str) -> Result<File> {
     // Refuse a FIFO or a device before opening it: opening a FIFO blocks, a device never ends.
-    tfms3::error::check_regular_file(path, &format!("{flag} file")).map_err(|e| match e.kind {
+    tfms3::internals::check_regular_file(path, &format!("{flag} file")).map_err(|e| match e.kind {
         ErrorKind::NotFound => Error::not_found(format!("cannot read {}: no such file", path.display())),
         _ => e,
     })?;

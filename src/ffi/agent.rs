@@ -508,7 +508,7 @@ pub unsafe extern "C" fn tfms3_save(agent: *const tfms3_agent, path: *const c_ch
     guard(|| {
         let a = agent_ref(agent)?;
         let p = cstr(path, "path")?;
-        crate::checkpoint::save(&a.learner, std::path::Path::new(p))
+        crate::checkpoint::save(a.learner, std::path::Path::new(p))
     })
 }
 

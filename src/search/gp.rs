@@ -79,6 +79,7 @@ struct Fitted {
 /// The GP surrogate. Re-fitted from scratch by every `fit`.
 #[derive(Clone, Debug, Default)]
 pub struct GpSurrogate {
+    /// The hyperparameter optimizer's settings.
     pub options: GpOptions,
     fitted: Option<Fitted>,
 }
@@ -486,7 +487,7 @@ impl Surrogate for GpSurrogate {
     fn predict(&mut self, z: &[f64]) -> Result<Prediction> {
         let f = self.fitted.as_ref().ok_or_else(|| Error::state("gp: predict called before a successful fit"))?;
         let dim = f.dim;
-        if z.len() % dim != 0 {
+        if !z.len().is_multiple_of(dim) {
             return Err(Error::dim(format!("gp: candidates have {} values, not a multiple of dim {dim}", z.len())));
         }
         check_finite(z, "gp candidates z")?;

@@ -21,9 +21,6 @@
 
 use crate::error::{Error, Result};
 
-/// Default window Q (see the module docs for why).
-pub const DEFAULT_GRAD_WINDOW: usize = 64;
-
 /// Magic bytes of the serialized form.
 const MAGIC: &[u8; 4] = b"TGH1";
 /// Upper bound on Q accepted anywhere (the config's bound).
@@ -105,7 +102,7 @@ impl GradientHistory {
         if g.len() != self.dim {
             return Err(Error::dim(format!("gradient history: snapshot has {} values, expected {}", g.len(), self.dim)));
         }
-        let keep = self.pushes % self.stride as u64 == 0;
+        let keep = self.pushes.is_multiple_of(self.stride as u64);
         self.pushes += 1;
         if !keep {
             return Ok(false);

@@ -1,25 +1,28 @@
 //! The TFM-S3 search (Section III of the paper, Algorithms 1-2):
 //!
-//! * [`gradient_history`]: ring buffer of the last Q actor-gradient snapshots (G);
-//! * [`subspace`]: the orthonormal basis A of G's top-r left singular vectors, theta_base + A z;
+//! * `gradient_history` ([`GradientHistory`]): ring buffer of the last Q actor-gradient snapshots (G);
+//! * `subspace` ([`Subspace`]): the orthonormal basis A of G's top-r left singular vectors, theta_base + A z;
 //! * [`sampler`]: GaussianSample(z_s, P) and the initial context (z = 0 first);
 //! * [`gp`]: a Gaussian-process [`crate::surrogate::Surrogate`] (ARD Matérn-5/2);
 //! * [`tabpfn`]: the TabPFN v2 regressor (crate `tabpfn-v2`) as a [`crate::surrogate::Surrogate`];
-//! * [`search_round`]: one round of Algorithm 2 over a rollout closure, its variants and log
+//! * `search_round` ([`run_round`]): one round of Algorithm 2 over a rollout closure, its variants and log
 //!   (needs no agent and no environment);
 //! * [`schedule`]: when rounds happen (Algorithm 1);
-//! * [`state`]: the learner's search state, and a round run against the agent's rollouts;
-//! * [`stream`]: a round on the live `tfms3_step` stream (`search_mode = stream`), one
+//! * `state` ([`SearchState`]): the learner's search state, and a round run against the agent's rollouts;
+//! * `stream`: a round on the live `tfms3_step` stream (`search_mode = stream`), one
 //!   candidate per episode, for hosts with a single plant.
 
+// Public: the GP (and its Cholesky factorization, which crates/pfn's prior and baselines
+// share), the sampler, the schedule and the TabPFN surrogate with its input limits. The
+// other modules are reached through the re-exports below.
 pub mod gp;
-pub mod gradient_history;
+mod gradient_history;
 pub mod sampler;
 pub mod schedule;
-pub mod search_round;
-pub mod state;
-pub mod stream;
-pub mod subspace;
+mod search_round;
+mod state;
+pub(crate) mod stream;
+mod subspace;
 pub mod tabpfn;
 
 pub use gp::GpSurrogate;

@@ -12,7 +12,7 @@
 
 /// Whether a search round is due after `env_steps` steps (see the module docs).
 pub fn is_due(env_steps: u64, start: u64, period: u64) -> bool {
-    env_steps >= 1 && period != 0 && env_steps >= start && (env_steps - start) % period == 0
+    env_steps >= 1 && period != 0 && env_steps >= start && (env_steps - start).is_multiple_of(period)
 }
 
 /// The first step count strictly greater than `env_steps` at which a round is due, or

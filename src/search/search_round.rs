@@ -50,6 +50,7 @@ use std::time::Instant;
 /// The search hyperparameters of one round.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct SearchParams {
+    /// Which algorithm the round runs (`tfms3`, `oneshot`, `random`; `td3` runs none).
     pub variant: Variant,
     /// K: initial context size, z = 0 included.
     pub context_size: usize,
@@ -366,11 +367,6 @@ impl RoundMachine {
     /// Candidates per round (K + T; 0 for td3).
     pub fn budget(&self) -> usize {
         self.params.budget()
-    }
-
-    /// Candidates evaluated so far.
-    pub fn evaluated(&self) -> usize {
-        self.out.context_y.len()
     }
 
     /// The parameters theta_base + A z of the next candidate to evaluate, or None when the

@@ -127,7 +127,7 @@ impl SearchState {
         }
     }
 
-    pub fn read_history(&mut self, r: &mut Reader, actor_dim: usize, cfg: &Config) -> Result<()> {
+    pub(crate) fn read_history(&mut self, r: &mut Reader, actor_dim: usize, cfg: &Config) -> Result<()> {
         self.grad_history = if r.bool()? {
             let mut b = r.bytes()?;
             let h = GradientHistory::read_from(&mut b).map_err(|e| Error::corrupt(format!("checkpoint: {}", e.message)))?;
@@ -342,7 +342,7 @@ impl SearchState {
         // Pool diagnostic (diag_every): the screened candidates' true returns (own stream,
         // own counter: see the module notes).
         let diagnostic = match (&outcome.screened, cfg.diag_every) {
-            (Some(sc), k) if k > 0 && round_index % k as u64 == 0 => {
+            (Some(sc), k) if k > 0 && round_index.is_multiple_of(k as u64) => {
                 match Self::diagnostic(agent, env, &cfg, &basis, &theta_base, sc, round_seed, round_index) {
                     Ok(d) => Some(d),
                     Err(e) => return fail(agent, spent, e),

@@ -203,10 +203,6 @@ impl Subspace {
     }
 }
 
-/// `theta_base + A z` into `out` (the free-function form of [`Subspace::apply`]).
-pub fn apply(theta_base: &[f32], basis: &Subspace, z: &[f64], out: &mut [f32]) -> Result<()> {
-    basis.apply(theta_base, z, out)
-}
 
 /// Convert rows [r0, r1) of the columns to a column-major f64 block (rows x q).
 fn load_block(cols: &[&[f32]], r0: usize, r1: usize, buf: &mut Vec<f64>) {
@@ -548,7 +544,7 @@ mod tests {
         let theta: Vec<f32> = (0..d).map(|i| i as f32 * 1e-3).collect();
         let z = [0.01, -0.02, 0.0, 0.005, 0.003];
         let mut out = vec![0.0f32; d];
-        apply(&theta, &b, &z, &mut out).unwrap();
+        b.apply(&theta, &z, &mut out).unwrap();
         for i in (0..d).step_by(97) {
             let mut e = theta[i] as f64;
             for (j, zj) in z.iter().enumerate() {

@@ -203,11 +203,14 @@ pub fn check_device(device: Device) -> Result<()> {
 /// A regressor with the weights it runs on: the search's TabPFN-architecture surrogate. Its
 /// log name is "tabpfn" on the official weights and "pfn" on the shipped ones.
 pub struct TabpfnSurrogate {
+    /// The regressor (the model and its ensemble configuration).
     pub regressor: Regressor,
+    /// Where its weights came from (source, path, SHA-256).
     pub weights: WeightsInfo,
 }
 
 impl TabpfnSurrogate {
+    /// The surrogate `cfg` selects (see [`load_regressor`]).
     pub fn load(cfg: &Config) -> Result<TabpfnSurrogate> {
         let (regressor, weights) = load_regressor(cfg)?;
         Ok(TabpfnSurrogate { regressor, weights })

@@ -43,6 +43,7 @@ pub struct BatchConfig {
     /// The search's default subspace dimension, drawn with probability `p_default_dim` once the
     /// curriculum allows it.
     pub default_dim: usize,
+    /// The probability of drawing `default_dim`.
     pub p_default_dim: f64,
     /// Steps over which the curriculum widens the prior to `PriorConfig`'s full ranges.
     pub ramp_steps: u64,
@@ -59,15 +60,23 @@ impl Default for BatchConfig {
 /// `x_test` `(batch, n_test, n_features)`, `y_test` `(batch, n_test)`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ModelBatch {
+    /// Tasks in the batch.
     pub batch: usize,
+    /// Train (context) rows per task.
     pub n_train: usize,
+    /// Test rows per task.
     pub n_test: usize,
+    /// Features per row after the member pipeline.
     pub n_features: usize,
     /// The tasks' input dimension r (before the member pipeline).
     pub dim: usize,
+    /// `(batch, n_train, n_features)`.
     pub x_train: Vec<f32>,
+    /// `(batch, n_train)`.
     pub y_train: Vec<f32>,
+    /// `(batch, n_test, n_features)`.
     pub x_test: Vec<f32>,
+    /// `(batch, n_test)`.
     pub y_test: Vec<f32>,
 }
 
@@ -99,6 +108,7 @@ pub struct LinearPhase {
 }
 
 impl LinearPhase {
+    /// Whether there is no linear phase (the default: v1's training).
     pub fn is_off(&self) -> bool {
         self.warm_steps == 0 && self.p_batch == 0.0
     }
@@ -145,7 +155,8 @@ fn prepare(prior: &PriorConfig, transform: FeatureTransform, rng: &mut Rng) -> O
     let t = sample_task(prior, rng);
     let (d, n, m) = (t.dim, t.n_context, t.n_query);
     let (mean, std, yz) = standardize_target(&t.y[..n]);
-    if !(std > 1e-9 * mean.abs().max(1.0)) {
+    // Also refuses a NaN std.
+    if std.is_nan() || std <= 1e-9 * mean.abs().max(1.0) {
         return None;
     }
     let spec = MemberSpec { seed: rng.below(1 << 31), transform, target_power: rng.uniform() < 0.5, fingerprint: true };

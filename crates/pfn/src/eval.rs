@@ -22,12 +22,15 @@ use tfms3::surrogate::Surrogate;
 /// One evaluation task.
 #[derive(Clone, Debug)]
 pub struct EvalTask {
+    /// Input dimension.
     pub dim: usize,
     /// Context rows (n x dim) and returns.
     pub x_ctx: Vec<f64>,
+    /// The context's returns (n).
     pub y_ctx: Vec<f64>,
     /// Test rows (m x dim) and true returns.
     pub x_test: Vec<f64>,
+    /// The test rows' true returns (m).
     pub y_test: Vec<f64>,
     /// Optional second target for the same test rows (e.g. the noise-free latent of a prior task).
     pub y_test_alt: Option<Vec<f64>>,
@@ -36,20 +39,28 @@ pub struct EvalTask {
 /// A method's predictions for one task: means and, where it has one, log densities of the
 /// true test returns.
 pub struct Predicted {
+    /// Predicted mean return per test row.
     pub mean: Vec<f64>,
+    /// Log density of each test row's true return, for methods with a predictive
+    /// distribution.
     pub log_density: Option<Vec<f64>>,
 }
 
 /// A screening method under evaluation.
 pub trait Method {
+    /// The name in reports.
     fn name(&self) -> String;
+    /// Fit on the task's context and predict its test rows.
     fn predict(&mut self, task: &EvalTask) -> Result<Predicted, String>;
 }
 
 /// A TabPFN v2 checkpoint (the shipped PFN, the official weights, a random full-size model).
 pub struct PfnMethod {
+    /// The name in reports.
     pub label: String,
+    /// The loaded checkpoint.
     pub model: Arc<TabPfnModel>,
+    /// The regressor's ensemble settings.
     pub cfg: RegressorConfig,
 }
 
@@ -229,15 +240,21 @@ pub fn top1_percentile(pred: &[f64], y: &[f64]) -> f64 {
 /// Per-task scores of one method.
 #[derive(Clone, Debug, Default)]
 pub struct Scores {
+    /// Spearman correlation of the predicted means with the true test returns.
     pub spearman: f64,
+    /// The same against the task's second target, if it has one.
     pub spearman_alt: Option<f64>,
+    /// Percentile of the predicted best test row's true return ([`top1_percentile`]).
     pub top1: f64,
+    /// The same against the second target.
     pub top1_alt: Option<f64>,
     /// NLL per test row in units of the context's return std.
     pub nll: Option<f64>,
+    /// Wall-clock seconds of the method's fit and predict.
     pub seconds: f64,
 }
 
+/// Run `method` on `t` and score its predictions.
 pub fn score(method: &mut dyn Method, t: &EvalTask) -> Result<Scores, String> {
     let t0 = std::time::Instant::now();
     let p = method.predict(t)?;

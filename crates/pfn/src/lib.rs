@@ -10,6 +10,8 @@
 //! * `train` (feature `tch`): the trainer (AdamW with its own, saved moments, so that a run
 //!   resumes exactly; checkpoints in the official TabPFN format).
 
+#![warn(missing_docs)]
+
 pub mod batch;
 pub mod eval;
 pub mod prior;

@@ -39,7 +39,9 @@ pub struct PriorConfig {
     pub lengthscale: (f64, f64),
     /// Probability that a component is present: GP, linear trend, quadratic.
     pub p_gp: f64,
+    /// Probability of the linear trend.
     pub p_linear: f64,
+    /// Probability of the quadratic.
     pub p_quadratic: f64,
     /// Noise std relative to the latent's std, log-uniform in this range.
     pub noise: (f64, f64),
@@ -84,8 +86,11 @@ impl Default for PriorConfig {
 /// One synthetic round.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Task {
+    /// Input dimension r.
     pub dim: usize,
+    /// Context rows (the round's initial rollouts).
     pub n_context: usize,
+    /// Query rows (candidates to rank).
     pub n_query: usize,
     /// `(n_context + n_query) x dim`, row-major: the context rows first.
     pub z: Vec<f64>,

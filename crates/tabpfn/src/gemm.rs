@@ -524,7 +524,7 @@ mod avx2 {
                 let d = std::slice::from_raw_parts_mut(dst, nc);
                 if add {
                     for (dv, &v) in d.iter_mut().zip(&tmp) {
-                        *dv = v + *dv;
+                        *dv += v;
                     }
                 } else {
                     d.copy_from_slice(&tmp[..nc]);

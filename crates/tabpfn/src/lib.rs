@@ -71,6 +71,8 @@
 //! # }
 //! ```
 
+#![warn(missing_docs)]
+
 mod checkpoint;
 mod error;
 mod gemm;

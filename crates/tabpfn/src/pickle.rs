@@ -234,7 +234,7 @@ impl Machine {
     /// Port of the `SETITEM` / `SETITEMS` opcodes of `torch._weights_only_unpickler.Unpickler.load` (torch 2.x,
     /// CPU).
     fn set_items(&mut self, dict: Id, items: &[Id]) -> Result<()> {
-        if items.len() % 2 != 0 {
+        if !items.len().is_multiple_of(2) {
             return Err(bad("SETITEMS with an odd number of items"));
         }
         match &mut self.nodes[dict] {

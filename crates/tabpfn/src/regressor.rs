@@ -163,7 +163,10 @@ pub fn official_categorical_columns(x: &[f64], n_rows: usize, n_features: usize)
 /// of buckets that touch a repaired border (`transform_borders_one`).
 #[derive(Clone, Debug, PartialEq)]
 pub struct MemberBorders {
+    /// The bucket borders in the original target space.
     pub borders: Vec<f64>,
+    /// Buckets whose logits are cancelled (set to -inf) because they touch a repaired
+    /// border; `None` when no border needed repair.
     pub cancel: Option<Vec<bool>>,
 }
 
@@ -551,7 +554,7 @@ impl FittedEnsemble {
     /// Part of `tabpfn.utils.validate_X_predict` (shape; NaN allowed) (tabpfn 2.2.1).
     fn check_test(&self, x: &[f64]) -> Result<usize> {
         let f = self.n_features;
-        if x.len() % f != 0 {
+        if !x.len().is_multiple_of(f) {
             return Err(Error::dim(format!("x has {} values, not a multiple of {f} features", x.len())));
         }
         if let Some(i) = x.iter().position(|v| v.is_infinite()) {
@@ -670,9 +673,13 @@ impl FittedEnsemble {
 /// One model call's inputs, in the layout of [`TabPfnModel::forward`].
 #[derive(Clone, Copy, Debug)]
 pub struct ForwardInput<'a> {
+    /// `n_train x n_features`, row-major.
     pub x_train: &'a [f32],
+    /// `n_train` targets.
     pub y_train: &'a [f32],
+    /// `n_test x n_features`, row-major.
     pub x_test: &'a [f32],
+    /// Features per row.
     pub n_features: usize,
 }
 
@@ -896,6 +903,20 @@ fn pairwise_mean(y: &[f64]) -> f64 {
     crate::preprocess::pairwise_sum(y) / y.len() as f64
 }
 
+/// Non-finite logits (an overflow in the forward, e.g. from train targets of +-1e308 after
+/// scaling) are an error, never all-NaN predictions returned as a success.
+fn finite_logits(l: Vec<Vec<f32>>) -> Result<Vec<Vec<f32>>> {
+    for (m, v) in l.iter().enumerate() {
+        if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+            return Err(Error::new(
+                crate::ErrorKind::NonFinite,
+                format!("ensemble member {m}: logit {i} is {} (the forward overflowed; check the inputs' scale)", v[i]),
+            ));
+        }
+    }
+    Ok(l)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -985,18 +1006,4 @@ mod tests {
         assert_eq!(mb.borders[4], 2.0);
         assert!(mb.borders.iter().all(|v| v.is_finite()));
     }
-}
-
-/// Non-finite logits (an overflow in the forward, e.g. from train targets of +-1e308 after
-/// scaling) are an error, never all-NaN predictions returned as a success.
-fn finite_logits(l: Vec<Vec<f32>>) -> Result<Vec<Vec<f32>>> {
-    for (m, v) in l.iter().enumerate() {
-        if let Some(i) = v.iter().position(|x| !x.is_finite()) {
-            return Err(Error::new(
-                crate::ErrorKind::NonFinite,
-                format!("ensemble member {m}: logit {i} is {} (the forward overflowed; check the inputs' scale)", v[i]),
-            ));
-        }
-    }
-    Ok(l)
 }

@@ -120,6 +120,8 @@ fn softmax_rows_imp(p: &mut [f32], n: usize) {
 /// branch-free so that loops over it vectorize.
 ///
 /// Stands in for `torch.exp` inside `torch.softmax` (torch 2.x, CPU) (an approximation, not torch's code).
+// Cephes' expf coefficients as published (each literal rounds to the f32 it denotes).
+#[allow(clippy::excessive_precision)]
 #[inline(always)]
 pub(crate) fn exp(x: f32) -> f32 {
     let x = x.clamp(-87.0, 88.0);
@@ -147,7 +149,7 @@ pub(crate) fn erf(x: f32) -> f32 {
     p = p * x2 + -2.101_024e-6;
     p = p * x2 + -5.692_506_4e-5;
     p = p * x2 + -7.349_906_3e-4;
-    p = p * x2 + -2.954_600_0e-3;
+    p = p * x2 + -2.954_6e-3;
     p = p * x2 + -1.609_603_3e-2;
     let mut q = -1.456_607_2e-5f32;
     q = q * x2 + -2.133_740_6e-4;

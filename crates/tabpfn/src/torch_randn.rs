@@ -101,7 +101,7 @@ pub fn randn(seed: u64, n: usize) -> Vec<f32> {
         for i in (0..n - 15).step_by(16) {
             normal_fill_16(&mut d[i..i + 16]);
         }
-        if n % 16 != 0 {
+        if !n.is_multiple_of(16) {
             let tail = &mut d[n - 16..];
             for v in tail.iter_mut() {
                 *v = uniform(&mut g);

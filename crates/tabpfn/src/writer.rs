@@ -37,18 +37,26 @@ use std::path::Path;
 /// permits there).
 #[derive(Clone, Debug, PartialEq)]
 pub enum ConfigValue {
+    /// Python `None`.
     None,
+    /// `bool`.
     Bool(bool),
+    /// `int` (64-bit).
     Int(i64),
+    /// `float`.
     Float(f64),
+    /// `str`.
     Str(String),
+    /// `list` (a `tuple` reads as one; written as a `list`).
     List(Vec<ConfigValue>),
+    /// `dict` with string keys, in file order.
     Dict(Vec<(String, ConfigValue)>),
 }
 
 /// The checkpoint's `config` dict: keys in file order, values with their Python types.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct CheckpointConfig {
+    /// The `(key, value)` pairs.
     pub entries: Vec<(String, ConfigValue)>,
 }
 

@@ -42,7 +42,7 @@ impl TabPfnConfig {
         if emsize == 0 || nlayers == 0 || nhead == 0 || nhid_factor == 0 || num_buckets == 0 {
             return Err(crate::Error::invalid("TabPfnConfig::small: every size must be at least 1"));
         }
-        if emsize % nhead != 0 || emsize % 4 != 0 {
+        if !emsize.is_multiple_of(nhead) || !emsize.is_multiple_of(4) {
             return Err(crate::Error::invalid(format!(
                 "TabPfnConfig::small: emsize {emsize} must be divisible by nhead {nhead} and by 4"
             )));
@@ -110,7 +110,7 @@ pub(super) fn parse_config(ck: &Checkpoint, cfg: Id) -> Result<TabPfnConfig> {
     let emsize = pos("emsize", Some(192), 8192)?;
     let nhead = pos("nhead", Some(6), 1024)?;
     let features_per_group = pos("features_per_group", Some(2), 64)?;
-    if emsize % nhead != 0 || emsize % 4 != 0 {
+    if !emsize.is_multiple_of(nhead) || !emsize.is_multiple_of(4) {
         return Err(corrupt(format!("config emsize {emsize} must be divisible by nhead {nhead} and by 4")));
     }
     let fpe = string("feature_positional_embedding", "subspace")?;

@@ -157,15 +157,15 @@ impl TabPfnModel {
             for gi in 0..g {
                 let x = &enc.xin[(row * g + gi) * k..(row * g + gi + 1) * k];
                 let dst = &mut h[(i * t + gi) * e..(i * t + gi + 1) * e];
-                for o in 0..e {
+                for (o, d) in dst.iter_mut().enumerate() {
                     let w = &self.enc_w[o * k..(o + 1) * k];
-                    dst[o] = w.iter().zip(x).map(|(a, b)| a * b).sum::<f32>() + enc.pe[gi * e + o];
+                    *d = w.iter().zip(x).map(|(a, b)| a * b).sum::<f32>() + enc.pe[gi * e + o];
                 }
             }
             let (yv, yn) = if row < n_train { (enc.yin[2 * row], enc.yin[2 * row + 1]) } else { (enc.y_test_fill, -2.0) };
             let dst = &mut h[(i * t + g) * e..(i * t + g + 1) * e];
-            for o in 0..e {
-                dst[o] = self.y_b[o] + self.y_w[2 * o] * yv + self.y_w[2 * o + 1] * yn;
+            for (o, d) in dst.iter_mut().enumerate() {
+                *d = self.y_b[o] + self.y_w[2 * o] * yv + self.y_w[2 * o + 1] * yn;
             }
         }
     }

@@ -135,7 +135,7 @@ pub(crate) fn check_inputs(x_train: &[f32], y_train: &[f32], x_test: &[f32], n_f
             n_features
         )));
     }
-    if x_test.len() % n_features != 0 {
+    if !x_test.len().is_multiple_of(n_features) {
         return Err(Error::dim(format!(
             "TabPFN forward: x_test has {} values, not a multiple of n_features {}",
             x_test.len(),

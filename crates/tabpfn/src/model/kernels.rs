@@ -192,6 +192,8 @@ mod x86 {
     }
 
     /// `crate::simd::exp` on 8 lanes, operation for operation (so the same bits).
+    // Cephes' expf coefficients as published (each literal rounds to the f32 it denotes).
+    #[allow(clippy::excessive_precision)]
     #[inline(always)]
     unsafe fn exp8(x: __m256) -> __m256 {
         let x = _mm256_min_ps(_mm256_max_ps(x, _mm256_set1_ps(-87.0)), _mm256_set1_ps(88.0));
@@ -218,6 +220,9 @@ mod x86 {
     /// vectors), `QB` queries at a time: each scaled query element is broadcast against a
     /// row of the key tile (all keys per FMA); the values sit in a zero-padded tile of
     /// whole vectors so that `P V` needs no tail handling.
+    // The loop indices address several tiles at once (queries, accumulators, key and value
+    // vectors, output offsets) in fixed-size unrolled loops; iterators would hide that.
+    #[allow(clippy::needless_range_loop)]
     #[inline(always)]
     unsafe fn tiles<const D: usize, const DV: usize, const NP: usize, const NV: usize, const QB: usize>(b: &Batch, out: &mut [f32]) {
         let n = b.n;

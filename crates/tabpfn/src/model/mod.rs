@@ -52,6 +52,7 @@ struct Layer {
 
 /// A loaded TabPFN v2 regressor model.
 pub struct TabPfnModel {
+    /// The architecture read from the checkpoint's `config`.
     pub config: TabPfnConfig,
     /// `encoder.5.layer.weight` (E x 2*fpg).
     enc_w: Vec<f32>,

@@ -56,8 +56,11 @@ use crate::error::{Error, Result};
 /// A dense row-major `f64` matrix.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Matrix {
+    /// Number of rows.
     pub rows: usize,
+    /// Number of columns.
     pub cols: usize,
+    /// `rows * cols` values, row-major.
     pub data: Vec<f64>,
 }
 
@@ -72,6 +75,7 @@ impl Matrix {
     fn zeros(rows: usize, cols: usize) -> Self {
         Matrix { rows, cols, data: vec![0.0; rows * cols] }
     }
+    /// The value at row `i`, column `j`.
     #[inline]
     pub fn at(&self, i: usize, j: usize) -> f64 {
         self.data[i * self.cols + j]

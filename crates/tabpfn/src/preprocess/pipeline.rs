@@ -27,6 +27,7 @@ pub enum FeatureTransform {
 pub struct MemberSpec {
     /// Integer seed drawn for the member (`random_state` of every step).
     pub seed: u64,
+    /// The member's feature reshaping.
     pub transform: FeatureTransform,
     /// `true`: target transform "safepower"; `false`: identity.
     pub target_power: bool,
@@ -58,6 +59,7 @@ pub enum ColumnSource {
 /// A member's fitted pipeline plus its preprocessed train data.
 #[derive(Clone, Debug)]
 pub struct FittedMember {
+    /// The configuration it was fitted with.
     pub spec: MemberSpec,
     keep: Vec<usize>,
     reshape: Reshape,

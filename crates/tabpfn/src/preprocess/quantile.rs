@@ -107,7 +107,7 @@ impl QuantileUniform {
     /// 2.2.1) and `sklearn.preprocessing.QuantileTransformer._dense_fit` (scikit-learn 1.2-1.6, as tabpfn 2.2.1
     /// requires).
     pub fn fit(x: &Matrix, user_n_quantiles: usize) -> Self {
-        let nq = user_n_quantiles.min(x.rows).min(20000).max(1);
+        let nq = user_n_quantiles.min(x.rows).clamp(1, 20000);
         let references = linspace01(nq);
         let q: Vec<f64> = references.iter().map(|r| (r * 100.0) / 100.0).collect();
         let quantiles = (0..x.cols)

@@ -65,7 +65,7 @@ impl TruncSvd {
         let vv = svd.V();
         // right singular vectors (m x k, column-major per component) in double-double
         let mut v: Vec<dd::Dd> = vec![dd::Dd::ZERO; m * k];
-        let refined = if d <= SVD_REFINE_MAX_DIM { dd::refined_right_vectors(&xs, &u, &vv, k) } else { None };
+        let refined = if d <= SVD_REFINE_MAX_DIM { dd::refined_right_vectors(xs, &u, &vv, k) } else { None };
         match refined {
             Some(r) => v.copy_from_slice(&r),
             None => {
@@ -446,7 +446,7 @@ mod dd {
             } else {
                 // v_c = Xᵀ u_c / σ_c
                 let sigma = lam[src].sqrt();
-                if !(sigma.hi > 0.0) || !sigma.hi.is_finite() {
+                if sigma.hi <= 0.0 || !sigma.hi.is_finite() {
                     return None;
                 }
                 for i in 0..m {
@@ -496,9 +496,9 @@ mod tests {
         let vperm = [2usize, 0, 3, 1];
         // X (16 x 4) = Σ_c σ_c (h16[:, ucols[c]] / 4) (h4[:, vperm[c]] / 2)ᵀ
         let mut x = Matrix::zeros(16, 4);
-        for i in 0..16 {
-            for j in 0..4 {
-                let v: f64 = (0..4).map(|c| sig[c] * (h16[i][ucols[c]] / 4.0) * (h4[j][vperm[c]] / 2.0)).sum();
+        for (i, h16i) in h16.iter().enumerate() {
+            for (j, h4j) in h4.iter().enumerate() {
+                let v: f64 = (0..4).map(|c| sig[c] * (h16i[ucols[c]] / 4.0) * (h4j[vperm[c]] / 2.0)).sum();
                 x.set(i, j, v);
             }
         }
@@ -522,9 +522,9 @@ mod tests {
             let k = 3;
             let v = TruncSvd::components(&x, k).unwrap();
             let f = project(&v, k, &x);
-            for c in 0..k {
+            for (c, &s) in sig.iter().enumerate().take(k) {
                 for i in 0..x.rows {
-                    assert_eq!(f.at(i, c).abs(), sig[c] / denom, "tall {tall} row {i} component {c}");
+                    assert_eq!(f.at(i, c).abs(), s / denom, "tall {tall} row {i} component {c}");
                 }
             }
         }
