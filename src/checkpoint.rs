@@ -239,6 +239,10 @@ fn check_semantics(l: &Learner, cfg: &Config) -> Result<()> {
             t.actor_opt.t, t.critic_opt.t, s.actor_updates, s.updates
         ));
     }
+    // One gradient snapshot is offered per actor update (the count restarts after a round).
+    if let Some(h) = l.search.grad_history.as_ref().filter(|h| h.pushes() > s.actor_updates) {
+        return bad(format!("gradient history: {} pushes for {} actor updates", h.pushes(), s.actor_updates));
+    }
     if s.episodes > transitions || a.buffer.len() as u64 > transitions {
         return bad(format!("{} episodes / {} stored transitions for {transitions} steps", s.episodes, a.buffer.len()));
     }

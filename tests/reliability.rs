@@ -183,6 +183,35 @@ fn hostile_checkpoint_values_are_refused() {
     }
 }
 
+/// Found by `make fuzz-long` (fuzz/run.sh): a checkpoint whose gradient history claimed
+/// 2^64 - 1 pushes loaded, and the next actor update overflowed the count. The history is
+/// offered one snapshot per actor update, so more pushes than actor updates is refused.
+#[test]
+fn a_gradient_history_with_more_pushes_than_actor_updates_is_refused() {
+    let mut l = Learner::new(&cfg("tfms3"), 2, 1, &[-1.0], &[1.0]).unwrap();
+    let mut env = Plant { reward: 0.0, at: u64::MAX, n: 0 };
+    let mut on_ep = |_: &EpisodeInfo| true;
+    l.train(&mut env, 120, &mut on_ep).unwrap();
+    let frame = |l: &Learner| {
+        let payload = tfms3::checkpoint::to_bytes(l);
+        let mut f = b"TFMS3CKP".to_vec();
+        f.extend_from_slice(&4u32.to_le_bytes());
+        f.extend_from_slice(&(payload.len() as u64).to_le_bytes());
+        f.extend_from_slice(&payload);
+        f.extend_from_slice(&crc32fast::hash(&payload).to_le_bytes());
+        f
+    };
+    assert!(tfms3::checkpoint::parse_file(&frame(&l)).is_ok());
+    let updates = l.agent.stats.actor_updates;
+    let h = l.search.grad_history.as_mut().expect("tfms3 keeps a gradient history");
+    assert!(updates > 0 && h.pushes() == updates, "{} pushes, {updates} actor updates", h.pushes());
+    let zeros = vec![0f32; h.dim()];
+    h.push(&zeros).unwrap();
+    let e = tfms3::checkpoint::parse_file(&frame(&l)).err().expect("refused");
+    assert_eq!(e.kind, ErrorKind::CorruptFile, "{}", e.message);
+    assert!(e.message.contains("gradient history") && e.message.contains("actor updates"), "{}", e.message);
+}
+
 #[test]
 fn only_regular_files_are_loaded() {
     let dir = std::env::temp_dir().join(format!("tfms3_reg_{}", std::process::id()));

@@ -1,5 +1,7 @@
 """Write the fuzzer's seed checkpoints (small, valid, varied): run from the repository root
-with the library built, `PYTHONPATH=bindings/python .venv/bin/python fuzz/seeds/make_seeds.py`."""
+with the library built, `PYTHONPATH=bindings/python .venv/bin/python fuzz/seeds/make_seeds.py`.
+The `regress-*.tfms3` files beside them are not written here: they are inputs that crashed an
+earlier build (kept so that every fuzz run replays them)."""
 import os
 import sys
 

@@ -103,7 +103,9 @@ impl GradientHistory {
             return Err(Error::dim(format!("gradient history: snapshot has {} values, expected {}", g.len(), self.dim)));
         }
         let keep = self.pushes.is_multiple_of(self.stride as u64);
-        self.pushes += 1;
+        // Saturating: a run makes far fewer than 2^62 updates, and a loaded count is bounded
+        // (`read_from`, and by the actor updates in the checkpoint's semantic check).
+        self.pushes = self.pushes.saturating_add(1);
         if !keep {
             return Ok(false);
         }
@@ -241,6 +243,11 @@ impl GradientHistory {
         let min_pushes = if len == 0 { 0 } else { (len - 1).saturating_mul(stride as u64) + 1 };
         if pushes < min_pushes {
             return Err(Error::corrupt(format!("gradient history: {pushes} pushes cannot hold {len} snapshots")));
+        }
+        // The checkpoint's step counters are below 2^62 (checkpoint::check_semantics), and
+        // every push is an actor update.
+        if pushes >= 1 << 62 {
+            return Err(Error::corrupt(format!("gradient history: {pushes} pushes out of range")));
         }
         let (dim, window, len) = (dim as usize, window as usize, len as usize);
         let nbytes = dim
@@ -386,6 +393,7 @@ mod tests {
         assert!(patch(12, &0u64.to_le_bytes()).is_err()); // window 0
         assert!(patch(12, &2u64.to_le_bytes()).is_err()); // len 3 > window 2
         assert!(patch(20, &0u32.to_le_bytes()).is_err()); // stride 0
+        assert!(patch(24, &u64::MAX.to_le_bytes()).unwrap_err().message.contains("out of range")); // pushes 2^64 - 1
         assert!(patch(24, &1u64.to_le_bytes()).is_err()); // too few pushes
         assert!(patch(32, &(1u64 << 40).to_le_bytes()).is_err()); // hostile len
         assert!(patch(40, &f32::NAN.to_le_bytes()).is_err()); // non-finite value

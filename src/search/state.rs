@@ -131,8 +131,8 @@ impl SearchState {
         self.grad_history = if r.bool()? {
             let mut b = r.bytes()?;
             let h = GradientHistory::read_from(&mut b).map_err(|e| Error::corrupt(format!("checkpoint: {}", e.message)))?;
-            if h.dim() != actor_dim || h.window() != cfg.grad_window as usize {
-                return Err(Error::corrupt("checkpoint: gradient history does not match the actor / grad_window"));
+            if h.dim() != actor_dim || h.window() != cfg.grad_window as usize || h.stride() != cfg.grad_stride {
+                return Err(Error::corrupt("checkpoint: gradient history does not match the actor / grad_window / grad_stride"));
             }
             Some(h)
         } else {
