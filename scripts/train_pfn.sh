@@ -4,7 +4,10 @@
 # Installs libtorch once (scripts/setup_libtorch.sh), builds pfn-train (feature tch), runs it in
 # OUT (default runs/pfn; an existing run there is continued from its last checkpoint, so the
 # same command after any interruption picks up where it stopped), then draws OUT/loss.png.
-# The shipped models/tfms3-pfn-v1.ckpt came from (see models/MODEL_CARD.md):
+# The shipped models/tfms3-pfn-v2.ckpt came from (see models/MODEL_CARD.md):
+#   scripts/train_pfn.sh runs/pfn-v2 --seed 0 --steps 6000 --linear-warm 2000 --linear-share 0.25 --ramp 2000 \
+#       --warmup 300 --emsize 48 --nlayers 4 --nhead 4 --threads 1
+# and the earlier v1 (models/tfms3-pfn-v1.ckpt, kept for comparison) from:
 #   scripts/train_pfn.sh runs/pfn --seed 0 --steps 5000 --ramp 1500 --warmup 300 --emsize 48 --nlayers 4 --nhead 4
 # For a long run: nohup scripts/train_pfn.sh runs/pfn ... > runs/pfn.out 2>&1 &
 set -euo pipefail

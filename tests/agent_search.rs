@@ -316,8 +316,8 @@ fn the_shipped_pfn_runs_rounds_and_the_log_says_so() {
         let mut a = agent(&c);
         let w = a.search.weights().expect("a TabPFN-architecture surrogate").clone();
         assert_eq!(w.source, "shipped");
-        assert_eq!(w.path, "embedded:models/tfms3-pfn-v1.ckpt");
-        let file = std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/models/tfms3-pfn-v1.ckpt")).unwrap();
+        assert_eq!(w.path, "embedded:models/tfms3-pfn-v2.ckpt");
+        let file = std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/models/tfms3-pfn-v2.ckpt")).unwrap();
         use sha2::Digest;
         let hex: String = sha2::Sha256::digest(&file).iter().map(|b| format!("{b:02x}")).collect();
         assert_eq!(w.sha256, hex, "the embedded bytes are the committed model");

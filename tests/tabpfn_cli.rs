@@ -193,7 +193,7 @@ fn cli_predicts_with_the_shipped_pfn() {
     let y: Vec<f64> = (0..n).map(|i| 3000.0 + 50.0 * x[i * f] - 20.0 * x[i * f + 1] * x[i * f + 1]).collect();
     write_csv(&d.join("train.csv"), "a,b,c,d,y", n, f, &x[..n * f], Some(&y));
     write_csv(&d.join("test.csv"), "a,b,c,d", m, f, &x[n * f..], None);
-    let model = concat!(env!("CARGO_MANIFEST_DIR"), "/models/tfms3-pfn-v1.ckpt");
+    let model = concat!(env!("CARGO_MANIFEST_DIR"), "/models/tfms3-pfn-v2.ckpt");
     for extra in [&["--members", "safepower", "--n-estimators", "1"][..], &[][..]] {
         let out = d.join("pred.csv");
         let mut args = vec!["tabpfn-predict", "--model", model, "--train"];

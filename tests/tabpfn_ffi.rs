@@ -131,7 +131,7 @@ fn problem() -> (Vec<f64>, Vec<f64>, Vec<f64>, usize) {
 #[test]
 fn same_bits_as_the_cli() {
     let (x, y, xt, d) = problem();
-    let shipped = concat!(env!("CARGO_MANIFEST_DIR"), "/models/tfms3-pfn-v1.ckpt");
+    let shipped = concat!(env!("CARGO_MANIFEST_DIR"), "/models/tfms3-pfn-v2.ckpt");
     let tiny = data_dir().join("tiny_reg.ckpt");
     let tiny = tiny.to_str().unwrap();
     // (model for the C API, model for the CLI, n_estimators, seed, settings, CLI flags)
@@ -191,7 +191,7 @@ fn official_golden_predictions() {
 #[test]
 fn embedded_model_is_the_shipped_file() {
     let (x, y, xt, d) = problem();
-    let shipped = concat!(env!("CARGO_MANIFEST_DIR"), "/models/tfms3-pfn-v1.ckpt");
+    let shipped = concat!(env!("CARGO_MANIFEST_DIR"), "/models/tfms3-pfn-v2.ckpt");
     let a = Handle::new(None, 2, 1, &[]);
     let b = Handle::new(Some(shipped), 2, 1, &[]);
     a.fit(&x, &y, d);
@@ -203,7 +203,7 @@ fn embedded_model_is_the_shipped_file() {
 /// crash (the loader's own fuzz tests cover far more; this checks the C boundary).
 #[test]
 fn hostile_model_files_give_a_status() {
-    let bytes = std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/models/tfms3-pfn-v1.ckpt")).unwrap();
+    let bytes = std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/models/tfms3-pfn-v2.ckpt")).unwrap();
     let dir = std::env::temp_dir().join(format!("tfms3-tabpfn-ffi-hostile-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let p = dir.join("m.ckpt");

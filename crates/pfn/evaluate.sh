@@ -1,12 +1,12 @@
 #!/usr/bin/env bash
 # Evaluate a PFN checkpoint as a screening surrogate and print docs/pfn-evaluation.md:
 #   bash crates/pfn/evaluate.sh [MODEL] [POOL LOGS...] > docs/pfn-evaluation.md
-# MODEL defaults to models/tfms3-pfn-v1.ckpt, the pool logs to bench/pools/*/search.jsonl
+# MODEL defaults to models/tfms3-pfn-v2.ckpt, the pool logs to bench/pools/*/search.jsonl
 # (search.jsonl files of runs with diag_every > 0). The full-size random-weight checkpoint
 # build/tabpfn-full/full.ckpt (make test-tch makes it) is the sanity floor when present.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
-MODEL="${1:-models/tfms3-pfn-v1.ckpt}"
+MODEL="${1:-models/tfms3-pfn-v2.ckpt}"
 shift || true
 if [ "$#" -gt 0 ]; then LOGS=("$@"); else LOGS=(bench/pools/*/search.jsonl); fi
 cargo build --release --quiet -p tfms3-pfn --bin pfn-eval

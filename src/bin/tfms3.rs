@@ -69,7 +69,7 @@ enum Command {
     TabpfnPredict(PredictArgs),
     /// Print the official checkpoint path tabpfn-predict and the search's `surrogate=tabpfn`
     /// would use (same lookup as tabpfn-predict's --model); exit 1 with where to put the file
-    /// if none (the search then runs the PFN shipped with tfms3, models/tfms3-pfn-v1.ckpt)
+    /// if none (the search then runs the PFN shipped with tfms3, models/tfms3-pfn-v2.ckpt)
     TabpfnLocate {
         /// Checkpoint to check instead of the lookup [default: $TFMS3_TABPFN_MODEL, else the
         /// official tabpfn cache]
@@ -93,7 +93,7 @@ enum Members {
 struct PredictArgs {
     /// TabPFN v2 regressor checkpoint (tabpfn-v2-regressor.ckpt from
     /// https://huggingface.co/Prior-Labs/TabPFN-v2-reg); never downloaded. The PFN shipped with
-    /// tfms3: --model models/tfms3-pfn-v1.ckpt (with --members safepower --n-estimators 1, as
+    /// tfms3: --model models/tfms3-pfn-v2.ckpt (with --members safepower --n-estimators 1, as
     /// the search runs it) [default: the file named by $TFMS3_TABPFN_MODEL, else the official
     /// tabpfn cache ($TABPFN_MODEL_CACHE_DIR, $XDG_CACHE_HOME/tabpfn or
     /// ~/.cache/tabpfn)/tabpfn-v2-regressor.ckpt]

@@ -69,16 +69,16 @@ pub(crate) fn cpu_large_dataset_allowed() -> bool {
 /// The PFN that ships with tfms3 (models/, see its model card), embedded in the library so
 /// that every host (a C controller, an FMU, a fresh clone) has a tabular foundation model
 /// without any file or download.
-pub const SHIPPED_PFN: &[u8] = include_bytes!("../../models/tfms3-pfn-v1.ckpt");
+pub const SHIPPED_PFN: &[u8] = include_bytes!("../../models/tfms3-pfn-v2.ckpt");
 /// Where the embedded bytes come from in the source tree.
-pub const SHIPPED_PFN_PATH: &str = "models/tfms3-pfn-v1.ckpt";
+pub const SHIPPED_PFN_PATH: &str = "models/tfms3-pfn-v2.ckpt";
 
 /// Which weights a surrogate runs on (for config.json, the progress output and the round log).
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct WeightsInfo {
     /// "official" (a tabpfn-v2-regressor checkpoint found on disk) or "shipped" (the embedded PFN).
     pub source: &'static str,
-    /// The file path, or `embedded:models/tfms3-pfn-v1.ckpt`.
+    /// The file path, or `embedded:models/tfms3-pfn-v2.ckpt`.
     pub path: String,
     /// SHA-256 of the checkpoint bytes, hex.
     pub sha256: String,

@@ -121,7 +121,7 @@ def test_surrogate_weights_and_the_shipped_pfn():
     with tfms3.Agent(4, 2, [-1, -2], [1, 2], variant="tfms3", surrogate="pfn") as a:
         w = a.surrogate_weights
         assert w["surrogate"] == "pfn" and w["source"] == "shipped"
-        assert w["path"] == "embedded:models/tfms3-pfn-v1.ckpt" and len(w["sha256"]) == 64
+        assert w["path"] == "embedded:models/tfms3-pfn-v2.ckpt" and len(w["sha256"]) == 64
     with tfms3.Agent(4, 2, [-1, -2], [1, 2], variant="tfms3", surrogate="gp") as a:
         assert a.surrogate_weights is None
     # A named checkpoint that does not exist fails at creation, saying what to do.

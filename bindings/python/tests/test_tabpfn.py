@@ -20,7 +20,7 @@ from tfms3 import TabPFNRegressor, _lib
 REPO = Path(__file__).resolve().parents[3]
 GOLDEN = REPO / "crates/tabpfn/tests/golden/regressor"
 TINY = GOLDEN / "tiny_reg.ckpt"
-SHIPPED = REPO / "models/tfms3-pfn-v1.ckpt"
+SHIPPED = REPO / "models/tfms3-pfn-v2.ckpt"
 
 
 def _cli() -> Path:

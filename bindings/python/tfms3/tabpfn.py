@@ -2,7 +2,7 @@
 
 A port of ``tabpfn.TabPFNRegressor`` (tabpfn 2.2.1) that needs neither torch nor a
 download: with ``model_path=None`` it runs the PFN shipped inside libtfms3
-(``models/tfms3-pfn-v1.ckpt``); any TabPFN v2 regressor checkpoint (e.g. the official
+(``models/tfms3-pfn-v2.ckpt``); any TabPFN v2 regressor checkpoint (e.g. the official
 ``tabpfn-v2-regressor.ckpt``) can be given instead. Its predictions are those of
 ``tfms3 tabpfn-predict`` with the same settings, bit for bit::
 
@@ -111,7 +111,7 @@ class TabPFNRegressor:
     Args:
         n_estimators: ensemble size (1..256; tabpfn's default 8).
         model_path: a TabPFN v2 regressor checkpoint, or ``None`` for the PFN shipped inside
-            libtfms3 (``models/tfms3-pfn-v1.ckpt``).
+            libtfms3 (``models/tfms3-pfn-v2.ckpt``).
         random_state: seed of the ensemble configuration (a non-negative integer; tabpfn's
             default 0). The same seed gives the same predictions bit for bit.
         members: ``"official"`` (quantile + SVD and safepower members, as tabpfn 2.2.1) or

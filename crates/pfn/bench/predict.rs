@@ -103,7 +103,7 @@ fn main() {
     let model_path = args
         .first()
         .map(|a| if std::path::Path::new(a).is_absolute() { a.into() } else { root.join(a) })
-        .unwrap_or_else(|| root.join("models/tfms3-pfn-v1.ckpt"));
+        .unwrap_or_else(|| root.join("models/tfms3-pfn-v2.ckpt"));
     let repeats: usize = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(20);
     let members: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(1);
     println!("cpu: {}", cpu_line());

@@ -158,11 +158,11 @@ fn official_package_loads_a_different_architecture() {
     check("emsize64_l4", &config, &tensors);
 }
 
-/// The PFN that ships with tfms3 (models/tfms3-pfn-v1.ckpt, trained by crates/pfn): the
+/// The PFN that ships with tfms3 (models/tfms3-pfn-v2.ckpt, trained by crates/pfn): the
 /// official package loads the committed file as it is and predicts what this crate predicts.
 #[test]
 fn official_package_loads_the_shipped_pfn() {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/tfms3-pfn-v1.ckpt");
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/tfms3-pfn-v2.ckpt");
     let src = std::fs::read(&path).unwrap();
     let (config, tensors) = read_checkpoint(&src).unwrap();
     // check() writes the same content again: make sure that is the committed file, byte for byte
@@ -170,5 +170,5 @@ fn official_package_loads_the_shipped_pfn() {
     let again = tabpfn_v2::writer::to_bytes(&config, &tensors).unwrap();
     assert_eq!(TabPfnModel::from_bytes(&again).unwrap().config, TabPfnModel::from_bytes(&src).unwrap().config);
     assert_eq!(read_checkpoint(&again).unwrap().1, tensors);
-    check("tfms3-pfn-v1", &config, &tensors);
+    check("tfms3-pfn-v2", &config, &tensors);
 }

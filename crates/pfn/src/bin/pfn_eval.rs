@@ -1,8 +1,8 @@
 //! `pfn-eval`: how well the PFN, the GP, ridge and a random pick screen candidates.
 //!
 //! ```text
-//! pfn-eval prior --model models/tfms3-pfn-v1.ckpt [--tasks 200] [--seed 1000] [--full-random CKPT]
-//! pfn-eval pools --model models/tfms3-pfn-v1.ckpt runs/pools/*/search.jsonl [--context 32] [--splits 3]
+//! pfn-eval prior --model models/tfms3-pfn-v2.ckpt [--tasks 200] [--seed 1000] [--full-random CKPT]
+//! pfn-eval pools --model models/tfms3-pfn-v2.ckpt runs/pools/*/search.jsonl [--context 32] [--splits 3]
 //! ```
 //!
 //! `prior`: held-out tasks of the training prior (15 dimensions, 32 context rows, 256
@@ -27,7 +27,7 @@ struct Args {
     #[command(subcommand)]
     cmd: Cmd,
     /// The PFN checkpoint (official TabPFN v2 format).
-    #[arg(long, global = true, default_value = "models/tfms3-pfn-v1.ckpt")]
+    #[arg(long, global = true, default_value = "models/tfms3-pfn-v2.ckpt")]
     model: PathBuf,
     /// Ensemble members of the PFN (tfms3's pfn_n_estimators default).
     #[arg(long, global = true, default_value_t = 1)]

@@ -82,7 +82,7 @@ fn main() {
         return;
     }
     if args.first().map(String::as_str) == Some("screen") {
-        let ckpt = args.get(1).cloned().unwrap_or_else(|| concat!(env!("CARGO_MANIFEST_DIR"), "/../../models/tfms3-pfn-v1.ckpt").into());
+        let ckpt = args.get(1).cloned().unwrap_or_else(|| concat!(env!("CARGO_MANIFEST_DIR"), "/../../models/tfms3-pfn-v2.ckpt").into());
         let repeats = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(50);
         return screen_bench(&ckpt, repeats, args.get(3).map(String::as_str));
     }
