@@ -790,7 +790,7 @@ const char *tfms3_status_name(int status);
 /**
  * Create a TabPFN v2 regressor over the checkpoint at `model_path` (a TabPFN v2 regressor
  * `.ckpt`, e.g. the official `tabpfn-v2-regressor.ckpt`), or over the PFN shipped inside
- * libtfms3 (`models/tfms3-pfn-v1.ckpt`) when `model_path` is NULL. `n_estimators` (the
+ * libtfms3 (`models/tfms3-pfn-v2.ckpt`) when `model_path` is NULL. `n_estimators` (the
  * ensemble size, 1..=`TFMS3_TABPFN_MAX_ESTIMATORS`; tabpfn's default is 8) and
  * `random_state` (the seed of the ensemble configuration) are tabpfn's parameters of the
  * same names. The other settings are those of `tfms3 tabpfn-predict` by default (official

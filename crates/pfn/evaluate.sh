@@ -13,6 +13,10 @@ cargo build --release --quiet -p tfms3-pfn --bin pfn-eval
 E=target/release/pfn-eval
 FULL=()
 [ -f build/tabpfn-full/full.ckpt ] && FULL=(--full-random build/tabpfn-full/full.ckpt)
+# The full-size floor costs ~7 s per task on one core: on the real pools (18 tasks) always,
+# on the 2 x 300 prior tasks only with FULL_PRIOR_TOO=1 (over an hour).
+FULL_PRIOR=()
+[ "${FULL_PRIOR_TOO:-0}" = 1 ] && FULL_PRIOR=("${FULL[@]}")
 cat <<MD
 # Evaluation of the shipped PFN as a screening surrogate
 
@@ -39,13 +43,13 @@ Drawn from the training prior with seeds the trainer never used. "latent" scores
 the noise-free latent return instead of the noisy observation.
 
 \`\`\`
-pfn-eval prior --model $MODEL --tasks 300 ${FULL[*]}
-pfn-eval prior --model $MODEL --tasks 300 --mixed ${FULL[*]}
+pfn-eval prior --model $MODEL --tasks 300 ${FULL_PRIOR[*]}
+pfn-eval prior --model $MODEL --tasks 300 --mixed ${FULL_PRIOR[*]}
 \`\`\`
 
-$($E prior --model "$MODEL" --tasks 300 "${FULL[@]}" 2>/dev/null)
+$($E prior --model "$MODEL" --tasks 300 "${FULL_PRIOR[@]}" 2>/dev/null)
 
-$($E prior --model "$MODEL" --tasks 300 --mixed "${FULL[@]}" 2>/dev/null)
+$($E prior --model "$MODEL" --tasks 300 --mixed "${FULL_PRIOR[@]}" 2>/dev/null)
 
 ## Real candidate pools
 
