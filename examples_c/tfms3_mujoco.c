@@ -298,20 +298,33 @@ static int path_join(char *buf, size_t len, const char *dir, const char *name) {
     return (n < 0 || (size_t)n >= len) ? -1 : 0;
 }
 
+/* The atomic rewrite of a log file shared by the two truncations below: `path` opened for
+ * reading and `tmp` (path + ".tmp") for writing. Returns 1 when both are open, 0 when there
+ * is no file to rewrite, -1 on an error. */
+static int rewrite_begin(const char *path, char tmp[4200], FILE **in, FILE **out) {
+    *in = fopen(path, "r");
+    if (!*in) return 0;
+    if (snprintf(tmp, 4200, "%s.tmp", path) >= 4200 || !(*out = fopen(tmp, "w"))) {
+        fclose(*in);
+        return -1;
+    }
+    return 1;
+}
+
+/* Closes both files and moves `tmp` over `path`; -1 if anything failed. */
+static int rewrite_end(const char *path, const char *tmp, FILE *in, FILE *out) {
+    fclose(in);
+    int bad = ferror(out);
+    bad |= fclose(out);
+    return (bad || rename(tmp, path) != 0) ? -1 : 0;
+}
+
 /* Keeps the header and the rows whose first field (env_step) is <= max_step; atomic rewrite. */
 static int truncate_csv(const char *path, uint64_t max_step, double *last_wall, uint64_t *rows_kept) {
-    FILE *in = fopen(path, "r");
-    if (!in) return 0; /* nothing to truncate */
     char tmp[4200];
-    if (snprintf(tmp, sizeof tmp, "%s.tmp", path) >= (int)sizeof tmp) {
-        fclose(in);
-        return -1;
-    }
-    FILE *out = fopen(tmp, "w");
-    if (!out) {
-        fclose(in);
-        return -1;
-    }
+    FILE *in, *out;
+    int opened = rewrite_begin(path, tmp, &in, &out);
+    if (opened <= 0) return opened; /* 0: nothing to truncate */
     char *line = NULL;
     size_t cap = 0;
     bool header = true;
@@ -334,10 +347,7 @@ static int truncate_csv(const char *path, uint64_t max_step, double *last_wall, 
         }
     }
     free(line);
-    fclose(in);
-    int bad = ferror(out);
-    bad |= fclose(out);
-    if (bad || rename(tmp, path) != 0) return -1;
+    if (rewrite_end(path, tmp, in, out) != 0) return -1;
     if (rows_kept) *rows_kept = kept;
     return 0;
 }
@@ -346,18 +356,10 @@ static int truncate_csv(const char *path, uint64_t max_step, double *last_wall, 
  * process killed after a round but before the next checkpoint logged rounds that the resumed
  * run repeats), so that each round is in the file once. */
 static int truncate_jsonl(const char *path, uint64_t rounds) {
-    FILE *in = fopen(path, "r");
-    if (!in) return 0;
     char tmp[4200];
-    if (snprintf(tmp, sizeof tmp, "%s.tmp", path) >= (int)sizeof tmp) {
-        fclose(in);
-        return -1;
-    }
-    FILE *out = fopen(tmp, "w");
-    if (!out) {
-        fclose(in);
-        return -1;
-    }
+    FILE *in, *out;
+    int opened = rewrite_begin(path, tmp, &in, &out);
+    if (opened <= 0) return opened;
     char *line = NULL;
     size_t cap = 0;
     while (getline(&line, &cap, in) > 0) {
@@ -366,11 +368,7 @@ static int truncate_jsonl(const char *path, uint64_t rounds) {
         fputs(line, out);
     }
     free(line);
-    fclose(in);
-    int bad = ferror(out);
-    bad |= fclose(out);
-    if (bad || rename(tmp, path) != 0) return -1;
-    return 0;
+    return rewrite_end(path, tmp, in, out);
 }
 
 static FILE *open_csv(const char *path, const char *header, bool append) {

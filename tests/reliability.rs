@@ -142,23 +142,32 @@ fn a_non_finite_state_is_never_saved() {
     assert!(!p.exists());
 }
 
+/// A learner of `variant` after 120 steps on the plant (past start_steps: updates done).
+fn trained_120(variant: &str) -> Learner {
+    let mut l = Learner::new(&cfg(variant), 2, 1, &[-1.0], &[1.0]).unwrap();
+    let mut env = Plant { reward: 0.0, at: u64::MAX, n: 0 };
+    let mut on_ep = |_: &EpisodeInfo| true;
+    l.train(&mut env, 120, &mut on_ep).unwrap();
+    l
+}
+
+/// `l`'s checkpoint payload in a valid file frame (magic, version, length, CRC), so that a
+/// test can change the learner's values and get a file that only the semantic checks refuse.
+fn frame(l: &Learner) -> Vec<u8> {
+    let payload = tfms3::checkpoint::to_bytes(l);
+    let mut f = b"TFMS3CKP".to_vec();
+    f.extend_from_slice(&4u32.to_le_bytes());
+    f.extend_from_slice(&(payload.len() as u64).to_le_bytes());
+    f.extend_from_slice(&payload);
+    f.extend_from_slice(&crc32fast::hash(&payload).to_le_bytes());
+    f
+}
+
 /// Checkpoints are validated for their values, not only their bytes: each hostile case below
 /// has a valid framing and checksum and is refused as corrupt, naming what is wrong.
 #[test]
 fn hostile_checkpoint_values_are_refused() {
-    let mut l = Learner::new(&cfg("td3"), 2, 1, &[-1.0], &[1.0]).unwrap();
-    let mut env = Plant { reward: 0.0, at: u64::MAX, n: 0 };
-    let mut on_ep = |_: &EpisodeInfo| true;
-    l.train(&mut env, 120, &mut on_ep).unwrap();
-    let frame = |l: &Learner| {
-        let payload = tfms3::checkpoint::to_bytes(l);
-        let mut f = b"TFMS3CKP".to_vec();
-        f.extend_from_slice(&4u32.to_le_bytes());
-        f.extend_from_slice(&(payload.len() as u64).to_le_bytes());
-        f.extend_from_slice(&payload);
-        f.extend_from_slice(&crc32fast::hash(&payload).to_le_bytes());
-        f
-    };
+    let l = trained_120("td3");
     assert!(tfms3::checkpoint::parse_file(&frame(&l)).is_ok());
     type Poison = Box<dyn Fn(&mut Learner)>;
     let cases: Vec<(&str, Poison)> = vec![
@@ -188,19 +197,7 @@ fn hostile_checkpoint_values_are_refused() {
 /// offered one snapshot per actor update, so more pushes than actor updates is refused.
 #[test]
 fn a_gradient_history_with_more_pushes_than_actor_updates_is_refused() {
-    let mut l = Learner::new(&cfg("tfms3"), 2, 1, &[-1.0], &[1.0]).unwrap();
-    let mut env = Plant { reward: 0.0, at: u64::MAX, n: 0 };
-    let mut on_ep = |_: &EpisodeInfo| true;
-    l.train(&mut env, 120, &mut on_ep).unwrap();
-    let frame = |l: &Learner| {
-        let payload = tfms3::checkpoint::to_bytes(l);
-        let mut f = b"TFMS3CKP".to_vec();
-        f.extend_from_slice(&4u32.to_le_bytes());
-        f.extend_from_slice(&(payload.len() as u64).to_le_bytes());
-        f.extend_from_slice(&payload);
-        f.extend_from_slice(&crc32fast::hash(&payload).to_le_bytes());
-        f
-    };
+    let mut l = trained_120("tfms3");
     assert!(tfms3::checkpoint::parse_file(&frame(&l)).is_ok());
     let updates = l.agent.stats.actor_updates;
     let h = l.search.grad_history.as_mut().expect("tfms3 keeps a gradient history");
