@@ -6,7 +6,6 @@
 //!     cargo bench --bench tabpfn_forward -- CKPT [REPEATS]                  # member forward
 //!     cargo bench --bench tabpfn_forward -- CKPT REPEATS predict [THREADS]  # fit + predict
 //!     cargo bench --bench tabpfn_forward -- peak                            # f32 FMA peak
-//!     cargo bench --bench tabpfn_forward -- screen CKPT [REPEATS] [DUMP]    # shipped-PFN screening call
 
 use std::time::Instant;
 
@@ -81,11 +80,6 @@ fn main() {
         println!("f32 FMA peak of one core (AVX-512, measured): {:.1} GFLOP/s", fma_peak_gflops());
         return;
     }
-    if args.first().map(String::as_str) == Some("screen") {
-        let ckpt = args.get(1).cloned().unwrap_or_else(|| concat!(env!("CARGO_MANIFEST_DIR"), "/../../models/tfms3-pfn-v2.ckpt").into());
-        let repeats = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(50);
-        return screen_bench(&ckpt, repeats, args.get(3).map(String::as_str));
-    }
     let ckpt =
         args.first().cloned().unwrap_or_else(|| concat!(env!("CARGO_MANIFEST_DIR"), "/../../build/tabpfn-full/full.ckpt").into());
     let repeats: usize = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(5);
@@ -130,56 +124,6 @@ fn main() {
         cpu[0] * 1e3,
         load.as_secs_f64() * 1e3,
         gflop / cpu[0]
-    );
-}
-
-/// The search's screening call of the shipped PFN (1 safepower member, 32 context rows, 256
-/// candidates, 15 features, 1 thread), without the tfms3 crate so that it builds quickly
-/// while tuning kernels: thread-CPU median and minimum of fit + predict. Inputs are shaped
-/// like `crates/pfn/bench/predict.rs`'s (tiny perturbations around a point, returns near
-/// 3000) but drawn from a local generator. `dump`: write the means there, one per line.
-fn screen_bench(ckpt: &str, repeats: usize, dump: Option<&str>) {
-    use std::sync::Arc;
-    use tabpfn_v2::{MemberKinds, RegressorConfig, TabPfnRegressor};
-    let model = Arc::new(TabPfnModel::load(std::path::Path::new(ckpt)).unwrap_or_else(|e| panic!("{e}")));
-    let (n, m, f) = (32, 256, 15);
-    let mut s = 0x9E37_79B9_7F4A_7C15u64;
-    let mut normal = move || {
-        let mut u = || {
-            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            ((s >> 11) as f64 + 0.5) / (1u64 << 53) as f64
-        };
-        let (a, b) = (u(), u());
-        (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos()
-    };
-    let x: Vec<f64> = (0..(n + m) * f).map(|_| normal() * 0.005).collect();
-    let y: Vec<f64> = (0..n).map(|i| 3000.0 + 100.0 * (x[i * f] * 300.0).sin() + 10.0 * normal()).collect();
-    let cfg = RegressorConfig { n_estimators: 1, n_threads: 1, members: MemberKinds::SafePower, ..Default::default() };
-    let (mut cpu, mut wall) = (Vec::new(), Vec::new());
-    for i in 0..=repeats {
-        let (c, t) = (thread_cpu(), Instant::now());
-        let mut reg = TabPfnRegressor::new(model.clone(), cfg.clone());
-        reg.fit(&x[..n * f], &y, f).unwrap();
-        let out = reg.predict(&x[n * f..]).unwrap();
-        if i == 0 {
-            if let Some(path) = dump {
-                let text: String = out.mean.iter().map(|v| format!("{v:e}\n")).collect();
-                std::fs::write(path, text).unwrap();
-            }
-        } else {
-            cpu.push((thread_cpu() - c) * 1e3);
-            wall.push(t.elapsed().as_secs_f64() * 1e3);
-        }
-    }
-    cpu.sort_by(|a, b| a.total_cmp(b));
-    wall.sort_by(|a, b| a.total_cmp(b));
-    println!(
-        "screening call, 1 safepower member, 32+256 rows, 15 features, 1 thread: thread CPU median {:.2} ms (min {:.2}), \
-         wall median {:.2} ms ({repeats} runs; {:.3} GFLOP in the model)",
-        cpu[cpu.len() / 2],
-        cpu[0],
-        wall[wall.len() / 2],
-        model.forward_flops(n, m, f + 1) / 1e9
     );
 }
 
