@@ -592,35 +592,24 @@ impl Config {
     /// on the CPU `MAX_CPU_SAMPLES` (the attention over the context is quadratic in its rows;
     /// `$TABPFN_ALLOW_CPU_LARGE_DATASET` lifts that one, as in the official package).
     fn check_surrogate_context(&self) -> Result<()> {
-        use crate::search::tabpfn::{cpu_large_dataset_allowed, MAX_CPU_SAMPLES, MAX_NUMBER_OF_FEATURES, MAX_NUMBER_OF_SAMPLES};
+        use crate::search::tabpfn::check_pretraining_limits;
         let rows = self.max_surrogate_context();
         if rows == 0 || self.surrogate == SurrogateKind::Gp {
             return Ok(());
         }
-        let what = format!("surrogate = {} (TabPFN v2, tabpfn 2.2.1's pretraining limits)", self.surrogate.name());
-        if self.subspace_rank as usize > MAX_NUMBER_OF_FEATURES {
-            return Err(Error::invalid(format!(
-                "subspace_rank = {}: {what} takes at most {MAX_NUMBER_OF_FEATURES} features; use a smaller rank or surrogate = gp",
-                self.subspace_rank
-            )));
-        }
+        // The fit-time rule of every TabPFN entry point, with the keys that set its sizes.
+        let on_cpu = self.tabpfn_device == Device::Cpu;
+        let how = "lower the keys named above, or set surrogate = gp,";
+        let name = self.surrogate.name();
+        check_pretraining_limits(0, self.subspace_rank as usize, on_cpu, false, how)
+            .map_err(|e| Error::invalid(format!("subspace_rank = {} (surrogate = {name}): {}", self.subspace_rank, e.message)))?;
         let ctx = if self.variant == Variant::Tfms3 {
             format!("context_size + inner_iters - 1 = {} + {} - 1 = {rows}", self.context_size, self.inner_iters)
         } else {
             format!("context_size = {rows}")
         };
-        if rows > MAX_NUMBER_OF_SAMPLES as u64 {
-            return Err(Error::invalid(format!(
-                "{ctx} context rows: {what} fits at most {MAX_NUMBER_OF_SAMPLES}; use fewer or surrogate = gp"
-            )));
-        }
-        if self.tabpfn_device == Device::Cpu && rows > MAX_CPU_SAMPLES as u64 && !cpu_large_dataset_allowed() {
-            return Err(Error::invalid(format!(
-                "{ctx} context rows: {what} fits at most {MAX_CPU_SAMPLES} on tabpfn_device = cpu (the cost is quadratic \
-                 in the rows); use fewer, tabpfn_device = cuda, or set TABPFN_ALLOW_CPU_LARGE_DATASET=1"
-            )));
-        }
-        Ok(())
+        check_pretraining_limits(usize::try_from(rows).unwrap_or(usize::MAX), 0, on_cpu, false, how)
+            .map_err(|e| Error::invalid(format!("{ctx} context rows (surrogate = {name}): {}", e.message)))
     }
 
     /// All keys as one JSON object (numbers as numbers, names as strings).

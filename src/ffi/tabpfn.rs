@@ -6,7 +6,7 @@
 use super::{cstr, guard, guard_or_default, set_error, slice, slice_mut, tfms3_status};
 use crate::error::{check_finite, f32_finite, Error, Result};
 use crate::search::tabpfn::{
-    ENV_ALLOW_CPU_LARGE_DATASET, MAX_CPU_SAMPLES, MAX_ESTIMATORS, MAX_NUMBER_OF_FEATURES, MAX_NUMBER_OF_SAMPLES, MAX_THREADS,
+    MAX_CPU_SAMPLES, MAX_ESTIMATORS, MAX_NUMBER_OF_FEATURES, MAX_NUMBER_OF_SAMPLES, MAX_THREADS,
     SHIPPED_PFN,
 };
 use std::cell::UnsafeCell;
@@ -111,37 +111,7 @@ fn check_estimators(n: usize) -> Result<()> {
     }
 }
 
-/// tabpfn 2.2.1's refusals at fit (`validate_Xy_fit` and `check_cpu_warning`, in that
-/// order), for `n` training rows of `d` features on the CPU or not. `how_to_override` ends
-/// the message: the CLI names its flag, the C API its setting. The official limits are
-/// pretraining ranges, but they are also what keeps a fit's cost (quadratic in the rows)
-/// bounded, which is why every entry point that takes outside data checks them.
-pub fn check_pretraining_limits(n: usize, d: usize, on_cpu: bool, ignore: bool, how_to_override: &str) -> Result<()> {
-    if ignore {
-        return Ok(());
-    }
-    if d > MAX_NUMBER_OF_FEATURES {
-        return Err(Error::invalid(format!(
-            "{d} features is more than the {MAX_NUMBER_OF_FEATURES} that TabPFN v2 was pretrained for \
-             (tabpfn 2.2.1 refuses them too); {how_to_override} to fit anyway"
-        )));
-    }
-    if n > MAX_NUMBER_OF_SAMPLES {
-        return Err(Error::invalid(format!(
-            "{n} training rows is more than the {MAX_NUMBER_OF_SAMPLES} that TabPFN v2 was pretrained for \
-             (tabpfn 2.2.1 refuses them too); {how_to_override} to fit anyway (the cost grows \
-             quadratically with the rows)"
-        )));
-    }
-    if on_cpu && n > MAX_CPU_SAMPLES && !crate::search::tabpfn::cpu_large_dataset_allowed() {
-        return Err(Error::invalid(format!(
-            "{n} training rows on the cpu: more than {MAX_CPU_SAMPLES} is refused by default, as in \
-             tabpfn 2.2.1, because the cost grows quadratically with the rows; {how_to_override} \
-             or set {ENV_ALLOW_CPU_LARGE_DATASET}=1 to fit anyway"
-        )));
-    }
-    Ok(())
-}
+pub use crate::search::tabpfn::check_pretraining_limits;
 
 fn load_model(path: Option<&str>) -> Result<TabPfnModel> {
     match path {

@@ -66,6 +66,38 @@ pub(crate) fn cpu_large_dataset_allowed() -> bool {
         .is_ok_and(|v| matches!(v.trim().to_ascii_lowercase().as_str(), "1" | "true" | "t" | "yes" | "y" | "on"))
 }
 
+/// tabpfn 2.2.1's refusals at fit (`validate_Xy_fit` and `check_cpu_warning`, in that
+/// order), for `n` training rows of `d` features on the CPU or not. `how_to_override` ends
+/// the message: the CLI names its flag, the C API its setting. The official limits are
+/// pretraining ranges, but they are also what keeps a fit's cost (quadratic in the rows)
+/// bounded, which is why every entry point that takes outside data checks them.
+pub fn check_pretraining_limits(n: usize, d: usize, on_cpu: bool, ignore: bool, how_to_override: &str) -> Result<()> {
+    if ignore {
+        return Ok(());
+    }
+    if d > MAX_NUMBER_OF_FEATURES {
+        return Err(Error::invalid(format!(
+            "{d} features is more than the {MAX_NUMBER_OF_FEATURES} that TabPFN v2 was pretrained for \
+             (tabpfn 2.2.1 refuses them too); {how_to_override} to fit anyway"
+        )));
+    }
+    if n > MAX_NUMBER_OF_SAMPLES {
+        return Err(Error::invalid(format!(
+            "{n} training rows is more than the {MAX_NUMBER_OF_SAMPLES} that TabPFN v2 was pretrained for \
+             (tabpfn 2.2.1 refuses them too); {how_to_override} to fit anyway (the cost grows \
+             quadratically with the rows)"
+        )));
+    }
+    if on_cpu && n > MAX_CPU_SAMPLES && !cpu_large_dataset_allowed() {
+        return Err(Error::invalid(format!(
+            "{n} training rows on the cpu: more than {MAX_CPU_SAMPLES} is refused by default, as in \
+             tabpfn 2.2.1, because the cost grows quadratically with the rows; {how_to_override} \
+             or set {ENV_ALLOW_CPU_LARGE_DATASET}=1 to fit anyway"
+        )));
+    }
+    Ok(())
+}
+
 /// The PFN that ships with tfms3 (models/, see its model card), embedded in the library so
 /// that every host (a C controller, an FMU, a fresh clone) has a tabular foundation model
 /// without any file or download.
