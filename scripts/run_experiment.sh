@@ -8,6 +8,8 @@
 # The driver's output goes to runs/driver.log; `python -m tfms3.experiments status SPEC` says
 # where a grid stands. Stop it with `pkill -TERM -f "tfms3.experiments run"`: the hosts end
 # their episodes and checkpoint, and the queue stops; the same command resumes it.
+# Finished trials archived in the spec's trials/ folder (`python -m tfms3.experiments archive
+# SPEC`, committed) are restored by the driver and skipped, so a grid continues on a new machine.
 # NICE (default 10) lowers the grid's priority so that builds and tests on the same cores
 # stay responsive.
 set -euo pipefail
@@ -28,10 +30,25 @@ for spec in "${specs[@]}"; do
     name="$(.venv/bin/python -c 'import sys, tomllib; print(tomllib.load(open(sys.argv[1], "rb"))["name"])' "$spec")"
     run="runs/$name"
     mkdir -p "$run/bin"
+    # A grid whose finished trials are archived next to its spec (python -m tfms3.experiments
+    # archive) continues on the commit they ran on: built here in a git worktree when that is not
+    # the checkout's own, so one grid is one program on every machine.
+    pinned=""
+    pin_file="$(dirname "$spec")/trials/BUILD.txt"
+    [ -f "$pin_file" ] && pinned="$(sed -n '1s/^commit \([0-9a-f]\{40\}\)$/\1/p' "$pin_file")"
     if [ ! -x "$run/bin/tfms3-mujoco" ]; then
-        cp build/tfms3-mujoco target/release/libtfms3.so "$run/bin/"
-        { echo "commit $(git rev-parse HEAD)$(git diff --quiet HEAD -- src crates examples_c envs || echo ' (+ local changes)')";
-          date -u '+built %Y-%m-%dT%H:%M:%SZ'; sha256sum "$run/bin/tfms3-mujoco"; } > "$run/bin/BUILD.txt"
+        if [ -n "$pinned" ] && { [ "$pinned" != "$(git rev-parse HEAD)" ] || ! git diff --quiet HEAD -- src crates examples_c envs; }; then
+            src="$run/src"
+            [ -d "$src" ] || git worktree add -q --detach "$src" "$pinned"
+            echo "experiment $name: building the archived trials' commit ${pinned:0:12} in $src (a few minutes)"
+            make --no-print-directory -C "$src" lib tfms3-mujoco >/dev/null
+            cp "$src/build/tfms3-mujoco" "$src/target/release/libtfms3.so" "$run/bin/"
+            commit="$pinned"
+        else
+            cp build/tfms3-mujoco target/release/libtfms3.so "$run/bin/"
+            commit="$(git rev-parse HEAD)$(git diff --quiet HEAD -- src crates examples_c envs || echo ' (+ local changes)')"
+        fi
+        { echo "commit $commit"; date -u '+built %Y-%m-%dT%H:%M:%SZ'; sha256sum "$run/bin/tfms3-mujoco"; } > "$run/bin/BUILD.txt"
     fi
     # The driver's own copy of the current library (the Python bindings check its layout; the
     # frozen one in bin/ may be older): only the host binary must stay the grid's own.

@@ -49,7 +49,14 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     r.add_argument("--progress-every", type=float, default=60.0, help="seconds between progress lines (60)")
     r.add_argument("--only", action="append", default=[], help="run only trials whose name contains this (repeatable)")
     r.add_argument("--dry-run", action="store_true", help="list the trials and their state, run nothing")
-    s = sub.add_parser("status", help="list the trials of SPEC and their state")
+    r.add_argument("--no-restore", action="store_true",
+                   help="do not unpack the finished trials archived in the spec's trials/ folder")
+    ar = sub.add_parser("archive", help="pack the finished trials of SPEC's run folder into the spec's trials/ "
+                                        "folder (small files only, for git), so a new machine skips them")
+    ar.add_argument("spec", type=Path, nargs="+")
+    ar.add_argument("--out", type=Path, default=None, help="run folder (default runs/<spec name>; one SPEC only)")
+    s = sub.add_parser("status", help="list the trials of SPEC and their state (archived: finished on "
+                                      "another machine, kept in the spec's trials/ folder)")
     s.add_argument("spec", type=Path, nargs="+")
     s.add_argument("--out", type=Path, default=None)
     rep = sub.add_parser("report", help="write report.md and figures for a run folder")
@@ -68,13 +75,27 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             raise ValueError("--out names the run folder of one spec; give one SPEC, or leave --out out")
         # Every spec is loaded (and its configs checked) before the first trial starts.
         specs = [load_spec(p) for p in paths]
+        if a.cmd == "archive":
+            from .archive import archive_dir, pack
+
+            for spec in specs:
+                root = _root(spec, a.out).resolve()
+                got = pack(spec, root)
+                print(f"{spec.name}: {len(got)} trial(s) archived into {archive_dir(spec)}"
+                      + (f" ({', '.join(got)})" if got else ""))
+            return 0
         if a.cmd == "status" or getattr(a, "dry_run", False):
+            from .archive import archive_dir
             from .runner import progress_line, trial_status
 
             for spec in specs:
                 root = _root(spec, a.out).resolve()
+                arch = archive_dir(spec)
                 for t in spec.trials:
                     st = trial_status(root, t)
+                    if st != "done" and arch is not None and (arch / f"{t.name}.tar.xz").is_file():
+                        st = "archived"
+
                     if st == "resume" and _live(root / t.name):
                         st = "running"
                     line = progress_line(root, t) if st in ("resume", "failed", "running") else f"  {t.name}"
@@ -85,7 +106,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         failed = 0
         for spec in specs:
             failed += run_spec(spec, _root(spec, a.out), address=a.address, num_cpus=a.num_cpus,
-                               host=a.host, assets=a.assets, progress_every=a.progress_every, only=a.only)
+                               host=a.host, assets=a.assets, progress_every=a.progress_every, only=a.only,
+                               restore=not a.no_restore)
         if failed:
             print(f"tfms3.experiments: {failed} trial(s) failed; their host.log says why. "
                   "Run the same command again to retry them.", file=sys.stderr)

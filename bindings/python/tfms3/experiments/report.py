@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections import OrderedDict
+from collections import Counter, OrderedDict
 from pathlib import Path
 from typing import Any, Dict, Iterable, List, Optional, Sequence, Tuple
 
@@ -514,6 +514,11 @@ def _setup(trials, spec_text: Optional[str]) -> List[str]:
         for name, g in groups.items()))
     for w in weights:
         lines.append(f"- surrogate weights: `{w}`")
+    # Trials of one grid may run on several machines (a grid outlives a machine here), and the
+    # kernels dispatch at run time, so the same seed on another CPU is another sample.
+    cpus = Counter(t["status"].get("cpu", "not recorded") for t in trials if t["done"])
+    if cpus:
+        lines.append("- machines (finished trials per CPU): " + "; ".join(f"{c}: {n}" for c, n in sorted(cpus.items())))
     if t0["config"].get("mujoco_version"):
         lines.append(f"- host: tfms3-mujoco (C, MuJoCo {t0['config']['mujoco_version']}), tfms3 "
                      f"{t0['config'].get('tfms3_version')}")

@@ -203,15 +203,29 @@ def run_trial(trial: Dict[str, Any], trial_dir: str, host: str, assets: str) -> 
         except OSError:
             pass
 
+    def cpu() -> str:
+        # Which SIMD path the host's kernels took (they dispatch at run time): trials of one
+        # grid may run on different machines, and the report says so.
+        try:
+            with open("/proc/cpuinfo") as f:
+                info = f.read()
+        except OSError:
+            return "unknown"
+        model = next((l.split(":", 1)[1].strip() for l in info.splitlines() if l.startswith("model name")), "unknown")
+        flags = next((l.split(":", 1)[1].split() for l in info.splitlines() if l.startswith("flags")), [])
+        isa = "avx512" if "avx512f" in flags else "avx2" if "avx2" in flags else "scalar"
+        return f"{model} ({isa})"
+
     t0 = _time.time()
-    status(state="running", host=socket.gethostname(), started=t0, start_step=start_step, resumed=resume,
+    machine = {"host": socket.gethostname(), "cpu": cpu()}
+    status(state="running", **machine, started=t0, start_step=start_step, resumed=resume,
            command=args)
     with open(_os.path.join(d, "host.log"), "ab") as log:
         log.write(f"\n# {_time.strftime('%Y-%m-%d %H:%M:%S')} {' '.join(args)}\n".encode())
         log.flush()
         proc = subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                 preexec_fn=die_with_parent)
-        status(state="running", host=socket.gethostname(), started=t0, start_step=start_step, resumed=resume,
+        status(state="running", **machine, started=t0, start_step=start_step, resumed=resume,
                command=args, pid=proc.pid)
         try:
             rc = proc.wait()
@@ -232,15 +246,19 @@ def run_trial(trial: Dict[str, Any], trial_dir: str, host: str, assets: str) -> 
     except OSError:
         pass
     state = "done" if rc == 0 else "failed"
-    status(state=state, host=socket.gethostname(), started=t0, start_step=start_step, resumed=resume,
+    status(state=state, **machine, started=t0, start_step=start_step, resumed=resume,
            command=args, returncode=rc, wall_s=wall)
     return {"name": trial["name"], "state": state, "returncode": rc, "wall_s": wall, "log_tail": tail}
 
 
 def run_spec(spec: Spec, root: Path, address: Optional[str] = None, num_cpus: Optional[int] = None,
              host: Optional[str] = None, assets: Optional[str] = None,
-             progress_every: float = 60.0, only: Sequence[str] = (), out=sys.stdout) -> int:
-    """Run every trial of ``spec`` that is not done; returns the number of failed trials."""
+             progress_every: float = 60.0, only: Sequence[str] = (), out=sys.stdout,
+             restore: bool = True) -> int:
+    """Run every trial of ``spec`` that is not done; returns the number of failed trials.
+    With ``restore``, the finished trials archived next to the spec (:mod:`.archive`) are
+    unpacked into ``root`` first and count as done."""
+    from . import archive
     from .spec import select
 
     root = Path(root).resolve()
@@ -253,6 +271,11 @@ def run_spec(spec: Spec, root: Path, address: Optional[str] = None, num_cpus: Op
     root.mkdir(parents=True, exist_ok=True)
     if spec.path is not None:
         (root / "spec.toml").write_text(Path(spec.path).read_text())
+    if restore:
+        got = archive.restore(spec, root, host_build=host_p.parent / "BUILD.txt", trials=trials)
+        if got:
+            print(f"tfms3.experiments: {spec.name}: {len(got)} finished trial(s) restored from "
+                  f"{archive.archive_dir(spec)}", file=out, flush=True)
     states = {t.name: trial_status(root, t) for t in trials}
     todo = [t for t in trials if states[t.name] != "done"]
     counts = {s: sum(1 for v in states.values() if v == s) for s in ("done", "resume", "failed", "new")}

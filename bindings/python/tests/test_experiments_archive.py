@@ -1,0 +1,155 @@
+"""tfms3.experiments.archive: finished trials packed for git and restored on a new machine,
+one build per grid, hostile archives refused before anything is written."""
+
+from __future__ import annotations
+
+import io
+import json
+import lzma
+import tarfile
+import textwrap
+
+import pytest
+
+from tfms3.experiments import load_spec
+from tfms3.experiments.archive import pack, restore
+from tfms3.experiments.runner import run_spec, trial_status
+
+SPEC = """
+    name = "arch"
+    envs = ["HalfCheetah-v5"]
+    seeds = [0, 1]
+    [budget]
+    steps = 2000
+    [[variants]]
+    variant = "td3"
+"""
+C1 = "commit " + "1" * 40
+C2 = "commit " + "2" * 40
+
+
+def _grid(tmp_path, commit=C1):
+    """A spec with two trials next to its trials/ folder, a run folder whose first trial is
+    finished and whose second is half-way (a checkpoint), and a frozen host's BUILD.txt."""
+    (tmp_path / "exp").mkdir()
+    spec_file = tmp_path / "exp" / "spec.toml"
+    spec_file.write_text(textwrap.dedent(SPEC))
+    spec = load_spec(spec_file)
+    root = tmp_path / "runs"
+    for t, state in zip(spec.trials, ("done", "running")):
+        d = root / t.name
+        d.mkdir(parents=True)
+        (d / "trial.json").write_text(json.dumps(t.to_json()))
+        (d / "status.json").write_text(json.dumps({"state": state, "cpu": "X (avx2)"}))
+        (d / "eval.csv").write_text(f"env_step,eval_mean,eval_std,total_env_steps\n0,1.5,0,0\n2000,{t.seed + 7},0,2000\n")
+        (d / "checkpoint.tfms3").write_bytes(b"\0" * 1000)
+    (root / "bin").mkdir()
+    (root / "bin" / "BUILD.txt").write_text(commit + "\nbuilt x\n")
+    return spec, root
+
+
+def test_pack_keeps_finished_trials_small_files_reproducibly(tmp_path):
+    spec, root = _grid(tmp_path)
+    dest = tmp_path / "exp" / "trials"
+    assert pack(spec, root) == ["halfcheetah-td3-s0"]
+    arc = dest / "halfcheetah-td3-s0.tar.xz"
+    with tarfile.open(fileobj=io.BytesIO(lzma.decompress(arc.read_bytes()))) as tar:
+        assert sorted(tar.getnames()) == ["eval.csv", "status.json", "trial.json"]  # no checkpoint
+    assert (dest / "BUILD.txt").read_text().splitlines()[0] == C1
+    first = arc.read_bytes()
+    (root / "halfcheetah-td3-s0" / "eval.csv").touch()  # same bytes, new mtime: nothing rewritten
+    assert pack(spec, root) == [] and arc.read_bytes() == first
+    # One grid, one build: a run folder of another commit cannot add to this archive.
+    (root / "bin" / "BUILD.txt").write_text(C2 + "\n")
+    with pytest.raises(ValueError, match="one grid, one build"):
+        pack(spec, root)
+    (root / "bin" / "BUILD.txt").write_text(C1 + " (+ local changes)\n")
+    with pytest.raises(ValueError, match="uncommitted"):
+        pack(spec, root)
+
+
+def test_restore_on_a_new_machine_then_run_skips_the_archived_trial(tmp_path):
+    spec, root = _grid(tmp_path)
+    pack(spec, root)
+    fresh = tmp_path / "fresh"
+    (fresh / "bin").mkdir(parents=True)
+    (fresh / "bin" / "BUILD.txt").write_text(C1 + "\n")
+    assert restore(spec, fresh, host_build=fresh / "bin" / "BUILD.txt") == ["halfcheetah-td3-s0"]
+    assert trial_status(fresh, spec.trials[0]) == "done"
+    assert (fresh / "halfcheetah-td3-s0" / "eval.csv").read_text() == (root / "halfcheetah-td3-s0" / "eval.csv").read_text()
+    assert not (fresh / spec.trials[1].name).exists()
+    assert restore(spec, fresh, host_build=fresh / "bin" / "BUILD.txt") == []  # already there
+    # run_spec restores before it schedules: with every trial archived it has nothing to run
+    # (and so never starts Ray).
+    (root / spec.trials[1].name / "status.json").write_text(json.dumps({"state": "done"}))
+    pack(spec, root)
+    host = fresh / "bin" / "tfms3-mujoco"
+    host.write_text("#!/bin/sh\nexit 3\n")
+    host.chmod(0o755)
+    assets = tmp_path / "assets"
+    assets.mkdir()
+    out = io.StringIO()
+    assert run_spec(spec, fresh / "grid", host=str(host), assets=str(assets), out=out) == 0
+    assert "2 finished trial(s) restored" in out.getvalue() and "(2 done," in out.getvalue()
+
+
+def test_restore_refuses_another_build_or_a_changed_spec(tmp_path):
+    spec, root = _grid(tmp_path)
+    pack(spec, root)
+    fresh = tmp_path / "fresh"
+    fresh.mkdir()
+    (fresh / "BUILD.txt").write_text(C2 + "\n")
+    with pytest.raises(ValueError, match="mixing builds"):
+        restore(spec, fresh / "g", host_build=fresh / "BUILD.txt")
+    with pytest.raises(ValueError, match="unknown build"):
+        restore(spec, fresh / "g", host_build=fresh / "none.txt")
+    assert not (fresh / "g").exists()
+    other = load_spec((tmp_path / "exp" / "spec.toml").write_text(textwrap.dedent(SPEC).replace("2000", "3000"))
+                      and tmp_path / "exp" / "spec.toml")
+    (fresh / "BUILD.txt").write_text(C1 + "\n")
+    with pytest.raises(ValueError, match="another configuration"):
+        restore(other, fresh / "g", host_build=fresh / "BUILD.txt")
+    assert not (fresh / "g").exists()
+
+
+def _hostile(path, members):
+    raw = io.BytesIO()
+    with tarfile.open(fileobj=raw, mode="w") as tar:
+        for info, data in members:
+            tar.addfile(info, io.BytesIO(data) if data is not None else None)
+    path.write_bytes(lzma.compress(raw.getvalue()))
+
+
+def _file(name, data=b"{}"):
+    info = tarfile.TarInfo(name)
+    info.size = len(data)
+    return info, data
+
+
+def _link(name, target):
+    info = tarfile.TarInfo(name)
+    info.type, info.linkname = tarfile.SYMTYPE, target
+    return info, None
+
+
+@pytest.mark.parametrize("members, message", [
+    ([_file("../../escape.txt")], "unexpected member"),
+    ([_file("trial.json"), _link("eval.csv", "/etc/passwd")], "unexpected member"),
+    ([_file("trial.json"), _file("trial.json")], "unexpected member"),
+    ([_file("eval.csv")], "no trial.json"),
+    (None, "not a trial archive"),
+])
+def test_hostile_archives_are_refused_before_anything_is_written(tmp_path, members, message):
+    spec, root = _grid(tmp_path)
+    pack(spec, root)
+    arc = tmp_path / "exp" / "trials" / "halfcheetah-td3-s0.tar.xz"
+    if members is None:
+        arc.write_bytes(b"not xz at all")
+    else:
+        _hostile(arc, members)
+    fresh = tmp_path / "fresh"
+    fresh.mkdir()
+    (fresh / "BUILD.txt").write_text(C1 + "\n")
+    with pytest.raises(ValueError, match=message):
+        restore(spec, fresh / "g", host_build=fresh / "BUILD.txt")
+    assert not (fresh / "g").exists() and not (tmp_path / "escape.txt").exists()
