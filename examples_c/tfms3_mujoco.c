@@ -46,11 +46,13 @@
 #include <unistd.h>
 
 #define MAX_SETS 64
+#define MAX_SEARCH_ENVS 64
 
 typedef struct args {
     const char *env_name, *variant, *surrogate, *device, *out, *assets;
     uint64_t steps, seed, eval_every, checkpoint_every;
     uint32_t eval_episodes;
+    uint32_t search_envs; /* env instances for the search rollouts; 0: one per online CPU */
     const char *sets[MAX_SETS];
     int n_sets;
     bool resume, force, quiet;
@@ -106,6 +108,9 @@ static void usage(FILE *f) {
             "  --set KEY=VALUE         a configuration key (see the README); repeatable, at most %d\n"
             "  --eval-every E          evaluate at step 0 and every E training steps; 0: never (default: 10000)\n"
             "  --eval-episodes K       deterministic episodes per evaluation, 1..100000 (default: 10)\n"
+            "  --search-envs N         env instances the search rounds roll out on at once, one library thread\n"
+            "                          each, 1..%d; the run is bit-identical whatever N (default: one per\n"
+            "                          online CPU)\n"
             "  --checkpoint-every C    checkpoint at the first episode end after every C steps; 0: only on\n"
             "                          SIGINT/SIGTERM and at the end (default: 50000)\n"
             "  --resume                continue from DIR/checkpoint.tfms3 (CSV rows and search.jsonl rounds\n"
@@ -128,7 +133,7 @@ static void usage(FILE *f) {
             "\n"
             "exit status: 0 done, 1 a run-time failure, 2 bad arguments or a refused --out, 130 interrupted\n"
             "(SIGINT/SIGTERM; the checkpoint is written, continue with --resume)\n",
-            MAX_SETS);
+            MAX_SETS, MAX_SEARCH_ENVS);
 }
 
 static void print_version(void) {
@@ -175,6 +180,7 @@ enum {
     OPT_EVAL_EVERY,
     OPT_CHECKPOINT_EVERY,
     OPT_EVAL_EPISODES,
+    OPT_SEARCH_ENVS,
     OPT_SET,
     OPT_MARGIN_COMPAT,
     OPT_RESUME,
@@ -195,6 +201,7 @@ static const struct option long_options[] = {
     {"eval-every", required_argument, NULL, OPT_EVAL_EVERY},
     {"checkpoint-every", required_argument, NULL, OPT_CHECKPOINT_EVERY},
     {"eval-episodes", required_argument, NULL, OPT_EVAL_EPISODES},
+    {"search-envs", required_argument, NULL, OPT_SEARCH_ENVS},
     {"set", required_argument, NULL, OPT_SET},
     {"margin-compat", required_argument, NULL, OPT_MARGIN_COMPAT},
     {"resume", no_argument, NULL, OPT_RESUME},
@@ -238,7 +245,7 @@ static int parse_args(int argc, char **argv, args *a) {
         const char *v = optarg;
         uint64_t u = 0;
         bool is_u64 = c == OPT_STEPS || c == OPT_SEED || c == OPT_EVAL_EVERY || c == OPT_CHECKPOINT_EVERY ||
-                      c == OPT_EVAL_EPISODES;
+                      c == OPT_EVAL_EPISODES || c == OPT_SEARCH_ENVS;
         if (is_u64 && parse_u64(v, &u))
             return arg_error("--%s: '%s' is not a non-negative integer", option_name(c), v);
         switch (c) {
@@ -255,6 +262,10 @@ static int parse_args(int argc, char **argv, args *a) {
         case OPT_EVAL_EPISODES:
             if (u == 0 || u > 100000) return arg_error("--eval-episodes must be in 1..100000");
             a->eval_episodes = (uint32_t)u;
+            break;
+        case OPT_SEARCH_ENVS:
+            if (u == 0 || u > MAX_SEARCH_ENVS) return arg_error("--search-envs must be in 1..%d", MAX_SEARCH_ENVS);
+            a->search_envs = (uint32_t)u;
             break;
         case OPT_SET:
             if (!strchr(v, '=') || v[0] == '=') return arg_error("--set expects key=value, got '%s'", v);
@@ -577,6 +588,29 @@ int main(int argc, char **argv) {
     gym_env_set_margin_compat(eval_gym, a.margin_compat);
     tfms3_env env = gym_env_as_tfms3(train_env);
     tfms3_env eval_env = gym_env_as_tfms3(eval_gym);
+    /* The search rounds' env instances (tfms3_train_parallel): each its own mjModel + mjData,
+     * so that the library's threads share nothing; the training env is the first of them (it
+     * is not stepped during a round). One instance: plain tfms3_train. */
+    uint32_t n_search = a.search_envs;
+    if (n_search == 0) {
+        long cpus = sysconf(_SC_NPROCESSORS_ONLN);
+        n_search = cpus < 1 ? 1 : cpus > MAX_SEARCH_ENVS ? MAX_SEARCH_ENVS : (uint32_t)cpus;
+    }
+    gym_env *search_gym[MAX_SEARCH_ENVS] = {NULL};
+    tfms3_env search_envs[MAX_SEARCH_ENVS];
+    search_envs[0] = env;
+    for (uint32_t i = 1; i < n_search; i++) {
+        search_gym[i] = gym_env_new_by_name(a.env_name, a.assets, a.seed + 200 + i, err, sizeof err);
+        if (!search_gym[i]) {
+            fprintf(stderr, "tfms3-mujoco: search env %u: %s\n", i, err);
+            for (uint32_t j = 1; j < i; j++) gym_env_free(search_gym[j]);
+            gym_env_free(eval_gym);
+            gym_env_free(train_env);
+            return 1;
+        }
+        gym_env_set_margin_compat(search_gym[i], a.margin_compat);
+        search_envs[i] = gym_env_as_tfms3(search_gym[i]);
+    }
 
     run r;
     memset(&r, 0, sizeof r);
@@ -696,7 +730,8 @@ int main(int argc, char **argv) {
     }
     while (s.env_steps < a.steps && !g_stop) {
         uint64_t until = a.steps < next_eval ? a.steps : next_eval;
-        st = tfms3_train(agent, &env, until - s.env_steps, on_episode, &r);
+        st = n_search > 1 ? tfms3_train_parallel(agent, &env, search_envs, n_search, until - s.env_steps, on_episode, &r)
+                          : tfms3_train(agent, &env, until - s.env_steps, on_episode, &r);
         if (st != TFMS3_OK && st != TFMS3_INTERRUPTED) {
             fail_tfms3("tfms3_train", st);
             goto out;
@@ -736,6 +771,7 @@ out:
     if (evalf) fclose(evalf);
     tfms3_agent_free(agent);
     tfms3_config_free(cfg);
+    for (uint32_t i = 1; i < n_search; i++) gym_env_free(search_gym[i]);
     gym_env_free(eval_gym);
     gym_env_free(train_env);
     return rc;

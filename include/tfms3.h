@@ -54,6 +54,11 @@
 #define TFMS3_PHASE_CANDIDATE 1
 
 /**
+ * Most env instances one parallel call takes (a thread each).
+ */
+#define TFMS3_MAX_PARALLEL_ENVS 1024
+
+/**
  * Number of quantiles `tfms3_tabpfn_predict_full` writes per row, at the levels
  * 0.1, 0.2, ..., 0.9 (tabpfn's default list).
  */
@@ -539,6 +544,25 @@ enum tfms3_status tfms3_train(struct tfms3_agent *agent,
                               void *on_episode_user);
 
 /**
+ * `tfms3_train` with the search rounds' rollouts on `n_search_envs` env instances at once
+ * (see `tfms3_search_round_parallel` for how, and for the thread-safety rules the callbacks
+ * must follow). Training steps go through `env`, which may also be one of `search_envs` (it
+ * is not stepped during a round). The run is bit-identical to `tfms3_train` whatever
+ * `n_search_envs`. With `search_mode = stream` the rounds run on `env`'s own stream and
+ * `search_envs` are not used (still checked), so a host may always pass them.
+ *
+ * # Safety
+ * `agent` and `env` valid; `search_envs` points to `n_search_envs` valid env structs.
+ */
+enum tfms3_status tfms3_train_parallel(struct tfms3_agent *agent,
+                                       const struct tfms3_env *env,
+                                       const struct tfms3_env *search_envs,
+                                       size_t n_search_envs,
+                                       uint64_t n_steps,
+                                       tfms3_episode_fn on_episode,
+                                       void *on_episode_user);
+
+/**
  * Co-simulation mode: the host drives the environment, one call per transition.
  *
  * * Episode start: pass the reset observation with `reward = 0`, `terminated = truncated
@@ -780,6 +804,38 @@ bool tfms3_search_due(const struct tfms3_agent *agent);
 enum tfms3_status tfms3_search_round(struct tfms3_agent *agent,
                                      const struct tfms3_env *env,
                                      struct tfms3_search_result *result_out);
+
+/**
+ * `tfms3_search_round` with the round's rollouts on `n_envs` env instances at once: the
+ * initial context, the episodes of each candidate, the held-out check and the pool
+ * diagnostic run on up to `n_envs` library threads, one per instance. Every candidate's
+ * return, the round's result and the counters are bit-identical to `tfms3_search_round` on
+ * one instance (a rollout depends only on the candidate and its reset seed), whatever
+ * `n_envs` and however the threads are scheduled; so is a failing round's status (the
+ * first failing rollout in the sequential order), but its counters may then include
+ * rollouts that ran concurrently with the failing one.
+ *
+ * Thread-safety rules for the callbacks:
+ * - Each instance's callbacks are called from one library thread at a time (not the
+ *   caller's), and different instances concurrently: instances must not share mutable
+ *   state without synchronisation (for MuJoCo: one `mjData` each; `mjModel` may be shared
+ *   read-only). Two instances with the same non-NULL `user` are refused.
+ * - Every instance must be the same task: `reset(seed)` alone determines the episode.
+ * - Callbacks must not call tfms3 functions on this agent (it is busy).
+ * - No callback runs after the call returns.
+ *
+ * Errors: as `tfms3_search_round`; `TFMS3_NULL_POINTER` for NULL `envs`;
+ * `TFMS3_INVALID_ARGUMENT` for `n_envs` = 0 or above `TFMS3_MAX_PARALLEL_ENVS`, for shared
+ * `user` pointers, or for an instance whose action bounds differ from the agent's;
+ * `TFMS3_DIMENSION_MISMATCH` for one of other dimensions (the message names the instance).
+ *
+ * # Safety
+ * `agent` valid; `envs` points to `n_envs` valid env structs; `result_out` writable or NULL.
+ */
+enum tfms3_status tfms3_search_round_parallel(struct tfms3_agent *agent,
+                                              const struct tfms3_env *envs,
+                                              size_t n_envs,
+                                              struct tfms3_search_result *result_out);
 
 /**
  * A short static name for a status value, e.g. "TFMS3_NON_FINITE" (never NULL;

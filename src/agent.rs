@@ -116,8 +116,6 @@ pub struct Agent {
 }
 
 /// One stored transition: (obs, action, reward, next_obs, terminated).
-type Transition = (Vec<f32>, Vec<f32>, f32, Vec<f32>, bool);
-
 /// f64 observations as the f32 the networks and the buffer use.
 pub(crate) fn to_f32(v: &[f64]) -> Vec<f32> {
     v.iter().map(|&x| x as f32).collect()
@@ -317,38 +315,16 @@ impl Agent {
     /// counters do not change (these are search steps, counted by the caller).
     pub fn rollout_stored(&mut self, env: &mut dyn Env, params: &[f32], seed: u64, store: bool) -> Result<(f64, u64)> {
         self.check_env(env)?;
-        let mut obs64 = vec![0.0f64; self.obs_dim];
-        let mut o = vec![0.0f32; self.obs_dim];
-        let mut a = vec![0.0f32; self.act_dim];
-        let mut a64 = vec![0.0f64; self.act_dim];
-        env.reset(seed, &mut obs64)?;
-        check_finite(&obs64, "observation from a rollout reset")?;
-        let (mut ret, mut steps) = (0.0, 0u64);
-        // The episode's transitions, stored only once it has ended without an error.
-        let mut kept: Vec<Transition> = Vec::new();
-        loop {
-            for (d, s) in o.iter_mut().zip(&obs64) {
-                *d = *s as f32;
-            }
-            self.td3.act_with(params, &o, &mut self.tape, &mut a);
-            for (d, s) in a64.iter_mut().zip(&a) {
-                *d = *s as f64;
-            }
-            let out = env.step(&a64, &mut obs64)?;
-            check_finite(&obs64, "observation from a rollout step")?;
-            crate::error::check_finite_scalar(out.reward, "reward from a rollout step")?;
-            ret += out.reward;
-            steps += 1;
-            if store {
-                // (finite as f32: checked just above)
-                kept.push((o.clone(), a.clone(), out.reward as f32, to_f32(&obs64), out.terminated));
-            }
-            if out.terminated || out.truncated {
-                for (s, act, r, s2, term) in &kept {
-                    self.buffer.push(s, act, *r, s2, *term);
-                }
-                return Ok((ret, steps));
-            }
+        // The episode's transitions are stored only once it has ended without an error.
+        let ep = crate::rollout::episode(&self.td3, env, params, seed, store, &mut self.tape)?;
+        self.store_transitions(&ep.transitions);
+        Ok((ep.ret, ep.steps))
+    }
+
+    /// Push finished search episodes' transitions into the replay buffer, in order.
+    pub(crate) fn store_transitions(&mut self, kept: &[crate::rollout::Transition]) {
+        for (s, act, r, s2, term) in kept {
+            self.buffer.push(s, act, *r, s2, *term);
         }
     }
 

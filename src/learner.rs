@@ -20,6 +20,7 @@ use crate::agent::{to_f32, Agent, Episode, EpisodeInfo, Stats};
 use crate::config::{Config, SearchMode, Variant};
 use crate::env::Env;
 use crate::error::{Error, Result};
+use crate::rollout::Envs;
 use crate::search::{schedule, RoundOutcome, SearchState};
 
 /// TD3 and its search state: everything a checkpoint holds.
@@ -108,6 +109,32 @@ impl Learner {
     /// called after each finished episode; returning false stops early (reported as
     /// `ErrorKind::Interrupted`). Rounds that fall due run at once through `env`.
     pub fn train(&mut self, env: &mut dyn Env, n_steps: u64, on_episode: &mut dyn FnMut(&EpisodeInfo) -> bool) -> Result<()> {
+        self.train_impl(env, None, n_steps, on_episode)
+    }
+
+    /// [`train`](Self::train) with the search rounds' rollouts on `search_envs`, several at
+    /// once (`crate::rollout`); the results are the same as `train`'s whatever their number.
+    /// `env` (training) may be one of them: it is not stepped during a round. With
+    /// `search_mode = stream` the rounds run on `env`'s stream and `search_envs` are not used
+    /// (but still checked), so a host may always pass them.
+    pub fn train_parallel(
+        &mut self,
+        env: &mut dyn Env,
+        search_envs: &mut [&mut (dyn Env + Send)],
+        n_steps: u64,
+        on_episode: &mut dyn FnMut(&EpisodeInfo) -> bool,
+    ) -> Result<()> {
+        Envs::Many(&mut *search_envs).check(&|e| self.agent.check_env(e))?;
+        self.train_impl(env, Some(search_envs), n_steps, on_episode)
+    }
+
+    fn train_impl(
+        &mut self,
+        env: &mut dyn Env,
+        mut search_envs: Option<&mut [&mut (dyn Env + Send)]>,
+        n_steps: u64,
+        on_episode: &mut dyn FnMut(&EpisodeInfo) -> bool,
+    ) -> Result<()> {
         self.agent.check_env(env)?;
         if self.agent.cfg.search_mode == SearchMode::Stream {
             return self.train_stream(env, n_steps, on_episode);
@@ -154,7 +181,11 @@ impl Learner {
                     let info = self.agent.end_episode(false);
                     keep_going &= on_episode(&info);
                 }
-                self.search.run_due_round(&mut self.agent, env)?;
+                let mut envs = match search_envs.as_deref_mut() {
+                    Some(many) => Envs::Many(many),
+                    None => Envs::One(&mut *env),
+                };
+                self.search.run_due_round(&mut self.agent, &mut envs)?;
             }
             if !keep_going {
                 return Err(Error::interrupted("stopped by the episode callback"));
@@ -282,13 +313,7 @@ impl Learner {
         let info = if ended {
             let ep = self.agent.episode.take().unwrap();
             action_out.fill(0.0);
-            Some(EpisodeInfo {
-                episode_return: ep.ret,
-                length: ep.len,
-                terminated,
-                stats: self.agent.stats,
-                candidate: true,
-            })
+            Some(EpisodeInfo { episode_return: ep.ret, length: ep.len, terminated, stats: self.agent.stats, candidate: true })
         } else {
             let a = match (&self.search.stream, round_over) {
                 (Some(sr), false) => {
@@ -314,6 +339,13 @@ impl Learner {
     /// Run one search round now (co-simulation mode, or on request) with rollouts in `env`.
     pub fn search_round(&mut self, env: &mut dyn Env) -> Result<RoundOutcome> {
         self.search.run_round(&mut self.agent, env)
+    }
+
+    /// [`search_round`](Self::search_round) with its rollouts on several env instances at
+    /// once (`crate::rollout`: one library thread per env). The round's result, every
+    /// candidate's return and the counters are the same as `search_round`'s on one env.
+    pub fn search_round_parallel(&mut self, envs: &mut [&mut (dyn Env + Send)]) -> Result<RoundOutcome> {
+        self.search.run_round_on(&mut self.agent, &mut Envs::Many(envs))
     }
 
     /// Deterministic policy action (no noise, no learning).

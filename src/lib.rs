@@ -16,6 +16,7 @@ pub mod config;
 pub mod env;
 pub mod error;
 pub mod rng;
+pub mod rollout;
 pub mod search;
 pub mod surrogate;
 

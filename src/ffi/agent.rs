@@ -335,6 +335,39 @@ pub unsafe extern "C" fn tfms3_train(
     })
 }
 
+/// `tfms3_train` with the search rounds' rollouts on `n_search_envs` env instances at once
+/// (see `tfms3_search_round_parallel` for how, and for the thread-safety rules the callbacks
+/// must follow). Training steps go through `env`, which may also be one of `search_envs` (it
+/// is not stepped during a round). The run is bit-identical to `tfms3_train` whatever
+/// `n_search_envs`. With `search_mode = stream` the rounds run on `env`'s own stream and
+/// `search_envs` are not used (still checked), so a host may always pass them.
+///
+/// # Safety
+/// `agent` and `env` valid; `search_envs` points to `n_search_envs` valid env structs.
+#[no_mangle]
+pub unsafe extern "C" fn tfms3_train_parallel(
+    agent: *mut tfms3_agent,
+    env: *const tfms3_env,
+    search_envs: *const tfms3_env,
+    n_search_envs: usize,
+    n_steps: u64,
+    on_episode: tfms3_episode_fn,
+    on_episode_user: *mut c_void,
+) -> tfms3_status {
+    guard(|| {
+        let a = agent_mut(agent)?;
+        let mut e = env_ref(env, &a.learner.agent)?;
+        let mut owned = super::env::envs_ref(search_envs, n_search_envs, &a.learner.agent)?;
+        let mut views: Vec<&mut (dyn crate::env::Env + Send)> =
+            owned.iter_mut().map(|e| e as &mut (dyn crate::env::Env + Send)).collect();
+        let mut cb = |info: &EpisodeInfo| match on_episode {
+            Some(f) => f(on_episode_user, &tfms3_episode_info::from(info)) == 0,
+            None => true,
+        };
+        a.learner.train_parallel(&mut e, &mut views, n_steps, &mut cb)
+    })
+}
+
 /// What `tfms3_step` reports besides the action.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default)]

@@ -128,3 +128,42 @@ pub(crate) unsafe fn env_ref<'a>(env: *const tfms3_env, agent: &crate::agent::Ag
     let e = env.as_ref().ok_or_else(|| Error::null("env"))?;
     CEnv::new(e, agent.obs_dim, &agent.act_low, &agent.act_high)
 }
+
+// SAFETY: a `CEnv` is only a view of the host's callbacks and `user` pointer. The parallel
+// rollout calls (`tfms3_search_round_parallel`, `tfms3_train_parallel`) move each instance to
+// one library thread for the length of the call; their documented contract makes the host
+// responsible for callbacks of distinct instances running concurrently.
+unsafe impl Send for CEnv<'_> {}
+
+/// Most env instances one parallel call takes (a thread each).
+pub const TFMS3_MAX_PARALLEL_ENVS: usize = 1024;
+
+/// The `envs[0..n]` argument of a parallel call, each checked against the agent. Refuses
+/// NULL, n = 0, n > [`TFMS3_MAX_PARALLEL_ENVS`], and two instances with the same non-NULL `user`
+/// pointer (one host object cannot be stepped from two threads at once).
+pub(crate) unsafe fn envs_ref<'a>(envs: *const tfms3_env, n: usize, agent: &crate::agent::Agent) -> Result<Vec<CEnv<'a>>> {
+    if envs.is_null() {
+        return Err(Error::null("envs"));
+    }
+    if n == 0 || n > TFMS3_MAX_PARALLEL_ENVS {
+        return Err(Error::invalid(format!("n_envs = {n}: give 1 to {TFMS3_MAX_PARALLEL_ENVS} env instances")));
+    }
+    // SAFETY: the caller passes n readable structs.
+    let all = std::slice::from_raw_parts(envs, n);
+    let mut users: Vec<usize> = all.iter().map(|e| e.user as usize).filter(|&u| u != 0).collect();
+    users.sort_unstable();
+    if users.windows(2).any(|w| w[0] == w[1]) {
+        return Err(Error::invalid(
+            "two env instances share one user pointer: each instance is stepped from its own thread, give each its own state",
+        ));
+    }
+    all.iter()
+        .enumerate()
+        .map(|(i, e)| {
+            CEnv::new(e, agent.obs_dim, &agent.act_low, &agent.act_high).map_err(|mut err| {
+                err.message = format!("envs[{i}]: {}", err.message);
+                err
+            })
+        })
+        .collect()
+}

@@ -1,7 +1,7 @@
 //! C ABI of the TFM-S3 search round.
 
 use super::agent::{agent_mut, tfms3_agent};
-use super::env::{env_ref, tfms3_env};
+use super::env::{env_ref, envs_ref, tfms3_env};
 use super::{cstr, guard, guard_or_default, tfms3_status};
 use crate::search::RoundOutcome;
 use std::ffi::c_char;
@@ -101,6 +101,51 @@ pub unsafe extern "C" fn tfms3_search_round(
         let a = agent_mut(agent)?;
         let mut e = env_ref(env, &a.learner.agent)?;
         let r = a.learner.search_round(&mut e)?;
+        if let Some(out) = result_out.as_mut() {
+            *out = tfms3_search_result::from(&r);
+        }
+        Ok(())
+    })
+}
+
+/// `tfms3_search_round` with the round's rollouts on `n_envs` env instances at once: the
+/// initial context, the episodes of each candidate, the held-out check and the pool
+/// diagnostic run on up to `n_envs` library threads, one per instance. Every candidate's
+/// return, the round's result and the counters are bit-identical to `tfms3_search_round` on
+/// one instance (a rollout depends only on the candidate and its reset seed), whatever
+/// `n_envs` and however the threads are scheduled; so is a failing round's status (the
+/// first failing rollout in the sequential order), but its counters may then include
+/// rollouts that ran concurrently with the failing one.
+///
+/// Thread-safety rules for the callbacks:
+/// - Each instance's callbacks are called from one library thread at a time (not the
+///   caller's), and different instances concurrently: instances must not share mutable
+///   state without synchronisation (for MuJoCo: one `mjData` each; `mjModel` may be shared
+///   read-only). Two instances with the same non-NULL `user` are refused.
+/// - Every instance must be the same task: `reset(seed)` alone determines the episode.
+/// - Callbacks must not call tfms3 functions on this agent (it is busy).
+/// - No callback runs after the call returns.
+///
+/// Errors: as `tfms3_search_round`; `TFMS3_NULL_POINTER` for NULL `envs`;
+/// `TFMS3_INVALID_ARGUMENT` for `n_envs` = 0 or above `TFMS3_MAX_PARALLEL_ENVS`, for shared
+/// `user` pointers, or for an instance whose action bounds differ from the agent's;
+/// `TFMS3_DIMENSION_MISMATCH` for one of other dimensions (the message names the instance).
+///
+/// # Safety
+/// `agent` valid; `envs` points to `n_envs` valid env structs; `result_out` writable or NULL.
+#[no_mangle]
+pub unsafe extern "C" fn tfms3_search_round_parallel(
+    agent: *mut tfms3_agent,
+    envs: *const tfms3_env,
+    n_envs: usize,
+    result_out: *mut tfms3_search_result,
+) -> tfms3_status {
+    guard(|| {
+        let a = agent_mut(agent)?;
+        let mut owned = envs_ref(envs, n_envs, &a.learner.agent)?;
+        let mut views: Vec<&mut (dyn crate::env::Env + Send)> =
+            owned.iter_mut().map(|e| e as &mut (dyn crate::env::Env + Send)).collect();
+        let r = a.learner.search_round_parallel(&mut views)?;
         if let Some(out) = result_out.as_mut() {
             *out = tfms3_search_result::from(&r);
         }

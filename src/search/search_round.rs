@@ -244,15 +244,70 @@ pub fn run_round(
     params: &SearchParams,
     basis: &Subspace,
     theta_base: &[f32],
-    mut surrogate: Option<&mut dyn Surrogate>,
+    surrogate: Option<&mut dyn Surrogate>,
     rng: &mut Rng,
     rollout: &mut dyn FnMut(&[f32]) -> Result<f64>,
+) -> Result<RoundOutcome> {
+    // In order, stopping at the first failing rollout or non-finite return (no rollout after it).
+    let mut n = 0usize;
+    run_round_batched(params, basis, theta_base, surrogate, rng, &mut |thetas: &[Vec<f32>]| {
+        thetas
+            .iter()
+            .map(|t| {
+                let y = rollout(t)?;
+                if !y.is_finite() {
+                    return Err(non_finite_return(n, y));
+                }
+                n += 1;
+                Ok(y)
+            })
+            .collect()
+    })
+}
+
+/// The error of rollout `n` of a round returning the non-finite `y`.
+fn non_finite_return(n: usize, y: f64) -> Error {
+    Error::non_finite(format!("search round: rollout {n} returned {y} (must be finite)"))
+}
+
+/// J of a batch of candidates' parameters, in order (see [`run_round_batched`]).
+pub type BatchRollout<'a> = dyn FnMut(&[Vec<f32>]) -> Result<Vec<f64>> + 'a;
+
+/// [`run_round`] with J evaluated a batch at a time: `rollouts(thetas)` returns J of each, in
+/// order (or the error of the first that failed). The initial context needs no surrogate, so
+/// its candidates come as one batch; each guided candidate is a batch of one (it depends on
+/// the J before it). The round is the same as `run_round`'s for the same J.
+pub fn run_round_batched(
+    params: &SearchParams,
+    basis: &Subspace,
+    theta_base: &[f32],
+    mut surrogate: Option<&mut dyn Surrogate>,
+    rng: &mut Rng,
+    rollouts: &mut BatchRollout<'_>,
 ) -> Result<RoundOutcome> {
     if params.needs_surrogate() && surrogate.is_none() {
         return Err(Error::invalid(format!("search round: variant {} needs a surrogate", params.variant.name())));
     }
     let mut m = RoundMachine::new(params, basis.clone(), theta_base, rng.clone())?;
+    let mut evaluate = |m: &mut RoundMachine, thetas: &[Vec<f32>]| -> Result<Vec<f64>> {
+        let t = Instant::now();
+        let ys = rollouts(thetas);
+        m.out.times.rollouts_s += t.elapsed().as_secs_f64();
+        let ys = ys?;
+        if ys.len() != thetas.len() {
+            return Err(Error::dim(format!("search round: {} returns for {} candidates", ys.len(), thetas.len())));
+        }
+        Ok(ys)
+    };
     loop {
+        let init = m.initial_batch()?;
+        if !init.is_empty() {
+            for y in evaluate(&mut m, &init)? {
+                m.next_candidate(None)?;
+                m.report(y)?;
+            }
+            continue;
+        }
         // A fresh reborrow each time (`as_deref_mut` would tie it to the whole loop).
         let sur: Option<&mut dyn Surrogate> = match surrogate {
             Some(ref mut s) => Some(&mut **s),
@@ -262,10 +317,8 @@ pub fn run_round(
             Some(theta) => theta.to_vec(),
             None => break,
         };
-        let t = Instant::now();
-        let y = rollout(&theta);
-        m.out.times.rollouts_s += t.elapsed().as_secs_f64();
-        m.report(y?)?;
+        let y = evaluate(&mut m, std::slice::from_ref(&theta))?[0];
+        m.report(y)?;
     }
     let (out, r) = m.finish()?;
     *rng = r;
@@ -369,6 +422,24 @@ impl RoundMachine {
         self.params.budget()
     }
 
+    /// The parameters of every initial-context candidate not yet handed out, in order (empty
+    /// once the guided phase has begun, or while a candidate waits for its J). They need no
+    /// surrogate, so a caller may evaluate them together and then give each J to
+    /// `next_candidate` + `report` in this order.
+    pub fn initial_batch(&self) -> Result<Vec<Vec<f32>>> {
+        if self.awaiting || self.params.variant == Variant::Td3 {
+            return Ok(Vec::new());
+        }
+        let r = self.basis.rank();
+        (self.out.context_y.len()..self.n_init)
+            .map(|i| {
+                let mut theta = vec![0.0f32; self.theta_base.len()];
+                self.basis.apply(&self.theta_base, &self.ctx[i * r..(i + 1) * r], &mut theta)?;
+                Ok(theta)
+            })
+            .collect()
+    }
+
     /// The parameters theta_base + A z of the next candidate to evaluate, or None when the
     /// round is complete. A guided candidate fits the surrogate on the context and screens N
     /// candidates first. Calling it again before `report` returns the same candidate.
@@ -440,7 +511,7 @@ impl RoundMachine {
         }
         let n = self.out.context_y.len();
         if !y.is_finite() {
-            return Err(Error::non_finite(format!("search round: rollout {n} returned {y} (must be finite)")));
+            return Err(non_finite_return(n, y));
         }
         self.awaiting = false;
         self.out.rollouts += 1;

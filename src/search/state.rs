@@ -36,7 +36,9 @@ use crate::config::{json_string, Accept, Choice, Config, SurrogateKind, Variant}
 use crate::env::Env;
 use crate::error::{Error, ErrorKind, Result};
 use crate::rng::Rng;
-use crate::search::{run_round, GpSurrogate, GradientHistory, RoundOutcome, SearchParams, Subspace, SubspaceMethod};
+use crate::rollout::{self, Envs};
+use crate::search::search_round::run_round_batched;
+use crate::search::{GpSurrogate, GradientHistory, RoundOutcome, SearchParams, Subspace, SubspaceMethod};
 use crate::ser::{Reader, Writer};
 use crate::surrogate::Surrogate;
 use std::io::Write as _;
@@ -258,6 +260,13 @@ impl SearchState {
 
     /// Run one round now (Algorithm 2 with the agent's rollouts as J).
     pub fn run_round(&mut self, agent: &mut Agent, env: &mut dyn Env) -> Result<RoundOutcome> {
+        self.run_round_on(agent, &mut Envs::One(env))
+    }
+
+    /// [`run_round`](Self::run_round) with its rollouts on one or several env instances
+    /// (`crate::rollout`): the initial context, the episodes of one candidate, the held-out
+    /// check and the pool diagnostic run concurrently; every result is the same as on one env.
+    pub fn run_round_on(&mut self, agent: &mut Agent, envs: &mut Envs<'_, '_>) -> Result<RoundOutcome> {
         let cfg = agent.cfg.clone();
         if cfg.search_mode == crate::config::SearchMode::Stream {
             return Err(Error::state(
@@ -265,6 +274,7 @@ impl SearchState {
                  tfms3_search_round needs search_mode = rollout",
             ));
         }
+        envs.check(&|e| agent.check_env(e))?;
         let RoundStart { basis, params, theta_base, mut rng, round_seed, mut fresh_seed, t0 } = self.start_round(agent)?;
         let episodes = cfg.episodes_per_candidate as u64;
         let common = cfg.common_seed;
@@ -279,23 +289,33 @@ impl SearchState {
         };
         let result = {
             let agent_ref: &mut Agent = agent;
-            let mut rollout = |theta: &[f32]| -> Result<f64> {
-                let base = if common {
-                    round_seed
-                } else {
-                    let s = fresh_seed;
-                    fresh_seed = fresh_seed.wrapping_add(episodes);
-                    s
-                };
-                let mut total = 0.0;
-                for e in 0..episodes {
-                    let (ret, steps) = agent_ref.rollout_stored(env, theta, base.wrapping_add(e), cfg.search_to_replay)?;
-                    spent += steps;
-                    total += ret;
+            let envs_ref: &mut Envs<'_, '_> = envs;
+            let mut rollouts = |thetas: &[Vec<f32>]| -> Result<Vec<f64>> {
+                // Each candidate's `episodes` reset seeds, in candidate order as in a
+                // one-at-a-time round.
+                let mut jobs = Vec::with_capacity(thetas.len() * episodes as usize);
+                for k in 0..thetas.len() {
+                    let base = if common {
+                        round_seed
+                    } else {
+                        let s = fresh_seed;
+                        fresh_seed = fresh_seed.wrapping_add(episodes);
+                        s
+                    };
+                    jobs.extend((0..episodes).map(|e| (k, base.wrapping_add(e))));
                 }
-                Ok(total / episodes as f64)
+                let views: Vec<&[f32]> = thetas.iter().map(|t| t.as_slice()).collect();
+                let batch = rollout::collect(envs_ref.run(&agent_ref.td3, &views, &jobs, cfg.search_to_replay));
+                spent += batch.steps;
+                let eps = batch.episodes?;
+                let mut means = vec![0.0; thetas.len()];
+                for (&(k, _), ep) in jobs.iter().zip(&eps) {
+                    means[k] += ep.ret;
+                    agent_ref.store_transitions(&ep.transitions);
+                }
+                Ok(means.into_iter().map(|t| t / episodes as f64).collect())
             };
-            run_round(&params, &basis, &theta_base, sur, &mut rng, &mut rollout)
+            run_round_batched(&params, &basis, &theta_base, sur, &mut rng, &mut rollouts)
         };
         let mut outcome = match result {
             Ok(o) => o,
@@ -313,28 +333,20 @@ impl SearchState {
             const HOLDOUT_STREAM: u64 = 0x686f_6c64_6f75_7421; // "holdout!"
             let hold_seed = Rng::stream(cfg.seed ^ HOLDOUT_STREAM, round_index).next_u64() >> 1;
             holdout_seed = Some(hold_seed);
-            let decides = cfg.accept == Accept::Validated;
-            let mut mean = |agent: &mut Agent, theta: &[f32], spent: &mut u64, measured: &mut u64| -> Result<f64> {
-                let mut s = 0.0;
-                for e in 0..h {
-                    let (ret, steps) = agent.rollout(env, theta, hold_seed.wrapping_add(e))?;
-                    if decides {
-                        *spent += steps;
-                    } else {
-                        *measured += steps;
-                    }
-                    s += ret;
-                }
-                Ok(s / h as f64)
-            };
-            let theta_star = outcome.theta_star.clone();
-            let hs = mean(agent, &theta_base, &mut spent, &mut measured)
-                .and_then(|hb| Ok((hb, mean(agent, &theta_star, &mut spent, &mut measured)?)));
+            // theta_base's H episodes, then theta*'s.
+            let jobs: Vec<(usize, u64)> = (0..2).flat_map(|k| (0..h).map(move |e| (k, hold_seed.wrapping_add(e)))).collect();
+            let batch = rollout::collect(envs.run(&agent.td3, &[&theta_base, &outcome.theta_star], &jobs, false));
+            if cfg.accept == Accept::Validated {
+                spent += batch.steps;
+            } else {
+                measured += batch.steps;
+            }
             agent.stats.holdout_env_steps += measured;
-            match hs {
-                Ok((hb, hs)) => {
-                    outcome.holdout_base = Some(hb);
-                    outcome.holdout_best = Some(hs);
+            match batch.episodes {
+                Ok(eps) => {
+                    let mean = |k: usize| eps[k * h as usize..(k + 1) * h as usize].iter().map(|e| e.ret).sum::<f64>() / h as f64;
+                    outcome.holdout_base = Some(mean(0));
+                    outcome.holdout_best = Some(mean(1));
                 }
                 Err(e) => return fail(agent, spent, e),
             }
@@ -343,7 +355,7 @@ impl SearchState {
         // own counter: see the module notes).
         let diagnostic = match (&outcome.screened, cfg.diag_every) {
             (Some(sc), k) if k > 0 && round_index.is_multiple_of(k as u64) => {
-                match Self::diagnostic(agent, env, &cfg, &basis, &theta_base, sc, round_seed, round_index) {
+                match Self::diagnostic(agent, envs, &cfg, &basis, &theta_base, sc, round_seed, round_index) {
                     Ok(d) => Some(d),
                     Err(e) => return fail(agent, spent, e),
                 }
@@ -370,7 +382,7 @@ impl SearchState {
     #[allow(clippy::too_many_arguments)]
     fn diagnostic(
         agent: &mut Agent,
-        env: &mut dyn Env,
+        envs: &mut Envs<'_, '_>,
         cfg: &Config,
         basis: &Subspace,
         theta_base: &[f32],
@@ -385,32 +397,42 @@ impl SearchState {
         let n = (cfg.diag_pool as usize).min(sc.mean.len());
         let e = cfg.diag_episodes as u64;
         let t0 = Instant::now();
-        let mut theta = vec![0.0f32; theta_base.len()];
         let (mut single, mut means) = (Vec::with_capacity(n), Vec::with_capacity(n));
         let mut steps_total = 0u64;
-        let mut run = |agent: &mut Agent, theta: &[f32], seed: u64| -> Result<f64> {
-            let (ret, steps) = agent.rollout(env, theta, seed)?;
-            agent.stats.diagnostic_env_steps += steps;
-            steps_total += steps;
-            Ok(ret)
+        let per_batch = 2 * envs.len();
+        // Every episode counts as a diagnostic step once it has finished, also when a later
+        // one fails (as one at a time).
+        let mut run = |agent: &mut Agent, thetas: &[&[f32]], jobs: &[(usize, u64)]| -> Result<Vec<f64>> {
+            let batch = rollout::collect(envs.run(&agent.td3, thetas, jobs, false));
+            agent.stats.diagnostic_env_steps += batch.steps;
+            steps_total += batch.steps;
+            Ok(batch.episodes?.iter().map(|ep| ep.ret).collect())
         };
         let mut base_mean = None;
         if e > 0 {
-            let mut s = 0.0;
-            for k in 0..e {
-                s += run(agent, theta_base, fresh.wrapping_add(k))?;
-            }
-            base_mean = Some(s / e as f64);
+            let jobs: Vec<(usize, u64)> = (0..e).map(|k| (0, fresh.wrapping_add(k))).collect();
+            base_mean = Some(run(agent, &[theta_base], &jobs)?.iter().sum::<f64>() / e as f64);
         }
-        for z in sc.candidates.chunks_exact(r).take(n) {
-            basis.apply(theta_base, z, &mut theta)?;
-            single.push(run(agent, &theta, round_seed)?);
-            if e > 0 {
-                let mut s = 0.0;
-                for k in 0..e {
-                    s += run(agent, &theta, fresh.wrapping_add(k))?;
+        // The candidates a few per env at a time (their parameters are D floats each); per
+        // candidate the round's seed, then the E fresh seeds.
+        let mut thetas: Vec<Vec<f32>> = Vec::new();
+        for zs in sc.candidates[..n * r].chunks(per_batch * r) {
+            let m = zs.len() / r;
+            thetas.resize_with(m, || vec![0.0f32; theta_base.len()]);
+            for (z, theta) in zs.chunks_exact(r).zip(thetas.iter_mut()) {
+                basis.apply(theta_base, z, theta)?;
+            }
+            let jobs: Vec<(usize, u64)> = (0..m)
+                .flat_map(|k| std::iter::once((k, round_seed)).chain((0..e).map(move |j| (k, fresh.wrapping_add(j)))))
+                .collect();
+            let views: Vec<&[f32]> = thetas[..m].iter().map(|t| t.as_slice()).collect();
+            let rets = run(agent, &views, &jobs)?;
+            for k in 0..m {
+                let per = &rets[k * (1 + e as usize)..(k + 1) * (1 + e as usize)];
+                single.push(per[0]);
+                if e > 0 {
+                    means.push(per[1..].iter().sum::<f64>() / e as f64);
                 }
-                means.push(s / e as f64);
             }
         }
         use crate::search::search_round::{arr, opt};
@@ -479,8 +501,8 @@ impl SearchState {
 
     /// Run the round that is due (library-driven mode). Too few gradient snapshots: the
     /// round is skipped (logged), training goes on.
-    pub fn run_due_round(&mut self, agent: &mut Agent, env: &mut dyn Env) -> Result<()> {
-        match self.run_round(agent, env) {
+    pub fn run_due_round(&mut self, agent: &mut Agent, envs: &mut Envs<'_, '_>) -> Result<()> {
+        match self.run_round_on(agent, envs) {
             Ok(_) => Ok(()),
             Err(e) if e.kind == ErrorKind::InvalidState => {
                 self.due = false;

@@ -9,7 +9,10 @@
 #  4. bad arguments fail with a message and a non-zero status;
 #  5. the command line: --help (every option, the defaults), --version, unknown options and
 #     missing values (exit 2, one line naming --help), an existing non-empty --out refused
-#     unless --resume or --force is given.
+#     unless --resume or --force is given;
+#  6. --search-envs: rounds (held-out check and pool diagnostic included) rolled out on 3 env
+#     instances at once give the same search.jsonl (timings aside), eval.csv and checkpoint as
+#     on one.
 # usage: test_tfms3_mujoco.sh BIN ASSETS_DIR
 set -euo pipefail
 BIN="$1"; ASSETS="$2"
@@ -93,5 +96,20 @@ check "--force reuses a non-empty --out" '"$BIN" "${QUICK[@]}" --steps 1 --out "
 check "--force removes the earlier run's search.jsonl and checkpoint" '[ ! -e "$TMP/forced/search.jsonl" ] && [ "$(head -c 4 "$TMP/forced/checkpoint.tfms3")" != "junk" ]'
 mkdir "$TMP/fresh"; echo junk > "$TMP/fresh/notes.txt"
 check "--resume without a checkpoint starts fresh in a non-empty --out" '"$BIN" "${QUICK[@]}" --steps 1 --out "$TMP/fresh" --resume 2> "$TMP/err.txt" && grep -q "no checkpoint in" "$TMP/err.txt" && [ -s "$TMP/fresh/config.json" ]'
+
+# Parallel search rollouts: bit-identical to one instance.
+PAR=(--env HalfCheetah-v5 --variant tfms3 --surrogate gp --seed 3 --assets "$ASSETS" --eval-every 1500
+     --eval-episodes 1 --set start_steps=500 --set batch_size=32 --set hidden_sizes=32,32 --quiet
+     --set search_start=1000 --set search_period=1000 --set grad_window=16 --set context_size=3
+     --set inner_iters=2 --set candidates=16 --set holdout_episodes=2 --set diag_every=1 --set diag_pool=4
+     --set diag_episodes=1 --set episodes_per_candidate=2 --steps 2000)
+untimed() { sed -E 's/"time_s":\{[^}]*\}//g; s/"wall_s":[-0-9.e+]+//g' "$1"; }
+"$BIN" "${PAR[@]}" --search-envs 1 --out "$TMP/par1"
+"$BIN" "${PAR[@]}" --search-envs 3 --out "$TMP/par3"
+check "--search-envs 3: two rounds logged" '[ "$(grep -c "\"round\":" "$TMP/par3/search.jsonl")" -eq 2 ] && grep -q "\"true_single\":\[" "$TMP/par3/search.jsonl"'
+check "--search-envs 3: search.jsonl equals --search-envs 1 (timings aside)" 'diff <(untimed "$TMP/par1/search.jsonl") <(untimed "$TMP/par3/search.jsonl") >/dev/null'
+check "--search-envs 3: eval.csv and checkpoint equal --search-envs 1" 'cmp -s "$TMP/par1/eval.csv" "$TMP/par3/eval.csv" && cmp -s "$TMP/par1/checkpoint.tfms3" "$TMP/par3/checkpoint.tfms3"'
+check "--search-envs 0 refused" 'fails_with 2 "--search-envs must be in 1..64" "${QUICK[@]}" --steps 1 --out "$TMP/s0" --search-envs 0'
+check "--help names --search-envs" 'grep -q -- "--search-envs N" "$TMP/help.txt"'
 echo "$pass passed, $fail failed"
 [ "$fail" -eq 0 ]

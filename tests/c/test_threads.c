@@ -1,12 +1,16 @@
 /* test_threads.c - misuse the header forbids is detected, not undefined (issue 15.4):
  * a second thread calling into an agent while it trains, and callbacks calling back into
  * their own agent (act, train, save, free), all get TFMS3_BUSY and change nothing. A
- * configuration, which the header allows to share, serves readers and a writer at once. */
+ * configuration, which the header allows to share, serves readers and a writer at once.
+ * tfms3_search_round_parallel steps four env instances from the library's own threads
+ * (under ThreadSanitizer in test_threads_tsan: no race between instances) and gives the
+ * round of one instance, to the bit. */
 #include <pthread.h>
 #include <stdatomic.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <time.h>
 #include <unistd.h>
 
 #include "point_mass.h"
@@ -177,12 +181,86 @@ static void test_shared_config(void) {
     tfms3_config_free(c);
 }
 
+/* A point mass that remembers whether a thread other than the test's stepped it. */
+typedef struct pm_traced {
+    point_mass pm;
+    pthread_t main_thread;
+    int foreign_steps;
+} pm_traced;
+
+static int traced_reset(void *user, uint64_t seed, double *obs) {
+    return pm_reset(&((pm_traced *)user)->pm, seed, obs);
+}
+
+static int traced_step(void *user, const double *a, double *obs, double *r, bool *term, bool *trunc) {
+    pm_traced *p = user;
+    if (!pthread_equal(pthread_self(), p->main_thread)) p->foreign_steps++;
+    /* A step that takes time, like a simulator's: every library thread gets work. */
+    struct timespec nap = {0, 100000};
+    nanosleep(&nap, NULL);
+    return pm_step(&p->pm, a, obs, r, term, trunc);
+}
+
+static tfms3_agent *search_agent(void) {
+    tfms3_config *c = small_config();
+    tfms3_config_set(c, "variant", "tfms3");
+    tfms3_config_set(c, "surrogate", "gp");
+    tfms3_config_set(c, "search_start", "1000000");
+    tfms3_config_set(c, "grad_window", "8");
+    tfms3_config_set(c, "subspace_rank", "3");
+    tfms3_config_set(c, "context_size", "6");
+    tfms3_config_set(c, "inner_iters", "2");
+    tfms3_config_set(c, "candidates", "32");
+    tfms3_config_set(c, "holdout_episodes", "2");
+    tfms3_agent *a = NULL;
+    if (tfms3_agent_new(c, 1, 1, PM_LOW, PM_HIGH, &a) != TFMS3_OK) exit(1);
+    tfms3_config_free(c);
+    point_mass pm;
+    memset(&pm, 0, sizeof pm);
+    tfms3_env e = pm_env(&pm);
+    if (tfms3_train(a, &e, 400, NULL, NULL) != TFMS3_OK) exit(1);
+    return a;
+}
+
+static void test_parallel_search_round(void) {
+    tfms3_agent *one = search_agent(), *par = search_agent();
+    point_mass pm;
+    memset(&pm, 0, sizeof pm);
+    tfms3_env e = pm_env(&pm);
+    tfms3_search_result r1, r4;
+    CHECK(tfms3_search_round(one, &e, &r1) == TFMS3_OK, "%s", tfms3_last_error_message());
+    pm_traced inst[4];
+    tfms3_env envs[4];
+    memset(inst, 0, sizeof inst);
+    for (int i = 0; i < 4; i++) {
+        inst[i].main_thread = pthread_self();
+        envs[i] = pm_env(&inst[i].pm);
+        envs[i].user = &inst[i];
+        envs[i].reset = traced_reset;
+        envs[i].step = traced_step;
+    }
+    tfms3_env shared[2] = {envs[0], envs[0]};
+    CHECK(tfms3_search_round_parallel(par, shared, 2, &r4) == TFMS3_INVALID_ARGUMENT, "shared user pointer");
+    CHECK(tfms3_search_round_parallel(par, envs, 4, &r4) == TFMS3_OK, "%s", tfms3_last_error_message());
+    CHECK(memcmp(&r1.best_return, &r4.best_return, sizeof(double)) == 0 &&
+              memcmp(&r1.holdout_best, &r4.holdout_best, sizeof(double)) == 0 && r1.rollouts == r4.rollouts &&
+              r1.env_steps == r4.env_steps,
+          "parallel round %.17g (%u rollouts) vs one env %.17g (%u)", r4.best_return, r4.rollouts, r1.best_return,
+          r1.rollouts);
+    int used = 0;
+    for (int i = 0; i < 4; i++) used += inst[i].foreign_steps > 0;
+    CHECK(used >= 2, "%d of 4 instances were stepped from library threads", used);
+    tfms3_agent_free(one);
+    tfms3_agent_free(par);
+}
+
 int main(void) {
 #ifndef UNDER_TSAN
     test_shared_config();
 #endif
     test_second_thread_gets_busy();
     test_reentrant_callbacks_get_busy();
+    test_parallel_search_round();
     printf("test_threads: %d passed, %d failed\n", passed, failed);
     return failed ? 1 : 0;
 }

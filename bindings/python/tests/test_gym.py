@@ -159,6 +159,60 @@ def test_halfcheetah_tfms3_search_rounds(tmp_path):
         assert ev[-1][3] == s.env_steps + s.search_env_steps > ev[-1][0]
 
 
+def test_search_envs_roll_out_in_parallel_bit_identically(tmp_path):
+    """search_envs=3: the rounds run on three Gymnasium instances through the library's
+    threads, and the run (actor, counters, round log without timings, evaluations) is the same
+    as with one; a bad count is refused before anything runs."""
+    import re
+
+    kw = dict(variant="tfms3", surrogate="gp", steps=1200, seed=2, eval_every=600, eval_episodes=1,
+              env_kwargs={"max_episode_steps": 100}, hidden_sizes=(32, 32), start_steps=500, batch_size=64,
+              search_start=900, search_period=300, grad_window=8, subspace_rank=4, context_size=4, inner_iters=2,
+              candidates=32, episodes_per_candidate=2, holdout_episodes=2, diag_every=1, diag_pool=6,
+              diag_episodes=1, progress=False)
+    runs = {n: tgym.train("HalfCheetah-v5", out=tmp_path / f"p{n}", search_envs=n, **kw) for n in (1, 3)}
+
+    def untimed(p):
+        return re.sub(r'"time_s":\{[^}]*\}|"wall_s":[-0-9.e+]+', "", p.read_text())
+
+    with runs[1].agent as a1, runs[3].agent as a3:
+        assert a1.stats.search_rounds == 2
+        assert a3.stats == a1.stats
+        assert a3.actor_params.tobytes() == a1.actor_params.tobytes()
+    assert untimed(tmp_path / "p3" / "search.jsonl") == untimed(tmp_path / "p1" / "search.jsonl")
+    assert (tmp_path / "p3" / "eval.csv").read_text() == (tmp_path / "p1" / "eval.csv").read_text()
+    for bad in (0, 2000, 1.5, True):
+        with pytest.raises(tfms3.InvalidArgumentError, match="search_envs"):
+            tgym.train("HalfCheetah-v5", out=tmp_path / "bad", search_envs=bad, **kw)
+    assert not (tmp_path / "bad").exists()
+
+
+def test_search_round_parallel_reraises_a_callback_error_and_refuses_shared_instances():
+    class Boom(tfms3.CallbackEnv):
+        def reset(self, seed):
+            raise RuntimeError(f"no reset for seed {seed}")
+
+        def step(self, action):
+            return np.zeros(3), 0.0, False, True
+
+    with tfms3.Agent(3, 1, [-1.0], [1.0], seed=0, variant="random", hidden_sizes=(8, 8), start_steps=10,
+                     batch_size=8, grad_window=2, subspace_rank=2, context_size=4, inner_iters=0,
+                     search_start=10**9) as a:
+        ok = tfms3.CallbackEnv(None, 3, 1, -1.0, 1.0)
+        ok.reset = lambda seed: np.zeros(3)
+        ok.step = lambda action: (np.zeros(3), 0.0, False, True)
+        a.train(ok, 60)
+        with pytest.raises(tfms3.InvalidArgumentError, match="twice"):
+            a.search_round_parallel([ok, ok])
+        with pytest.raises(tfms3.InvalidArgumentError, match="at least one"):
+            a.search_round_parallel([])
+        with pytest.raises(tfms3.CallbackFailedError, match="RuntimeError: no reset for seed"):
+            a.search_round_parallel([Boom(None, 3, 1, -1.0, 1.0) for _ in range(3)])
+        # The failed round changed nothing: the next one runs in full.
+        assert a.stats.search_rounds == 0
+        assert a.search_round_parallel([ok]).rollouts == 4
+
+
 def test_train_cli_and_config_values_from_text(tmp_path):
     import os
     import subprocess

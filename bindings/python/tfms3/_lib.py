@@ -105,6 +105,8 @@ _PROTOTYPES = {
     "tfms3_surrogate_weights": (c_int, [AGENT_P, POINTER(c_char), c_size_t, POINTER(c_size_t)]),
     "tfms3_search_due": (c_bool, [AGENT_P]),
     "tfms3_search_round": (c_int, [AGENT_P, POINTER(CEnv), POINTER(CSearchResult)]),
+    "tfms3_search_round_parallel": (c_int, [AGENT_P, POINTER(CEnv), c_size_t, POINTER(CSearchResult)]),
+    "tfms3_train_parallel": (c_int, [AGENT_P, POINTER(CEnv), POINTER(CEnv), c_size_t, c_uint64, EPISODE_FN, c_void_p]),
 }
 
 

@@ -10,7 +10,7 @@ import re
 import threading
 from ctypes import byref, c_double, c_float, c_size_t
 from dataclasses import dataclass
-from typing import Any, Callable, Dict, Optional, Tuple, Union
+from typing import Any, Callable, Dict, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
@@ -445,6 +445,37 @@ class Agent:
         e = self._env(env)
         r = _lib.CSearchResult()
         _lib.check(self._call_env(e, self._L.tfms3_search_round, byref(r)))
+        return SearchResult(r.base_return, r.y0, r.best_return, r.accepted, r.rollouts, r.env_steps,
+                            r.holdout_base, r.holdout_best, r.rank)
+
+    def search_round_parallel(self, envs: Sequence[Any]) -> SearchResult:
+        """:meth:`search_round` with its rollouts on several env instances at once
+        (``tfms3_search_round_parallel``): one library thread per instance, each instance
+        stepped from one thread at a time. The round is bit-identical to
+        ``search_round(envs[0])``, whatever the number of instances.
+
+        Python callbacks hold the GIL while they run, so the gain comes from the time an env
+        spends outside it (MuJoCo's ``mj_step`` releases it). The instances must be
+        independent copies of one task (``gymnasium.make`` each): ``reset(seed)`` alone must
+        decide the episode. A failing callback's exception is re-raised (the first
+        instance's, in order, when several fail).
+        """
+        es = [self._env(e) for e in envs]
+        if not es:
+            raise InvalidArgumentError("search_round_parallel needs at least one env instance")
+        if len({id(e) for e in es}) != len(es):
+            raise InvalidArgumentError("the same env instance is given twice: each is stepped from its own thread")
+        arr = (_lib.CEnv * len(es))(*[e.struct for e in es])
+        for e in es:
+            e.error = None
+        r = _lib.CSearchResult()
+        status = self._L.tfms3_search_round_parallel(self._h(), arr, len(es), byref(r))
+        errors = [e.error for e in es if e.error is not None]
+        for e in es:
+            e.error = None
+        if errors:
+            _raise_callback(errors[0], status)
+        _lib.check(status)
         return SearchResult(r.base_return, r.y0, r.best_return, r.accepted, r.rollouts, r.env_steps,
                             r.holdout_base, r.holdout_best, r.rank)
 

@@ -267,6 +267,7 @@ def train(
     resume: bool = False,
     overwrite: bool = False,
     tensorboard_log: Union[None, bool, str, os.PathLike] = None,
+    search_envs: int = 1,
     **config: Any,
 ) -> RunResult:
     """Train an agent on a gymnasium env and write the run folder (see the module docstring).
@@ -307,6 +308,9 @@ def train(
             event files in ``out/tensorboard``, are deleted; other files stay).
         tensorboard_log: also write TensorBoard scalars: ``True`` for ``out/tensorboard``,
             or a folder. Needs tensorboardX (``pip install 'tfms3[tensorboard]'``).
+        search_envs: env instances a search round rolls out on at once (one library thread
+            each, :meth:`tfms3.Agent.search_round_parallel`); the run is bit-identical
+            whatever the number. Default 1.
         **config: agent hyperparameters (``tfms3_config_set`` names).
 
     Returns:
@@ -318,6 +322,8 @@ def train(
     """
     if resume and overwrite:
         raise InvalidArgumentError("resume=True continues the run in out, overwrite=True replaces it: pass one")
+    if isinstance(search_envs, bool) or not isinstance(search_envs, int) or not 1 <= search_envs <= 1024:
+        raise InvalidArgumentError(f"search_envs must be an integer in 1..1024, got {search_envs!r}")
     for name, v, lo in (("steps", steps, 0), ("eval_every", eval_every, 1), ("eval_episodes", eval_episodes, 1),
                         ("checkpoint_every", checkpoint_every, 1)):
         if v is not None and int(v) < lo:
@@ -373,7 +379,7 @@ def train(
         writer = writer_cls(str(tb_dir), purge_step=purge, filename_suffix=f".{time.time_ns()}") \
             if writer_cls is not None else None
         try:
-            result = _run(agent, run, train_env, copy, progress, cb, writer, resume)
+            result = _run(agent, run, train_env, copy, progress, cb, writer, resume, search_envs)
         finally:
             if writer is not None:
                 writer.close()
@@ -480,7 +486,7 @@ def _resume(out_dir: Path, train_env: GymEnv, steps: int, variant: Optional[str]
 
 
 def _run(agent: Agent, run: _Run, train_env: GymEnv, make_copy: Callable[[], GymEnv], progress: Optional[bool],
-         cb: Optional[BaseCallback], writer: Any, resumed: bool) -> RunResult:
+         cb: Optional[BaseCallback], writer: Any, resumed: bool, search_envs: int = 1) -> RunResult:
     out_dir, meta, state = run.out, run.meta, run.state
     steps, seed = int(meta["steps"]), run.seed
     eval_every, eval_episodes, ckpt_every = int(meta["eval_every"]), int(meta["eval_episodes"]), \
@@ -613,7 +619,10 @@ def _run(agent: Agent, run: _Run, train_env: GymEnv, make_copy: Callable[[], Gym
             if info.search_due and not stream:
                 search = None
                 try:
-                    search = agent.search_round(env_copy("search"))
+                    if search_envs > 1:
+                        search = agent.search_round_parallel([env_copy(f"search{i}") for i in range(search_envs)])
+                    else:
+                        search = agent.search_round(env_copy("search"))
                     res.searches.append(search)
                 except InvalidStateError as e:
                     # Due, but not possible yet (fewer than grad_window gradient snapshots):
