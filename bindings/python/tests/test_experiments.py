@@ -213,6 +213,8 @@ OLD_HELP = """usage: tfms3-mujoco --env {HalfCheetah-v5|Ant-v5|Humanoid-v5} --va
 NEW_HELP = OLD_HELP + """
   --resume                continue from DIR/checkpoint.tfms3
   --force                 reuse an existing non-empty DIR, overwriting its files"""
+NEWER_HELP = NEW_HELP + """
+  --search-envs N         env instances the search rounds roll out on at once"""
 
 
 def _fake_host(d, help_text, help_rc=0):
@@ -257,13 +259,15 @@ def test_the_built_host_says_it_knows_force():
     if not host.is_file():
         pytest.skip("build/tfms3-mujoco not built (make tfms3-mujoco)")
     assert runner.host_supports_force(host) is True
+    assert runner.host_flags(host) == {"--force", "--search-envs"}
 
 
-@pytest.mark.parametrize("help_text, new_args", [
-    (NEW_HELP, ["--force"]),
-    (OLD_HELP, []),  # a frozen older host: never an option it does not know
+@pytest.mark.parametrize("help_text, new_args, every_args", [
+    (NEWER_HELP, ["--force"], ["--search-envs", "1"]),  # one CPU per trial: one search env
+    (NEW_HELP, ["--force"], []),
+    (OLD_HELP, [], []),  # a frozen older host: never an option it does not know
 ])
-def test_run_trial_passes_force_to_new_trials_only_on_hosts_that_know_it(tmp_path, help_text, new_args):
+def test_run_trial_passes_force_to_new_trials_only_on_hosts_that_know_it(tmp_path, help_text, new_args, every_args):
     from tfms3.experiments.runner import run_trial
 
     host = _fake_host(tmp_path, help_text)
@@ -274,15 +278,16 @@ def test_run_trial_passes_force_to_new_trials_only_on_hosts_that_know_it(tmp_pat
     (d / "trial.json").write_text("{}")  # what run_spec leaves there before the host starts
     assert run_trial(trial, str(d), str(host), "/assets")["state"] == "done"
     argv = (tmp_path / "argv").read_text().splitlines()
-    assert argv == fixed + ["--out", str(d), "--assets", "/assets"] + new_args
+    base = fixed + ["--out", str(d), "--assets", "/assets"] + every_args
+    assert argv == base + new_args
     assert json.loads((d / "status.json").read_text())["command"][1:] == argv
     # A trial with a checkpoint resumes, with no --force.
     (d / "checkpoint.tfms3").write_bytes(b"")
     run_trial(trial, str(d), str(host), "/assets")
-    assert (tmp_path / "argv").read_text().splitlines() == fixed + ["--out", str(d), "--assets", "/assets", "--resume"]
+    assert (tmp_path / "argv").read_text().splitlines() == base + ["--resume"]
     # run_spec's answer, when given, is used as it is.
     (d / "checkpoint.tfms3").unlink()
-    run_trial({**trial, "host_force": False}, str(d), str(host), "/assets")
+    run_trial({**trial, "host_flags": []}, str(d), str(host), "/assets")
     assert (tmp_path / "argv").read_text().splitlines() == fixed + ["--out", str(d), "--assets", "/assets"]
 
 

@@ -36,7 +36,7 @@ from typing import Any, Dict, List, Optional, Sequence
 
 from .spec import Spec, Trial
 
-__all__ = ["find_host", "find_assets", "host_supports_force", "trial_status", "run_spec", "run_trial"]
+__all__ = ["find_host", "find_assets", "host_flags", "host_supports_force", "trial_status", "run_spec", "run_trial"]
 
 REPO = Path(__file__).resolve().parents[4]
 
@@ -66,10 +66,10 @@ def find_assets(explicit: Optional[str] = None) -> Path:
 _FORCE_SUPPORT: Dict[Any, bool] = {}
 
 
-def host_supports_force(host: Any) -> bool:
-    """Whether the tfms3-mujoco binary ``host`` knows ``--force``, from its ``--help``; asked
-    once per binary (a rebuilt one is asked again). Stdlib only, as run_trial uses it on the
-    Ray workers."""
+def host_flags(host: Any) -> frozenset:
+    """Which of the optional flags ``--force`` and ``--search-envs`` the tfms3-mujoco binary
+    ``host`` knows, from its ``--help``; asked once per binary (a rebuilt one is asked again).
+    Frozen grid hosts may predate either. Stdlib only, as run_trial uses it on the Ray workers."""
     import os as _os
     import re
     import subprocess
@@ -77,17 +77,24 @@ def host_supports_force(host: Any) -> bool:
     try:
         st = _os.stat(host)
     except OSError:
-        return False
+        return frozenset()
     key = (_os.path.realpath(host), st.st_mtime_ns, st.st_size)
     if key not in _FORCE_SUPPORT:
         try:
             r = subprocess.run([str(host), "--help"], stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                                stderr=subprocess.STDOUT, timeout=120)
         except (OSError, subprocess.SubprocessError):
-            return False  # not cached: a busy machine may answer the next time
+            return frozenset()  # not cached: a busy machine may answer the next time
         text = r.stdout.decode("utf-8", "replace")
-        _FORCE_SUPPORT[key] = r.returncode == 0 and re.search(r"(^|\s)--force\b", text) is not None
+        _FORCE_SUPPORT[key] = frozenset(
+            f for f in ("--force", "--search-envs")
+            if r.returncode == 0 and re.search(r"(^|\s)" + f + r"\b", text) is not None)
     return _FORCE_SUPPORT[key]
+
+
+def host_supports_force(host: Any) -> bool:
+    """Whether ``host`` knows ``--force`` (:func:`host_flags`)."""
+    return "--force" in host_flags(host)
 
 
 def _read_json(p: Path) -> Optional[Dict[str, Any]]:
@@ -162,8 +169,8 @@ def progress_line(root: Path, t: Trial) -> str:
 
 def run_trial(trial: Dict[str, Any], trial_dir: str, host: str, assets: str) -> Dict[str, Any]:
     """Run (or resume) one trial to its end. Self-contained (stdlib only): Ray ships it by
-    value to workers that may not have tfms3 installed. ``trial["host_force"]``, when given,
-    says whether ``host`` knows ``--force`` (run_spec asks once per grid); else it is asked here."""
+    value to workers that may not have tfms3 installed. ``trial["host_flags"]``, when given,
+    lists the optional flags ``host`` knows (run_spec asks once per grid); else it is asked here."""
     import ctypes
     import json as _json
     import os as _os
@@ -176,10 +183,12 @@ def run_trial(trial: Dict[str, Any], trial_dir: str, host: str, assets: str) -> 
     _os.makedirs(d, exist_ok=True)
     ckpt = _os.path.join(d, "checkpoint.tfms3")
     resume = _os.path.isfile(ckpt)
-    force = False
-    if not resume:
-        force = trial["host_force"] if "host_force" in trial else host_supports_force(host)
+    flags = trial["host_flags"] if "host_flags" in trial else host_flags(host)
+    force = not resume and "--force" in flags
+    # One CPU per trial (Ray's num_cpus=1): the search rollouts on one env instance, not one
+    # per core (the results are the same either way).
     args = ([host] + trial["host_args"] + ["--out", d, "--assets", assets]
+            + (["--search-envs", "1"] if "--search-envs" in flags else [])
             + (["--resume"] if resume else []) + (["--force"] if force else []))
     start_step = 0
     if resume:
@@ -316,9 +325,9 @@ def run_spec(spec: Spec, root: Path, address: Optional[str] = None, num_cpus: Op
     futures: Dict[Any, Trial] = {}
     try:
         remote = ray.remote(num_cpus=1, max_retries=0)(run_trial)
-        host_force = host_supports_force(host_p)
+        flags = sorted(host_flags(host_p))
         for t in todo:
-            payload = {**t.to_json(), "host_args": t.host_args(), "host_force": host_force}
+            payload = {**t.to_json(), "host_args": t.host_args(), "host_flags": flags}
             futures[remote.remote(payload, str(root / t.name), str(host_p), str(assets_p))] = t
         n_done = counts["done"]
         last = time.time()
