@@ -7,18 +7,29 @@
 //! are `f32`, so an `f32` basis loses nothing that matters (its orthonormality error is
 //! ~1e-7, far below what one f32 rounding of theta + A z does anyway), halves the memory
 //! (Humanoid: 9.6 MB instead of 19) and the bandwidth of `apply`, which runs once per
-//! rollout. Everything is *computed* in `f64` and rounded once at the end.
+//! rollout. Everything is *computed* in `f64` and rounded to f32 at the end (the basis before
+//! the re-orthonormalization is held in f32, see step 4).
 //!
 //! # Method (default: [`SubspaceMethod::Gram`])
-//! 1. Gram matrix M = G^T G (Q x Q) in f64, accumulated over blocks of 2048 rows (each
-//!    block converted f32 -> f64, then one faer lower-triangular GEMM, `Par::Seq`); no
-//!    D x Q f64 copy.
+//! 1. Gram matrix M = G^T G (Q x Q) in f64: blocks of 32 rows of G are converted f32 -> f64
+//!    into a small row-major block (L1), and the lower triangle of M accumulates in register
+//!    tiles over it; no D x Q f64 copy. Each product of two f32 is exact in f64, so M carries
+//!    only the rounding of f64 sums, as with a plain f64 GEMM.
 //! 2. `self_adjoint_evd` of M (f64): M = V diag(s^2) V^T.
-//! 3. A = G V_r diag(1/s_r), again blockwise in f64.
-//! 4. Re-orthonormalization: one pass of modified Gram-Schmidt over the r_eff columns in
-//!    f64. The Gram route squares the condition number: the computed columns are orthogonal
-//!    only to about eps_f64 * (s_1/s_i)^2, so this pass makes them orthonormal to f64
-//!    precision (they are then rounded to f32).
+//! 3. A = G V_r diag(1/s_r) in f64, block by block, rounded to f32 into the basis; in the same
+//!    pass the Gram C = Â^T Â (r_eff x r_eff, f64) of the rounded Â accumulates.
+//! 4. Re-orthonormalization: the Cholesky factor C = R^T R and basis <- Â R^-1 (f64, rounded
+//!    to f32). This is one Gram-Schmidt pass over the r_eff columns in its Cholesky-QR form
+//!    (two sweeps over D x r_eff instead of r_eff^2 / 2). The Gram route squares the condition
+//!    number: the computed columns are orthogonal only to about eps_f64 * (s_1/s_i)^2 (at most
+//!    ~1e-4 at the rank threshold), and Cholesky-QR of such a nearly orthonormal Â leaves an
+//!    orthonormality error of order eps_f64 before the final f32 rounding. When R^-1 is the
+//!    identity to 1e-9 in every entry (a well-conditioned G, the usual case) the sweep is
+//!    skipped: it would move the basis by at most r_eff * 1e-9 relative, the size of its f32
+//!    rounding.
+//!
+//! Steps 1 and 3 run AVX2 + FMA kernels when the CPU has them (detected at run time, x86-64),
+//! else portable Rust; both are tested against each other and against faer.
 //!
 //! [`SubspaceMethod::ThinSvd`] (a faer thin SVD of the f64 copy of G) is the reference; it is
 //! 3-4x slower (see bench/RESULTS.md) and used in tests to check the Gram route.
@@ -28,8 +39,8 @@
 //! min(r, Q, D)) is kept iff `s_i > RANK_RTOL * s_1` with `RANK_RTOL = 1e-6`; the Gram route
 //! resolves s_i only down to about sqrt(eps_f64) * s_1 = 1.5e-8 s_1, so the threshold is two
 //! orders above that noise floor. A direction whose column loses more than half its norm in
-//! the re-orthonormalization (numerically dependent) is also dropped. The basis then has
-//! `rank() = r_eff < r` columns and the search works in r_eff dimensions: the z vectors of
+//! the re-orthonormalization (numerically dependent: R_jj <= 0.5) is also dropped. The basis
+//! then has `rank() = r_eff < r` columns and the search works in r_eff dimensions: the z vectors of
 //! the round have r_eff entries. All-zero gradients (s_1 = 0), no snapshots, and NaN/inf
 //! entries are errors.
 //!
@@ -42,17 +53,15 @@ use crate::error::{Error, Result};
 use crate::search::gradient_history::GradientHistory;
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::evd::{self_adjoint_evd, self_adjoint_evd_scratch, ComputeEigenvectors};
-use faer::linalg::matmul::matmul;
-use faer::linalg::matmul::triangular::{matmul as tri_matmul, BlockStructure};
 use faer::linalg::svd::{svd, svd_scratch, ComputeSvdVectors};
 use faer::diag::Diag;
-use faer::{Accum, Mat, MatRef, Par};
+use faer::{Mat, MatRef, Par};
 use std::time::Instant;
 
 /// Relative singular-value threshold of the rank rule (see the module docs).
 pub const RANK_RTOL: f64 = 1e-6;
-/// Rows per block in the blocked Gram / projection products.
-const BLOCK_ROWS: usize = 2048;
+/// The re-orthonormalization R^-1 is applied only if some entry of R^-1 - I exceeds this.
+const SKIP_TOL: f64 = 1e-9;
 
 /// How to compute the top singular vectors.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
@@ -204,16 +213,6 @@ impl Subspace {
 }
 
 
-/// Convert rows [r0, r1) of the columns to a column-major f64 block (rows x q).
-fn load_block(cols: &[&[f32]], r0: usize, r1: usize, buf: &mut Vec<f64>) {
-    let rows = r1 - r0;
-    buf.clear();
-    buf.reserve(rows * cols.len());
-    for c in cols {
-        buf.extend(c[r0..r1].iter().map(|&v| v as f64));
-    }
-}
-
 /// Number of directions kept by the rank rule, from descending singular values.
 fn effective_rank(s: &[f64], rank: usize) -> Result<usize> {
     let s1 = s.first().copied().unwrap_or(0.0);
@@ -243,37 +242,43 @@ fn sign_of(v: MatRef<'_, f64>, j: usize) -> f64 {
 type Parts = (Vec<f32>, Vec<f64>, Vec<f64>);
 
 fn gram_route(cols: &[&[f32]], dim: usize, rank: usize) -> Result<Parts> {
-    let q = cols.len();
-    // 1. M = G^T G, blockwise in f64.
-    let mut m = Mat::<f64>::zeros(q, q);
-    let mut buf = Vec::new();
-    for r0 in (0..dim).step_by(BLOCK_ROWS) {
-        let r1 = (r0 + BLOCK_ROWS).min(dim);
-        load_block(cols, r0, r1, &mut buf);
-        let b = MatRef::from_column_major_slice(&buf, r1 - r0, q);
-        // Only the lower triangle (M is symmetric): half the flops of a full GEMM.
-        tri_matmul(
-            m.as_mut(),
-            BlockStructure::TriangularLower,
-            Accum::Add,
-            b.transpose(),
-            BlockStructure::Rectangular,
-            b,
-            BlockStructure::Rectangular,
-            1.0,
-            Par::Seq,
-        );
+    gram_route_with(cols, dim, rank, Kernel::detect())
+}
+
+fn gram_route_with(cols: &[&[f32]], dim: usize, rank: usize, kernel: Kernel) -> Result<Parts> {
+    // 1. M = G^T G in f64.
+    let m = gram_matrix(cols, dim, kernel);
+    // 2. Eigendecomposition, rank rule, W = V_r diag(sign / s).
+    let (all, w, r_eff) = eigen_weights(&m, dim, rank)?;
+    // 3. A = G W, rounded to f32 into the basis, and the Gram C of the rounded A.
+    let mut basis = vec![0.0f32; dim * r_eff];
+    let c = project(cols, dim, &w, r_eff, kernel, &mut basis);
+    // 4. Re-orthonormalization: basis <- basis R^-1 with C = R^T R, dropping the columns that
+    //    were numerically dependent.
+    let (kept, t) = cholesky_inverse(&c, r_eff);
+    if kept.is_empty() {
+        return Err(Error::state("subspace: no numerically independent gradient direction"));
     }
-    for j in 0..q {
-        for i in 0..j {
-            m[(i, j)] = m[(j, i)];
-        }
+    // The correction is skipped when it is the identity to 1e-9: it would change the basis
+    // by less than a tenth of its f32 rounding (well-conditioned G, the usual case).
+    let n = kept.len();
+    let identity = n == r_eff && (0..n).all(|a| (0..n).all(|b| (t[a * n + b] - f64::from(u8::from(a == b))).abs() <= SKIP_TOL));
+    if !identity {
+        apply_inverse(&mut basis, dim, &kept, &t, kernel);
     }
+    let svals: Vec<f64> = kept.iter().map(|&j| all[j]).collect();
+    Ok((basis, svals, all))
+}
+
+/// Step 2 of the Gram route: the eigendecomposition of M, the rank rule, and the weights
+/// W = V_r diag(sign / s_r) (row-major Q x r_eff). Returns (all singular values, W, r_eff).
+fn eigen_weights(m: &Mat<f64>, dim: usize, rank: usize) -> Result<(Vec<f64>, Vec<f64>, usize)> {
+    let q = m.nrows();
     // A NaN/inf anywhere in G shows up on the diagonal (sum of squares).
     if (0..q).any(|i| !m[(i, i)].is_finite()) {
         return Err(Error::non_finite("subspace: gradient snapshots contain NaN or infinite values"));
     }
-    // 2. Eigendecomposition (ascending eigenvalues).
+    // Eigendecomposition (ascending eigenvalues).
     let mut evals = Diag::<f64>::zeros(q);
     let mut evecs = Mat::<f64>::zeros(q, q);
     let scratch = self_adjoint_evd_scratch::<f64>(q, ComputeEigenvectors::Yes, Par::Seq, Default::default());
@@ -291,67 +296,569 @@ fn gram_route(cols: &[&[f32]], dim: usize, rank: usize) -> Result<Parts> {
     let n_sv = q.min(dim);
     let all: Vec<f64> = order.iter().take(n_sv).map(|&i| evals[i].max(0.0).sqrt()).collect();
     let r_eff = effective_rank(&all, rank)?;
-    // 3. W = V_r diag(sign / s), A = G W (blockwise, f64).
-    let mut w = Mat::<f64>::zeros(q, r_eff);
+    let mut w = vec![0.0f64; q * r_eff];
     for j in 0..r_eff {
         let src = order[j];
         let sg = sign_of(evecs.as_ref(), src) / all[j];
         for i in 0..q {
-            w[(i, j)] = evecs[(i, src)] * sg;
+            w[i * r_eff + j] = evecs[(i, src)] * sg;
         }
     }
-    let mut a = vec![0.0f64; dim * r_eff];
-    let mut blk = Mat::<f64>::zeros(BLOCK_ROWS.min(dim), r_eff);
-    for r0 in (0..dim).step_by(BLOCK_ROWS) {
-        let r1 = (r0 + BLOCK_ROWS).min(dim);
-        let rows = r1 - r0;
-        load_block(cols, r0, r1, &mut buf);
-        let b = MatRef::from_column_major_slice(&buf, rows, q);
-        let mut out = blk.as_mut().subrows_mut(0, rows);
-        matmul(out.as_mut(), Accum::Replace, b, w.as_ref(), 1.0, Par::Seq);
-        for j in 0..r_eff {
-            for i in 0..rows {
-                a[j * dim + r0 + i] = out[(i, j)];
-            }
-        }
-    }
-    // 4. One modified Gram-Schmidt pass; drop columns that were numerically dependent.
-    let kept = mgs(&mut a, dim, r_eff);
-    if kept.is_empty() {
-        return Err(Error::state("subspace: no numerically independent gradient direction"));
-    }
-    let svals: Vec<f64> = kept.iter().map(|&j| all[j]).collect();
-    let mut basis = Vec::with_capacity(dim * kept.len());
-    for &j in &kept {
-        basis.extend(a[j * dim..(j + 1) * dim].iter().map(|&x| x as f32));
-    }
-    Ok((basis, svals, all))
+    Ok((all, w, r_eff))
 }
 
-/// Modified Gram-Schmidt on the r column-major columns of `a` (D each), in place. Returns
-/// the indices of the columns kept (a column whose norm falls below 0.5 after removing the
-/// earlier kept columns is dropped: it was numerically dependent on them).
-fn mgs(a: &mut [f64], dim: usize, r: usize) -> Vec<usize> {
-    let mut kept: Vec<usize> = Vec::with_capacity(r);
-    for j in 0..r {
-        let (done, rest) = a.split_at_mut(j * dim);
-        let cj = &mut rest[..dim];
-        for &k in &kept {
-            let ck = &done[k * dim..(k + 1) * dim];
-            let dot: f64 = ck.iter().zip(cj.iter()).map(|(x, y)| x * y).sum();
-            for (y, x) in cj.iter_mut().zip(ck) {
-                *y -= dot * x;
+/// Which inner kernels of the Gram route run (selected once per basis).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Kernel {
+    /// Plain Rust (any CPU).
+    Portable,
+    /// AVX2 + FMA intrinsics (x86-64, detected at run time).
+    #[cfg(target_arch = "x86_64")]
+    Avx2,
+}
+
+impl Kernel {
+    /// The fastest kernel this CPU runs.
+    fn detect() -> Kernel {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+                return Kernel::Avx2;
             }
         }
-        let nrm = cj.iter().map(|x| x * x).sum::<f64>().sqrt();
-        if nrm > 0.5 && nrm.is_finite() {
-            for y in cj.iter_mut() {
-                *y /= nrm;
+        Kernel::Portable
+    }
+}
+
+/// Rows per packed block of the Gram kernel: GRAM_ROWS x Qp f64 (16 KiB at Q = 64) stays in
+/// L1 while every register tile of M streams over it.
+const GRAM_ROWS: usize = 32;
+
+/// Step 1: M = G^T G (Q x Q, f64, symmetric). Rows [r0, r0 + GRAM_ROWS) of G are converted
+/// to f64 into a small row-major block (Q padded with zero columns to a multiple of 8), and
+/// the lower triangle of M accumulates block by block. Each product of two f32 is exact in
+/// f64, so the only rounding is that of the f64 sums (as in a plain f64 GEMM).
+fn gram_matrix(cols: &[&[f32]], dim: usize, kernel: Kernel) -> Mat<f64> {
+    let q = cols.len();
+    let qp = q.div_ceil(8) * 8;
+    // acc[b * qp + a] = M[a][b] for a >= b (column-major, lower triangle used).
+    let mut acc = vec![0.0f64; qp * qp];
+    let mut pack = vec![0.0f64; GRAM_ROWS * qp];
+    for r0 in (0..dim).step_by(GRAM_ROWS) {
+        let rows = GRAM_ROWS.min(dim - r0);
+        match kernel {
+            Kernel::Portable => {
+                pack_rows(cols, r0, rows, qp, &mut pack);
+                gram_block_portable(&pack[..rows * qp], qp, &mut acc);
             }
-            kept.push(j);
+            // SAFETY: `Kernel::Avx2` is only selected when AVX2 and FMA were detected; all
+            // columns have `dim` values (checked by the caller).
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx2 => unsafe {
+                pack_rows_avx2(cols, dim, r0, rows, qp, &mut pack);
+                // Prefetch the rows of a later block while this one is multiplied.
+                let ahead = r0 + PREFETCH_ROWS;
+                let pf = if ahead + GRAM_ROWS <= dim { cols } else { &[] };
+                gram_block_avx2(&pack[..rows * qp], qp, &mut acc, pf, ahead);
+            },
         }
     }
-    kept
+    Mat::from_fn(q, q, |i, j| if i >= j { acc[j * qp + i] } else { acc[i * qp + j] })
+}
+
+/// Rows [r0, r0 + rows) of the columns as a row-major f64 block with row stride `qp`
+/// (columns q..qp are left as they are: zero).
+fn pack_rows(cols: &[&[f32]], r0: usize, rows: usize, qp: usize, pack: &mut [f64]) {
+    for (c, col) in cols.iter().enumerate() {
+        for (i, &v) in col[r0..r0 + rows].iter().enumerate() {
+            pack[i * qp + c] = v as f64;
+        }
+    }
+}
+
+/// [`pack_rows`] with AVX2: 4 x 4 blocks converted and transposed in registers.
+///
+/// # Safety
+/// The CPU must support AVX2 and FMA; every column has `dim >= r0 + rows` values,
+/// `q <= qp` and `pack.len() >= rows * qp`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn pack_rows_avx2(cols: &[&[f32]], dim: usize, r0: usize, rows: usize, qp: usize, pack: &mut [f64]) {
+    use std::arch::x86_64::*;
+    let q = cols.len();
+    debug_assert!(q <= qp && pack.len() >= rows * qp && cols.iter().all(|c| c.len() == dim) && r0 + rows <= dim);
+    let (q4, rows4) = (q / 4 * 4, rows / 4 * 4);
+    let pp = pack.as_mut_ptr();
+    for c in (0..q4).step_by(4) {
+        let s0 = cols[c].as_ptr().add(r0);
+        let s1 = cols[c + 1].as_ptr().add(r0);
+        let s2 = cols[c + 2].as_ptr().add(r0);
+        let s3 = cols[c + 3].as_ptr().add(r0);
+        for i in (0..rows4).step_by(4) {
+            let v0 = _mm256_cvtps_pd(_mm_loadu_ps(s0.add(i)));
+            let v1 = _mm256_cvtps_pd(_mm_loadu_ps(s1.add(i)));
+            let v2 = _mm256_cvtps_pd(_mm_loadu_ps(s2.add(i)));
+            let v3 = _mm256_cvtps_pd(_mm_loadu_ps(s3.add(i)));
+            let t0 = _mm256_unpacklo_pd(v0, v1); // rows i, i+2 of columns c, c+1
+            let t1 = _mm256_unpackhi_pd(v0, v1); // rows i+1, i+3
+            let t2 = _mm256_unpacklo_pd(v2, v3);
+            let t3 = _mm256_unpackhi_pd(v2, v3);
+            let d = pp.add(i * qp + c);
+            _mm256_storeu_pd(d, _mm256_permute2f128_pd::<0x20>(t0, t2));
+            _mm256_storeu_pd(d.add(qp), _mm256_permute2f128_pd::<0x20>(t1, t3));
+            _mm256_storeu_pd(d.add(2 * qp), _mm256_permute2f128_pd::<0x31>(t0, t2));
+            _mm256_storeu_pd(d.add(3 * qp), _mm256_permute2f128_pd::<0x31>(t1, t3));
+        }
+        for i in rows4..rows {
+            for (l, s) in [s0, s1, s2, s3].into_iter().enumerate() {
+                *pp.add(i * qp + c + l) = *s.add(i) as f64;
+            }
+        }
+    }
+    for (c, col) in cols.iter().enumerate().skip(q4) {
+        for (i, &v) in col[r0..r0 + rows].iter().enumerate() {
+            pack[i * qp + c] = v as f64;
+        }
+    }
+}
+
+/// Portable block kernel: acc[b * qp + a] += sum_i p[i][a] p[i][b] for a >= b.
+fn gram_block_portable(p: &[f64], qp: usize, acc: &mut [f64]) {
+    for row in p.chunks_exact(qp) {
+        for (b, &x) in row.iter().enumerate() {
+            let dst = &mut acc[b * qp + b..(b + 1) * qp];
+            for (d, &y) in dst.iter_mut().zip(&row[b..]) {
+                *d += y * x;
+            }
+        }
+    }
+}
+
+/// AVX2 block kernel: the lower triangle of M in register tiles of 8 x 6 (8 x 4, 8 x 2 at
+/// the diagonal), each accumulating over all the rows of the block.
+///
+/// # Safety
+/// The CPU must support AVX2 and FMA; `qp` is a multiple of 8, `p.len()` a multiple of `qp`
+/// and `acc.len() == qp * qp`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn gram_block_avx2(p: &[f64], qp: usize, acc: &mut [f64], pf: &[&[f32]], ahead: usize) {
+    debug_assert!(qp.is_multiple_of(8) && p.len().is_multiple_of(qp) && acc.len() == qp * qp);
+    debug_assert!(pf.iter().all(|c| c.len() >= ahead + GRAM_ROWS));
+    let rows = p.len() / qp;
+    // Prefetches of rows [ahead, ahead + GRAM_ROWS) of the columns `pf`, two columns after
+    // each tile (spread out rather than in one burst that would fill the miss buffers).
+    let mut next = 0;
+    let mut prefetch = || {
+        for col in pf.iter().skip(next).take(2) {
+            let s = col.as_ptr().add(ahead);
+            for off in (0..GRAM_ROWS).step_by(16) {
+                std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(s.add(off) as *const i8);
+            }
+        }
+        next += 2;
+    };
+    for a0 in (0..qp).step_by(8) {
+        // Columns b < a0 + 8 hold the tiles that touch the lower triangle of rows a0..a0+8.
+        let need = a0 + 8;
+        let mut b0 = 0;
+        while b0 + 6 <= need {
+            gram_tile::<6>(p, rows, qp, acc, a0, b0);
+            prefetch();
+            b0 += 6;
+        }
+        match need - b0 {
+            4 => gram_tile::<4>(p, rows, qp, acc, a0, b0),
+            2 => gram_tile::<2>(p, rows, qp, acc, a0, b0),
+            _ => {}
+        }
+        prefetch();
+    }
+    for _ in 0..pf.len().div_ceil(2) {
+        prefetch(); // the rest, if Q > 2 * (number of tiles); no-op otherwise
+    }
+}
+
+/// acc[(b0 + j) * qp + a0 + l] += sum_i p[i][a0 + l] p[i][b0 + j], l < 8, j < NR.
+///
+/// # Safety
+/// As [`gram_block_avx2`], and `a0 + 8 <= qp`, `b0 + NR <= qp`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+unsafe fn gram_tile<const NR: usize>(p: &[f64], rows: usize, qp: usize, acc: &mut [f64], a0: usize, b0: usize) {
+    use std::arch::x86_64::*;
+    debug_assert!(a0 + 8 <= qp && b0 + NR <= qp && p.len() >= rows * qp && acc.len() >= qp * qp);
+    let pp = p.as_ptr();
+    let ap = acc.as_mut_ptr();
+    let mut c = [[_mm256_setzero_pd(); 2]; NR];
+    for (j, cj) in c.iter_mut().enumerate() {
+        let d = ap.add((b0 + j) * qp + a0);
+        cj[0] = _mm256_loadu_pd(d);
+        cj[1] = _mm256_loadu_pd(d.add(4));
+    }
+    for i in 0..rows {
+        let row = pp.add(i * qp);
+        let x0 = _mm256_loadu_pd(row.add(a0));
+        let x1 = _mm256_loadu_pd(row.add(a0 + 4));
+        for (j, cj) in c.iter_mut().enumerate() {
+            let y = _mm256_broadcast_sd(&*row.add(b0 + j));
+            cj[0] = _mm256_fmadd_pd(x0, y, cj[0]);
+            cj[1] = _mm256_fmadd_pd(x1, y, cj[1]);
+        }
+    }
+    for (j, cj) in c.iter().enumerate() {
+        let d = ap.add((b0 + j) * qp + a0);
+        _mm256_storeu_pd(d, cj[0]);
+        _mm256_storeu_pd(d.add(4), cj[1]);
+    }
+}
+
+/// Rows per block of the projection: the f64 block of A (PROJ_ROWS x r, 30 KiB at r = 15)
+/// stays in L1 while its Gram is accumulated.
+const PROJ_ROWS: usize = 32;
+/// How many rows ahead of the current one the AVX2 kernels prefetch each column of G (the
+/// Q columns are Q separate streams, too many for the hardware prefetcher alone).
+#[cfg(target_arch = "x86_64")]
+const PREFETCH_ROWS: usize = 128;
+
+/// Step 3: A = G W for W row-major Q x r, rounded to f32 into `basis` (column-major D x r).
+/// Returns the Gram C = Â^T Â (r x r, row-major, f64) of the rounded Â, accumulated block by
+/// block in the same pass.
+fn project(cols: &[&[f32]], dim: usize, w: &[f64], r: usize, kernel: Kernel, basis: &mut [f32]) -> Vec<f64> {
+    debug_assert!(basis.len() == dim * r && w.len() == cols.len() * r);
+    let mut blk = vec![0.0f64; PROJ_ROWS * r];
+    let mut c4 = vec![[0.0f64; 4]; r * r];
+    #[cfg(target_arch = "x86_64")]
+    let mut gblk = if kernel == Kernel::Avx2 { vec![0.0f64; cols.len() * PROJ_ROWS] } else { Vec::new() };
+    for r0 in (0..dim).step_by(PROJ_ROWS) {
+        let rows = PROJ_ROWS.min(dim - r0);
+        let done = match kernel {
+            Kernel::Portable => 0,
+            // SAFETY: `Kernel::Avx2` is only selected when AVX2 and FMA were detected; all
+            // columns have `dim >= r0 + rows` values.
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx2 => unsafe { project_block_avx2(cols, dim, r0, rows, w, r, &mut blk, &mut gblk) },
+        };
+        project_rows_portable(cols, r0, done, rows, w, r, &mut blk);
+        // Round to f32 (the basis), keep the rounded values, zero the rows up to a multiple of 4.
+        let rows4 = rows.div_ceil(4) * 4;
+        for j in 0..r {
+            let bj = &mut blk[j * PROJ_ROWS..j * PROJ_ROWS + rows4];
+            for (o, x) in basis[j * dim + r0..j * dim + r0 + rows].iter_mut().zip(bj.iter_mut()) {
+                *o = *x as f32;
+                *x = *o as f64;
+            }
+            bj[rows..].fill(0.0);
+        }
+        match kernel {
+            Kernel::Portable => small_gram_imp(&blk, rows4, r, &mut c4),
+            // SAFETY: as above.
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx2 => unsafe { small_gram_avx2(&blk, rows4, r, &mut c4) },
+        }
+    }
+    let mut c = vec![0.0f64; r * r];
+    for j in 0..r {
+        for k in 0..=j {
+            let s = c4[j * r + k];
+            c[j * r + k] = (s[0] + s[1]) + (s[2] + s[3]);
+            c[k * r + j] = c[j * r + k];
+        }
+    }
+    c
+}
+
+/// Rows [i0, i1) of the block at row r0 of A = G W (blk: column-major, stride PROJ_ROWS),
+/// plain Rust (the same order of summation as the AVX2 kernel).
+fn project_rows_portable(cols: &[&[f32]], r0: usize, i0: usize, i1: usize, w: &[f64], r: usize, blk: &mut [f64]) {
+    if i0 >= i1 {
+        return;
+    }
+    for j in 0..r {
+        let aj = &mut blk[j * PROJ_ROWS + i0..j * PROJ_ROWS + i1];
+        aj.fill(0.0);
+        for (k, col) in cols.iter().enumerate() {
+            let wkj = w[k * r + j];
+            for (x, &g) in aj.iter_mut().zip(&col[r0 + i0..r0 + i1]) {
+                *x += g as f64 * wkj;
+            }
+        }
+    }
+}
+
+/// Rows [0, 8 * (rows / 8)) of the block at row r0 of A = G W: the block of G converted to
+/// f64 (`gblk`, column-major, in L1, the next block prefetched), then register tiles of 8
+/// rows x at most 6 columns; returns the first row it did not do.
+///
+/// # Safety
+/// The CPU must support AVX2 and FMA; every column has `dim >= r0 + rows` values,
+/// `rows <= PROJ_ROWS`, `w.len() == Q r` and `blk.len() == PROJ_ROWS * r`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn project_block_avx2(
+    cols: &[&[f32]],
+    dim: usize,
+    r0: usize,
+    rows: usize,
+    w: &[f64],
+    r: usize,
+    blk: &mut [f64],
+    gblk: &mut [f64],
+) -> usize {
+    use std::arch::x86_64::*;
+    let end = rows / 8 * 8;
+    // The block of G in f64, column-major with stride PROJ_ROWS (16 KiB at Q = 64: L1).
+    let q = cols.len();
+    debug_assert!(gblk.len() >= q * PROJ_ROWS);
+    let gp = gblk.as_mut_ptr();
+    for (k, col) in cols.iter().enumerate() {
+        let src = col.as_ptr().add(r0);
+        if r0 + PREFETCH_ROWS + PROJ_ROWS <= dim {
+            for off in (0..PROJ_ROWS).step_by(16) {
+                _mm_prefetch::<_MM_HINT_T0>(src.add(PREFETCH_ROWS + off) as *const i8);
+            }
+        }
+        for i in (0..end).step_by(4) {
+            _mm256_storeu_pd(gp.add(k * PROJ_ROWS + i), _mm256_cvtps_pd(_mm_loadu_ps(src.add(i))));
+        }
+    }
+    // Column tiles of at most 6, as even as possible (r = 15: 5 + 5 + 5).
+    let ntiles = r.div_ceil(6);
+    for i0 in (0..end).step_by(8) {
+        let mut j0 = 0;
+        for t in 0..ntiles {
+            let width = r / ntiles + usize::from(t < r % ntiles);
+            let g = gblk.as_ptr().add(i0);
+            match width {
+                1 => project_tile::<1>(g, q, w, r, j0, blk, i0),
+                2 => project_tile::<2>(g, q, w, r, j0, blk, i0),
+                3 => project_tile::<3>(g, q, w, r, j0, blk, i0),
+                4 => project_tile::<4>(g, q, w, r, j0, blk, i0),
+                5 => project_tile::<5>(g, q, w, r, j0, blk, i0),
+                _ => project_tile::<6>(g, q, w, r, j0, blk, i0),
+            }
+            j0 += width;
+        }
+    }
+    end
+}
+
+/// blk[(j0 + j) * PROJ_ROWS + i0 + l] = sum_k g[k * PROJ_ROWS + l] w[k * r + j0 + j], l < 8,
+/// j < NR (g: rows i0.. of the f64 block of G).
+///
+/// # Safety
+/// As [`project_block_avx2`]; `g` points to q columns of stride PROJ_ROWS with 8 readable
+/// values each, `i0 + 8 <= PROJ_ROWS`, `j0 + NR <= r`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+unsafe fn project_tile<const NR: usize>(g: *const f64, q: usize, w: &[f64], r: usize, j0: usize, blk: &mut [f64], i0: usize) {
+    use std::arch::x86_64::*;
+    debug_assert!(i0 + 8 <= PROJ_ROWS && j0 + NR <= r && w.len() == q * r && blk.len() == PROJ_ROWS * r);
+    let mut c = [[_mm256_setzero_pd(); 2]; NR];
+    let wp = w.as_ptr();
+    for k in 0..q {
+        let x0 = _mm256_loadu_pd(g.add(k * PROJ_ROWS));
+        let x1 = _mm256_loadu_pd(g.add(k * PROJ_ROWS + 4));
+        let wr = wp.add(k * r + j0);
+        for (j, cj) in c.iter_mut().enumerate() {
+            let y = _mm256_broadcast_sd(&*wr.add(j));
+            cj[0] = _mm256_fmadd_pd(x0, y, cj[0]);
+            cj[1] = _mm256_fmadd_pd(x1, y, cj[1]);
+        }
+    }
+    let bp = blk.as_mut_ptr();
+    for (j, cj) in c.iter().enumerate() {
+        let d = bp.add((j0 + j) * PROJ_ROWS + i0);
+        _mm256_storeu_pd(d, cj[0]);
+        _mm256_storeu_pd(d.add(4), cj[1]);
+    }
+}
+
+/// c4[j * r + k][l] += sum_i blk[j][4 i + l] blk[k][4 i + l] for k <= j over the first
+/// `rows4` (a multiple of 4) rows of the column-major block (stride PROJ_ROWS); four k at a
+/// time, so that four independent sums are in flight.
+#[inline(always)]
+fn small_gram_imp(blk: &[f64], rows4: usize, r: usize, c4: &mut [[f64; 4]]) {
+    let col = |j: usize| &blk[j * PROJ_ROWS..j * PROJ_ROWS + rows4];
+    for j in 0..r {
+        let xj = col(j);
+        let mut k = 0;
+        while k + 4 <= j + 1 {
+            let (x0, x1, x2, x3) = (col(k), col(k + 1), col(k + 2), col(k + 3));
+            let mut s = [[0.0f64; 4]; 4];
+            for i in (0..rows4).step_by(4) {
+                for l in 0..4 {
+                    let y = xj[i + l];
+                    s[0][l] += y * x0[i + l];
+                    s[1][l] += y * x1[i + l];
+                    s[2][l] += y * x2[i + l];
+                    s[3][l] += y * x3[i + l];
+                }
+            }
+            for (m, sm) in s.iter().enumerate() {
+                for (d, v) in c4[j * r + k + m].iter_mut().zip(sm) {
+                    *d += v;
+                }
+            }
+            k += 4;
+        }
+        while k <= j {
+            let xk = col(k);
+            let mut s = [0.0f64; 4];
+            for i in (0..rows4).step_by(4) {
+                for l in 0..4 {
+                    s[l] += xj[i + l] * xk[i + l];
+                }
+            }
+            for (d, v) in c4[j * r + k].iter_mut().zip(&s) {
+                *d += v;
+            }
+            k += 1;
+        }
+    }
+}
+
+/// [`small_gram_imp`] with AVX2 + FMA intrinsics: four k at a time, two row vectors per step
+/// (eight independent sums in flight).
+///
+/// # Safety
+/// The CPU must support AVX2 and FMA; `rows4` is a multiple of 4, at most PROJ_ROWS, and
+/// `blk.len() >= r * PROJ_ROWS`, `c4.len() >= r * r`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn small_gram_avx2(blk: &[f64], rows4: usize, r: usize, c4: &mut [[f64; 4]]) {
+    use std::arch::x86_64::*;
+    debug_assert!(rows4.is_multiple_of(4) && rows4 <= PROJ_ROWS && blk.len() >= r * PROJ_ROWS && c4.len() >= r * r);
+    let bp = blk.as_ptr();
+    let cp = c4.as_mut_ptr() as *mut f64;
+    let rows8 = rows4 / 8 * 8;
+    for j in 0..r {
+        let xj = bp.add(j * PROJ_ROWS);
+        let mut k = 0;
+        while k < j + 1 {
+            let m = (j + 1 - k).min(4);
+            let mut s = [[_mm256_setzero_pd(); 2]; 4];
+            let mut i = 0;
+            while i < rows8 {
+                let y0 = _mm256_loadu_pd(xj.add(i));
+                let y1 = _mm256_loadu_pd(xj.add(i + 4));
+                for (t, st) in s.iter_mut().enumerate().take(m) {
+                    let xk = bp.add((k + t) * PROJ_ROWS + i);
+                    st[0] = _mm256_fmadd_pd(y0, _mm256_loadu_pd(xk), st[0]);
+                    st[1] = _mm256_fmadd_pd(y1, _mm256_loadu_pd(xk.add(4)), st[1]);
+                }
+                i += 8;
+            }
+            if i < rows4 {
+                let y0 = _mm256_loadu_pd(xj.add(i));
+                for (t, st) in s.iter_mut().enumerate().take(m) {
+                    st[0] = _mm256_fmadd_pd(y0, _mm256_loadu_pd(bp.add((k + t) * PROJ_ROWS + i)), st[0]);
+                }
+            }
+            for (t, st) in s.iter().enumerate().take(m) {
+                let d = cp.add((j * r + k + t) * 4);
+                _mm256_storeu_pd(d, _mm256_add_pd(_mm256_loadu_pd(d), _mm256_add_pd(st[0], st[1])));
+            }
+            k += m;
+        }
+    }
+}
+
+/// Step 4a: the Cholesky factor C = R^T R (C symmetric r x r, row-major) of the Gram of the
+/// rounded basis, column by column as modified Gram-Schmidt would orthogonalize the columns:
+/// column j is dropped when its norm after removing the kept earlier columns,
+/// sqrt(C_jj - sum_k R_kj^2), is not above 0.5 (it was numerically dependent on them).
+/// Returns the kept columns and T = R^-1 (upper triangular, row-major, over the kept ones).
+fn cholesky_inverse(c: &[f64], r: usize) -> (Vec<usize>, Vec<f64>) {
+    let mut kept: Vec<usize> = Vec::with_capacity(r);
+    // rk[kk * r + j] = R[kept[kk]][j].
+    let mut rk = vec![0.0f64; r * r];
+    for j in 0..r {
+        for kk in 0..kept.len() {
+            let k = kept[kk];
+            let mut s = c[k * r + j];
+            for ll in 0..kk {
+                s -= rk[ll * r + k] * rk[ll * r + j];
+            }
+            rk[kk * r + j] = s / rk[kk * r + k];
+        }
+        let d = c[j * r + j] - (0..kept.len()).map(|kk| rk[kk * r + j].powi(2)).sum::<f64>();
+        let nrm = d.max(0.0).sqrt();
+        if nrm > 0.5 && nrm.is_finite() {
+            rk[kept.len() * r + j] = nrm;
+            kept.push(j);
+        } else {
+            for kk in 0..kept.len() {
+                rk[kk * r + j] = 0.0;
+            }
+        }
+    }
+    // The kept square factor S (n x n), then T = S^-1 by back substitution, column by column.
+    let n = kept.len();
+    let s = |a: usize, b: usize| rk[a * r + kept[b]];
+    let mut t = vec![0.0f64; n * n];
+    for b in 0..n {
+        t[b * n + b] = 1.0 / s(b, b);
+        for a in (0..b).rev() {
+            let mut acc = 0.0;
+            for m in a + 1..=b {
+                acc += s(a, m) * t[m * n + b];
+            }
+            t[a * n + b] = -acc / s(a, a);
+        }
+    }
+    (kept, t)
+}
+
+/// Step 4b: column b of the new basis = sum_{a <= b} (column kept[a] of the old) T[a][b], in
+/// f64, rounded to f32; in place, then `basis` is cut to the kept columns.
+fn apply_inverse(basis: &mut Vec<f32>, dim: usize, kept: &[usize], t: &[f64], kernel: Kernel) {
+    match kernel {
+        Kernel::Portable => apply_inverse_imp(basis, dim, kept, t),
+        // SAFETY: `Kernel::Avx2` is only selected when AVX2 and FMA were detected.
+        #[cfg(target_arch = "x86_64")]
+        Kernel::Avx2 => unsafe { apply_inverse_avx2(basis, dim, kept, t) },
+    }
+    basis.truncate(dim * kept.len());
+}
+
+/// [`apply_inverse_imp`] compiled for AVX2 (the same operations, so the same result).
+///
+/// # Safety
+/// The CPU must support AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn apply_inverse_avx2(basis: &mut [f32], dim: usize, kept: &[usize], t: &[f64]) {
+    apply_inverse_imp(basis, dim, kept, t)
+}
+
+#[inline(always)]
+fn apply_inverse_imp(basis: &mut [f32], dim: usize, kept: &[usize], t: &[f64]) {
+    let n = kept.len();
+    let mut tmp = vec![0.0f64; PROJ_ROWS * n];
+    for r0 in (0..dim).step_by(PROJ_ROWS) {
+        let rows = PROJ_ROWS.min(dim - r0);
+        for b in 0..n {
+            let out = &mut tmp[b * PROJ_ROWS..b * PROJ_ROWS + rows];
+            out.fill(0.0);
+            for a in 0..=b {
+                let tab = t[a * n + b];
+                let src = &basis[kept[a] * dim + r0..kept[a] * dim + r0 + rows];
+                for (o, &x) in out.iter_mut().zip(src) {
+                    *o += x as f64 * tab;
+                }
+            }
+        }
+        for b in 0..n {
+            let dst = &mut basis[b * dim + r0..b * dim + r0 + rows];
+            for (d, &x) in dst.iter_mut().zip(&tmp[b * PROJ_ROWS..b * PROJ_ROWS + rows]) {
+                *d = x as f32;
+            }
+        }
+    }
 }
 
 fn svd_route(cols: &[&[f32]], dim: usize, rank: usize) -> Result<Parts> {
@@ -386,6 +893,32 @@ fn svd_route(cols: &[&[f32]], dim: usize, rank: usize) -> Result<Parts> {
 mod tests {
     use super::*;
     use crate::rng::Rng;
+
+    /// Modified Gram-Schmidt on the r column-major columns of `a` (D each), in place. Returns
+    /// the indices of the columns kept (a column whose norm falls below 0.5 after removing the
+    /// earlier kept columns is dropped: it was numerically dependent on them).
+    fn mgs(a: &mut [f64], dim: usize, r: usize) -> Vec<usize> {
+        let mut kept: Vec<usize> = Vec::with_capacity(r);
+        for j in 0..r {
+            let (done, rest) = a.split_at_mut(j * dim);
+            let cj = &mut rest[..dim];
+            for &k in &kept {
+                let ck = &done[k * dim..(k + 1) * dim];
+                let dot: f64 = ck.iter().zip(cj.iter()).map(|(x, y)| x * y).sum();
+                for (y, x) in cj.iter_mut().zip(ck) {
+                    *y -= dot * x;
+                }
+            }
+            let nrm = cj.iter().map(|x| x * x).sum::<f64>().sqrt();
+            if nrm > 0.5 && nrm.is_finite() {
+                for y in cj.iter_mut() {
+                    *y /= nrm;
+                }
+                kept.push(j);
+            }
+        }
+        kept
+    }
 
     /// Orthonormal columns (D x k, column-major f64) from Gaussian noise by MGS.
     fn random_orthonormal(d: usize, k: usize, rng: &mut Rng) -> Vec<f64> {
@@ -583,6 +1116,352 @@ mod tests {
         for j in 0..3 {
             let u: Vec<f64> = c.column(j).iter().map(|&x| x as f64).collect();
             assert!(residual_outside(&b, &u) < 1e-4);
+        }
+    }
+
+    // ---- The faer-based Gram route before the hand-written kernels (reference) ----
+
+    const BLOCK_ROWS: usize = 2048;
+
+    /// Rows [r0, r1) of the columns as a column-major f64 block (rows x q).
+    fn load_block(cols: &[&[f32]], r0: usize, r1: usize, buf: &mut Vec<f64>) {
+        buf.clear();
+        buf.reserve((r1 - r0) * cols.len());
+        for c in cols {
+            buf.extend(c[r0..r1].iter().map(|&v| v as f64));
+        }
+    }
+
+    /// M = G^T G by faer's lower-triangular GEMM over f64 blocks of 2048 rows.
+    fn gram_matrix_faer(cols: &[&[f32]], dim: usize) -> Mat<f64> {
+        use faer::linalg::matmul::triangular::{matmul as tri_matmul, BlockStructure};
+        let q = cols.len();
+        let mut m = Mat::<f64>::zeros(q, q);
+        let mut buf = Vec::new();
+        for r0 in (0..dim).step_by(BLOCK_ROWS) {
+            let r1 = (r0 + BLOCK_ROWS).min(dim);
+            load_block(cols, r0, r1, &mut buf);
+            let b = MatRef::from_column_major_slice(&buf, r1 - r0, q);
+            tri_matmul(
+                m.as_mut(),
+                BlockStructure::TriangularLower,
+                faer::Accum::Add,
+                b.transpose(),
+                BlockStructure::Rectangular,
+                b,
+                BlockStructure::Rectangular,
+                1.0,
+                Par::Seq,
+            );
+        }
+        for j in 0..q {
+            for i in 0..j {
+                m[(i, j)] = m[(j, i)];
+            }
+        }
+        m
+    }
+
+    /// A = G W (column-major D x r) by faer's GEMM over f64 blocks of 2048 rows.
+    fn project_faer(cols: &[&[f32]], dim: usize, w: &[f64], r: usize) -> Vec<f64> {
+        let q = cols.len();
+        let wm = Mat::<f64>::from_fn(q, r, |i, j| w[i * r + j]);
+        let mut a = vec![0.0f64; dim * r];
+        let mut buf = Vec::new();
+        let mut blk = Mat::<f64>::zeros(BLOCK_ROWS.min(dim), r);
+        for r0 in (0..dim).step_by(BLOCK_ROWS) {
+            let r1 = (r0 + BLOCK_ROWS).min(dim);
+            let rows = r1 - r0;
+            load_block(cols, r0, r1, &mut buf);
+            let b = MatRef::from_column_major_slice(&buf, rows, q);
+            let mut out = blk.as_mut().subrows_mut(0, rows);
+            faer::linalg::matmul::matmul(out.as_mut(), faer::Accum::Replace, b, wm.as_ref(), 1.0, Par::Seq);
+            for j in 0..r {
+                for i in 0..rows {
+                    a[j * dim + r0 + i] = out[(i, j)];
+                }
+            }
+        }
+        a
+    }
+
+    /// Worst |x - y| / sqrt(M_aa M_bb) over the entries (the Cauchy-Schwarz scale of entry a, b).
+    fn gram_rel_diff(x: &Mat<f64>, y: &Mat<f64>) -> f64 {
+        let q = x.nrows();
+        let mut worst = 0.0f64;
+        for a in 0..q {
+            for b in 0..q {
+                let scale = (y[(a, a)] * y[(b, b)]).sqrt().max(f64::MIN_POSITIVE);
+                worst = worst.max((x[(a, b)] - y[(a, b)]).abs() / scale);
+            }
+        }
+        worst
+    }
+
+    fn random_columns(d: usize, q: usize, rng: &mut Rng) -> Vec<f32> {
+        // A decaying spectrum plus noise, as in examples/bench_search.rs.
+        let k = 12.min(q);
+        let u: Vec<f32> = (0..d * k).map(|_| rng.normal() as f32).collect();
+        let mut g = vec![0.0f32; d * q];
+        for c in 0..q {
+            let col = &mut g[c * d..(c + 1) * d];
+            for j in 0..k {
+                let wj = rng.normal() as f32 / (1.0 + j as f32);
+                for (x, uj) in col.iter_mut().zip(&u[j * d..(j + 1) * d]) {
+                    *x += wj * uj;
+                }
+            }
+            for x in col.iter_mut() {
+                *x += 0.05 * rng.normal() as f32;
+            }
+        }
+        g
+    }
+
+    #[test]
+    fn gram_kernels_match_faer_reference() {
+        let mut rng = Rng::new(6);
+        // Odd sizes: partial row blocks, Q not a multiple of 8, Q < 8, D < Q, Q above 64.
+        for &(d, q) in &[(3001, 64), (1000, 61), (517, 7), (96, 17), (5, 9), (1, 3), (300, 130), (40, 203)] {
+            let g = random_columns(d, q, &mut rng);
+            let cols: Vec<&[f32]> = g.chunks_exact(d).collect();
+            let reference = gram_matrix_faer(&cols, d);
+            let portable = gram_matrix(&cols, d, Kernel::Portable);
+            let detected = gram_matrix(&cols, d, Kernel::detect());
+            let e1 = gram_rel_diff(&portable, &reference);
+            let e2 = gram_rel_diff(&detected, &reference);
+            let e3 = gram_rel_diff(&detected, &portable);
+            assert!(e1 < 1e-12 && e2 < 1e-12 && e3 < 1e-12, "d {d} q {q}: {e1:e} {e2:e} {e3:e}");
+            for i in 0..q {
+                for j in 0..q {
+                    assert_eq!(detected[(i, j)], detected[(j, i)]);
+                }
+            }
+            // The projection: both kernels against faer (f64, relative to |g_i| |w_j|, plus
+            // the f32 rounding), and the Gram of the rounded basis.
+            for r in [1, 5, 6, 7, 15] {
+                let w: Vec<f64> = (0..q * r).map(|_| rng.normal()).collect();
+                let reference = project_faer(&cols, d, &w, r);
+                for kernel in [Kernel::Portable, Kernel::detect()] {
+                    let mut basis = vec![0.0f32; d * r];
+                    let c = project(&cols, d, &w, r, kernel, &mut basis);
+                    for j in 0..r {
+                        let wn = (0..q).map(|k| w[k * r + j].powi(2)).sum::<f64>().sqrt();
+                        for i in 0..d {
+                            let gn = (0..q).map(|k| (g[k * d + i] as f64).powi(2)).sum::<f64>().sqrt();
+                            let (x, y) = (reference[j * d + i], basis[j * d + i] as f64);
+                            let tol = 1e-13 * gn * wn + 6e-8 * x.abs();
+                            assert!((x - y).abs() <= tol, "{kernel:?} d {d} q {q} r {r} ({i}, {j}): {x} {y}");
+                        }
+                    }
+                    for j in 0..r {
+                        for k in 0..r {
+                            let (bj, bk) = (&basis[j * d..(j + 1) * d], &basis[k * d..(k + 1) * d]);
+                            let e: f64 = bj.iter().zip(bk).map(|(&x, &y)| x as f64 * y as f64).sum();
+                            let nj: f64 = bj.iter().map(|&x| (x as f64).powi(2)).sum();
+                            let nk: f64 = bk.iter().map(|&x| (x as f64).powi(2)).sum();
+                            let scale = (nj * nk).sqrt().max(f64::MIN_POSITIVE);
+                            assert!((c[j * r + k] - e).abs() <= 1e-13 * scale, "{kernel:?} C[{j}][{k}] {} {e}", c[j * r + k]);
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// The route before the hand-written kernels: faer Gram and projection, MGS in f64.
+    fn gram_route_reference(cols: &[&[f32]], dim: usize, rank: usize) -> Result<Parts> {
+        let m = gram_matrix_faer(cols, dim);
+        let (all, w, r_eff) = eigen_weights(&m, dim, rank)?;
+        let mut a = project_faer(cols, dim, &w, r_eff);
+        let kept = mgs(&mut a, dim, r_eff);
+        if kept.is_empty() {
+            return Err(Error::state("subspace: no numerically independent gradient direction"));
+        }
+        let svals: Vec<f64> = kept.iter().map(|&j| all[j]).collect();
+        let mut basis = Vec::with_capacity(dim * kept.len());
+        for &j in &kept {
+            basis.extend(a[j * dim..(j + 1) * dim].iter().map(|&x| x as f32));
+        }
+        Ok((basis, svals, all))
+    }
+
+    #[test]
+    fn gram_route_matches_faer_mgs_reference() {
+        let mut rng = Rng::new(7);
+        let mut cases: Vec<(usize, usize, Vec<f32>)> = Vec::new();
+        for &(d, q) in &[(3001, 64), (1000, 61), (517, 7), (40, 17)] {
+            cases.push((d, q, random_columns(d, q, &mut rng)));
+        }
+        // Ill-conditioned (kappa = 1e5) and rank-deficient.
+        cases.push((2000, 16, known_matrix(2000, 16, &[1e3, 1e1, 1e-1, 1e-2], &mut rng).0));
+        cases.push((500, 20, known_matrix(500, 20, &[5.0, 3.0, 2.0], &mut rng).0));
+        for (d, q, g) in &cases {
+            let (d, q) = (*d, *q);
+            let cols: Vec<&[f32]> = g.chunks_exact(d).collect();
+            let (b_ref, s_ref, all_ref) = gram_route_reference(&cols, d, 15).unwrap();
+            for kernel in [Kernel::Portable, Kernel::detect()] {
+                let (b, s, all) = gram_route_with(&cols, d, 15, kernel).unwrap();
+                assert_eq!(s.len(), s_ref.len(), "{kernel:?} d {d} q {q}");
+                // Eigenvalues of M agree to the Gram's rounding (~1e-13 s_1^2; the smallest
+                // singular values are at the noise floor sqrt(eps) s_1 and differ as much).
+                for (x, y) in s.iter().zip(&s_ref).chain(all.iter().zip(&all_ref)) {
+                    assert!((x * x - y * y).abs() <= 1e-11 * all_ref[0].powi(2), "{kernel:?} d {d} q {q}: {x} {y}");
+                }
+                let diff = b.iter().zip(&b_ref).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
+                assert!(diff < 1e-5, "{kernel:?} d {d} q {q}: {diff}");
+                let sub =
+                    Subspace { dim: d, requested_rank: 15, basis: b, singular_values: s, all_singular_values: all, seconds: 0.0 };
+                assert!(max_orthonormality_error(&sub) < 1e-6, "{kernel:?} d {d} q {q}: {}", max_orthonormality_error(&sub));
+            }
+        }
+    }
+
+    #[test]
+    fn cholesky_inverse_drops_dependent_columns_like_mgs() {
+        // Columns 0, 1 orthonormal; column 2 = column 0 (dependent); column 3 = 0.8 e_2 + 0.6 e_0
+        // (norm 0.8 after removing column 0: kept).
+        let d = 64;
+        let mut a = vec![0.0f32; d * 4];
+        a[0] = 1.0;
+        a[d + 1] = 1.0;
+        a[2 * d] = 1.0;
+        a[3 * d + 2] = 0.8;
+        a[3 * d] = 0.6;
+        let r = 4;
+        let mut c = vec![0.0f64; r * r];
+        for j in 0..r {
+            for k in 0..r {
+                c[j * r + k] = (0..d).map(|i| a[j * d + i] as f64 * a[k * d + i] as f64).sum();
+            }
+        }
+        let (kept, t) = cholesky_inverse(&c, r);
+        assert_eq!(kept, vec![0, 1, 3]);
+        for kernel in [Kernel::Portable, Kernel::detect()] {
+            let mut b = a.clone();
+            apply_inverse(&mut b, d, &kept, &t, kernel);
+            assert_eq!(b.len(), 3 * d);
+            let mut e = vec![0.0f32; 3 * d];
+            e[0] = 1.0;
+            e[d + 1] = 1.0;
+            e[2 * d + 2] = 1.0;
+            let diff = b.iter().zip(&e).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
+            assert!(diff < 1e-7, "{kernel:?} {diff}");
+        }
+    }
+
+    /// CPU time of this thread in seconds.
+    fn cpu_s() -> f64 {
+        let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+        // SAFETY: valid pointer to a timespec; the clock id is a constant supported on Linux.
+        unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+        ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
+    }
+
+    /// Minimum thread-CPU ms of `f` over `reps` runs, and its last result.
+    fn min_ms<T>(reps: usize, mut f: impl FnMut() -> T) -> (f64, T) {
+        let mut best = f64::INFINITY;
+        let mut out = None;
+        for _ in 0..reps {
+            let c = cpu_s();
+            let x = std::hint::black_box(f());
+            best = best.min((cpu_s() - c) * 1e3);
+            out = Some(x);
+        }
+        (best, out.unwrap())
+    }
+
+    /// Per-phase thread-CPU time of the Gram route (the faer + MGS route before vs the
+    /// current kernels):
+    /// `cargo test --release -p tfms3 --lib search::subspace::tests::phase_timings -- --ignored --nocapture`.
+    #[test]
+    #[ignore]
+    fn phase_timings() {
+        let (q, r, reps) = (64, 15, 7);
+        println!("kernel: {:?}; thread-CPU ms, minimum of {reps} runs", Kernel::detect());
+        for d in [71_942, 300_000] {
+            let mut rng = Rng::new(1);
+            let g = random_columns(d, q, &mut rng);
+            let cols: Vec<&[f32]> = g.chunks_exact(d).collect();
+            let k = Kernel::detect();
+            let (t_gram_old, m_old) = min_ms(reps, || gram_matrix_faer(&cols, d));
+            let (t_gram, m) = min_ms(reps, || gram_matrix(&cols, d, k));
+            #[cfg(target_arch = "x86_64")]
+            if k == Kernel::Avx2 {
+                let qp = 64;
+                let mut pack = vec![0.0f64; GRAM_ROWS * qp];
+                let mut acc = vec![0.0f64; qp * qp];
+                let (t_pack, _) = min_ms(reps, || {
+                    for r0 in (0..d).step_by(GRAM_ROWS) {
+                        // SAFETY: AVX2 detected; the columns have d values.
+                        unsafe { pack_rows_avx2(&cols, d, r0, GRAM_ROWS.min(d - r0), qp, &mut pack) };
+                    }
+                    pack[7]
+                });
+                let (t_kern, _) = min_ms(reps, || {
+                    for _ in (0..d).step_by(GRAM_ROWS) {
+                        // SAFETY: AVX2 detected.
+                        unsafe { gram_block_avx2(&pack, qp, &mut acc, &[], 0) };
+                    }
+                    acc[7]
+                });
+                let (r_eff, w) = (15, vec![0.5f64; q * 15]);
+                let mut blk = vec![0.0f64; PROJ_ROWS * r_eff];
+                let mut gblk = vec![0.0f64; q * PROJ_ROWS];
+                let (t_pk, _) = min_ms(reps, || {
+                    for _ in (0..d).step_by(PROJ_ROWS) {
+                        // SAFETY: AVX2 detected; the columns have d values.
+                        unsafe { project_block_avx2(&cols, d, 0, PROJ_ROWS, &w, r_eff, &mut blk, &mut gblk) };
+                    }
+                    blk[7]
+                });
+                let mut c4 = vec![[0.0f64; 4]; r_eff * r_eff];
+                let (t_sg, _) = min_ms(reps, || {
+                    for _ in (0..d).step_by(PROJ_ROWS) {
+                        // SAFETY: AVX2 detected.
+                        unsafe { small_gram_avx2(&blk, PROJ_ROWS, r_eff, &mut c4) };
+                    }
+                    c4[7][0]
+                });
+                println!(
+                    "D {d}: projection L1 kernel only {t_pk:.1} ms ({:.1} GFLOP/s), small Gram L1 only {t_sg:.1} ms",
+                    2.0 * 64.0 * 15.0 * d as f64 / 1e6 / t_pk
+                );
+                let gflop = 2.0 * 2304.0 * d as f64 / 1e9;
+                println!("D {d}: pack only {t_pack:.1} ms, L1 kernel only {t_kern:.1} ms ({:.1} GFLOP/s)", gflop / t_kern * 1e3);
+            }
+            let (t_evd, (_, w, r_eff)) = min_ms(reps, || eigen_weights(&m, d, r).unwrap());
+            let (t_proj_old, a_old) = min_ms(reps, || project_faer(&cols, d, &w, r_eff));
+            let (t_proj, (basis, c)) = min_ms(reps, || {
+                let mut basis = vec![0.0f32; d * r_eff];
+                let c = project(&cols, d, &w, r_eff, k, &mut basis);
+                (basis, c)
+            });
+            let (t_clone_old, _) = min_ms(reps, || a_old.clone());
+            let (t_orth_old, _) = min_ms(reps, || {
+                let mut a2 = a_old.clone();
+                mgs(&mut a2, d, r_eff)
+            });
+            let (kept, t) = cholesky_inverse(&c, r_eff);
+            let n = kept.len();
+            let dev = (0..n * n).map(|e| (t[e] - f64::from(u8::from(e / n == e % n))).abs()).fold(0.0, f64::max);
+            println!("D {d}: max |R^-1 - I| = {dev:.1e} (the sweep is skipped below {SKIP_TOL:.0e})");
+            let (t_clone, _) = min_ms(reps, || basis.clone());
+            let (t_orth, _) = min_ms(reps, || {
+                let mut b = basis.clone();
+                let (kept, t) = cholesky_inverse(&c, r_eff);
+                apply_inverse(&mut b, d, &kept, &t, k);
+                b
+            });
+            let (t_total_old, _) = min_ms(reps, || gram_route_reference(&cols, d, r).unwrap());
+            let (t_total, _) = min_ms(reps, || Subspace::from_columns(&cols, r, SubspaceMethod::Gram).unwrap());
+            println!(
+                "D {d}: gram {t_gram_old:.1} -> {t_gram:.1} (rel diff {:.1e}) | evd {t_evd:.2} | projection {t_proj_old:.1} -> {t_proj:.1} \
+                 | re-orthonormalization {:.1} -> {:.1} | whole basis {t_total_old:.1} -> {t_total:.1} ms",
+                gram_rel_diff(&m, &m_old),
+                t_orth_old - t_clone_old,
+                t_orth - t_clone,
+            );
         }
     }
 }
