@@ -50,8 +50,10 @@ fn main() {
     let args: Vec<String> = std::env::args().collect();
     let steps: u64 = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(2000);
     let warmup: u64 = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(300);
+    let threads = args.get(3).map_or("1", |s| s.as_str());
     let mut cfg = Config::default();
     cfg.set("variant", "td3").unwrap();
+    cfg.set("threads", threads).unwrap();
     cfg.set("start_steps", "256").unwrap();
     let mut agent = Learner::new(&cfg, 17, 6, &[-1.0; 6], &[1.0; 6]).unwrap();
     let mut env = Synthetic { t: 0, x: vec![0.0; 17] };
@@ -66,7 +68,7 @@ fn main() {
     let cps = steps as f64 / dc;
     // ~0.42 GFLOP per TD3 iteration at this size (critic step every iteration, actor every 2nd).
     println!(
-        "tfms3 steps={steps} wall_steps_per_s={sps:.1} cpu_steps_per_s={cps:.1} cpu_ms_per_step={:.3} cpu_gflops={:.1}",
+        "tfms3 threads={threads} steps={steps} wall_steps_per_s={sps:.1} cpu_steps_per_s={cps:.1} cpu_ms_per_step={:.3} cpu_gflops={:.1}",
         1e3 / cps,
         cps * 0.42
     );

@@ -252,6 +252,8 @@ config_table! {
     hidden_sizes: Vec<u32> = vec![256, 256], Widths(MAX_HIDDEN_LAYERS, 1, 65536);
     /// replay buffer capacity in transitions
     buffer_size: u64 = 1_000_000, Int(1, 1 << 31);
+    /// threads of the TD3 update: 1, or 2 (the twin critics on two threads; bit-identical to 1)
+    threads: u32 = 1, Int(1, 2);
     // ---- TFM-S3 search (paper, Section IV) ----
     /// td3 (no search), tfms3, oneshot or random
     variant: Variant = Variant::Tfms3, Choice(Variant);
@@ -627,7 +629,7 @@ impl Config {
         KEYS.iter().map(|k| format!("{}={}\n", k.name, k.text(self))).collect()
     }
 
-    /// The README's key list: one markdown table row per key (`make readme-keys` prints it).
+    /// The README's key list: one markdown table row per key (`tfms3 config-keys` prints it).
     pub fn markdown_table() -> String {
         let d = Config::default();
         let mut s = String::from("| key | default | type / range | meaning |\n|---|---|---|---|\n");
@@ -789,7 +791,7 @@ mod tests {
         }
         assert!(
             readme.contains(&Config::markdown_table()),
-            "README.md's key table differs from the config table: paste the output of `make readme-keys`"
+            "README.md's key table differs from the config table: paste the output of `tfms3 config-keys`"
         );
     }
 }

@@ -31,6 +31,8 @@ pub struct Td3 {
     pub policy_noise: f64,
     pub noise_clip: f64,
     pub policy_delay: u64,
+    /// Threads of the update (`threads`): 2 runs the twin critics' products side by side.
+    pub threads: u32,
 
     pub actor_net: Mlp,
     /// Shape of one critic; `critic` holds two of them back to back.
@@ -59,6 +61,8 @@ struct Workspace {
     a: Vec<f32>,
     y: Vec<f32>,
     dq: Vec<f32>,
+    /// Q2's loss gradient (Q1's is `dq`): its own buffer, so that the critics can run apart.
+    dq2: Vec<f32>,
     dx: Vec<f32>,
     da: Vec<f32>,
 }
@@ -106,6 +110,7 @@ impl Td3 {
             policy_noise: cfg.policy_noise,
             noise_clip: cfg.noise_clip,
             policy_delay: cfg.policy_delay as u64,
+            threads: cfg.threads,
             actor_target: actor.clone(),
             critic_target: critic.clone(),
             actor_opt: Adam::new(actor.len(), cfg.lr_actor),
@@ -173,8 +178,14 @@ impl Td3 {
             }
         }
         concat_rows(&mut ws.x, &b.next_obs, &ws.a, n, od, ad);
-        self.critic_net.forward(&self.critic_target[..nc], &ws.x, n, &mut ws.tape_q1);
-        self.critic_net.forward(&self.critic_target[nc..], &ws.x, n, &mut ws.tape_q2);
+        let net = &self.critic_net;
+        let (t1, t2) = self.critic_target.split_at(nc);
+        let x = &ws.x;
+        both(
+            self.threads,
+            || net.forward(t1, x, n, &mut ws.tape_q1),
+            || net.forward(t2, x, n, &mut ws.tape_q2),
+        );
         ws.y.clear();
         {
             let q1 = ws.tape_q1.acts.last().unwrap();
@@ -188,15 +199,22 @@ impl Td3 {
         // ---- critic update: mse(Q1, y) + mse(Q2, y) ----
         concat_rows(&mut ws.x, &b.obs, &b.act, n, od, ad);
         let scale = 2.0 / n as f32;
-        for (k, tape) in [&mut ws.tape_q1, &mut ws.tape_q2].into_iter().enumerate() {
-            let params = &self.critic[k * nc..(k + 1) * nc];
-            self.critic_net.forward(params, &ws.x, n, tape);
-            ws.dq.clear();
+        // Each critic: forward, d(mse)/dq, backward into its half of the gradient.
+        let step = |params: &[f32], tape: &mut Tape, dq: &mut Vec<f32>, g: &mut [f32], x: &[f32], y: &[f32]| {
+            self.critic_net.forward(params, x, n, tape);
+            dq.clear();
             let q = tape.acts.last().unwrap();
-            ws.dq.extend(q.iter().zip(&ws.y).map(|(q, y)| scale * (q - y)));
-            let g = &mut self.critic_grad[k * nc..(k + 1) * nc];
-            self.critic_net.backward(params, tape, &ws.dq, Some(g), None);
-        }
+            dq.extend(q.iter().zip(y).map(|(q, y)| scale * (q - y)));
+            self.critic_net.backward(params, tape, dq, Some(g), None);
+        };
+        let (p1, p2) = self.critic.split_at(nc);
+        let (g1, g2) = self.critic_grad.split_at_mut(nc);
+        let (x, y) = (&ws.x, &ws.y);
+        both(
+            self.threads,
+            || step(p1, &mut ws.tape_q1, &mut ws.dq, g1, x, y),
+            || step(p2, &mut ws.tape_q2, &mut ws.dq2, g2, x, y),
+        );
         self.critic_opt.step(&mut self.critic, &self.critic_grad);
     }
 
@@ -232,6 +250,24 @@ impl Td3 {
         self.ws = ws;
         actor_updated
     }
+}
+
+/// Run `a` and `b`: one after the other with one thread, side by side with two (`b` on a
+/// scoped thread). They touch disjoint data (one critic each) and each does exactly what it
+/// does alone, so the results are the same bits either way.
+fn both(threads: u32, a: impl FnOnce() + Send, b: impl FnOnce() + Send) {
+    if threads < 2 {
+        a();
+        b();
+        return;
+    }
+    std::thread::scope(|s| {
+        let h = s.spawn(b);
+        a();
+        if let Err(p) = h.join() {
+            std::panic::resume_unwind(p);
+        }
+    });
 }
 
 /// `target = tau * p + (1 - tau) * target`, as PyTorch's `copy_(tau*p + (1-tau)*t)`.
@@ -306,6 +342,36 @@ mod tests {
             assert!((t - e).abs() < 1e-7);
         }
         assert!(td3.actor_grad.iter().any(|&g| g != 0.0));
+    }
+
+    /// `threads = 2` (the critics side by side) gives the same networks, to the bit, as one
+    /// thread, over enough steps for several actor and target updates.
+    #[test]
+    fn two_threads_are_bit_identical_to_one() {
+        let run = |threads: &str| {
+            let mut cfg = small_cfg();
+            cfg.set("threads", threads).unwrap();
+            let mut rng = Rng::new(5);
+            let mut td3 = Td3::new(&cfg, 3, 2, &[-1.0, 0.0], &[1.0, 4.0], &mut rng);
+            let mut buf = ReplayBuffer::new(200, 3, 2);
+            for i in 0..200 {
+                let f = (i as f32 * 0.37).sin();
+                buf.push(&[f, -f, 0.5 * f], &[0.3 * f, 2.0 + f], f, &[f + 0.1, -f, 0.4], i % 11 == 0);
+            }
+            let mut batch = Batch::default();
+            for _ in 0..40 {
+                buf.sample(32, &mut rng, &mut batch);
+                td3.train_step(&batch, &mut rng);
+            }
+            td3
+        };
+        let (one, two) = (run("1"), run("2"));
+        assert_eq!(one.threads, 1);
+        assert_eq!(two.threads, 2);
+        assert_eq!(one.critic, two.critic);
+        assert_eq!(one.critic_target, two.critic_target);
+        assert_eq!(one.actor, two.actor);
+        assert_eq!(one.actor_grad, two.actor_grad);
     }
 
     #[test]
