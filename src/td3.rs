@@ -50,6 +50,8 @@ pub struct Td3 {
     pub actor_grad: Vec<f32>,
     critic_grad: Vec<f32>,
     ws: Workspace,
+    /// The second thread of `threads = 2`, started at the first update.
+    worker: WorkerSlot,
 }
 
 #[derive(Clone, Debug, Default)]
@@ -123,6 +125,7 @@ impl Td3 {
             critic_net,
             total_it: 0,
             ws: Workspace::default(),
+            worker: WorkerSlot::default(),
         }
     }
 
@@ -181,8 +184,9 @@ impl Td3 {
         let net = &self.critic_net;
         let (t1, t2) = self.critic_target.split_at(nc);
         let x = &ws.x;
+        let worker = self.worker.get(self.threads);
         both(
-            self.threads,
+            worker,
             || net.forward(t1, x, n, &mut ws.tape_q1),
             || net.forward(t2, x, n, &mut ws.tape_q2),
         );
@@ -211,7 +215,7 @@ impl Td3 {
         let (g1, g2) = self.critic_grad.split_at_mut(nc);
         let (x, y) = (&ws.x, &ws.y);
         both(
-            self.threads,
+            worker,
             || step(p1, &mut ws.tape_q1, &mut ws.dq, g1, x, y),
             || step(p2, &mut ws.tape_q2, &mut ws.dq2, g2, x, y),
         );
@@ -252,22 +256,116 @@ impl Td3 {
     }
 }
 
-/// Run `a` and `b`: one after the other with one thread, side by side with two (`b` on a
-/// scoped thread). They touch disjoint data (one critic each) and each does exactly what it
-/// does alone, so the results are the same bits either way.
-fn both(threads: u32, a: impl FnOnce() + Send, b: impl FnOnce() + Send) {
-    if threads < 2 {
-        a();
-        b();
-        return;
-    }
-    std::thread::scope(|s| {
-        let h = s.spawn(b);
-        a();
-        if let Err(p) = h.join() {
-            std::panic::resume_unwind(p);
+/// Run `a` and `b`: one after the other without a worker (`threads = 1`), side by side with
+/// one (`b` on the worker). They touch disjoint data (one critic each) and each does exactly
+/// what it does alone, so the results are the same bits either way.
+fn both(worker: Option<&Worker>, a: impl FnOnce() + Send, b: impl FnOnce() + Send) {
+    match worker {
+        None => {
+            a();
+            b();
         }
-    });
+        Some(w) => w.run(a, b),
+    }
+}
+
+type Job = Box<dyn FnOnce() + Send + 'static>;
+
+/// One long-lived thread that runs a job while the caller runs another (a two-way
+/// `join`). Started once: a scoped thread per product cost ~0.6 ms of system time per TD3
+/// step on the 2-core VMs (stack mapping, page faults), most of what the second critic saves.
+struct Worker {
+    jobs: Option<std::sync::mpsc::Sender<Job>>,
+    done: std::sync::Mutex<std::sync::mpsc::Receiver<std::thread::Result<()>>>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Worker {
+    fn start() -> Option<Worker> {
+        let (jobs, rx) = std::sync::mpsc::channel::<Job>();
+        let (tx, done) = std::sync::mpsc::channel();
+        let thread = std::thread::Builder::new()
+            .name("tfms3-td3".into())
+            .spawn(move || {
+                for job in rx {
+                    let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(job));
+                    if tx.send(r).is_err() {
+                        break;
+                    }
+                }
+            })
+            .ok()?;
+        Some(Worker { jobs: Some(jobs), done: std::sync::Mutex::new(done), thread: Some(thread) })
+    }
+
+    /// `a` here and `b` on the worker; returns when both are done (a panic in either is
+    /// re-raised here, after both have finished).
+    fn run<'a>(&self, a: impl FnOnce() + Send, b: impl FnOnce() + Send + 'a) {
+        let done = self.done.lock().unwrap_or_else(|p| p.into_inner());
+        let job: Box<dyn FnOnce() + Send + 'a> = Box::new(b);
+        // SAFETY: the job borrows data of lifetime 'a; it is run and dropped on the worker
+        // before `done.recv()` below returns, and this function does not return (or unwind)
+        // before that, so the borrows outlive the job. The lock keeps the jobs of two
+        // callers apart.
+        let job: Job = unsafe { std::mem::transmute::<Box<dyn FnOnce() + Send + 'a>, Job>(job) };
+        let sent = self.jobs.as_ref().map(|j| j.send(job));
+        match sent {
+            Some(Ok(())) => {
+                let ra = std::panic::catch_unwind(std::panic::AssertUnwindSafe(a));
+                let rb = done.recv();
+                if let Err(p) = ra {
+                    std::panic::resume_unwind(p);
+                }
+                match rb {
+                    Ok(Err(p)) => std::panic::resume_unwind(p),
+                    Ok(Ok(())) => {}
+                    Err(_) => panic!("the TD3 worker thread ended"),
+                }
+            }
+            // The worker is gone (it never ends while its Td3 lives): the job came back
+            // unrun inside the error; refuse rather than lose its work.
+            _ => panic!("the TD3 worker thread is not running"),
+        }
+    }
+}
+
+impl Drop for Worker {
+    fn drop(&mut self) {
+        self.jobs = None; // ends the worker's loop
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// Where a `Td3` keeps its worker: started on first use with `threads = 2`, not cloned (a
+/// clone starts its own, so two clones never share one).
+#[derive(Default)]
+struct WorkerSlot(Option<Worker>);
+
+impl WorkerSlot {
+    fn get(&mut self, threads: u32) -> Option<&Worker> {
+        if threads >= 2 && self.0.is_none() {
+            self.0 = Worker::start();
+        }
+        if threads >= 2 {
+            self.0.as_ref()
+        } else {
+            None
+        }
+    }
+}
+
+impl Clone for WorkerSlot {
+    fn clone(&self) -> Self {
+        WorkerSlot(None)
+    }
+}
+
+impl std::fmt::Debug for WorkerSlot {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(if self.0.is_some() { "WorkerSlot(started)" } else { "WorkerSlot(none)" })
+    }
 }
 
 /// `target = tau * p + (1 - tau) * target`, as PyTorch's `copy_(tau*p + (1-tau)*t)`.
@@ -365,7 +463,22 @@ mod tests {
             }
             td3
         };
-        let (one, two) = (run("1"), run("2"));
+        let (one, mut two) = (run("1"), run("2"));
+        // A clone starts its own worker and goes on as the original does.
+        let mut clone = two.clone();
+        let mut rng = Rng::new(9);
+        let mut buf = ReplayBuffer::new(50, 3, 2);
+        for i in 0..50 {
+            buf.push(&[i as f32 * 0.01, 0.2, -0.1], &[0.1, 2.5], 0.5, &[0.0, 0.1, 0.2], false);
+        }
+        let mut batch = Batch::default();
+        buf.sample(32, &mut rng, &mut batch);
+        let mut r1 = Rng::new(1);
+        let mut r2 = Rng::new(1);
+        two.train_step(&batch, &mut r1);
+        clone.train_step(&batch, &mut r2);
+        assert_eq!(two.critic, clone.critic);
+        let two = run("2");
         assert_eq!(one.threads, 1);
         assert_eq!(two.threads, 2);
         assert_eq!(one.critic, two.critic);

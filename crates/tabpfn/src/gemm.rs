@@ -12,7 +12,7 @@
 //! k, so a weight panel is read from memory once per call and then from L1. Summation:
 //! one FMA chain per output within a k block, blocks added.
 //!
-//! CPUs without AVX-512 run an AVX2/FMA kernel (2 x 32 tile) or, elsewhere, a portable
+//! CPUs without AVX-512 run an AVX2/FMA kernel (6 x 16 tiles) or, elsewhere, a portable
 //! version of the same loops; all three give the same bits.
 
 /// Panel width (output columns per kernel call).
