@@ -302,6 +302,18 @@ pub unsafe extern "C" fn tfms3_agent_stats(agent: *const tfms3_agent, stats_out:
 /// non-zero to stop training (then `tfms3_train` returns `TFMS3_INTERRUPTED`).
 pub type tfms3_episode_fn = Option<unsafe extern "C" fn(user: *mut c_void, info: *const tfms3_episode_info) -> c_int>;
 
+/// The host's episode callback as the learner's (NULL: always go on).
+///
+/// # Safety
+/// `on_episode`, when given, must be callable with `user` (the header's contract).
+unsafe fn episode_callback(on_episode: tfms3_episode_fn, user: *mut c_void) -> impl FnMut(&EpisodeInfo) -> bool {
+    move |info: &EpisodeInfo| match on_episode {
+        // SAFETY: the caller's contract for the callback and its user pointer.
+        Some(f) => unsafe { f(user, &tfms3_episode_info::from(info)) == 0 },
+        None => true,
+    }
+}
+
 /// Library-driven training: take `n_steps` training env steps through `env`, with the TD3
 /// updates and the search rounds that fall due (Algorithm 1). An episode in progress
 /// continues across calls (pass the same environment, or call `tfms3_episode_reset`).
@@ -327,11 +339,7 @@ pub unsafe extern "C" fn tfms3_train(
     guard(|| {
         let a = agent_mut(agent)?;
         let mut e = env_ref(env, &a.learner.agent)?;
-        let mut cb = |info: &EpisodeInfo| match on_episode {
-            Some(f) => f(on_episode_user, &tfms3_episode_info::from(info)) == 0,
-            None => true,
-        };
-        a.learner.train(&mut e, n_steps, &mut cb)
+        a.learner.train(&mut e, n_steps, &mut episode_callback(on_episode, on_episode_user))
     })
 }
 
@@ -360,11 +368,7 @@ pub unsafe extern "C" fn tfms3_train_parallel(
         let mut owned = super::env::envs_ref(search_envs, n_search_envs, &a.learner.agent)?;
         let mut views: Vec<&mut (dyn crate::env::Env + Send)> =
             owned.iter_mut().map(|e| e as &mut (dyn crate::env::Env + Send)).collect();
-        let mut cb = |info: &EpisodeInfo| match on_episode {
-            Some(f) => f(on_episode_user, &tfms3_episode_info::from(info)) == 0,
-            None => true,
-        };
-        a.learner.train_parallel(&mut e, &mut views, n_steps, &mut cb)
+        a.learner.train_parallel(&mut e, &mut views, n_steps, &mut episode_callback(on_episode, on_episode_user))
     })
 }
 

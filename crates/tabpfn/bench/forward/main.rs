@@ -26,7 +26,7 @@ fn process_cpu() -> f64 {
 use tabpfn_v2::TabPfnModel;
 
 /// The f32 peak of one core, measured: 24 independent AVX-512 FMA chains (the FMA ports'
-/// throughput; 0 when the CPU has no AVX-512).
+/// throughput), or 12 AVX2 chains on a CPU without AVX-512; 0 without either.
 fn fma_peak_gflops() -> f64 {
     #[cfg(target_arch = "x86_64")]
     {
@@ -60,8 +60,54 @@ fn fma_peak_gflops() -> f64 {
             }
             return best;
         }
+        // AVX2 + FMA: 12 independent 8-lane chains (enough for two FMA pipes of latency 5).
+        #[target_feature(enable = "avx2,fma")]
+        unsafe fn chains2(iters: usize) -> f32 {
+            let mut acc = [_mm256_set1_ps(0.0); 12];
+            let a = _mm256_set1_ps(0.999_999);
+            let b = _mm256_set1_ps(1e-7);
+            for _ in 0..iters {
+                for v in acc.iter_mut() {
+                    *v = _mm256_fmadd_ps(*v, a, b);
+                }
+            }
+            let mut s = _mm256_set1_ps(0.0);
+            for v in acc {
+                s = _mm256_add_ps(s, v);
+            }
+            let mut out = [0f32; 8];
+            _mm256_storeu_ps(out.as_mut_ptr(), s);
+            out.iter().sum()
+        }
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            let iters = 20_000_000;
+            let mut best = 0f64;
+            for _ in 0..3 {
+                let t = thread_cpu();
+                // SAFETY: AVX2 and FMA were detected at run time.
+                let r = unsafe { chains2(iters) };
+                let dt = thread_cpu() - t;
+                std::hint::black_box(r);
+                best = best.max((iters * 12 * 16) as f64 / dt / 1e9);
+            }
+            return best;
+        }
     }
     0.0
+}
+
+/// The widest x86 FMA path `fma_peak_gflops` measured.
+fn peak_isa() -> &'static str {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx512f") {
+            return "AVX-512";
+        }
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            return "AVX2";
+        }
+    }
+    "none"
 }
 
 /// Deterministic input shared with official.py: x[i] = sin(0.37 i) * (1 + (i % 7)),
@@ -77,7 +123,7 @@ pub fn problem(n_train: usize, n_test: usize, f: usize) -> (Vec<f32>, Vec<f32>) 
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).filter(|a| a != "--bench").collect();
     if args.first().map(String::as_str) == Some("peak") {
-        println!("f32 FMA peak of one core (AVX-512, measured): {:.1} GFLOP/s", fma_peak_gflops());
+        println!("f32 FMA peak of one core ({}, measured): {:.1} GFLOP/s", peak_isa(), fma_peak_gflops());
         return;
     }
     let ckpt =
