@@ -262,13 +262,16 @@ def run_trial(trial: Dict[str, Any], trial_dir: str, host: str, assets: str) -> 
 
 def run_spec(spec: Spec, root: Path, address: Optional[str] = None, num_cpus: Optional[int] = None,
              host: Optional[str] = None, assets: Optional[str] = None,
-             progress_every: float = 60.0, only: Sequence[str] = (), out=sys.stdout,
+             progress_every: float = 60.0, only: Sequence[str] = (), out=None,
              restore: bool = True) -> int:
     """Run every trial of ``spec`` that is not done; returns the number of failed trials.
     With ``restore``, the finished trials archived next to the spec (:mod:`.archive`) are
     unpacked into ``root`` first and count as done."""
     from . import archive
     from .spec import select
+
+    # sys.stdout at call time (a default bound at import would miss a later redirection).
+    out = out if out is not None else sys.stdout
 
     root = Path(root).resolve()
     trials = select(spec.trials, only)
