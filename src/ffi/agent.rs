@@ -366,8 +366,7 @@ pub unsafe extern "C" fn tfms3_train_parallel(
         let a = agent_mut(agent)?;
         let mut e = env_ref(env, &a.learner.agent)?;
         let mut owned = super::env::envs_ref(search_envs, n_search_envs, &a.learner.agent)?;
-        let mut views: Vec<&mut (dyn crate::env::Env + Send)> =
-            owned.iter_mut().map(|e| e as &mut (dyn crate::env::Env + Send)).collect();
+        let mut views = super::env::send_views(&mut owned);
         a.learner.train_parallel(&mut e, &mut views, n_steps, &mut episode_callback(on_episode, on_episode_user))
     })
 }

@@ -167,3 +167,8 @@ pub(crate) unsafe fn envs_ref<'a>(envs: *const tfms3_env, n: usize, agent: &crat
         })
         .collect()
 }
+
+/// The checked instances as the learner takes them (each moved to one library thread).
+pub(crate) fn send_views<'a, 'b>(owned: &'a mut [CEnv<'b>]) -> Vec<&'a mut (dyn Env + Send + 'b)> {
+    owned.iter_mut().map(|e| e as &mut (dyn Env + Send)).collect()
+}

@@ -143,8 +143,7 @@ pub unsafe extern "C" fn tfms3_search_round_parallel(
     guard(|| {
         let a = agent_mut(agent)?;
         let mut owned = envs_ref(envs, n_envs, &a.learner.agent)?;
-        let mut views: Vec<&mut (dyn crate::env::Env + Send)> =
-            owned.iter_mut().map(|e| e as &mut (dyn crate::env::Env + Send)).collect();
+        let mut views = super::env::send_views(&mut owned);
         let r = a.learner.search_round_parallel(&mut views)?;
         if let Some(out) = result_out.as_mut() {
             *out = tfms3_search_result::from(&r);
