@@ -1,6 +1,8 @@
 //! Adam with PyTorch semantics (`torch.optim.Adam`, no weight decay, no amsgrad):
 //! betas (0.9, 0.999), eps 1e-8, bias correction, eps added after the bias-corrected sqrt.
 
+use crate::nn::{Join, Seq};
+
 #[derive(Clone, Debug, PartialEq)]
 pub struct Adam {
     pub lr: f64,
@@ -22,22 +24,28 @@ impl Adam {
 
     /// One step: `params -= lr/bc1 * m / (sqrt(v)/sqrt(bc2) + eps)`.
     pub fn step(&mut self, params: &mut [f32], grad: &[f32]) {
+        self.step_join(params, grad, &Seq);
+    }
+
+    /// [`Adam::step`] with the parameters in two halves run through `join` (elementwise,
+    /// so the same bits).
+    pub fn step_join(&mut self, params: &mut [f32], grad: &[f32], join: &impl Join) {
         assert_eq!(params.len(), self.m.len());
         assert_eq!(grad.len(), self.m.len());
         self.t += 1;
-        let b1 = self.beta1 as f32;
-        let b2 = self.beta2 as f32;
-        let bc1 = 1.0 - self.beta1.powi(self.t as i32);
-        let bc2 = 1.0 - self.beta2.powi(self.t as i32);
-        let step_size = (self.lr / bc1) as f32;
-        let bc2_sqrt = bc2.sqrt() as f32;
-        let eps = self.eps as f32;
-        for (((p, g), m), v) in params.iter_mut().zip(grad).zip(self.m.iter_mut()).zip(self.v.iter_mut()) {
-            *m = b1 * *m + (1.0 - b1) * g;
-            *v = b2 * *v + (1.0 - b2) * g * g;
-            let denom = v.sqrt() / bc2_sqrt + eps;
-            *p -= step_size * (*m / denom);
-        }
+        let k = Coeffs {
+            b1: self.beta1 as f32,
+            b2: self.beta2 as f32,
+            step_size: (self.lr / (1.0 - self.beta1.powi(self.t as i32))) as f32,
+            bc2_sqrt: (1.0 - self.beta2.powi(self.t as i32)).sqrt() as f32,
+            eps: self.eps as f32,
+        };
+        let h = params.len() / 2;
+        let (p0, p1) = params.split_at_mut(h);
+        let (g0, g1) = grad.split_at(h);
+        let (m0, m1) = self.m.split_at_mut(h);
+        let (v0, v1) = self.v.split_at_mut(h);
+        join.join(|| k.apply(p0, g0, m0, v0), || k.apply(p1, g1, m1, v1));
     }
 
     /// Forget the moments and the step count (a fresh optimizer state).
@@ -45,6 +53,27 @@ impl Adam {
         self.t = 0;
         self.m.fill(0.0);
         self.v.fill(0.0);
+    }
+}
+
+/// The scalars of one step.
+struct Coeffs {
+    b1: f32,
+    b2: f32,
+    step_size: f32,
+    bc2_sqrt: f32,
+    eps: f32,
+}
+
+impl Coeffs {
+    fn apply(&self, params: &mut [f32], grad: &[f32], m: &mut [f32], v: &mut [f32]) {
+        let Coeffs { b1, b2, step_size, bc2_sqrt, eps } = *self;
+        for (((p, g), m), v) in params.iter_mut().zip(grad).zip(m.iter_mut()).zip(v.iter_mut()) {
+            *m = b1 * *m + (1.0 - b1) * g;
+            *v = b2 * *v + (1.0 - b2) * g * g;
+            let denom = v.sqrt() / bc2_sqrt + eps;
+            *p -= step_size * (*m / denom);
+        }
     }
 }
 

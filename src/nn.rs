@@ -7,7 +7,11 @@
 //!
 //! Batches are row-major `batch x features`. Forward keeps the activations on a `Tape`;
 //! backward writes exact parameter gradients and, when asked, the input gradient.
-//! The matrix products go through faer's GEMM on one thread.
+//! The matrix products go through faer's GEMM on one thread. A caller with a second thread
+//! (TD3's `threads = 2`) passes a [`Join`]: forward and the input gradient then split the
+//! batch rows in two halves, and backward computes a layer's weight gradient beside the
+//! delta it hands to the layer below. Each output element is still the same product with
+//! the same summation order, so the bits do not depend on the split (tested).
 
 use crate::rng::Rng;
 use faer::linalg::matmul::matmul;
@@ -44,9 +48,33 @@ pub struct Tape {
     pub batch: usize,
     /// `acts[0]` is the input, `acts[l]` the output of layer l (after its activation).
     pub acts: Vec<Vec<f32>>,
-    /// Scratch for backward: the current delta and the previous layer's.
-    d0: Vec<f32>,
-    d1: Vec<f32>,
+    /// Scratch for backward: the current delta and the previous layer's, one pair per half
+    /// of the rows (the second pair is used only when the rows are split).
+    d: [Vec<f32>; 4],
+}
+
+/// Runs two independent jobs and returns when both are done: one after the other
+/// ([`Seq`]) or side by side on two threads (TD3's worker). The jobs touch disjoint data.
+pub trait Join {
+    fn join(&self, a: impl FnOnce() + Send, b: impl FnOnce() + Send);
+}
+
+/// [`Join`] on the calling thread: `a` then `b`.
+pub struct Seq;
+
+impl Join for Seq {
+    fn join(&self, a: impl FnOnce() + Send, b: impl FnOnce() + Send) {
+        a();
+        b();
+    }
+}
+
+/// Row halves below this batch size are not worth a hand-off to another thread.
+const MIN_SPLIT_ROWS: usize = 16;
+
+/// Split every buffer of `bufs` (row-major, `widths[l]` columns) after row `h`.
+fn split_rows<'a>(bufs: &'a mut [Vec<f32>], widths: &[usize], h: usize) -> (Vec<&'a mut [f32]>, Vec<&'a mut [f32]>) {
+    bufs.iter_mut().zip(widths).map(|(b, &w)| b.split_at_mut(h * w)).unzip()
 }
 
 /// `C (m x n) = A' B'` (or `C += ...`) where all buffers are row-major and `A'` is A or
@@ -139,6 +167,11 @@ impl Mlp {
 
     /// Forward pass of `batch` rows of `x` (batch x n_in); the output is `tape.acts.last()`.
     pub fn forward(&self, params: &[f32], x: &[f32], batch: usize, tape: &mut Tape) {
+        self.forward_join(params, x, batch, tape, &Seq);
+    }
+
+    /// [`Mlp::forward`] with the batch rows in two halves run through `join`.
+    pub fn forward_join(&self, params: &[f32], x: &[f32], batch: usize, tape: &mut Tape, join: &impl Join) {
         debug_assert_eq!(params.len(), self.n_params);
         debug_assert_eq!(x.len(), batch * self.n_in());
         let nl = self.layers.len();
@@ -146,13 +179,28 @@ impl Mlp {
         tape.acts.resize_with(nl + 1, Vec::new);
         tape.acts[0].clear();
         tape.acts[0].extend_from_slice(x);
+        for (a, &w) in tape.acts.iter_mut().zip(&self.sizes).skip(1) {
+            a.resize(batch * w, 0.0);
+        }
+        let h = batch / 2;
+        if h < MIN_SPLIT_ROWS {
+            let mut all: Vec<&mut [f32]> = tape.acts.iter_mut().map(|a| &mut a[..]).collect();
+            return self.forward_rows(params, &mut all, batch);
+        }
+        let (mut top, mut bottom) = split_rows(&mut tape.acts, &self.sizes, h);
+        join.join(|| self.forward_rows(params, &mut top, h), || self.forward_rows(params, &mut bottom, batch - h));
+    }
+
+    /// Forward of `rows` rows: `acts[0]` holds their input, `acts[l]` receives layer l's
+    /// output (`rows x sizes[l]`, sized by the caller).
+    fn forward_rows(&self, params: &[f32], acts: &mut [&mut [f32]], rows: usize) {
+        let nl = self.layers.len();
         for (i, l) in self.layers.iter().enumerate() {
-            let (prev, rest) = tape.acts.split_at_mut(i + 1);
-            let input = &prev[i];
-            let out = &mut rest[0];
-            out.resize(batch * l.n_out, 0.0);
+            let (prev, rest) = acts.split_at_mut(i + 1);
+            let input = &*prev[i];
+            let out = &mut *rest[0];
             // out = input W^T
-            gemm(out, batch, l.n_out, input, batch, l.n_in, false, &params[l.w..l.b], l.n_out, l.n_in, true, false);
+            gemm(out, rows, l.n_out, input, rows, l.n_in, false, &params[l.w..l.b], l.n_out, l.n_in, true, false);
             let bias = &params[l.b..l.b + l.n_out];
             let last = i + 1 == nl;
             for row in out.chunks_exact_mut(l.n_out) {
@@ -182,48 +230,97 @@ impl Mlp {
     ///
     /// `d_out` is dL/d(output) (batch x n_out). If `grad` is given, it is overwritten with
     /// dL/d(params). If `d_in` is given, it is overwritten with dL/d(input).
-    pub fn backward(
+    pub fn backward(&self, params: &[f32], tape: &mut Tape, d_out: &[f32], grad: Option<&mut [f32]>, d_in: Option<&mut [f32]>) {
+        self.backward_join(params, tape, d_out, grad, d_in, &Seq);
+    }
+
+    /// [`Mlp::backward`] on two threads through `join`: with `grad`, each layer's weight
+    /// gradient beside the delta for the layer below; without (the input gradient only,
+    /// every row independent), the batch rows in two halves.
+    pub fn backward_join(
         &self,
         params: &[f32],
         tape: &mut Tape,
         d_out: &[f32],
-        mut grad: Option<&mut [f32]>,
+        grad: Option<&mut [f32]>,
         d_in: Option<&mut [f32]>,
+        join: &impl Join,
     ) {
         let batch = tape.batch;
+        let Tape { acts, d: [d0, d1, d2, d3], .. } = tape;
+        let acts: Vec<&[f32]> = acts.iter().map(|a| &a[..]).collect();
+        let h = batch / 2;
+        match (grad, d_in) {
+            (None, Some(dx)) if h >= MIN_SPLIT_ROWS => {
+                let no = self.n_out();
+                let (top, bottom): (Vec<&[f32]>, Vec<&[f32]>) =
+                    acts.iter().zip(&self.sizes).map(|(a, &w)| a.split_at(h * w)).unzip();
+                let (dx_top, dx_bottom) = dx.split_at_mut(h * self.n_in());
+                let (do_top, do_bottom) = d_out.split_at(h * no);
+                join.join(
+                    || self.backward_rows(params, &top, h, do_top, None, Some(dx_top), d0, d1, &Seq),
+                    || self.backward_rows(params, &bottom, batch - h, do_bottom, None, Some(dx_bottom), d2, d3, &Seq),
+                );
+            }
+            (grad, d_in) => self.backward_rows(params, &acts, batch, d_out, grad, d_in, d0, d1, join),
+        }
+    }
+
+    /// Backward through `rows` rows whose activations are `acts`; `delta` and `prev` are
+    /// scratch. `join` pairs each layer's weight gradient with the delta for the layer below.
+    #[allow(clippy::too_many_arguments)]
+    fn backward_rows(
+        &self,
+        params: &[f32],
+        acts: &[&[f32]],
+        rows: usize,
+        d_out: &[f32],
+        mut grad: Option<&mut [f32]>,
+        mut d_in: Option<&mut [f32]>,
+        delta: &mut Vec<f32>,
+        prev: &mut Vec<f32>,
+        join: &impl Join,
+    ) {
         let nl = self.layers.len();
-        let mut delta = std::mem::take(&mut tape.d0);
-        let mut prev = std::mem::take(&mut tape.d1);
         delta.clear();
         delta.extend_from_slice(d_out);
         if self.out_act == OutAct::Tanh {
-            for (d, y) in delta.iter_mut().zip(&tape.acts[nl]) {
+            for (d, y) in delta.iter_mut().zip(acts[nl]) {
                 *d *= 1.0 - y * y;
             }
         }
-        let mut d_in = d_in;
         for i in (0..nl).rev() {
             let l = self.layers[i];
-            let input = &tape.acts[i];
-            if let Some(g) = grad.as_deref_mut() {
-                // dW = delta^T input  (n_out x n_in)
-                gemm(&mut g[l.w..l.b], l.n_out, l.n_in, &delta, batch, l.n_out, true, input, batch, l.n_in, false, false);
-                col_sums(&delta, l.n_out, &mut g[l.b..l.b + l.n_out]);
-            }
-            if i == 0 {
-                if let Some(dx) = d_in.take() {
-                    gemm(dx, batch, l.n_in, &delta, batch, l.n_out, false, &params[l.w..l.b], l.n_out, l.n_in, false, false);
+            let input = acts[i];
+            let w = &params[l.w..l.b];
+            let g = grad.as_deref_mut().map(|g| &mut g[l.w..l.b + l.n_out]);
+            let delta_ref: &[f32] = delta;
+            // dW = delta^T input (n_out x n_in), db = column sums of delta.
+            let weight_grad = move || {
+                if let Some(g) = g {
+                    let (gw, gb) = g.split_at_mut(l.n_in * l.n_out);
+                    gemm(gw, l.n_out, l.n_in, delta_ref, rows, l.n_out, true, input, rows, l.n_in, false, false);
+                    col_sums(delta_ref, l.n_out, gb);
                 }
+            };
+            if i == 0 {
+                let dx = d_in.take();
+                join.join(weight_grad, move || {
+                    if let Some(dx) = dx {
+                        gemm(dx, rows, l.n_in, delta_ref, rows, l.n_out, false, w, l.n_out, l.n_in, false, false);
+                    }
+                });
                 break;
             }
             // prev = delta W, masked by ReLU of layer i-1's output.
-            prev.resize(batch * l.n_in, 0.0);
-            gemm(&mut prev, batch, l.n_in, &delta, batch, l.n_out, false, &params[l.w..l.b], l.n_out, l.n_in, false, false);
-            relu_mask(&mut prev, input);
-            std::mem::swap(&mut delta, &mut prev);
+            prev.resize(rows * l.n_in, 0.0);
+            let p: &mut [f32] = prev;
+            join.join(weight_grad, move || {
+                gemm(p, rows, l.n_in, delta_ref, rows, l.n_out, false, w, l.n_out, l.n_in, false, false);
+                relu_mask(p, input);
+            });
+            std::mem::swap(delta, prev);
         }
-        tape.d0 = delta;
-        tape.d1 = prev;
     }
 }
 
@@ -318,6 +415,48 @@ mod tests {
                 let fd = (lp - lm) / (2.0 * h);
                 assert!((fd - dx[i] as f64).abs() < 1e-4 * (1.0 + fd.abs()), "input {i}: fd {fd} vs {}", dx[i]);
             }
+        }
+    }
+
+    /// A [`Join`] that runs `b` before `a`, so a split whose halves were not independent
+    /// would show up as different bits.
+    struct Reversed;
+    impl Join for Reversed {
+        fn join(&self, a: impl FnOnce() + Send, b: impl FnOnce() + Send) {
+            b();
+            a();
+        }
+    }
+
+    /// Forward, the input gradient and the parameter gradient give the same bits with the
+    /// rows split (odd batch included) as in one piece.
+    #[test]
+    fn split_passes_are_bit_identical() {
+        let mut rng = Rng::new(4);
+        for (act, batch) in [(OutAct::Tanh, 67), (OutAct::Identity, 64), (OutAct::Tanh, 20)] {
+            let mlp = Mlp::new(&[9, 40, 33, 4], act);
+            let mut p = vec![0.0f32; mlp.n_params];
+            mlp.init(&mut p, &mut rng);
+            let x: Vec<f32> = (0..batch * 9).map(|_| rng.normal() as f32).collect();
+            let d: Vec<f32> = (0..batch * 4).map(|_| rng.normal() as f32).collect();
+            let pass = |split: bool| {
+                let mut tape = Tape::default();
+                let (mut g, mut dx, mut dx2) = (vec![0.0f32; mlp.n_params], vec![0.0f32; batch * 9], vec![0.0f32; batch * 9]);
+                if split {
+                    mlp.forward_join(&p, &x, batch, &mut tape, &Reversed);
+                    mlp.backward_join(&p, &mut tape, &d, None, Some(&mut dx), &Reversed);
+                    mlp.backward_join(&p, &mut tape, &d, Some(&mut g), Some(&mut dx2), &Reversed);
+                } else {
+                    mlp.forward(&p, &x, batch, &mut tape);
+                    mlp.backward(&p, &mut tape, &d, None, Some(&mut dx));
+                    mlp.backward(&p, &mut tape, &d, Some(&mut g), Some(&mut dx2));
+                }
+                (tape.acts.last().unwrap().clone(), g, dx, dx2)
+            };
+            let (a, b) = (pass(false), pass(true));
+            assert_eq!(a, b, "batch {batch}");
+            assert_eq!(a.2, a.3);
+            assert!(a.1.iter().any(|&v| v != 0.0));
         }
     }
 

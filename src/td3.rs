@@ -13,7 +13,7 @@
 
 use crate::adam::Adam;
 use crate::config::Config;
-use crate::nn::{Mlp, OutAct, Tape};
+use crate::nn::{Join, Mlp, OutAct, Tape};
 use crate::replay_buffer::Batch;
 use crate::rng::Rng;
 
@@ -168,8 +168,12 @@ impl Td3 {
         let (od, ad) = (self.obs_dim, self.act_dim);
         let nc = self.critic_net.n_params;
 
+        self.worker.start(self.threads);
+        let worker = self.worker.get(self.threads);
+        let pair = Pair(worker);
+
         // ---- critic target (no gradients) ----
-        self.actor_net.forward(&self.actor_target, &b.next_obs, n, &mut ws.tape_a);
+        self.actor_net.forward_join(&self.actor_target, &b.next_obs, n, &mut ws.tape_a, &pair);
         ws.a.clear();
         ws.a.extend_from_slice(ws.tape_a.acts.last().unwrap());
         self.scale_actions(&mut ws.a);
@@ -184,7 +188,6 @@ impl Td3 {
         let net = &self.critic_net;
         let (t1, t2) = self.critic_target.split_at(nc);
         let x = &ws.x;
-        let worker = self.worker.get(self.threads);
         both(
             worker,
             || net.forward(t1, x, n, &mut ws.tape_q1),
@@ -219,7 +222,7 @@ impl Td3 {
             || step(p1, &mut ws.tape_q1, &mut ws.dq, g1, x, y),
             || step(p2, &mut ws.tape_q2, &mut ws.dq2, g2, x, y),
         );
-        self.critic_opt.step(&mut self.critic, &self.critic_grad);
+        self.critic_opt.step_join(&mut self.critic, &self.critic_grad, &Pair(worker));
     }
 
     pub fn train_step(&mut self, b: &Batch, rng: &mut Rng) -> bool {
@@ -230,26 +233,40 @@ impl Td3 {
         let actor_updated = self.total_it.is_multiple_of(self.policy_delay);
         if actor_updated {
             // ---- actor update: maximise Q1(s, pi(s)) ----
-            self.actor_net.forward(&self.actor, &b.obs, n, &mut ws.tape_a);
+            // With `threads = 2` every product here is split between the threads (rows of the
+            // batch, or a layer's weight gradient beside its delta): same bits as one thread.
+            let pair = Pair(self.worker.get(self.threads));
+            self.actor_net.forward_join(&self.actor, &b.obs, n, &mut ws.tape_a, &pair);
             ws.a.clear();
             ws.a.extend_from_slice(ws.tape_a.acts.last().unwrap());
             self.scale_actions(&mut ws.a);
             concat_rows(&mut ws.x, &b.obs, &ws.a, n, od, ad);
-            self.critic_net.forward(&self.critic[..nc], &ws.x, n, &mut ws.tape_q1);
+            self.critic_net.forward_join(&self.critic[..nc], &ws.x, n, &mut ws.tape_q1, &pair);
             ws.dq.clear();
             ws.dq.resize(n, -1.0 / n as f32);
             ws.dx.resize(n * (od + ad), 0.0);
-            self.critic_net.backward(&self.critic[..nc], &mut ws.tape_q1, &ws.dq, None, Some(&mut ws.dx));
+            self.critic_net.backward_join(&self.critic[..nc], &mut ws.tape_q1, &ws.dq, None, Some(&mut ws.dx), &pair);
             ws.da.clear();
             for i in 0..n {
                 let row = &ws.dx[i * (od + ad) + od..(i + 1) * (od + ad)];
                 ws.da.extend(row.iter().zip(&self.act_half).map(|(d, h)| d * h));
             }
-            self.actor_net.backward(&self.actor, &mut ws.tape_a, &ws.da, Some(&mut self.actor_grad), None);
-            self.actor_opt.step(&mut self.actor, &self.actor_grad);
+            self.actor_net.backward_join(&self.actor, &mut ws.tape_a, &ws.da, Some(&mut self.actor_grad), None, &pair);
+            self.actor_opt.step_join(&mut self.actor, &self.actor_grad, &pair);
 
-            soft_update(&mut self.critic_target, &self.critic, self.tau);
-            soft_update(&mut self.actor_target, &self.actor, self.tau);
+            // Both targets, cut into two halves of equal work (the critics are the larger).
+            let tau = self.tau;
+            let h = ((self.critic.len() + self.actor.len()) / 2).min(self.critic.len());
+            let (ct0, ct1) = self.critic_target.split_at_mut(h);
+            let (c0, c1) = self.critic.split_at(h);
+            let (at, a) = (&mut self.actor_target, &self.actor);
+            pair.join(
+                || soft_update(ct0, c0, tau),
+                || {
+                    soft_update(ct1, c1, tau);
+                    soft_update(at, a, tau);
+                },
+            );
         }
         self.ws = ws;
         actor_updated
@@ -266,6 +283,15 @@ fn both(worker: Option<&Worker>, a: impl FnOnce() + Send, b: impl FnOnce() + Sen
             b();
         }
         Some(w) => w.run(a, b),
+    }
+}
+
+/// The update's [`Join`] for the network code: [`both`] with this agent's worker, if any.
+struct Pair<'w>(Option<&'w Worker>);
+
+impl Join for Pair<'_> {
+    fn join(&self, a: impl FnOnce() + Send, b: impl FnOnce() + Send) {
+        both(self.0, a, b)
     }
 }
 
@@ -344,10 +370,14 @@ impl Drop for Worker {
 struct WorkerSlot(Option<Worker>);
 
 impl WorkerSlot {
-    fn get(&mut self, threads: u32) -> Option<&Worker> {
+    /// Start the worker if `threads` asks for one and none runs yet.
+    fn start(&mut self, threads: u32) {
         if threads >= 2 && self.0.is_none() {
             self.0 = Worker::start();
         }
+    }
+
+    fn get(&self, threads: u32) -> Option<&Worker> {
         if threads >= 2 {
             self.0.as_ref()
         } else {
@@ -485,6 +515,38 @@ mod tests {
         assert_eq!(one.critic_target, two.critic_target);
         assert_eq!(one.actor, two.actor);
         assert_eq!(one.actor_grad, two.actor_grad);
+    }
+
+    /// The same at the paper's sizes (256 x 256, batch 256, HalfCheetah's dimensions), where
+    /// every product of the actor update is split between the threads.
+    #[test]
+    fn two_threads_are_bit_identical_to_one_at_full_size() {
+        let run = |threads: &str| {
+            let mut cfg = Config::default();
+            cfg.set("threads", threads).unwrap();
+            let mut rng = Rng::new(11);
+            let (od, ad) = (17, 6);
+            let mut td3 = Td3::new(&cfg, od, ad, &[-1.0; 6], &[1.0; 6], &mut rng);
+            let mut buf = ReplayBuffer::new(1000, od, ad);
+            for i in 0..1000 {
+                let o: Vec<f32> = (0..od).map(|j| ((i * 7 + j) as f32 * 0.13).sin()).collect();
+                let a: Vec<f32> = (0..ad).map(|j| ((i + 3 * j) as f32 * 0.29).cos()).collect();
+                let o2: Vec<f32> = o.iter().map(|v| 0.9 * v + 0.05).collect();
+                buf.push(&o, &a, o[0] - a[1], &o2, i % 97 == 0);
+            }
+            let mut batch = Batch::default();
+            for _ in 0..6 {
+                buf.sample(256, &mut rng, &mut batch);
+                td3.train_step(&batch, &mut rng);
+            }
+            td3
+        };
+        let (one, two) = (run("1"), run("2"));
+        assert_eq!(one.total_it, 6);
+        assert_eq!(one.critic, two.critic);
+        assert_eq!(one.actor, two.actor);
+        assert_eq!(one.actor_grad, two.actor_grad);
+        assert_eq!(one.actor_target, two.actor_target);
     }
 
     #[test]
