@@ -31,7 +31,8 @@ pub struct Td3 {
     pub policy_noise: f64,
     pub noise_clip: f64,
     pub policy_delay: u64,
-    /// Threads of the update (`threads`): 2 runs the twin critics' products side by side.
+    /// Threads of the update (`threads`): 2 runs the twin critics side by side and splits the
+    /// actor's products (batch rows, weight gradient beside delta) between the threads.
     pub threads: u32,
 
     pub actor_net: Mlp,
@@ -472,7 +473,7 @@ mod tests {
         assert!(td3.actor_grad.iter().any(|&g| g != 0.0));
     }
 
-    /// `threads = 2` (the critics side by side) gives the same networks, to the bit, as one
+    /// `threads = 2` (critics side by side, actor products split) gives the same networks, to the bit, as one
     /// thread, over enough steps for several actor and target updates.
     #[test]
     fn two_threads_are_bit_identical_to_one() {
