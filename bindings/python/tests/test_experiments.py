@@ -299,3 +299,26 @@ def test_report_keeps_one_record_per_round_the_last_written():
     recs = [{"round": 1, "v": "a"}, {"round": 2, "v": "lost"}, {"round": 2, "v": "kept"}, {"round": 3, "v": "c"}]
     out = _unique_rounds(recs)
     assert [(r["round"], r["v"]) for r in out] == [(1, "a"), (2, "kept"), (3, "c")]
+
+
+def test_cost_table_of_a_partial_grid_counts_only_started_trials():
+    # Mid-grid reports: a group with no finished seed shows its running trials, marked, and
+    # the seeds that have not started do not enter the means as zeros.
+    from tfms3.experiments.report import _cost
+
+    def trial(done, rounds, step):
+        return {"done": done, "progress": {"wall_s": [60.0 * step / 1000]} if step else {},
+                "eval": {"env_step": [step]} if step else {},
+                "rounds": [{"search_env_steps": 100 * (i + 1), "holdout_env_steps": 0,
+                            "diagnostic_env_steps": 0, "time_s": {"surrogate": 0.5, "rollouts": 1.0}}
+                           for i in range(rounds)]}
+
+    groups = {"a": [trial(False, 4, 140000)] + [trial(False, 0, 0) for _ in range(4)],
+              "b": [trial(True, 2, 100000), trial(False, 6, 160000)],
+              "c": [trial(False, 0, 0)]}
+    rows = {line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:-1]] for line in _cost(groups)[2:]}
+    assert rows["a (1 running)"][1] == "140,000" and rows["a (1 running)"][5] == "4.0"
+    assert rows["a (1 running)"][2] == "400"
+    # A group with a finished seed reports the finished seeds only.
+    assert rows["b"][1] == "100,000" and rows["b"][5] == "2.0"
+    assert rows["c (not started)"][1] == "n/a"

@@ -455,7 +455,12 @@ def _cost(groups) -> List[str]:
     lines = ["| group | wall (min, mean over seeds) | training steps | search steps | held-out steps | "
              "diagnostic steps | rounds | surrogate s | rollout s |", "|---|---|---|---|---|---|---|---|---|"]
     for label, rs in groups.items():
-        use = _final_set(rs) or rs
+        # Finished seeds only; a group with none yet shows its started trials, marked, and a
+        # trial that has not started is left out (its zeros would pull the means down).
+        use = _final_set(rs)
+        if not use:
+            use = [r for r in rs if r["progress"] or r["eval"] or r["rounds"]]
+            label = f"{label} ({len(use)} running)" if use else f"{label} (not started)"
         walls, tr, se, ho, di, nr, su, ro = [], [], [], [], [], [], [], []
         for r in use:
             p = r["progress"]
