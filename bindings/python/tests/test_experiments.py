@@ -322,3 +322,24 @@ def test_cost_table_of_a_partial_grid_counts_only_started_trials():
     # A group with a finished seed reports the finished seeds only.
     assert rows["b"][1] == "100,000" and rows["b"][5] == "2.0"
     assert rows["c (not started)"][1] == "n/a"
+
+
+def test_common_interactions_come_from_finished_seeds(tmp_path):
+    # The comparisons at equal total interactions use finished seeds; a running trial's
+    # progress must not pull the common x down to where it happens to be.
+    import numpy as np
+    from tfms3.experiments.report import _curves
+
+    def trial(done, last_total):
+        steps = np.array([0.0, 100000.0, 200000.0 if done else 90000.0])
+        total = np.array([0.0, 100000.0, last_total])
+        return {"done": done, "eval": {"env_step": steps, "total_env_steps": total,
+                                       "eval_mean": np.array([0.0, 1.0, 2.0])}}
+
+    groups = {"td3": [trial(True, 200000.0), trial(True, 200000.0)],
+              "tfms3": [trial(True, 450000.0)],
+              "oneshot": [trial(False, 90000.0)]}
+    name, x = _curves("HalfCheetah-v5", groups, tmp_path)
+    assert x == 200000.0 and (tmp_path / name).exists()
+    _, x_running_only = _curves("HalfCheetah-v5", {"oneshot": groups["oneshot"]}, tmp_path)
+    assert x_running_only == 90000.0

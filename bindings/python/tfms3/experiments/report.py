@@ -161,16 +161,23 @@ def _curves(env: str, groups, out: Path) -> Tuple[str, float]:
 
     fig, axes = plt.subplots(1, 2, figsize=(13, 4.8))
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    x_total = min((r["eval"]["total_env_steps"][-1] for rs in groups.values() for r in (_final_set(rs) or rs)
-                   if r["eval"]), default=float("nan"))
+    # The comparisons at equal interactions use finished seeds only, so the common x comes
+    # from them (a running trial's progress would pull it down); running trials only when no
+    # group has finished one.
+    finished = [r for rs in groups.values() for r in _final_set(rs)]
+    x_total = min((r["eval"]["total_env_steps"][-1] for r in
+                   (finished or [r for rs in groups.values() for r in rs]) if r["eval"]), default=float("nan"))
     for gi, (label, rs) in enumerate(groups.items()):
-        use = _final_set(rs) or [r for r in rs if r["eval"]]
+        use = _final_set(rs)
+        running = not use
+        use = use or [r for r in rs if r["eval"]]
         if not use:
             continue
         c = colors[gi % len(colors)]
         for ax, col in zip(axes, ("env_step", "total_env_steps")):
             gx, m, h = _band([r["eval"][col] for r in use], [r["eval"]["eval_mean"] for r in use])
-            ax.plot(gx, m, color=c, lw=2, label=f"{label} (n={len(use)})")
+            ax.plot(gx, m, color=c, lw=2, ls="--" if running else "-",
+                    label=f"{label} (n={len(use)}{', running' if running else ''})")
             ax.fill_between(gx, m - h, m + h, color=c, alpha=0.18, lw=0)
     for ax, xl in zip(axes, ("training env steps", "total env interactions (training + search)")):
         ax.set_xlabel(xl)
@@ -556,7 +563,8 @@ def write_report(root: Path, out: Optional[Path] = None, title: Optional[str] = 
                "interactions (training + the search rounds' rollouts; held-out checks with accept = best "
                "and pool diagnostics are measurements and are not counted). Bands: 95% t-interval of "
                f"the mean over seeds. The dotted line marks {_steps(x_total) if math.isfinite(x_total) else 'n/a'}, "
-               "the interactions every finished trial reached.", "", "### Table I", ""]
+               "the interactions every finished trial reached. Dashed: a group with no finished seed yet "
+               "(its running trials).", "", "### Table I", ""]
         md += _table1(groups)
         md += ["", "Final return = the last evaluation of each finished seed; std % = std / mean.",
                "", "### The paper's ordering: TFM-S3 ≥ one-shot ≥ random ≥ TD3", ""]
