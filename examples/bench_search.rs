@@ -46,12 +46,37 @@ fn actor_dim(obs: usize, hidden: &[usize], act: usize) -> usize {
     dims.windows(2).map(|w| w[0] * w[1] + w[1]).sum()
 }
 
+/// The CPU model and the SIMD features the kernels dispatch on (the basis runs its AVX2 + FMA
+/// kernels where both are present, else the portable ones).
+fn machine() -> String {
+    let model = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| s.lines().find(|l| l.starts_with("model name")).and_then(|l| l.split(':').nth(1)).map(|m| m.trim().to_string()))
+        .unwrap_or_else(|| "unknown CPU".into());
+    #[allow(unused_mut)]
+    let mut feats: Vec<&str> = Vec::new();
+    #[cfg(target_arch = "x86_64")]
+    {
+        for (name, on) in [
+            ("avx2", std::is_x86_feature_detected!("avx2")),
+            ("fma", std::is_x86_feature_detected!("fma")),
+            ("avx512f", std::is_x86_feature_detected!("avx512f")),
+        ] {
+            if on {
+                feats.push(name);
+            }
+        }
+    }
+    format!("{model}, features [{}], {} cores online", feats.join(" "), std::thread::available_parallelism().map_or(1, |n| n.get()))
+}
+
 fn main() {
     let quick = std::env::args().any(|a| a == "--quick");
     let reps = if quick { 1 } else { 5 };
     let q = 64;
     let r = 15;
     println!("# bench_search (single thread; basis: minimum of {reps} runs; GP: median of 5; wall / thread-CPU time)");
+    println!("machine: {}", machine());
     let cheetah = actor_dim(17, &[256, 256], 6);
     let humanoid = actor_dim(348, &[256, 256], 17);
     assert_eq!(cheetah, 71_942); // 17*256+256 + 256*256+256 + 256*6+6

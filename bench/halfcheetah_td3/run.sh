@@ -16,6 +16,7 @@ if ! "$VENV/bin/python" -c "import torch, gymnasium" 2>/dev/null; then
     "$VENV/bin/pip" install -q --disable-pip-version-check torch numpy "gymnasium[mujoco]==1.4.0"
 fi
 export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
+echo "machine: $(nproc) cores, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs) ($(grep -m1 '^flags' /proc/cpuinfo | tr ' ' '\n' | grep -E '^(fma|avx2|avx512f)$' | xargs || true)), load $(cut -d' ' -f1-3 /proc/loadavg)"
 mkdir -p "$OUT"
 for s in $SEEDS; do
     t0=$(date +%s)

@@ -12,7 +12,7 @@ N="${1:-2}"; ROUNDS="${2:-2}"
 BIN=build/tfms3-mujoco
 [ -x "$BIN" ] || { echo "build $BIN first (make tfms3-mujoco)" >&2; exit 2; }
 TMP="$(mktemp -d)"; trap 'rm -rf "$TMP"' EXIT
-echo "machine: $(nproc) cores, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs), $(grep -q avx512f /proc/cpuinfo && echo AVX-512 || echo AVX2), load $(cut -d' ' -f1-3 /proc/loadavg)"
+echo "machine: $(nproc) cores, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs), $(grep -m1 '^flags' /proc/cpuinfo | tr ' ' '\n' | grep -E '^(fma|avx2|avx512f)$' | xargs || true), load $(cut -d' ' -f1-3 /proc/loadavg)"
 steps=$((2000 + 1000 * ROUNDS))
 ARGS=(--env HalfCheetah-v5 --variant tfms3 --surrogate gp --seed 0 --assets build/assets --eval-every 0 --quiet
       --set hidden_sizes=256,256 --set start_steps=1000 --set grad_window=64 --set search_start=3000

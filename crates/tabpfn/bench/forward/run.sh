@@ -22,7 +22,7 @@ CKPT="$PWD/build/tabpfn-full/full.ckpt"  # absolute: cargo bench runs in crates/
 cargo bench -q -p tabpfn-v2 --bench forward --no-run 2>/dev/null
 bench() { cargo bench -q -p tabpfn-v2 --bench forward -- "$@" 2>/dev/null; }
 PEAK=$(bench peak | sed -n 's/.*measured): \([0-9.]*\) GFLOP.*/\1/p')
-echo "machine: $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ //'), $(nproc) cores, load $(cut -d' ' -f1-3 /proc/loadavg)"
+echo "machine: $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ //') ($(grep -m1 '^flags' /proc/cpuinfo | tr ' ' '\n' | grep -E '^(fma|avx2|avx512f|avx512_bf16|amx_tile)$' | xargs || true)), $(nproc) cores, load $(cut -d' ' -f1-3 /proc/loadavg)"
 echo "f32 FMA peak of one core at the start (measured): $PEAK GFLOP/s"
 min_wall() { sed -n 's/.*wall median [0-9.]* ms, min \([0-9.]*\) ms.*/\1/p'; }
 min2() { awk -v a="$1" -v b="$2" 'BEGIN { if (a == "" || b + 0 < a + 0) print b; else print a }'; }
