@@ -223,7 +223,7 @@ impl Td3 {
             || step(p1, &mut ws.tape_q1, &mut ws.dq, g1, x, y),
             || step(p2, &mut ws.tape_q2, &mut ws.dq2, g2, x, y),
         );
-        self.critic_opt.step_join(&mut self.critic, &self.critic_grad, &Pair(worker));
+        self.critic_opt.step_join(&mut self.critic, &self.critic_grad, &pair);
     }
 
     pub fn train_step(&mut self, b: &Batch, rng: &mut Rng) -> bool {
