@@ -1,7 +1,7 @@
 //! Adam with PyTorch semantics (`torch.optim.Adam`, no weight decay, no amsgrad):
 //! betas (0.9, 0.999), eps 1e-8, bias correction, eps added after the bias-corrected sqrt.
 
-use crate::nn::{Join, Seq};
+use crate::join::{Join, Seq};
 
 #[derive(Clone, Debug, PartialEq)]
 pub struct Adam {

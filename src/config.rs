@@ -252,7 +252,7 @@ config_table! {
     hidden_sizes: Vec<u32> = vec![256, 256], Widths(MAX_HIDDEN_LAYERS, 1, 65536);
     /// replay buffer capacity in transitions
     buffer_size: u64 = 1_000_000, Int(1, 1 << 31);
-    /// threads of the TD3 update: 1, or 2 (critics and actor products split; bit-identical to 1)
+    /// threads of the TD3 update and the round's subspace basis: 1, or 2 (critics, actor products, Gram and projection split; bit-identical to 1)
     threads: u32 = 1, Int(1, 2);
     // ---- TFM-S3 search (paper, Section IV) ----
     /// td3 (no search), tfms3, oneshot or random

@@ -25,6 +25,7 @@ pub mod surrogate;
 // paths are not part of the API.
 mod adam;
 mod agent;
+mod join;
 mod learner;
 mod memory;
 mod nn;

@@ -13,6 +13,7 @@
 //! delta it hands to the layer below. Each output element is still the same product with
 //! the same summation order, so the bits do not depend on the split (tested).
 
+use crate::join::{Join, Seq};
 use crate::rng::Rng;
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
@@ -51,22 +52,6 @@ pub struct Tape {
     /// Scratch for backward: the current delta and the previous layer's, one pair per half
     /// of the rows (the second pair is used only when the rows are split).
     d: [Vec<f32>; 4],
-}
-
-/// Runs two independent jobs and returns when both are done: one after the other
-/// ([`Seq`]) or side by side on two threads (TD3's worker). The jobs touch disjoint data.
-pub trait Join {
-    fn join(&self, a: impl FnOnce() + Send, b: impl FnOnce() + Send);
-}
-
-/// [`Join`] on the calling thread: `a` then `b`.
-pub struct Seq;
-
-impl Join for Seq {
-    fn join(&self, a: impl FnOnce() + Send, b: impl FnOnce() + Send) {
-        a();
-        b();
-    }
 }
 
 /// Row halves below this batch size are not worth a hand-off to another thread.
@@ -418,15 +403,7 @@ mod tests {
         }
     }
 
-    /// A [`Join`] that runs `b` before `a`, so a split whose halves were not independent
-    /// would show up as different bits.
-    struct Reversed;
-    impl Join for Reversed {
-        fn join(&self, a: impl FnOnce() + Send, b: impl FnOnce() + Send) {
-            b();
-            a();
-        }
-    }
+    use crate::join::Reversed;
 
     /// Forward, the input gradient and the parameter gradient give the same bits with the
     /// rows split (odd batch included) as in one piece.

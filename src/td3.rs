@@ -13,7 +13,8 @@
 
 use crate::adam::Adam;
 use crate::config::Config;
-use crate::nn::{Join, Mlp, OutAct, Tape};
+use crate::join::{both, Join, Pair, WorkerSlot};
+use crate::nn::{Mlp, OutAct, Tape};
 use crate::replay_buffer::Batch;
 use crate::rng::Rng;
 
@@ -32,7 +33,8 @@ pub struct Td3 {
     pub noise_clip: f64,
     pub policy_delay: u64,
     /// Threads of the update (`threads`): 2 runs the twin critics side by side and splits the
-    /// actor's products (batch rows, weight gradient beside delta) between the threads.
+    /// actor's products (batch rows, weight gradient beside delta) between the threads; the
+    /// search round borrows the same worker for the subspace basis ([`Td3::join`]).
     pub threads: u32,
 
     pub actor_net: Mlp,
@@ -69,7 +71,6 @@ struct Workspace {
     dx: Vec<f32>,
     da: Vec<f32>,
 }
-
 
 /// Write `[obs | act]` rows into `x`.
 fn concat_rows(x: &mut Vec<f32>, obs: &[f32], act: &[f32], n: usize, od: usize, ad: usize) {
@@ -152,8 +153,13 @@ impl Td3 {
         self.scale_actions(out);
     }
 
-    /// One TD3 training iteration on a sampled batch. Returns true when the actor (and the
-    /// targets) were updated; the actor's gradient is then in `self.actor_grad`.
+    /// This agent's two-way [`Join`] for other work between updates (the search round's
+    /// subspace basis): its worker with `threads = 2` once the first update started it, else
+    /// the calling thread alone.
+    pub(crate) fn join(&self) -> Pair<'_> {
+        Pair(self.worker.get(self.threads))
+    }
+
     /// One critic update alone (the streaming search's `stream_critic_updates`: the actor
     /// stays fixed while candidates are evaluated). Not counted in `total_it`, so the actor's
     /// delayed-update phase is unchanged.
@@ -226,6 +232,8 @@ impl Td3 {
         self.critic_opt.step_join(&mut self.critic, &self.critic_grad, &pair);
     }
 
+    /// One TD3 training iteration on a sampled batch. Returns true when the actor (and the
+    /// targets) were updated; the actor's gradient is then in `self.actor_grad`.
     pub fn train_step(&mut self, b: &Batch, rng: &mut Rng) -> bool {
         self.total_it += 1;
         let mut ws = std::mem::take(&mut self.ws);
@@ -271,131 +279,6 @@ impl Td3 {
         }
         self.ws = ws;
         actor_updated
-    }
-}
-
-/// Run `a` and `b`: one after the other without a worker (`threads = 1`), side by side with
-/// one (`b` on the worker). They touch disjoint data (one critic each) and each does exactly
-/// what it does alone, so the results are the same bits either way.
-fn both(worker: Option<&Worker>, a: impl FnOnce() + Send, b: impl FnOnce() + Send) {
-    match worker {
-        None => {
-            a();
-            b();
-        }
-        Some(w) => w.run(a, b),
-    }
-}
-
-/// The update's [`Join`] for the network code: [`both`] with this agent's worker, if any.
-struct Pair<'w>(Option<&'w Worker>);
-
-impl Join for Pair<'_> {
-    fn join(&self, a: impl FnOnce() + Send, b: impl FnOnce() + Send) {
-        both(self.0, a, b)
-    }
-}
-
-type Job = Box<dyn FnOnce() + Send + 'static>;
-
-/// One long-lived thread that runs a job while the caller runs another (a two-way
-/// `join`). Started once: a scoped thread per product cost ~0.6 ms of system time per TD3
-/// step on the 2-core VMs (stack mapping, page faults), most of what the second critic saves.
-struct Worker {
-    jobs: Option<std::sync::mpsc::Sender<Job>>,
-    done: std::sync::Mutex<std::sync::mpsc::Receiver<std::thread::Result<()>>>,
-    thread: Option<std::thread::JoinHandle<()>>,
-}
-
-impl Worker {
-    fn start() -> Option<Worker> {
-        let (jobs, rx) = std::sync::mpsc::channel::<Job>();
-        let (tx, done) = std::sync::mpsc::channel();
-        let thread = std::thread::Builder::new()
-            .name("tfms3-td3".into())
-            .spawn(move || {
-                for job in rx {
-                    let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(job));
-                    if tx.send(r).is_err() {
-                        break;
-                    }
-                }
-            })
-            .ok()?;
-        Some(Worker { jobs: Some(jobs), done: std::sync::Mutex::new(done), thread: Some(thread) })
-    }
-
-    /// `a` here and `b` on the worker; returns when both are done (a panic in either is
-    /// re-raised here, after both have finished).
-    fn run<'a>(&self, a: impl FnOnce() + Send, b: impl FnOnce() + Send + 'a) {
-        let done = self.done.lock().unwrap_or_else(|p| p.into_inner());
-        let job: Box<dyn FnOnce() + Send + 'a> = Box::new(b);
-        // SAFETY: the job borrows data of lifetime 'a; it is run and dropped on the worker
-        // before `done.recv()` below returns, and this function does not return (or unwind)
-        // before that, so the borrows outlive the job. The lock keeps the jobs of two
-        // callers apart.
-        let job: Job = unsafe { std::mem::transmute::<Box<dyn FnOnce() + Send + 'a>, Job>(job) };
-        let sent = self.jobs.as_ref().map(|j| j.send(job));
-        match sent {
-            Some(Ok(())) => {
-                let ra = std::panic::catch_unwind(std::panic::AssertUnwindSafe(a));
-                let rb = done.recv();
-                if let Err(p) = ra {
-                    std::panic::resume_unwind(p);
-                }
-                match rb {
-                    Ok(Err(p)) => std::panic::resume_unwind(p),
-                    Ok(Ok(())) => {}
-                    Err(_) => panic!("the TD3 worker thread ended"),
-                }
-            }
-            // The worker is gone (it never ends while its Td3 lives): the job came back
-            // unrun inside the error; refuse rather than lose its work.
-            _ => panic!("the TD3 worker thread is not running"),
-        }
-    }
-}
-
-impl Drop for Worker {
-    fn drop(&mut self) {
-        self.jobs = None; // ends the worker's loop
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
-    }
-}
-
-/// Where a `Td3` keeps its worker: started on first use with `threads = 2`, not cloned (a
-/// clone starts its own, so two clones never share one).
-#[derive(Default)]
-struct WorkerSlot(Option<Worker>);
-
-impl WorkerSlot {
-    /// Start the worker if `threads` asks for one and none runs yet.
-    fn start(&mut self, threads: u32) {
-        if threads >= 2 && self.0.is_none() {
-            self.0 = Worker::start();
-        }
-    }
-
-    fn get(&self, threads: u32) -> Option<&Worker> {
-        if threads >= 2 {
-            self.0.as_ref()
-        } else {
-            None
-        }
-    }
-}
-
-impl Clone for WorkerSlot {
-    fn clone(&self) -> Self {
-        WorkerSlot(None)
-    }
-}
-
-impl std::fmt::Debug for WorkerSlot {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(if self.0.is_some() { "WorkerSlot(started)" } else { "WorkerSlot(none)" })
     }
 }
 

@@ -499,3 +499,43 @@ fn search_to_replay_stores_the_search_rollouts() {
     assert_eq!(e.kind, ErrorKind::NonFinite);
     assert_eq!(a.agent.buffer.len(), n);
 }
+
+/// `threads = 2` (the TD3 update and the search round's subspace basis on two threads) runs
+/// the same rounds to the bit: the same logs but for the timings, the same networks. The
+/// actor (3-64-64-2, D = 4546) is above the size from which the basis is split.
+#[test]
+fn two_threads_give_the_same_rounds() {
+    let run = |threads: &str| {
+        let mut c = cfg("tfms3");
+        c.set("hidden_sizes", "64,64").unwrap();
+        c.set("threads", threads).unwrap();
+        let mut a = agent(&c);
+        let log = std::env::temp_dir().join(format!("tfms3_threads_{threads}_{}.jsonl", std::process::id()));
+        let _ = std::fs::remove_file(&log);
+        a.search.log_path = Some(log.clone());
+        let mut on_ep = |_: &EpisodeInfo| true;
+        a.train(&mut bandit(), 1000, &mut on_ep).unwrap();
+        let text = std::fs::read_to_string(&log).unwrap();
+        let _ = std::fs::remove_file(&log);
+        (a, text)
+    };
+    let (one, log1) = run("1");
+    let (two, log2) = run("2");
+    assert_eq!(one.stats().search_rounds, 3);
+    assert_eq!(one.agent.td3.actor, two.agent.td3.actor);
+    assert_eq!(one.agent.td3.critic, two.agent.td3.critic);
+    // Everything but the timings (the singular values come after them).
+    let drop = |l: &str, key: &str, until: char| {
+        let t = l.find(key).unwrap();
+        let end = t + l[t..].find(until).unwrap();
+        format!("{}{}", &l[..t], &l[end + 1..])
+    };
+    let cut = |l: &str| {
+        assert!(l.contains("\"singular_values\":["));
+        drop(&drop(l, "\"time_s\":{", '}'), "\"wall_s\":", ',')
+    };
+    assert_eq!(log1.lines().count(), 3);
+    for (a, b) in log1.lines().zip(log2.lines()) {
+        assert_eq!(cut(a), cut(b));
+    }
+}

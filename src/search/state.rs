@@ -211,8 +211,12 @@ impl SearchState {
             return Err(Error::invalid("accept = validated needs holdout_episodes > 0"));
         }
         let t0 = Instant::now();
-        let basis =
-            Subspace::from_history(self.grad_history.as_ref().unwrap(), cfg.subspace_rank as usize, SubspaceMethod::Gram)?;
+        let basis = Subspace::from_history_join(
+            self.grad_history.as_ref().unwrap(),
+            cfg.subspace_rank as usize,
+            SubspaceMethod::Gram,
+            &agent.td3.join(),
+        )?;
         let mut rng = self.rng.clone();
         let round_seed = rng.next_u64() >> 1;
         let fresh_seed = rng.next_u64() >> 1;

@@ -251,7 +251,7 @@ impl SearchState {
             return Err(bad("more round steps than search steps"));
         }
         let hist = self.grad_history.as_ref().ok_or_else(|| bad("no gradient history"))?;
-        let basis = Subspace::from_history(hist, cfg.subspace_rank as usize, SubspaceMethod::Gram)?;
+        let basis = Subspace::from_history_join(hist, cfg.subspace_rank as usize, SubspaceMethod::Gram, &agent.td3.join())?;
         if basis_crc(&basis) != crc {
             return Err(Error::corrupt(
                 "checkpoint: stream round: the subspace recomputed from the gradient history differs from the one \

@@ -29,7 +29,11 @@
 //!    rounding.
 //!
 //! Steps 1 and 3 run AVX2 + FMA kernels when the CPU has them (detected at run time, x86-64),
-//! else portable Rust; both are tested against each other and against faer.
+//! else portable Rust; both are tested against each other and against faer. With
+//! `threads = 2` (the agent's worker, [`crate::join`]) they run on both threads from
+//! D = 4096 on: step 1 sums the two halves of the rows side by side (the halves are fixed by
+//! D, so one thread sums the same two halves), step 3 cuts the rows at a block boundary.
+//! The basis has the same bits on one thread or two (tested).
 //!
 //! [`SubspaceMethod::ThinSvd`] (a faer thin SVD of the f64 copy of G) is the reference; it is
 //! 3-4x slower (see bench/RESULTS.md) and used in tests to check the Gram route.
@@ -50,11 +54,12 @@
 //! positive (ties: the latest such entry), which makes the basis deterministic.
 
 use crate::error::{Error, Result};
+use crate::join::{Join, Seq};
 use crate::search::gradient_history::GradientHistory;
+use faer::diag::Diag;
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::evd::{self_adjoint_evd, self_adjoint_evd_scratch, ComputeEigenvectors};
 use faer::linalg::svd::{svd, svd_scratch, ComputeSvdVectors};
-use faer::diag::Diag;
 use faer::{Mat, MatRef, Par};
 use std::time::Instant;
 
@@ -88,10 +93,21 @@ impl Subspace {
     /// The basis of the snapshots in `history` (chronological order; column order does not
     /// change the result except through the sign tie-break).
     pub fn from_history(history: &GradientHistory, rank: usize, method: SubspaceMethod) -> Result<Self> {
+        Self::from_history_join(history, rank, method, &Seq)
+    }
+
+    /// [`Subspace::from_history`] with the Gram route's two large passes split between the
+    /// two sides of `join` (the agent's worker with `threads = 2`); the same bits.
+    pub(crate) fn from_history_join(
+        history: &GradientHistory,
+        rank: usize,
+        method: SubspaceMethod,
+        join: &impl Join,
+    ) -> Result<Self> {
         if history.is_empty() {
             return Err(Error::state("subspace: no actor-gradient snapshots yet"));
         }
-        Self::from_columns(&history.columns(), rank, method)
+        Self::from_columns_join(&history.columns(), rank, method, join)
     }
 
     /// The basis of a column-major D x Q matrix `g`.
@@ -105,6 +121,10 @@ impl Subspace {
 
     /// The basis of the matrix whose columns are `cols` (all of the same length D).
     pub fn from_columns(cols: &[&[f32]], rank: usize, method: SubspaceMethod) -> Result<Self> {
+        Self::from_columns_join(cols, rank, method, &Seq)
+    }
+
+    fn from_columns_join(cols: &[&[f32]], rank: usize, method: SubspaceMethod, join: &impl Join) -> Result<Self> {
         let t0 = Instant::now();
         if cols.is_empty() {
             return Err(Error::state("subspace: no gradient snapshots"));
@@ -120,7 +140,7 @@ impl Subspace {
             return Err(Error::dim(format!("subspace: snapshot {j} has {} values, expected {dim}", cols[j].len())));
         }
         let (basis, svals, all) = match method {
-            SubspaceMethod::Gram => gram_route(cols, dim, rank)?,
+            SubspaceMethod::Gram => gram_route_with(cols, dim, rank, Kernel::detect(), join)?,
             SubspaceMethod::ThinSvd => svd_route(cols, dim, rank)?,
         };
         Ok(Subspace {
@@ -206,12 +226,9 @@ impl Subspace {
         if v.len() != self.dim {
             return Err(Error::dim(format!("subspace project: vector has {} values, dim is {}", v.len(), self.dim)));
         }
-        Ok((0..self.rank())
-            .map(|j| self.column(j).iter().zip(v).map(|(&a, &x)| a as f64 * x as f64).sum())
-            .collect())
+        Ok((0..self.rank()).map(|j| self.column(j).iter().zip(v).map(|(&a, &x)| a as f64 * x as f64).sum()).collect())
     }
 }
-
 
 /// Number of directions kept by the rank rule, from descending singular values.
 fn effective_rank(s: &[f64], rank: usize) -> Result<usize> {
@@ -241,18 +258,18 @@ fn sign_of(v: MatRef<'_, f64>, j: usize) -> f64 {
 
 type Parts = (Vec<f32>, Vec<f64>, Vec<f64>);
 
-fn gram_route(cols: &[&[f32]], dim: usize, rank: usize) -> Result<Parts> {
-    gram_route_with(cols, dim, rank, Kernel::detect())
-}
+/// Below this many rows the two passes stay on one thread (a hand-off is not worth it).
+const MIN_SPLIT_DIM: usize = 4096;
 
-fn gram_route_with(cols: &[&[f32]], dim: usize, rank: usize, kernel: Kernel) -> Result<Parts> {
+fn gram_route_with(cols: &[&[f32]], dim: usize, rank: usize, kernel: Kernel, join: &impl Join) -> Result<Parts> {
+    let join_big = join.parallel() && dim >= MIN_SPLIT_DIM;
     // 1. M = G^T G in f64.
-    let m = gram_matrix(cols, dim, kernel);
+    let m = gram_matrix(cols, dim, kernel, join_big.then_some(join));
     // 2. Eigendecomposition, rank rule, W = V_r diag(sign / s).
     let (all, w, r_eff) = eigen_weights(&m, dim, rank)?;
     // 3. A = G W, rounded to f32 into the basis, and the Gram C of the rounded A.
     let mut basis = vec![0.0f32; dim * r_eff];
-    let c = project(cols, dim, &w, r_eff, kernel, &mut basis);
+    let c = project(cols, dim, &w, r_eff, kernel, &mut basis, join_big.then_some(join));
     // 4. Re-orthonormalization: basis <- basis R^-1 with C = R^T R, dropping the columns that
     //    were numerically dependent.
     let (kept, t) = cholesky_inverse(&c, r_eff);
@@ -283,15 +300,8 @@ fn eigen_weights(m: &Mat<f64>, dim: usize, rank: usize) -> Result<(Vec<f64>, Vec
     let mut evecs = Mat::<f64>::zeros(q, q);
     let scratch = self_adjoint_evd_scratch::<f64>(q, ComputeEigenvectors::Yes, Par::Seq, Default::default());
     let mut mem = MemBuffer::new(scratch);
-    self_adjoint_evd(
-        m.as_ref(),
-        evals.as_mut(),
-        Some(evecs.as_mut()),
-        Par::Seq,
-        MemStack::new(&mut mem),
-        Default::default(),
-    )
-    .map_err(|e| Error::state(format!("subspace: eigendecomposition failed: {e:?}")))?;
+    self_adjoint_evd(m.as_ref(), evals.as_mut(), Some(evecs.as_mut()), Par::Seq, MemStack::new(&mut mem), Default::default())
+        .map_err(|e| Error::state(format!("subspace: eigendecomposition failed: {e:?}")))?;
     let order: Vec<usize> = (0..q).rev().collect(); // descending
     let n_sv = q.min(dim);
     let all: Vec<f64> = order.iter().take(n_sv).map(|&i| evals[i].max(0.0).sqrt()).collect();
@@ -338,32 +348,61 @@ const GRAM_ROWS: usize = 32;
 /// to f64 into a small row-major block (Q padded with zero columns to a multiple of 8), and
 /// the lower triangle of M accumulates block by block. Each product of two f32 is exact in
 /// f64, so the only rounding is that of the f64 sums (as in a plain f64 GEMM).
-fn gram_matrix(cols: &[&[f32]], dim: usize, kernel: Kernel) -> Mat<f64> {
+///
+/// From [`MIN_SPLIT_DIM`] rows on, the rows of G are summed in two halves (cut at a multiple
+/// of GRAM_ROWS that depends on D only) and the two partial Grams added: with `join` the
+/// halves run side by side, without it one after the other, and M has the same bits either
+/// way. (Halves of the rows rather than of M: each side then reads and converts only its half
+/// of G, and those streams, not the FMAs, are half the Gram's time.)
+fn gram_matrix(cols: &[&[f32]], dim: usize, kernel: Kernel, join: Option<&impl Join>) -> Mat<f64> {
     let q = cols.len();
     let qp = q.div_ceil(8) * 8;
+    let mid = if dim >= MIN_SPLIT_DIM { dim / 2 / GRAM_ROWS * GRAM_ROWS } else { dim };
     // acc[b * qp + a] = M[a][b] for a >= b (column-major, lower triangle used).
+    let (mut acc, mut bottom) = (Vec::new(), Vec::new());
+    let top_half = || acc = gram_rows(cols, 0, mid, kernel);
+    let bottom_half = || {
+        if mid < dim {
+            bottom = gram_rows(cols, mid, dim, kernel);
+        }
+    };
+    match join {
+        Some(join) => join.join(top_half, bottom_half),
+        None => Seq.join(top_half, bottom_half),
+    }
+    for (x, y) in acc.iter_mut().zip(&bottom) {
+        *x += y;
+    }
+    Mat::from_fn(q, q, |i, j| if i >= j { acc[j * qp + i] } else { acc[i * qp + j] })
+}
+
+/// The lower triangle of the Gram of rows [lo, hi) of G, in [`gram_matrix`]'s layout.
+fn gram_rows(cols: &[&[f32]], lo: usize, hi: usize, kernel: Kernel) -> Vec<f64> {
+    let q = cols.len();
+    let qp = q.div_ceil(8) * 8;
     let mut acc = vec![0.0f64; qp * qp];
     let mut pack = vec![0.0f64; GRAM_ROWS * qp];
-    for r0 in (0..dim).step_by(GRAM_ROWS) {
-        let rows = GRAM_ROWS.min(dim - r0);
+    for r0 in (lo..hi).step_by(GRAM_ROWS) {
+        let rows = GRAM_ROWS.min(hi - r0);
         match kernel {
             Kernel::Portable => {
                 pack_rows(cols, r0, rows, qp, &mut pack);
                 gram_block_portable(&pack[..rows * qp], qp, &mut acc);
             }
             // SAFETY: `Kernel::Avx2` is only selected when AVX2 and FMA were detected; all
-            // columns have `dim` values (checked by the caller).
+            // columns have `dim >= hi` values (checked by the caller).
             #[cfg(target_arch = "x86_64")]
             Kernel::Avx2 => unsafe {
+                let dim = cols[0].len();
                 pack_rows_avx2(cols, dim, r0, rows, qp, &mut pack);
-                // Prefetch the rows of a later block while this one is multiplied.
+                // Prefetch the rows of a later block (of this half) while this one is multiplied.
                 let ahead = r0 + PREFETCH_ROWS;
-                let pf = if ahead + GRAM_ROWS <= dim { cols } else { &[] };
+                let pf = if ahead + GRAM_ROWS <= hi { cols } else { &[] };
                 gram_block_avx2(&pack[..rows * qp], qp, &mut acc, pf, ahead);
             },
         }
     }
-    Mat::from_fn(q, q, |i, j| if i >= j { acc[j * qp + i] } else { acc[i * qp + j] })
+    acc
 }
 
 /// Rows [r0, r0 + rows) of the columns as a row-major f64 block with row stride `qp`
@@ -525,38 +564,40 @@ const PREFETCH_ROWS: usize = 128;
 /// Step 3: A = G W for W row-major Q x r, rounded to f32 into `basis` (column-major D x r).
 /// Returns the Gram C = Â^T Â (r x r, row-major, f64) of the rounded Â, accumulated block by
 /// block in the same pass.
-fn project(cols: &[&[f32]], dim: usize, w: &[f64], r: usize, kernel: Kernel, basis: &mut [f32]) -> Vec<f64> {
-    debug_assert!(basis.len() == dim * r && w.len() == cols.len() * r);
-    let mut blk = vec![0.0f64; PROJ_ROWS * r];
+///
+/// With `join`, the rows are cut at a multiple of [`PROJ_ROWS`] (so every block is the one
+/// of a single thread): the first side computes the top rows and their share of C, the
+/// second the bottom rows only; then the bottom's share of C is added block by block, in the
+/// order of one thread, from the rounded basis (the values the block held). The same bits.
+fn project(
+    cols: &[&[f32]],
+    dim: usize,
+    w: &[f64],
+    r: usize,
+    kernel: Kernel,
+    basis: &mut [f32],
+    join: Option<&impl Join>,
+) -> Vec<f64> {
+    debug_assert!(basis.len() == dim * r && w.len() == cols.len() * r && r >= 1);
     let mut c4 = vec![[0.0f64; 4]; r * r];
-    #[cfg(target_arch = "x86_64")]
-    let mut gblk = if kernel == Kernel::Avx2 { vec![0.0f64; cols.len() * PROJ_ROWS] } else { Vec::new() };
-    for r0 in (0..dim).step_by(PROJ_ROWS) {
-        let rows = PROJ_ROWS.min(dim - r0);
-        let done = match kernel {
-            Kernel::Portable => 0,
-            // SAFETY: `Kernel::Avx2` is only selected when AVX2 and FMA were detected; all
-            // columns have `dim >= r0 + rows` values.
-            #[cfg(target_arch = "x86_64")]
-            Kernel::Avx2 => unsafe { project_block_avx2(cols, dim, r0, rows, w, r, &mut blk, &mut gblk) },
-        };
-        project_rows_portable(cols, r0, done, rows, w, r, &mut blk);
-        // Round to f32 (the basis), keep the rounded values, zero the rows up to a multiple of 4.
-        let rows4 = rows.div_ceil(4) * 4;
-        for j in 0..r {
-            let bj = &mut blk[j * PROJ_ROWS..j * PROJ_ROWS + rows4];
-            for (o, x) in basis[j * dim + r0..j * dim + r0 + rows].iter_mut().zip(bj.iter_mut()) {
-                *o = *x as f32;
-                *x = *o as f64;
-            }
-            bj[rows..].fill(0.0);
+    // The top side also accumulates C (~12% more work per row) and adds the bottom's share
+    // after the join: it takes ~47% of the rows.
+    let mid = match join {
+        Some(_) => (dim * 47 / 100) / PROJ_ROWS * PROJ_ROWS,
+        None => dim,
+    };
+    let (mut top, mut bottom): (Vec<&mut [f32]>, Vec<&mut [f32]>) =
+        basis.chunks_exact_mut(dim).map(|col| col.split_at_mut(mid)).unzip();
+    match join {
+        Some(join) if mid > 0 => {
+            join.join(
+                || project_rows(cols, dim, 0, w, kernel, &mut top, Some(&mut c4)),
+                || project_rows(cols, dim, mid, w, kernel, &mut bottom, None),
+            );
+            let bottom: Vec<&[f32]> = bottom.iter().map(|c| &**c).collect();
+            small_gram_of(&bottom, kernel, &mut c4);
         }
-        match kernel {
-            Kernel::Portable => small_gram_imp(&blk, rows4, r, &mut c4),
-            // SAFETY: as above.
-            #[cfg(target_arch = "x86_64")]
-            Kernel::Avx2 => unsafe { small_gram_avx2(&blk, rows4, r, &mut c4) },
-        }
+        _ => project_rows(cols, dim, 0, w, kernel, &mut top, Some(&mut c4)),
     }
     let mut c = vec![0.0f64; r * r];
     for j in 0..r {
@@ -567,6 +608,79 @@ fn project(cols: &[&[f32]], dim: usize, w: &[f64], r: usize, kernel: Kernel, bas
         }
     }
     c
+}
+
+/// Rows [lo, lo + out[0].len()) of A = G W (lo a multiple of [`PROJ_ROWS`]) rounded to f32
+/// into `out` (one slice per basis column); with `c4`, the Gram of the rounded rows
+/// accumulates into it block by block.
+fn project_rows(
+    cols: &[&[f32]],
+    dim: usize,
+    lo: usize,
+    w: &[f64],
+    kernel: Kernel,
+    out: &mut [&mut [f32]],
+    mut c4: Option<&mut [[f64; 4]]>,
+) {
+    let r = out.len();
+    let len = out[0].len();
+    let mut blk = vec![0.0f64; PROJ_ROWS * r];
+    #[cfg(target_arch = "x86_64")]
+    let mut gblk = if kernel == Kernel::Avx2 { vec![0.0f64; cols.len() * PROJ_ROWS] } else { Vec::new() };
+    for off in (0..len).step_by(PROJ_ROWS) {
+        let (r0, rows) = (lo + off, PROJ_ROWS.min(len - off));
+        let done = match kernel {
+            Kernel::Portable => 0,
+            // SAFETY: `Kernel::Avx2` is only selected when AVX2 and FMA were detected; all
+            // columns have `dim >= r0 + rows` values.
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx2 => unsafe { project_block_avx2(cols, dim, r0, rows, w, r, &mut blk, &mut gblk) },
+        };
+        project_rows_portable(cols, r0, done, rows, w, r, &mut blk);
+        // Round to f32 (the basis), keep the rounded values, zero the rows up to a multiple of 4.
+        let rows4 = rows.div_ceil(4) * 4;
+        for (j, col) in out.iter_mut().enumerate() {
+            let bj = &mut blk[j * PROJ_ROWS..j * PROJ_ROWS + rows4];
+            for (o, x) in col[off..off + rows].iter_mut().zip(bj.iter_mut()) {
+                *o = *x as f32;
+                *x = *o as f64;
+            }
+            bj[rows..].fill(0.0);
+        }
+        if let Some(c4) = c4.as_deref_mut() {
+            small_gram(&blk, rows4, r, kernel, c4);
+        }
+    }
+}
+
+/// The Gram of rows already rounded into `cols` (one slice per basis column, starting at a
+/// multiple of [`PROJ_ROWS`]) added into `c4`, block by block as [`project_rows`] would.
+fn small_gram_of(cols: &[&[f32]], kernel: Kernel, c4: &mut [[f64; 4]]) {
+    let r = cols.len();
+    let len = cols[0].len();
+    let mut blk = vec![0.0f64; PROJ_ROWS * r];
+    for off in (0..len).step_by(PROJ_ROWS) {
+        let rows = PROJ_ROWS.min(len - off);
+        let rows4 = rows.div_ceil(4) * 4;
+        for (j, col) in cols.iter().enumerate() {
+            let bj = &mut blk[j * PROJ_ROWS..j * PROJ_ROWS + rows4];
+            for (x, &v) in bj.iter_mut().zip(&col[off..off + rows]) {
+                *x = v as f64;
+            }
+            bj[rows..].fill(0.0);
+        }
+        small_gram(&blk, rows4, r, kernel, c4);
+    }
+}
+
+fn small_gram(blk: &[f64], rows4: usize, r: usize, kernel: Kernel, c4: &mut [[f64; 4]]) {
+    match kernel {
+        Kernel::Portable => small_gram_imp(blk, rows4, r, c4),
+        // SAFETY: `Kernel::Avx2` is only selected when AVX2 and FMA were detected; `blk`
+        // holds r columns of PROJ_ROWS and `c4` r x r sums.
+        #[cfg(target_arch = "x86_64")]
+        Kernel::Avx2 => unsafe { small_gram_avx2(blk, rows4, r, c4) },
+    }
 }
 
 /// Rows [i0, i1) of the block at row r0 of A = G W (blk: column-major, stride PROJ_ROWS),
@@ -892,6 +1006,7 @@ fn svd_route(cols: &[&[f32]], dim: usize, rank: usize) -> Result<Parts> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::join::{Pair, Reversed, Worker};
     use crate::rng::Rng;
 
     /// Modified Gram-Schmidt on the r column-major columns of `a` (D each), in place. Returns
@@ -1226,8 +1341,8 @@ mod tests {
             let g = random_columns(d, q, &mut rng);
             let cols: Vec<&[f32]> = g.chunks_exact(d).collect();
             let reference = gram_matrix_faer(&cols, d);
-            let portable = gram_matrix(&cols, d, Kernel::Portable);
-            let detected = gram_matrix(&cols, d, Kernel::detect());
+            let portable = gram_matrix(&cols, d, Kernel::Portable, None::<&Seq>);
+            let detected = gram_matrix(&cols, d, Kernel::detect(), None::<&Seq>);
             let e1 = gram_rel_diff(&portable, &reference);
             let e2 = gram_rel_diff(&detected, &reference);
             let e3 = gram_rel_diff(&detected, &portable);
@@ -1244,7 +1359,7 @@ mod tests {
                 let reference = project_faer(&cols, d, &w, r);
                 for kernel in [Kernel::Portable, Kernel::detect()] {
                     let mut basis = vec![0.0f32; d * r];
-                    let c = project(&cols, d, &w, r, kernel, &mut basis);
+                    let c = project(&cols, d, &w, r, kernel, &mut basis, None::<&Seq>);
                     for j in 0..r {
                         let wn = (0..q).map(|k| w[k * r + j].powi(2)).sum::<f64>().sqrt();
                         for i in 0..d {
@@ -1301,7 +1416,7 @@ mod tests {
             let cols: Vec<&[f32]> = g.chunks_exact(d).collect();
             let (b_ref, s_ref, all_ref) = gram_route_reference(&cols, d, 15).unwrap();
             for kernel in [Kernel::Portable, Kernel::detect()] {
-                let (b, s, all) = gram_route_with(&cols, d, 15, kernel).unwrap();
+                let (b, s, all) = gram_route_with(&cols, d, 15, kernel, &Seq).unwrap();
                 assert_eq!(s.len(), s_ref.len(), "{kernel:?} d {d} q {q}");
                 // Eigenvalues of M agree to the Gram's rounding (~1e-13 s_1^2; the smallest
                 // singular values are at the noise floor sqrt(eps) s_1 and differ as much).
@@ -1313,6 +1428,41 @@ mod tests {
                 let sub =
                     Subspace { dim: d, requested_rank: 15, basis: b, singular_values: s, all_singular_values: all, seconds: 0.0 };
                 assert!(max_orthonormality_error(&sub) < 1e-6, "{kernel:?} d {d} q {q}: {}", max_orthonormality_error(&sub));
+            }
+        }
+    }
+
+    /// `threads = 2` splits the Gram (halves of the rows of G) and the projection (rows) between
+    /// the two sides of the join: M, the basis, the Gram of the rounded basis and the whole
+    /// route give the same bits as on one thread, with the halves run in reverse order on
+    /// one thread and on the agent's real worker, for both kernels. Sizes: above the split
+    /// threshold, a partial last block, Q below 8, not a multiple of 8, above 64.
+    #[test]
+    fn split_passes_are_bit_identical() {
+        let worker = Worker::start().unwrap();
+        let pair = Pair(Some(&worker));
+        let mut rng = Rng::new(8);
+        for &(d, q) in &[(MIN_SPLIT_DIM + 37, 64), (9000, 61), (5003, 7), (4200, 130)] {
+            let g = random_columns(d, q, &mut rng);
+            let cols: Vec<&[f32]> = g.chunks_exact(d).collect();
+            let bits = |m: &Mat<f64>| (0..q * q).map(|e| m[(e / q, e % q)].to_bits()).collect::<Vec<u64>>();
+            for kernel in [Kernel::Portable, Kernel::detect()] {
+                let m1 = bits(&gram_matrix(&cols, d, kernel, None::<&Seq>));
+                assert_eq!(m1, bits(&gram_matrix(&cols, d, kernel, Some(&Reversed))), "{kernel:?} d {d} q {q}: M reversed");
+                assert_eq!(m1, bits(&gram_matrix(&cols, d, kernel, Some(&pair))), "{kernel:?} d {d} q {q}: M worker");
+                let r = 15.min(q);
+                let w: Vec<f64> = (0..q * r).map(|_| rng.normal()).collect();
+                // The basis and the Gram of the rounded basis, as bits, from one projection.
+                let run = |proj: &dyn Fn(&mut [f32]) -> Vec<f64>| {
+                    let mut basis = vec![0.0f32; d * r];
+                    let c = proj(&mut basis);
+                    (basis.iter().map(|x| x.to_bits()).collect::<Vec<u32>>(), c.iter().map(|x| x.to_bits()).collect::<Vec<u64>>())
+                };
+                let want = run(&|b| project(&cols, d, &w, r, kernel, b, None::<&Seq>));
+                assert!(want == run(&|b| project(&cols, d, &w, r, kernel, b, Some(&Reversed))), "{kernel:?} d {d} q {q}: reversed");
+                assert!(want == run(&|b| project(&cols, d, &w, r, kernel, b, Some(&pair))), "{kernel:?} d {d} q {q}: worker");
+                let whole = gram_route_with(&cols, d, 15, kernel, &Seq).unwrap();
+                assert_eq!(whole, gram_route_with(&cols, d, 15, kernel, &pair).unwrap(), "{kernel:?} d {d} q {q}: route");
             }
         }
     }
@@ -1358,6 +1508,19 @@ mod tests {
         ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
     }
 
+    /// Minimum wall-clock ms of `f` over `reps` runs, and its last result.
+    fn min_wall_ms<T>(reps: usize, mut f: impl FnMut() -> T) -> (f64, T) {
+        let mut best = f64::INFINITY;
+        let mut out = None;
+        for _ in 0..reps {
+            let t = Instant::now();
+            let x = std::hint::black_box(f());
+            best = best.min(t.elapsed().as_secs_f64() * 1e3);
+            out = Some(x);
+        }
+        (best, out.unwrap())
+    }
+
     /// Minimum thread-CPU ms of `f` over `reps` runs, and its last result.
     fn min_ms<T>(reps: usize, mut f: impl FnMut() -> T) -> (f64, T) {
         let mut best = f64::INFINITY;
@@ -1385,7 +1548,7 @@ mod tests {
             let cols: Vec<&[f32]> = g.chunks_exact(d).collect();
             let k = Kernel::detect();
             let (t_gram_old, m_old) = min_ms(reps, || gram_matrix_faer(&cols, d));
-            let (t_gram, m) = min_ms(reps, || gram_matrix(&cols, d, k));
+            let (t_gram, m) = min_ms(reps, || gram_matrix(&cols, d, k, None::<&Seq>));
             #[cfg(target_arch = "x86_64")]
             if k == Kernel::Avx2 {
                 let qp = 64;
@@ -1434,7 +1597,7 @@ mod tests {
             let (t_proj_old, a_old) = min_ms(reps, || project_faer(&cols, d, &w, r_eff));
             let (t_proj, (basis, c)) = min_ms(reps, || {
                 let mut basis = vec![0.0f32; d * r_eff];
-                let c = project(&cols, d, &w, r_eff, k, &mut basis);
+                let c = project(&cols, d, &w, r_eff, k, &mut basis, None::<&Seq>);
                 (basis, c)
             });
             let (t_clone_old, _) = min_ms(reps, || a_old.clone());
@@ -1453,6 +1616,24 @@ mod tests {
                 apply_inverse(&mut b, d, &kept, &t, k);
                 b
             });
+            // `threads = 2`: the agent's worker takes half of the Gram and of the projection;
+            // wall time (two threads), the same run's one-thread wall time beside it.
+            let worker = Worker::start().unwrap();
+            let (w1, b1) = min_wall_ms(reps, || Subspace::from_columns(&cols, r, SubspaceMethod::Gram).unwrap());
+            let (w2, b2) =
+                min_wall_ms(reps, || Subspace::from_columns_join(&cols, r, SubspaceMethod::Gram, &Pair(Some(&worker))).unwrap());
+            assert_eq!(b1.basis, b2.basis);
+            let pair = Pair(Some(&worker));
+            let (g1, _) = min_wall_ms(reps, || gram_matrix(&cols, d, k, None::<&Seq>));
+            let (g2, _) = min_wall_ms(reps, || gram_matrix(&cols, d, k, Some(&pair)));
+            let mut bw = vec![0.0f32; d * r_eff];
+            let (p1, _) = min_wall_ms(reps, || project(&cols, d, &w, r_eff, k, &mut bw, None::<&Seq>));
+            let (p2, _) = min_wall_ms(reps, || project(&cols, d, &w, r_eff, k, &mut bw, Some(&pair)));
+            println!(
+                "D {d}: wall, 1 thread / 2 threads: whole basis {w1:.1} / {w2:.1} ms ({:.2}x), gram {g1:.1} / {g2:.1} ms, \
+                 projection {p1:.1} / {p2:.1} ms",
+                w1 / w2
+            );
             let (t_total_old, _) = min_ms(reps, || gram_route_reference(&cols, d, r).unwrap());
             let (t_total, _) = min_ms(reps, || Subspace::from_columns(&cols, r, SubspaceMethod::Gram).unwrap());
             println!(
