@@ -442,6 +442,8 @@ mod avx2 {
     const MR2: usize = 6;
     /// Columns per micro-tile: half a panel.
     const NR2: usize = 16;
+    /// Columns per L2 chunk (a multiple of NR2).
+    const NC2: usize = 256;
 
     /// AVX2/FMA GEMM over all `m` rows, A read in place (at these sizes, k = 48 or 96,
     /// a packed copy of A costs a third of the products), with the blocking and summation
@@ -457,24 +459,30 @@ mod avx2 {
             let kc = KC.min(k - k0);
             let add = k0 > 0 || ep == Epilogue::Add;
             let gelu = k0 + kc == k && ep == Epilogue::Gelu;
-            let mut i = 0;
-            while i < m {
-                let rows = MR2.min(m - i);
-                let ap = a.as_ptr().add(i * lda + k0);
-                for j0 in (0..n).step_by(NR2) {
-                    let panel = b.data.as_ptr().add(((j0 / NR) * k + k0) * NR + j0 % NR);
-                    let cp = c.as_mut_ptr().add(i * ldc + j0);
-                    let nc = NR2.min(n - j0);
-                    match rows {
-                        6 => tile::<6>(kc, ap, lda, panel, cp, ldc, nc, add, gelu),
-                        5 => tile::<5>(kc, ap, lda, panel, cp, ldc, nc, add, gelu),
-                        4 => tile::<4>(kc, ap, lda, panel, cp, ldc, nc, add, gelu),
-                        3 => tile::<3>(kc, ap, lda, panel, cp, ldc, nc, add, gelu),
-                        2 => tile::<2>(kc, ap, lda, panel, cp, ldc, nc, add, gelu),
-                        _ => tile::<1>(kc, ap, lda, panel, cp, ldc, nc, add, gelu),
+            // Columns in chunks of NC2 so that the chunk of the panel block (kc x NC2, 256 KiB
+            // at most) stays in L2 while every strip of rows passes over it: a whole block of
+            // the MLP's 192 x 768 weight (576 KiB) does not fit. The same tiles, so the same sums.
+            for jc in (0..n).step_by(NC2) {
+                let jend = n.min(jc + NC2);
+                let mut i = 0;
+                while i < m {
+                    let rows = MR2.min(m - i);
+                    let ap = a.as_ptr().add(i * lda + k0);
+                    for j0 in (jc..jend).step_by(NR2) {
+                        let panel = b.data.as_ptr().add(((j0 / NR) * k + k0) * NR + j0 % NR);
+                        let cp = c.as_mut_ptr().add(i * ldc + j0);
+                        let nc = NR2.min(n - j0);
+                        match rows {
+                            6 => tile::<6>(kc, ap, lda, panel, cp, ldc, nc, add, gelu),
+                            5 => tile::<5>(kc, ap, lda, panel, cp, ldc, nc, add, gelu),
+                            4 => tile::<4>(kc, ap, lda, panel, cp, ldc, nc, add, gelu),
+                            3 => tile::<3>(kc, ap, lda, panel, cp, ldc, nc, add, gelu),
+                            2 => tile::<2>(kc, ap, lda, panel, cp, ldc, nc, add, gelu),
+                            _ => tile::<1>(kc, ap, lda, panel, cp, ldc, nc, add, gelu),
+                        }
                     }
+                    i += rows;
                 }
-                i += rows;
             }
             k0 += kc;
         }
