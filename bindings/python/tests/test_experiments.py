@@ -343,3 +343,33 @@ def test_common_interactions_come_from_finished_seeds(tmp_path):
     assert x == 200000.0 and (tmp_path / name).exists()
     _, x_running_only = _curves("HalfCheetah-v5", {"oneshot": groups["oneshot"]}, tmp_path)
     assert x_running_only == 90000.0
+
+
+def test_overrides_are_compared_with_their_base():
+    # A "beyond the paper" grid: every group is tfms3, so the paper's ordering has no pair;
+    # each override is tested against its base on final return and held-out gain.
+    import numpy as np
+    from tfms3.experiments.report import _overrides
+
+    def trial(override, final, gains):
+        return {"done": True, "trial": {"override": override, "variant": "tfms3"},
+                "eval": {"env_step": np.array([0.0, 300000.0]), "total_env_steps": np.array([0.0, 900000.0]),
+                         "eval_mean": np.array([0.0, final])},
+                "rounds": [{"holdout_best": g, "holdout_base": 0.0} for g in gains]}
+
+    groups = {"tfms3 / tabpfn": [trial("base", f, [-10.0, 5.0]) for f in (5000.0, 5100.0, 4900.0)],
+              "tfms3 / tabpfn / ep2": [trial("ep2", f, [100.0, 120.0 + f / 1000]) for f in (5050.0, 5150.0, 4950.0)],
+              "tfms3 / tabpfn / wide": [trial("wide", 5000.0, [])],
+              "tfms3 / gp / ep2": [trial("ep2", 1.0, [1.0]) for _ in range(2)]}   # no gp base: no row
+    lines, verdicts = _overrides(groups, 900000.0)
+    rows = [[c.strip() for c in line.split("|")[1:-1]] for line in lines[2:]]
+    ep2 = [r for r in rows if r[0] == "ep2"]
+    assert [r[2] for r in ep2] == ["final return, equal training steps", "final return, equal total interactions = 900k",
+                                   "held-out gain per round"]
+    assert all(r[1] == "tfms3 / tabpfn" for r in ep2)
+    assert ep2[0][5] == "50.0" and ep2[0][-1] == "not significant"
+    assert ep2[2][3] == "112.5" and ep2[2][4] == "-2.5" and ep2[2][-1] == "higher (p < 0.05)"
+    assert [r[-1] for r in rows if r[0] == "wide"] == ["fewer than 2 finished seeds"]
+    assert not any("gp" in r[1] for r in rows)
+    assert any("held-out gain per round: higher" in v for v in verdicts)
+    assert _overrides({"tfms3 / tabpfn": groups["tfms3 / tabpfn"]}, 1.0) == ([], [])
