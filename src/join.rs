@@ -27,8 +27,8 @@ impl Join for Seq {
 }
 
 /// Run `a` and `b`: one after the other without a worker (`threads = 1`), side by side with
-/// one (`b` on the worker). They touch disjoint data (one critic each) and each does exactly
-/// what it does alone, so the results are the same bits either way.
+/// one (`b` on the worker). They touch disjoint data (one critic each, two halves of the
+/// rows) and each does exactly what it does alone, so the results are the same bits either way.
 pub(crate) fn both(worker: Option<&Worker>, a: impl FnOnce() + Send, b: impl FnOnce() + Send) {
     match worker {
         None => {
@@ -39,7 +39,8 @@ pub(crate) fn both(worker: Option<&Worker>, a: impl FnOnce() + Send, b: impl FnO
     }
 }
 
-/// The update's [`Join`] for the network code: [`both`] with this agent's worker, if any.
+/// An agent's [`Join`] (the update's network code, the round's subspace basis): [`both`]
+/// with its worker, if any.
 pub(crate) struct Pair<'w>(pub(crate) Option<&'w Worker>);
 
 impl Join for Pair<'_> {
