@@ -219,6 +219,17 @@ def _table1(groups) -> List[str]:
     return lines
 
 
+def _compare(xa: np.ndarray, xb: np.ndarray, up: str, down: str) -> Tuple[str, str]:
+    """The table cells ``mean A | mean B | A − B | bootstrap CI | Welch t | p`` of two samples and
+    the verdict: ``up`` / ``down`` when the difference is significant (p < 0.05) either way."""
+    t, _df, p = S.welch(xa, xb)
+    lo, hi = S.bootstrap_diff(xa, xb)
+    d = xa.mean() - xb.mean()
+    v = (up if d > 0 else down) if math.isfinite(p) and p < 0.05 else "not significant"
+    return (f"{_fmt(xa.mean())} | {_fmt(xb.mean())} | {_fmt(d)} | [{_fmt(lo)}, {_fmt(hi)}] | "
+            f"{_fmt(t, 2)} | {_fmt(p, 3)}"), v
+
+
 def _ordering(groups, x_total: float) -> Tuple[List[str], List[str]]:
     """Pairwise tests along the paper's ordering; returns (table lines, verdict lines)."""
     by_kind: Dict[str, List[str]] = {k: [] for k in PAPER_ORDER}
@@ -243,15 +254,8 @@ def _ordering(groups, x_total: float) -> Tuple[List[str], List[str]]:
         for axis, f in (("training steps", lambda r: r["eval"]["eval_mean"][-1]),
                         (f"total interactions = {_steps(x_total)}", lambda r: _final_at_total(r, x_total))):
             xa, xb = np.array([f(r) for r in ra]), np.array([f(r) for r in rb])
-            t, _df, p = S.welch(xa, xb)
-            lo, hi = S.bootstrap_diff(xa, xb)
-            d = xa.mean() - xb.mean()
-            if math.isfinite(p) and p < 0.05:
-                v = "holds (p < 0.05)" if d > 0 else "**reversed** (p < 0.05)"
-            else:
-                v = "not significant"
-            lines.append(f"| {a} ≥ {b} | {axis} | {_fmt(xa.mean())} | {_fmt(xb.mean())} | {_fmt(d)} | "
-                         f"[{_fmt(lo)}, {_fmt(hi)}] | {_fmt(t, 2)} | {_fmt(p, 3)} | {v} |")
+            cells, v = _compare(xa, xb, "holds (p < 0.05)", "**reversed** (p < 0.05)")
+            lines.append(f"| {a} ≥ {b} | {axis} | {cells} | {v} |")
             verdicts.append(f"{a} ≥ {b} at equal {axis.split(' =')[0]}: {v}")
     return lines, verdicts
 
@@ -303,15 +307,8 @@ def _overrides(groups, x_total: float) -> Tuple[List[str], List[str]]:
             if len(xa) < 2 or len(xb) < 2:
                 lines.append(f"| {ov} | {b} | {what} | | | | | | | not measured in 2 seeds on both sides |")
                 continue
-            t, _df, p = S.welch(xa, xb)
-            lo, hi = S.bootstrap_diff(xa, xb)
-            d = xa.mean() - xb.mean()
-            if math.isfinite(p) and p < 0.05:
-                v = "higher (p < 0.05)" if d > 0 else "lower (p < 0.05)"
-            else:
-                v = "not significant"
-            lines.append(f"| {ov} | {b} | {what} | {_fmt(xa.mean())} | {_fmt(xb.mean())} | {_fmt(d)} | "
-                         f"[{_fmt(lo)}, {_fmt(hi)}] | {_fmt(t, 2)} | {_fmt(p, 3)} | {v} |")
+            cells, v = _compare(xa, xb, "higher (p < 0.05)", "lower (p < 0.05)")
+            lines.append(f"| {ov} | {b} | {what} | {cells} | {v} |")
             verdicts.append(f"{a} against {b}, {what.split(' =')[0]}: {v}")
     return lines, verdicts
 
