@@ -582,14 +582,11 @@ fn project(
     let mut c4 = vec![[0.0f64; 4]; r * r];
     // The top side also accumulates C (~12% more work per row) and adds the bottom's share
     // after the join: it takes ~47% of the rows.
-    let mid = match join {
-        Some(_) => (dim * 47 / 100) / PROJ_ROWS * PROJ_ROWS,
-        None => dim,
-    };
-    let (mut top, mut bottom): (Vec<&mut [f32]>, Vec<&mut [f32]>) =
-        basis.chunks_exact_mut(dim).map(|col| col.split_at_mut(mid)).unzip();
+    let mid = (dim * 47 / 100) / PROJ_ROWS * PROJ_ROWS;
     match join {
         Some(join) if mid > 0 => {
+            let (mut top, mut bottom): (Vec<&mut [f32]>, Vec<&mut [f32]>) =
+                basis.chunks_exact_mut(dim).map(|col| col.split_at_mut(mid)).unzip();
             join.join(
                 || project_rows(cols, dim, 0, w, kernel, &mut top, Some(&mut c4)),
                 || project_rows(cols, dim, mid, w, kernel, &mut bottom, None),
@@ -597,7 +594,10 @@ fn project(
             let bottom: Vec<&[f32]> = bottom.iter().map(|c| &**c).collect();
             small_gram_of(&bottom, kernel, &mut c4);
         }
-        _ => project_rows(cols, dim, 0, w, kernel, &mut top, Some(&mut c4)),
+        _ => {
+            let mut all: Vec<&mut [f32]> = basis.chunks_exact_mut(dim).collect();
+            project_rows(cols, dim, 0, w, kernel, &mut all, Some(&mut c4));
+        }
     }
     let mut c = vec![0.0f64; r * r];
     for j in 0..r {
