@@ -219,6 +219,9 @@ def _table1(groups) -> List[str]:
     return lines
 
 
+NO_ORDERING = "(no two groups of this grid stand along the paper's ordering)"
+
+
 def _compare(xa: np.ndarray, xb: np.ndarray, up: str, down: str) -> Tuple[str, str]:
     """The table cells ``mean A | mean B | A − B | bootstrap CI | Welch t | p`` of two samples and
     the verdict: ``up`` / ``down`` when the difference is significant (p < 0.05) either way."""
@@ -243,6 +246,8 @@ def _ordering(groups, x_total: float) -> Tuple[List[str], List[str]]:
     for a in by_kind.get("tfms3", []):
         for b in by_kind.get("td3", []):
             pairs.append((a, b))
+    if not pairs:
+        return [NO_ORDERING], []
     lines = ["| claim | axis | mean A | mean B | A − B | 95% bootstrap CI | Welch t | p | verdict |",
              "|---|---|---|---|---|---|---|---|---|"]
     verdicts = []
@@ -260,13 +265,15 @@ def _ordering(groups, x_total: float) -> Tuple[List[str], List[str]]:
     return lines, verdicts
 
 
-NO_ORDERING = "(no two groups of this grid stand along the paper's ordering)"
+def _holdout_gains(r: Dict[str, Any]) -> List[float]:
+    """One trial's held-out gains, theta* minus theta_base on fresh seeds, round by round."""
+    return [rd["holdout_best"] - rd["holdout_base"] for rd in r["rounds"]
+            if rd.get("holdout_best") is not None and rd.get("holdout_base") is not None]
 
 
 def _seed_holdout_gain(r: Dict[str, Any]) -> float:
     """One trial's mean held-out gain over its rounds (nan without a held-out check)."""
-    g = [rd["holdout_best"] - rd["holdout_base"] for rd in r["rounds"]
-         if rd.get("holdout_best") is not None and rd.get("holdout_base") is not None]
+    g = _holdout_gains(r)
     return float(np.mean(g)) if g else float("nan")
 
 
@@ -477,14 +484,10 @@ def _gains(env: str, groups, out: Path) -> Tuple[Optional[str], List[str]]:
             continue
         inr, hold, per_seed = [], [], []
         for r in rs:
-            mine = []
-            for rd in r["rounds"]:
-                if rd.get("y_best") is not None and rd.get("base_return") is not None:
-                    inr.append(rd["y_best"] - rd["base_return"])
-                if rd.get("holdout_best") is not None and rd.get("holdout_base") is not None:
-                    g = rd["holdout_best"] - rd["holdout_base"]
-                    hold.append(g)
-                    mine.append(g)
+            inr += [rd["y_best"] - rd["base_return"] for rd in r["rounds"]
+                    if rd.get("y_best") is not None and rd.get("base_return") is not None]
+            mine = _holdout_gains(r)
+            hold += mine
             if mine:
                 per_seed.append(float(np.mean(mine)))
         if not inr:
@@ -626,10 +629,7 @@ def write_report(root: Path, out: Optional[Path] = None, title: Optional[str] = 
         md += ["", "Final return = the last evaluation of each finished seed; std % = std / mean.",
                "", "### The paper's ordering: TFM-S3 ≥ one-shot ≥ random ≥ TD3", ""]
         lines, verdicts = _ordering(groups, x_total)
-        if len(lines) == 2:
-            lines = [NO_ORDERING]
-        else:
-            has_ordering = True
+        has_ordering |= lines != [NO_ORDERING]
         md += lines
         all_verdicts += [f"{env}: {v}" for v in verdicts]
         md += ["", "Welch's t-test on the finished seeds' final returns (two-sided); the CI is a percentile "
