@@ -615,11 +615,11 @@ mod tests {
     /// Every kernel this CPU can run (AVX-512, AVX2/FMA, portable) gives the same bits: all
     /// run one sequential FMA chain per output and block. Shapes: the shipped PFN's
     /// (k, n = 48, 96, 144, 128), row tails of both tilings, several k blocks, a last panel
-    /// of 8 and of 13 columns.
+    /// of 8 and of 13 columns, more columns than one L2 chunk of the AVX2 kernel.
     #[test]
     fn every_kernel_is_bit_identical() {
         use crate::simd::{level, with_level, Level};
-        let shapes = [(28, 600, 45), (384, 48, 144), (100, 96, 48), (37, 48, 96), (5, 96, 128), (17, 20, 13), (6, 300, 200)];
+        let shapes = [(28, 600, 45), (384, 48, 144), (100, 96, 48), (37, 48, 96), (5, 96, 128), (17, 20, 13), (6, 300, 200), (13, 40, 530)];
         for &(m, k, n) in &shapes {
             let lda = k + 1;
             let a = rnd(m * lda, 5 + m as u32);
