@@ -324,6 +324,26 @@ def test_cost_table_of_a_partial_grid_counts_only_started_trials():
     assert rows["c (not started)"][1] == "n/a"
 
 
+def test_steps_to_90_percent_is_an_evaluation_step():
+    # Table I reads "steps to 90% of final" off the seeds' mean at the evaluation steps they
+    # share: an interpolation grid between them would report a step no evaluation was taken at
+    # (e.g. 224.37k with evaluations every 10k).
+    import numpy as np
+    from tfms3.experiments.report import _table1
+
+    steps = np.arange(0.0, 110000.0, 10000.0)
+    # Means 0, 10, ..., 80, 95, 100: 90% of the final mean (100) is first reached at 90k. Two
+    # seeds either side of the mean, so only their mean crosses there.
+    mean, wiggle = np.r_[np.arange(9) * 10.0, 95.0, 100.0], 5.0 * (-1.0) ** np.arange(11)
+    a, b = mean + wiggle, mean - wiggle
+    run = lambda y: {"done": True, "eval": {"env_step": steps, "eval_mean": y}}
+    row = _table1({"g": [run(a), run(b)]})[2]
+    assert row.split("|")[-2].strip() == "90k"
+    # A seed on another schedule shares no step with the first: the grid fallback still answers.
+    other = {"done": True, "eval": {"env_step": steps + 5000.0, "eval_mean": a}}
+    assert _table1({"g": [run(a), other]})[2].split("|")[-2].strip() != ""
+
+
 def test_common_interactions_come_from_finished_seeds(tmp_path):
     # The comparisons at equal total interactions use finished seeds; a running trial's
     # progress must not pull the common x down to where it happens to be.

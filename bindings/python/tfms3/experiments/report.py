@@ -200,6 +200,23 @@ def _final_at_total(r: Dict[str, Any], x: float) -> float:
     return float(np.interp(x, e["total_env_steps"], e["eval_mean"]))
 
 
+def _mean_at_evaluations(use: List[Dict[str, Any]]) -> Tuple[np.ndarray, np.ndarray]:
+    """The seeds' mean return at the training steps every seed evaluated at (the grid's seeds
+    share one evaluation schedule). "Steps to 90%" is read off these points, not off the plot's
+    interpolation grid, so it is an evaluation step and claims no finer resolution than the
+    schedule has. Seeds with no shared step (other schedules) fall back to that grid."""
+    steps = [np.asarray(r["eval"]["env_step"], dtype=float) for r in use]
+    common = steps[0]
+    for x in steps[1:]:
+        common = np.intersect1d(common, x)
+    if common.size == 0:
+        gx, gm, _ = _band(steps, [r["eval"]["eval_mean"] for r in use])
+        return gx, gm
+    ys = [np.asarray(r["eval"]["eval_mean"], dtype=float)[np.searchsorted(x, common)]
+          for x, r in zip(steps, use)]
+    return common, np.mean(ys, axis=0)
+
+
 def _table1(groups) -> List[str]:
     lines = ["| group | seeds done | final return (mean ± std) | std % | steps to 90% of final |",
              "|---|---|---|---|---|"]
@@ -210,7 +227,7 @@ def _table1(groups) -> List[str]:
             continue
         finals = np.array([r["eval"]["eval_mean"][-1] for r in use])
         m, sd = finals.mean(), (finals.std(ddof=1) if finals.size > 1 else 0.0)
-        gx, gm, _ = _band([r["eval"]["env_step"] for r in use], [r["eval"]["eval_mean"] for r in use])
+        gx, gm = _mean_at_evaluations(use)
         target = 0.9 * gm[-1]
         hit = np.nonzero(gm >= target)[0]
         to90 = _steps(gx[hit[0]]) if hit.size and gm[-1] > 0 else "n/a"
@@ -626,7 +643,7 @@ def write_report(root: Path, out: Optional[Path] = None, title: Optional[str] = 
                "the interactions every finished trial reached. Dashed: a group with no finished seed yet "
                "(its running trials).", "", "### Table I", ""]
         md += _table1(groups)
-        md += ["", "Final return = the last evaluation of each finished seed; std % = std / mean.",
+        md += ["", "Final return = the last evaluation of each finished seed; std % = std / mean; steps to 90% = the first evaluation step at which the seeds' mean return reaches 90% of its final value.",
                "", "### The paper's ordering: TFM-S3 ≥ one-shot ≥ random ≥ TD3", ""]
         lines, verdicts = _ordering(groups, x_total)
         has_ordering |= lines != [NO_ORDERING]
