@@ -364,7 +364,10 @@ def _heatmap(env: str, groups, out: Path) -> Optional[str]:
                 rows[j, :len(v)] = v
             mat[i, :width] = np.nanmean(rows, 0)
             mat[i, width + 1] = np.nanmean(np.nanmax(rows, 1))  # the "best" strip
-        lim = np.nanmax(np.abs(mat)) if np.isfinite(mat).any() else 1.0
+        # A few crashed candidates (Δy near -2000) would set a scale under which every other cell
+        # and the "best" strip look alike; clip at the 95th percentile of |Δy| (extend="both").
+        lim = float(np.nanpercentile(np.abs(mat), 95)) if np.isfinite(mat).any() else 1.0
+        lim = lim if lim > 0 else 1.0
         im = ax.imshow(mat, aspect="auto", cmap="RdBu_r", vmin=-lim, vmax=lim, interpolation="nearest")
         ax.set_yticks(range(len(steps)))
         ax.set_yticklabels([_steps(s) for s in steps], fontsize=7)
@@ -373,7 +376,7 @@ def _heatmap(env: str, groups, out: Path) -> Optional[str]:
         ax.set_xlabel("inner iteration")
         ax.set_ylabel("round (training step)")
         ax.set_title(f"{label}: Δy = y − y0 (mean over seeds)", fontsize=9)
-        fig.colorbar(im, ax=ax, fraction=0.046)
+        fig.colorbar(im, ax=ax, fraction=0.046, extend="both")
     fig.tight_layout()
     name = f"delta_y_{env.split('-')[0].lower()}.png"
     fig.savefig(out / name, dpi=110)
@@ -441,6 +444,8 @@ def _screening(env: str, groups, out: Path) -> Tuple[Optional[str], List[str]]:
     data = [(l, d) for l, d in data if d]
     if not data:
         return None, []
+    from matplotlib.ticker import FuncFormatter
+
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.4))
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     table = ["| group | target | diagnostics | Spearman (mean ± 95% CI) | top 0-20% | top 20-40% | top 40-100% |",
@@ -466,6 +471,7 @@ def _screening(env: str, groups, out: Path) -> Tuple[Optional[str], List[str]]:
     table.append("| random pick | | | 0 | 20.0 | 20.0 | 60.0 |")
     axes[0].axhline(0, color="gray", lw=0.8)
     axes[0].set_xlabel("training step")
+    axes[0].xaxis.set_major_formatter(FuncFormatter(lambda v, _p: _steps(v)))
     axes[0].set_ylabel("Spearman(prediction, true return)")
     axes[0].set_title("Screening: rank agreement over training (mean ± sd over seeds)", fontsize=9)
     axes[0].legend(fontsize=7)
@@ -664,7 +670,7 @@ def write_report(root: Path, out: Optional[Path] = None, title: Optional[str] = 
         if hm:
             md += [f"![delta-y heatmap]({hm})", "",
                    "Δy = y − y0 per guided rollout (y0 = best return of the round's initial context, the same "
-                   "reset seed for every candidate); the strip on the right is the round's best Δy. This is the "
+                   "reset seed for every candidate); the strip on the right is the round's best Δy; the colour scale is clipped at the 95th percentile of |Δy| so that a few crashed candidates do not wash out the rest. This is the "
                    "paper's in-round view: it measures on the round's own seed, so it is biased upwards by "
                    "selection (see the held-out gains below).", ""]
         sr = _single_round(env, groups, out)
