@@ -322,6 +322,19 @@ def test_cost_table_of_a_partial_grid_counts_only_started_trials():
     # A group with a finished seed reports the finished seeds only.
     assert rows["b"][1] == "100,000" and rows["b"][5] == "2.0"
     assert rows["c (not started)"][1] == "n/a"
+    assert rows["c (not started)"][0] == "n/a" and rows["a (1 running)"][0] == "140.0"
+
+
+def test_cost_table_wall_time_is_median_and_range():
+    # One seed that ran beside other work must not move the wall column the way a mean would.
+    from tfms3.experiments.report import _cost
+
+    def trial(minutes):
+        return {"done": True, "progress": {"wall_s": [60.0 * minutes]}, "eval": {"env_step": [300000]},
+                "rounds": []}
+
+    row = _cost({"g": [trial(30), trial(28), trial(85), trial(31), trial(29)]})[2]
+    assert row.split("|")[2].strip() == "30.0 (28.0-85.0)"
 
 
 def test_steps_to_90_percent_is_an_evaluation_step():

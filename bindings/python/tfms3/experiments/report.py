@@ -542,7 +542,7 @@ def _gains(env: str, groups, out: Path) -> Tuple[Optional[str], List[str]]:
 
 
 def _cost(groups) -> List[str]:
-    lines = ["| group | wall (min, mean over seeds) | training steps | search steps | held-out steps | "
+    lines = ["| group | wall, min (median; range over seeds) | training steps | search steps | held-out steps | "
              "diagnostic steps | rounds | surrogate s | rollout s |", "|---|---|---|---|---|---|---|---|---|"]
     for label, rs in groups.items():
         # Finished seeds only; a group with none yet shows its started trials, marked, and a
@@ -568,7 +568,13 @@ def _cost(groups) -> List[str]:
             a = np.asarray(v, float)
             return _fmt(float(np.mean(a[np.isfinite(a)])), nd) if np.isfinite(a).any() else "n/a"
 
-        lines.append(f"| {label} | {f(walls, 1)} | {f(tr)} | {f(se)} | {f(ho)} | {f(di)} | {f(nr, 1)} | "
+        w = np.asarray(walls, float)
+        w = w[np.isfinite(w)]
+        # The median and the range: on a shared machine a trial that ran beside other work can
+        # take 3x as long, and one such seed would move a mean a long way.
+        wall = (f"{np.median(w):.1f} ({w.min():.1f}-{w.max():.1f})" if len(w) > 1
+                else f"{w[0]:.1f}" if len(w) else "n/a")
+        lines.append(f"| {label} | {wall} | {f(tr)} | {f(se)} | {f(ho)} | {f(di)} | {f(nr, 1)} | "
                      f"{f(su, 2)} | {f(ro, 1)} |")
     return lines
 
@@ -696,8 +702,9 @@ def write_report(root: Path, out: Optional[Path] = None, title: Optional[str] = 
                    "honest Δy). The test is across seeds (each seed's mean over its rounds).", ""]
         md += ["### Cost", ""]
         md += _cost(groups)
-        md += ["", "Wall time is the host's (includes evaluation and diagnostics); surrogate / rollout "
-               "seconds are the rounds' own timers.", ""]
+        md += ["", "Wall time is the host's, summed over resumes (it includes evaluation, held-out checks "
+               "and diagnostics); it depends on what else the machine ran, so compare the rounds' own "
+               "timers (surrogate / rollout seconds, means over seeds) across groups rather than wall times.", ""]
     summary = ["## Verdicts", "", "Along the paper's ordering (details per task below):", ""]
     summary += [f"- {v}" for v in all_verdicts] or [
         "- (no pair with two finished seeds on both sides yet)" if has_ordering else f"- {NO_ORDERING}"]
