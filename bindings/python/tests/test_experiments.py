@@ -406,3 +406,27 @@ def test_overrides_are_compared_with_their_base():
     assert not any("gp" in r[1] for r in rows)
     assert any("held-out gain per round: higher" in v for v in verdicts)
     assert _overrides({"tfms3 / tabpfn": groups["tfms3 / tabpfn"]}, 1.0) == ([], [])
+
+
+def test_progress_line_gives_a_rate_only_for_a_running_trial(tmp_path):
+    # A queued trial that will resume has CSVs from an earlier run but no start time: it must
+    # not print a rate (it printed 2.3e13 steps/s, dividing by a zero elapsed time).
+    import time
+
+    from tfms3.experiments.runner import progress_line
+    from tfms3.experiments.spec import Trial
+
+    t = Trial(name="t", env="HalfCheetah-v5", variant_name="td3", variant="td3", surrogate=None,
+              override="base", seed=0, steps=300000, eval_every=10000, eval_episodes=10,
+              checkpoint_every=20000)
+    d = tmp_path / "t"
+    d.mkdir()
+    (d / "progress.csv").write_text("env_step,episode,return,length,wall_s\n23000,23,-256.2,1000,2.4\n")
+    (d / "status.json").write_text(json.dumps({"state": "interrupted", "start_step": 0}))
+    line = progress_line(tmp_path, t)
+    assert "23.0k/300k" in line and "- steps/s" in line and "ETA -" in line
+    (d / "status.json").write_text(json.dumps({"state": "running", "start_step": 13000,
+                                               "started": time.time() - 100.0}))
+    line = progress_line(tmp_path, t)
+    rate = float(line.split("steps/s")[0].split()[-1])
+    assert 90.0 < rate < 110.0 and "ETA 0:4" in line

@@ -156,13 +156,17 @@ def progress_line(root: Path, t: Trial) -> str:
     try:
         step, wall = int(row[0]), float(row[4])
         start = int(st.get("start_step", 0))
-        elapsed = max(1e-9, time.time() - float(st.get("started", time.time())))
-        rate = (step - start) / elapsed if step > start else 0.0
+        # A rate only for a trial that is running now: a queued one's CSVs are from an earlier
+        # run and its status.json has no start time to measure from.
+        started = st.get("started") if st.get("state") == "running" else None
+        elapsed = time.time() - float(started) if started is not None else 0.0
+        rate = (step - start) / elapsed if step > start and elapsed > 1.0 else 0.0
         eta = (t.steps - step) / rate if rate > 0 else float("nan")
         eta_s = f"ETA {int(eta // 3600):d}:{int(eta % 3600 // 60):02d}" if eta == eta else "ETA -"
+        rate_s = f"{rate:6.1f} steps/s" if rate > 0 else "     - steps/s"
         ev_s = f"eval {float(ev[1]):8.1f}" if ev else "eval -"
         return (f"  {t.name:<40} {step / 1e3:7.1f}k/{t.steps / 1e3:g}k  {ev_s}  ret {float(row[2]):8.1f}  "
-                f"{rate:6.1f} steps/s  {eta_s}  (wall {wall / 60:.0f} min)")
+                f"{rate_s}  {eta_s}  (wall {wall / 60:.0f} min)")
     except (ValueError, IndexError):
         return f"  {t.name:<40} running"
 
