@@ -430,3 +430,30 @@ def test_progress_line_gives_a_rate_only_for_a_running_trial(tmp_path):
     line = progress_line(tmp_path, t)
     rate = float(line.split("steps/s")[0].split()[-1])
     assert 90.0 < rate < 110.0 and "ETA 0:4" in line
+
+
+def test_setup_schedule_shows_each_variants_rollouts_per_round():
+    # The equal-budget oneshot's config reads K = 16, T = 16 but it runs 31 + 1; the setup line
+    # must not print one trial's K and T as the grid's (it printed K = 16, T = 1 for all).
+    from tfms3.experiments.report import _setup
+
+    def trial(group, variant, k, t, diag):
+        cfg = {"search_start": 100000, "search_period": 10000, "context_size": k, "inner_iters": t,
+               "candidates": 256, "trust_radius": 0.01, "diag_every": diag}
+        return {"trial": {"group": group, "variant": variant, "env": "HalfCheetah-v5", "seed": 0,
+                          "steps": 300000, "eval_every": 10000, "eval_episodes": 10, "sets": {},
+                          "surrogate": None},
+                "config": {"config": {} if variant == "td3" else cfg}, "done": True, "status": {}}
+
+    lines = _setup([trial("td3", "td3", 16, 16, 0), trial("oneshot-16+1", "oneshot", 16, 1, 5),
+                    trial("oneshot-31+1", "oneshot", 16, 16, 5), trial("random", "random", 16, 16, 0),
+                    trial("tfms3", "tfms3", 16, 16, 5)], None)
+    sched = next(l for l in lines if l.startswith("- schedule:"))
+    groups = next(l for l in lines if l.startswith("- groups"))
+    assert "rollouts per round per group" in sched and "N = 256" in sched and "search_start 100,000" in sched
+    # The diagnostic is read off the screening variants only: random's 0 does not split it.
+    assert "diag_every 5" in sched
+    for g, shape in [("oneshot-16+1", "16 + 1"), ("oneshot-31+1", "31 + 1"), ("random", "32 + 0"),
+                     ("tfms3", "16 + 16")]:
+        part = groups.split(f"**{g}**")[1].split(";")[0]
+        assert f"rollouts per round {shape}" in part, (g, part)

@@ -579,13 +579,30 @@ def _cost(groups) -> List[str]:
     return lines
 
 
+def _round_shape(variant: str, cfg: Dict[str, Any]) -> Optional[str]:
+    """A round's rollouts as the variant spends them (src/search/search_round.rs): tfms3 K + T,
+    oneshot K + T - 1 then 1, random K + T and no guided one. The config keys alone would read
+    K = 16, T = 16 for the equal-budget oneshot, which runs 31 + 1."""
+    k, t = cfg.get("context_size"), cfg.get("inner_iters")
+    if k is None or t is None:
+        return None
+    ctx, guided = {"tfms3": (k, t), "oneshot": (max(k + t - 1, 1), 1 if k + t > 1 else 0),
+                   "random": (k + t, 0)}.get(variant, (k, t))
+    return f"{ctx} + {guided}"
+
+
+#: (label in the report, resolved config key) of the search schedule.
+SCHEDULE_KEYS = [("search_start", "search_start"), ("search_period", "search_period"),
+                 ("rollouts per round", "_round_shape"), ("N =", "candidates"),
+                 ("r =", "subspace_rank"), ("trust_radius", "trust_radius"),
+                 ("sample_sigma", "sample_sigma"), ("episodes_per_candidate", "episodes_per_candidate"),
+                 ("holdout_episodes", "holdout_episodes"), ("accept =", "accept"),
+                 ("search_to_replay", "search_to_replay"), ("diag_every", "diag_every"),
+                 ("diag_pool", "diag_pool"), ("diag_episodes", "diag_episodes")]
+
+
 def _setup(trials, spec_text: Optional[str]) -> List[str]:
     t0 = trials[0]
-    # The schedule line from a trial that searches (td3 trials carry no search keys).
-    # (a screening variant first: it carries the screening keys too)
-    searching = sorted((t for t in trials if t["trial"]["variant"] != "td3" and t["config"].get("config")),
-                       key=lambda t: t["trial"]["variant"] not in ("tfms3", "oneshot"))
-    cfg = (searching[0] if searching else t0)["config"].get("config", {})
     weights = sorted({json.dumps(t["config"].get("surrogate_weights")) for t in trials
                       if t["config"].get("surrogate_weights")})
     lines = [
@@ -595,13 +612,30 @@ def _setup(trials, spec_text: Optional[str]) -> List[str]:
         f"- budget: {t0['trial']['steps']:,} training steps, evaluation every {t0['trial']['eval_every']:,} steps "
         f"on {t0['trial']['eval_episodes']} episodes (deterministic policy, seeds seed+100...)",
     ]
-    if cfg:
-        lines.append(f"- schedule: search_start {cfg.get('search_start'):,}, search_period {cfg.get('search_period'):,}, "
-                     f"K = {cfg.get('context_size')}, T = {cfg.get('inner_iters')}, N = {cfg.get('candidates')}, "
-                     f"r = {cfg.get('subspace_rank')}, trust_radius {cfg.get('trust_radius')}, "
-                     f"holdout_episodes {cfg.get('holdout_episodes')} (accept = {cfg.get('accept')}), "
-                     f"diag_every {cfg.get('diag_every')}, diag_pool {cfg.get('diag_pool')}, "
-                     f"diag_episodes {cfg.get('diag_episodes')}")
+    # The schedule from the resolved configs (a variant's defaults included, e.g. oneshot's
+    # K + 1): a value every searching trial shares goes on the schedule line, one that differs
+    # goes on each group's line. Screening keys are read off the screening variants only (the
+    # random variant screens nothing). td3 trials carry no search keys.
+    searching = [t for t in trials if t["trial"]["variant"] != "td3" and t["config"].get("config")]
+    screening = [t for t in searching if t["trial"]["variant"] in ("tfms3", "oneshot")]
+    per_group: Dict[str, List[str]] = {}
+    shared = []
+    for label, key in SCHEDULE_KEYS:
+        src = screening if key.startswith("diag_") else searching
+        vals = {t["trial"]["group"]: (_round_shape(t["trial"]["variant"], t["config"]["config"])
+                                      if key == "_round_shape" else t["config"]["config"].get(key))
+                for t in src}
+        if all(v is None for v in vals.values()):
+            continue  # none of these trials has the key (an older build, or no searching trial)
+        fmt = (lambda v: f"{v:,}") if key.startswith("search_") else str
+        if len(set(map(str, vals.values()))) == 1:
+            shared.append(f"{label} {fmt(next(iter(vals.values())))}")
+        else:
+            shared.append(f"{label} per group")
+            for g, v in vals.items():
+                per_group.setdefault(g, []).append(f"{label} {fmt(v)}")
+    if shared:
+        lines.append("- schedule: " + ", ".join(shared) + " (rollouts per round: initial context + guided)")
     groups = OrderedDict()
     for t in trials:
         groups.setdefault(t["trial"]["group"], t["trial"])
@@ -612,6 +646,7 @@ def _setup(trials, spec_text: Optional[str]) -> List[str]:
     lines.append("- groups (the config keys each sets beyond the keys every trial shares): " + "; ".join(
         f"**{name}**: variant {g['variant']}" + (f", surrogate {g['surrogate']}" if g["surrogate"] else "")
         + "".join(f", {k} = {v}" for k, v in sorted(set(g["sets"].items()) - (common or set())))
+        + (f" ({', '.join(per_group[name])})" if name in per_group else "")
         for name, g in groups.items()))
     for w in weights:
         lines.append(f"- surrogate weights: `{w}`")
