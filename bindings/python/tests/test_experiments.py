@@ -457,3 +457,31 @@ def test_setup_schedule_shows_each_variants_rollouts_per_round():
                      ("tfms3", "16 + 16")]:
         part = groups.split(f"**{g}**")[1].split(";")[0]
         assert f"rollouts per round {shape}" in part, (g, part)
+
+
+def test_setup_schedule_of_a_partial_grid_reads_unstarted_overrides_from_their_spec():
+    # An override not yet started has no resolved config: its spec keys (text) stand in, so its
+    # value is not reported as the base's; text and resolved values compare as the config reads.
+    from tfms3.experiments.report import _setup
+
+    cfg = {"search_start": 100000, "trust_radius": 0.01, "search_to_replay": False, "accept": "best",
+           "diag_every": 0, "diag_pool": 256}
+
+    def trial(group, sets, started):
+        return {"trial": {"group": group, "variant": "tfms3", "env": "HalfCheetah-v5", "seed": 0,
+                          "steps": 300000, "eval_every": 10000, "eval_episodes": 10,
+                          "sets": {"search_start": "100000", **sets}, "surrogate": "tabpfn"},
+                "config": {"config": dict(cfg)} if started else {}, "done": False, "status": {}}
+
+    lines = _setup([trial("base", {}, True), trial("wide", {"trust_radius": "0.03"}, False),
+                    trial("replay", {"search_to_replay": "true"}, False)], None)
+    sched = next(l for l in lines if l.startswith("- schedule:"))
+    groups = next(l for l in lines if l.startswith("- groups"))
+    assert "search_start 100,000" in sched and "trust_radius per group" in sched
+    assert "search_to_replay per group" in sched and "accept = best" in sched
+    assert "no pool diagnostic" in sched and "diag_pool" not in sched
+    base = groups.split("**base**")[1].split(";")[0]
+    assert "trust_radius 0.01" in base and "search_to_replay false" in base
+    # A group's own spec key is on its line once ("trust_radius = 0.03"), not repeated.
+    wide = groups.split("**wide**")[1].split(";")[0]
+    assert "trust_radius = 0.03" in wide and "trust_radius 0.03" not in wide

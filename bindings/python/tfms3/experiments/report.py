@@ -616,24 +616,56 @@ def _setup(trials, spec_text: Optional[str]) -> List[str]:
     # K + 1): a value every searching trial shares goes on the schedule line, one that differs
     # goes on each group's line. Screening keys are read off the screening variants only (the
     # random variant screens nothing). td3 trials carry no search keys.
-    searching = [t for t in trials if t["trial"]["variant"] != "td3" and t["config"].get("config")]
+    searching = [t for t in trials if t["trial"]["variant"] != "td3"]
     screening = [t for t in searching if t["trial"]["variant"] in ("tfms3", "oneshot")]
+
+    def value(t, key):
+        # The resolved config of a trial that has started; for one that has not (a partial
+        # grid), the keys its spec sets, so that an override not yet run is not reported as
+        # sharing the base's value.
+        cfg = t["config"].get("config")
+        if cfg:
+            return _round_shape(t["trial"]["variant"], cfg) if key == "_round_shape" else cfg.get(key)
+        return None if key == "_round_shape" else t["trial"]["sets"].get(key)
+
+    def fmt(key, v):
+        if isinstance(v, str):  # a spec's text value: read as the config would
+            low = v.strip().lower()
+            if low in ("true", "false"):
+                v = low == "true"
+            else:
+                for conv in (int, float):
+                    try:
+                        v = conv(low)
+                        break
+                    except ValueError:
+                        pass
+        if isinstance(v, bool):
+            return str(v).lower()
+        return f"{v:,}" if key in ("search_start", "search_period") and isinstance(v, int) else str(v)
+
     per_group: Dict[str, List[str]] = {}
     shared = []
+    no_diag = False
     for label, key in SCHEDULE_KEYS:
+        if no_diag and key in ("diag_pool", "diag_episodes"):
+            continue  # meaningless without a pool diagnostic
         src = screening if key.startswith("diag_") else searching
-        vals = {t["trial"]["group"]: (_round_shape(t["trial"]["variant"], t["config"]["config"])
-                                      if key == "_round_shape" else t["config"]["config"].get(key))
-                for t in src}
-        if all(v is None for v in vals.values()):
+        vals = {}
+        for t in src:
+            v = value(t, key)
+            if v is not None:
+                vals.setdefault(t["trial"]["group"], fmt(key, v))
+        if not vals:
             continue  # none of these trials has the key (an older build, or no searching trial)
-        fmt = (lambda v: f"{v:,}") if key.startswith("search_") else str
-        if len(set(map(str, vals.values()))) == 1:
-            shared.append(f"{label} {fmt(next(iter(vals.values())))}")
+        if len(set(vals.values())) == 1:
+            v = next(iter(vals.values()))
+            no_diag = no_diag or (key == "diag_every" and v == "0")
+            shared.append("no pool diagnostic" if key == "diag_every" and v == "0" else f"{label} {v}")
         else:
             shared.append(f"{label} per group")
             for g, v in vals.items():
-                per_group.setdefault(g, []).append(f"{label} {fmt(v)}")
+                per_group.setdefault(g, []).append((key, f"{label} {v}"))
     if shared:
         lines.append("- schedule: " + ", ".join(shared) + " (rollouts per round: initial context + guided)")
     groups = OrderedDict()
@@ -646,7 +678,8 @@ def _setup(trials, spec_text: Optional[str]) -> List[str]:
     lines.append("- groups (the config keys each sets beyond the keys every trial shares): " + "; ".join(
         f"**{name}**: variant {g['variant']}" + (f", surrogate {g['surrogate']}" if g["surrogate"] else "")
         + "".join(f", {k} = {v}" for k, v in sorted(set(g["sets"].items()) - (common or set())))
-        + (f" ({', '.join(per_group[name])})" if name in per_group else "")
+        + (f" ({', '.join(text for key, text in shown)})"
+           if (shown := [kv for kv in per_group.get(name, []) if kv[0] not in g["sets"]]) else "")
         for name, g in groups.items()))
     for w in weights:
         lines.append(f"- surrogate weights: `{w}`")
