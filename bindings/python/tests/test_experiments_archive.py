@@ -153,3 +153,20 @@ def test_hostile_archives_are_refused_before_anything_is_written(tmp_path, membe
     with pytest.raises(ValueError, match=message):
         restore(spec, fresh / "g", host_build=fresh / "BUILD.txt")
     assert not (fresh / "g").exists() and not (tmp_path / "escape.txt").exists()
+
+
+def test_report_of_a_spec_is_built_from_its_archived_trials_alone(tmp_path, capsys):
+    # A fresh clone rebuilds the committed report from git: no run folder, nothing under runs/.
+    from tfms3.experiments.__main__ import main
+
+    spec, root = _grid(tmp_path)
+    spec_file = tmp_path / "exp" / "spec.toml"
+    assert main(["report", str(spec_file), "--out", str(tmp_path / "rep")]) == 2
+    assert "no archived trials" in capsys.readouterr().err
+    pack(spec, root)
+    assert main(["report", str(spec_file), "--out", str(tmp_path / "rep")]) == 0
+    md = (tmp_path / "rep" / "report.md").read_text()
+    assert md.startswith("# arch:") and "trials: 1 (1 finished)" in md
+    assert "1 archived trial(s) of 2 unpacked" in capsys.readouterr().err
+    # The temporary run folder is gone; the spec's folder holds only what it held.
+    assert sorted(p.name for p in (tmp_path / "exp").iterdir()) == ["spec.toml", "trials"]

@@ -32,6 +32,31 @@ def _live(d: Path) -> bool:
         return False
 
 
+def _report_archived(spec, out: Optional[Path], title: Optional[str]) -> Path:
+    """The report of a grid's archived trials (``<spec folder>/trials``), unpacked into a
+    temporary run folder: a fresh clone rebuilds the committed report without running a trial
+    or touching runs/. The trials are checked as ``run`` checks them (one build, the spec's
+    configuration, no hostile archive)."""
+    import shutil
+    import tempfile
+
+    from .archive import archive_dir, restore
+    from .report import write_report
+
+    arch = archive_dir(spec)
+    if arch is None or not any(arch.glob("*.tar.xz")):
+        raise FileNotFoundError(f"{spec.path}: no archived trials in {arch} (run `archive SPEC` after a run)")
+    with tempfile.TemporaryDirectory(prefix=f"tfms3-report-{spec.name}-") as tmp:
+        root = Path(tmp) / spec.name
+        root.mkdir()
+        # The archive's own BUILD.txt as the "host": the archived trials are one build by
+        # construction, and nothing runs here.
+        got = restore(spec, root, host_build=arch / "BUILD.txt")
+        shutil.copyfile(spec.path, root / "spec.toml")
+        print(f"{spec.name}: {len(got)} archived trial(s) of {len(spec.trials)} unpacked", file=sys.stderr)
+        return write_report(root, Path(out) if out else Path(spec.path).resolve().parent, title or spec.name)
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
     p = argparse.ArgumentParser(prog="python -m tfms3.experiments",
                                 description="Run a TFM-S3 experiment grid on Ray and report it.")
@@ -59,16 +84,21 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                                       "another machine, kept in the spec's trials/ folder)")
     s.add_argument("spec", type=Path, nargs="+")
     s.add_argument("--out", type=Path, default=None)
-    rep = sub.add_parser("report", help="write report.md and figures for a run folder")
-    rep.add_argument("rundir", type=Path)
-    rep.add_argument("--out", type=Path, default=None, help="output folder (default: RUNDIR)")
+    rep = sub.add_parser("report", help="write report.md and figures for a run folder, or for a SPEC's archived "
+                                        "trials (its trials/ folder: the committed report, rebuilt from git)")
+    rep.add_argument("rundir", type=Path, metavar="RUNDIR|SPEC")
+    rep.add_argument("--out", type=Path, default=None,
+                     help="output folder (default: RUNDIR; for a SPEC, the spec's folder)")
     rep.add_argument("--title", default=None)
     a = p.parse_args(argv)
     try:
         if a.cmd == "report":
             from .report import write_report
 
-            print(write_report(a.rundir, a.out, a.title))
+            if a.rundir.suffix == ".toml":
+                print(_report_archived(load_spec(a.rundir), a.out, a.title))
+            else:
+                print(write_report(a.rundir, a.out, a.title))
             return 0
         paths = a.spec if isinstance(a.spec, list) else [a.spec]
         if a.out and len(paths) > 1:
