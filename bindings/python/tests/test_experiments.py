@@ -485,3 +485,28 @@ def test_setup_schedule_of_a_partial_grid_reads_unstarted_overrides_from_their_s
     # A group's own spec key is on its line once ("trust_radius = 0.03"), not repeated.
     wide = groups.split("**wide**")[1].split(";")[0]
     assert "trust_radius = 0.03" in wide and "trust_radius 0.03" not in wide
+
+
+def test_holdout_gain_is_compared_along_the_ordering_between_searching_tiers():
+    # tfms3 against oneshot and random, oneshot against random; td3 has no held-out gain and
+    # is not compared; a group with one finished seed gets a row that says so.
+    import numpy as np
+    from tfms3.experiments.report import _holdout_ordering
+
+    def trial(variant, gains, done=True):
+        return {"done": done, "trial": {"override": "base", "variant": variant},
+                "eval": {"env_step": np.array([0.0, 300000.0]), "eval_mean": np.array([0.0, 1.0])},
+                "rounds": [{"holdout_best": g, "holdout_base": 0.0} for g in gains]}
+
+    groups = {"tfms3 / tabpfn": [trial("tfms3", [60.0 + s, 70.0]) for s in range(3)],
+              "random": [trial("random", [-5.0 + s, 5.0]) for s in range(3)],
+              "oneshot": [trial("oneshot", [1.0]), trial("oneshot", [2.0], done=False)],
+              "td3": [trial("td3", []) for _ in range(3)]}
+    lines, verdicts = _holdout_ordering(groups)
+    rows = {r[0]: r for r in ([c.strip() for c in line.split("|")[1:-1]] for line in lines[2:])}
+    assert set(rows) == {"tfms3 / tabpfn ≥ oneshot", "tfms3 / tabpfn ≥ random", "oneshot ≥ random"}
+    assert rows["tfms3 / tabpfn ≥ random"][1:4] == ["65.5", "0.5", "65.0"]
+    assert rows["tfms3 / tabpfn ≥ random"][-1] == "holds (p < 0.05)"
+    assert rows["oneshot ≥ random"][-1].startswith("fewer than 2 finished seeds")
+    assert verdicts == ["tfms3 / tabpfn ≥ random on held-out gain per round: holds (p < 0.05)"]
+    assert _holdout_ordering({"td3": groups["td3"]}) == ([], [])
