@@ -294,6 +294,24 @@ def _seed_holdout_gain(r: Dict[str, Any]) -> float:
     return float(np.mean(g)) if g else float("nan")
 
 
+def _measured(ra, rb, f) -> Optional[Tuple[np.ndarray, np.ndarray]]:
+    """``f`` of each trial of two sides, non-finite values (not measured) dropped; None when a
+    side keeps fewer than 2, too few for a test."""
+    xa, xb = np.array([f(r) for r in ra], float), np.array([f(r) for r in rb], float)
+    xa, xb = xa[np.isfinite(xa)], xb[np.isfinite(xb)]
+    return (xa, xb) if len(xa) >= 2 and len(xb) >= 2 else None
+
+
+def _test_row(prefix: str, got, up: str, down: str, why: str) -> Tuple[str, Optional[str]]:
+    """A table row of a two-sample test (``_compare``'s six cells and the verdict) after the
+    ``prefix`` cells, with the verdict; without samples (``got`` None) the six cells empty and
+    ``why``, with no verdict."""
+    if got is None:
+        return f"| {prefix} |" + " |" * 6 + f" {why} |", None
+    cells, v = _compare(*got, up, down)
+    return f"| {prefix} | {cells} | {v} |", v
+
+
 def _holdout_ordering(groups) -> Tuple[List[str], List[str]]:
     """The paper's ordering on the honest per-round measure: each searching group's held-out
     gain (its seeds' means) against every group of a lower searching tier (tfms3 against
@@ -313,15 +331,12 @@ def _holdout_ordering(groups) -> Tuple[List[str], List[str]]:
              "|---|---|---|---|---|---|---|---|"]
     verdicts = []
     for a, b in pairs:
-        xa = np.array([_seed_holdout_gain(r) for r in _final_set(groups[a])])
-        xb = np.array([_seed_holdout_gain(r) for r in _final_set(groups[b])])
-        xa, xb = xa[np.isfinite(xa)], xb[np.isfinite(xb)]
-        if len(xa) < 2 or len(xb) < 2:
-            lines.append(f"| {a} ≥ {b} | | | | | | | fewer than 2 finished seeds with a held-out check |")
-            continue
-        cells, v = _compare(xa, xb, "holds (p < 0.05)", "**reversed** (p < 0.05)")
-        lines.append(f"| {a} ≥ {b} | {cells} | {v} |")
-        verdicts.append(f"{a} ≥ {b} on held-out gain per round: {v}")
+        line, v = _test_row(f"{a} ≥ {b}", _measured(_final_set(groups[a]), _final_set(groups[b]), _seed_holdout_gain),
+                            "holds (p < 0.05)", "**reversed** (p < 0.05)",
+                            "fewer than 2 finished seeds with a held-out check")
+        lines.append(line)
+        if v:
+            verdicts.append(f"{a} ≥ {b} on held-out gain per round: {v}")
     return lines, verdicts
 
 
@@ -357,14 +372,11 @@ def _overrides(groups, x_total: float) -> Tuple[List[str], List[str]]:
                         (f"final return, equal total interactions = {_steps(x_total)}",
                          lambda r: _final_at_total(r, x_total)),
                         ("held-out gain per round", _seed_holdout_gain)):
-            xa, xb = np.array([f(r) for r in ra]), np.array([f(r) for r in rb])
-            xa, xb = xa[np.isfinite(xa)], xb[np.isfinite(xb)]
-            if len(xa) < 2 or len(xb) < 2:
-                lines.append(f"| {ov} | {b} | {what} | | | | | | | not measured in 2 seeds on both sides |")
-                continue
-            cells, v = _compare(xa, xb, "higher (p < 0.05)", "lower (p < 0.05)")
-            lines.append(f"| {ov} | {b} | {what} | {cells} | {v} |")
-            verdicts.append(f"{a} against {b}, {what.split(' =')[0]}: {v}")
+            line, v = _test_row(f"{ov} | {b} | {what}", _measured(ra, rb, f), "higher (p < 0.05)",
+                                "lower (p < 0.05)", "not measured in 2 seeds on both sides")
+            lines.append(line)
+            if v:
+                verdicts.append(f"{a} against {b}, {what.split(' =')[0]}: {v}")
     return lines, verdicts
 
 
