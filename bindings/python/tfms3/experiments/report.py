@@ -773,7 +773,8 @@ def write_report(root: Path, out: Optional[Path] = None, title: Optional[str] = 
         md += lines
         all_verdicts += [f"{env}: {v}" for v in verdicts]
         md += ["", "Welch's t-test on the finished seeds' final returns (two-sided); the CI is a percentile "
-               "bootstrap of the difference (10,000 resamples, seed 0).", ""]
+               "bootstrap of the difference (10,000 resamples, seed 0). The p-values are per comparison, "
+               "not corrected for the table's many: one p just under 0.05 among them is weak evidence.", ""]
         lines, verdicts = _overrides(groups, x_total)
         if lines:
             md += ["### Overrides against their base", "", *lines, "",
@@ -815,8 +816,8 @@ def write_report(root: Path, out: Optional[Path] = None, title: Optional[str] = 
         if lines:
             md += ["Held-out gain along the paper's ordering (does the surrogate pick better steps than "
                    "the tier below it, on the same rollout budget?):", "", *lines, "",
-                   "Welch's t-test on the seeds' mean held-out gains (two-sided); percentile bootstrap CI "
-                   "of the difference.", ""]
+                   "Welch's t-test on the seeds' mean held-out gains (two-sided, per comparison, not "
+                   "corrected for the table's many); percentile bootstrap CI of the difference.", ""]
             holdout_verdicts += [f"{env}: {v}" for v in verdicts]
         md += ["### Cost", ""]
         md += _cost(groups)
