@@ -15,6 +15,8 @@ PYTEST_ARGS ?=
 python-dev:
 	$(PY) -m pip install -q -e bindings/python
 
-test-python: lib $(TFMS3_MUJOCO) envs-check-assets
+# $(CLI) too: test_tabpfn.py checks the CLI's predictions and skips without it, which a
+# `make test` run must never do.
+test-python: lib $(CLI) $(TFMS3_MUJOCO) envs-check-assets
 	@test -x $(PY) || { echo "no venv at $(VENV): run scripts/setup.sh"; exit 1; }
 	cd bindings/python && TFMS3_LIB=$(abspath $(SHAREDLIB)) $(abspath $(PY)) -m pytest -q tests $(PYTEST_ARGS)
