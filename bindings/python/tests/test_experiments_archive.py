@@ -170,3 +170,23 @@ def test_report_of_a_spec_is_built_from_its_archived_trials_alone(tmp_path, caps
     assert "1 archived trial(s) of 2 unpacked" in capsys.readouterr().err
     # The temporary run folder is gone; the spec's folder holds only what it held.
     assert sorted(p.name for p in (tmp_path / "exp").iterdir()) == ["spec.toml", "trials"]
+
+
+def test_without_the_library_the_driver_says_so_in_one_message(tmp_path):
+    # A fresh clone that has not built libtfms3: the spec's configs cannot be checked. One
+    # message with the loader's hint and exit 2, not a traceback (and no second one from
+    # Config.__del__ of a Config that never got a handle).
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    spec_file = tmp_path / "spec.toml"
+    spec_file.write_text(textwrap.dedent(SPEC))
+    env = dict(os.environ, TFMS3_LIB=str(tmp_path / "no-such-libtfms3.so"),
+               PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    p = subprocess.run([sys.executable, "-m", "tfms3.experiments", "status", str(spec_file)],
+                       capture_output=True, text=True, env=env, cwd=tmp_path, timeout=120)
+    assert p.returncode == 2, p.stderr
+    assert p.stderr.startswith("tfms3.experiments: ") and "no-such-libtfms3.so" in p.stderr
+    assert "Traceback" not in p.stderr and "Exception ignored" not in p.stderr

@@ -191,7 +191,10 @@ class Config:
         check(self._L.tfms3_config_validate(self))
 
     def __del__(self) -> None:
-        h, self._h = self._h, None
+        # getattr: when the library cannot be loaded, __init__ raises before _h exists, and a
+        # second traceback ("Exception ignored in __del__") would bury the real message.
+        h = getattr(self, "_h", None)
+        self._h = None
         if h is not None and h.value is not None:
             self._L.tfms3_config_free(h)
 

@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 from typing import Optional, Sequence
 
+from ..errors import LibraryError
 from .spec import SpecError, load_spec
 
 
@@ -143,7 +144,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                   "Run the same command again to retry them.", file=sys.stderr)
             return 1
         return 0
-    except (SpecError, FileNotFoundError, ValueError) as e:
+    except (SpecError, FileNotFoundError, ValueError, LibraryError) as e:
+        # LibraryError: a spec's configs are checked through libtfms3, so a checkout without
+        # the built library fails here, with the error's own hint (make lib, or TFMS3_LIB).
         print(f"tfms3.experiments: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
