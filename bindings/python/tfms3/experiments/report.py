@@ -28,6 +28,7 @@ from typing import Any, Dict, Iterable, List, Optional, Sequence, Tuple
 import numpy as np
 
 from . import stats as S
+from .spec import _text as spec_text_value
 
 __all__ = ["load_trials", "write_report"]
 
@@ -663,29 +664,17 @@ def _setup(trials, spec_text: Optional[str]) -> List[str]:
     screening = [t for t in searching if t["trial"]["variant"] in ("tfms3", "oneshot")]
 
     def value(t, key):
-        # The resolved config of a trial that has started; for one that has not (a partial
-        # grid), the keys its spec sets, so that an override not yet run is not reported as
-        # sharing the base's value.
+        # As spec text (spec._text, the form the spec's own keys have): the resolved config of
+        # a trial that has started; for one that has not (a partial grid), the keys its spec
+        # sets, so that an override not yet run is not reported as sharing the base's value.
         cfg = t["config"].get("config")
         if cfg:
-            return _round_shape(t["trial"]["variant"], cfg) if key == "_round_shape" else cfg.get(key)
+            v = _round_shape(t["trial"]["variant"], cfg) if key == "_round_shape" else cfg.get(key)
+            return None if v is None else spec_text_value(key, v)
         return None if key == "_round_shape" else t["trial"]["sets"].get(key)
 
     def fmt(key, v):
-        if isinstance(v, str):  # a spec's text value: read as the config would
-            low = v.strip().lower()
-            if low in ("true", "false"):
-                v = low == "true"
-            else:
-                for conv in (int, float):
-                    try:
-                        v = conv(low)
-                        break
-                    except ValueError:
-                        pass
-        if isinstance(v, bool):
-            return str(v).lower()
-        return f"{v:,}" if key in ("search_start", "search_period") and isinstance(v, int) else str(v)
+        return f"{int(v):,}" if key in ("search_start", "search_period") and v.isdigit() else v
 
     per_group: Dict[str, List[str]] = {}
     shared = []
