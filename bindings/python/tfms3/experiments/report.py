@@ -768,9 +768,13 @@ def write_report(root: Path, out: Optional[Path] = None, title: Optional[str] = 
         if lines:
             md += ["### Overrides against their base", "", *lines, "",
                    "Each override's finished seeds against those of its base (the same variant and surrogate "
-                   "without the override, the same seeds): final return, and the held-out gain (theta* minus "
-                   "theta_base on fresh seeds, each seed's mean over its rounds). Welch's t-test, two-sided; "
-                   "percentile bootstrap CI of the difference.", ""]
+                   "without the override, the same seeds): the final return at equal training steps and at equal "
+                   "total interactions (an override that rolls out more, such as 2 episodes per candidate or a "
+                   "validated accept, reaches fewer training steps by then), and the held-out gain (theta* minus "
+                   "theta_base on fresh seeds, each seed's mean over its rounds; with accept = validated it is "
+                   "measured on the seeds that decide the round, so it is the candidate's gain, not the actor's). "
+                   "Welch's t-test, two-sided; percentile bootstrap CI of the difference. The p-values are "
+                   "uncorrected, one per row.", ""]
             override_verdicts += [f"{env}: {v}" for v in verdicts]
         md += ["### Search dynamics", ""]
         hm = _heatmap(env, groups, out)
