@@ -365,8 +365,10 @@ static int truncate_csv(const char *path, uint64_t max_step, double *last_wall, 
 
 /* search.jsonl after a resume: drop the records of rounds past the checkpoint's `rounds` (a
  * process killed after a round but before the next checkpoint logged rounds that the resumed
- * run repeats), so that each round is in the file once. */
-static int truncate_jsonl(const char *path, uint64_t rounds) {
+ * run repeats), so that each round is in the file once. Measurement-only records (probe rounds,
+ * round designs: a "measure" object) are numbered on their own, so they go by their env_step:
+ * those logged after the checkpoint's step are repeated by the resumed run. */
+static int truncate_jsonl(const char *path, uint64_t rounds, uint64_t env_steps) {
     char tmp[4200];
     FILE *in, *out;
     int opened = rewrite_begin(path, tmp, &in, &out);
@@ -374,8 +376,14 @@ static int truncate_jsonl(const char *path, uint64_t rounds) {
     char *line = NULL;
     size_t cap = 0;
     while (getline(&line, &cap, in) > 0) {
-        const char *k = strstr(line, "\"round\":");
-        if (k && strtoull(k + 8, NULL, 10) > rounds) continue;
+        const char *m = strstr(line, "\"measure\":{");
+        if (m) {
+            const char *e = strstr(line, "\"env_step\":");
+            if (e && strtoull(e + 11, NULL, 10) > env_steps) continue;
+        } else {
+            const char *k = strstr(line, "\"round\":");
+            if (k && strtoull(k + 8, NULL, 10) > rounds) continue;
+        }
         fputs(line, out);
     }
     free(line);
@@ -700,7 +708,7 @@ int main(int argc, char **argv) {
     r.start_steps = s.env_steps;
     if (resumed) {
         if (truncate_csv(p_prog, s.env_steps, &r.wall_offset, NULL) || truncate_csv(p_eval, s.env_steps, NULL, NULL) ||
-            truncate_jsonl(p_search, s.search_rounds)) {
+            truncate_jsonl(p_search, s.search_rounds, s.env_steps)) {
             fprintf(stderr, "tfms3-mujoco: cannot rewrite the CSV and search.jsonl files in %s\n", a.out);
             goto out;
         }

@@ -159,6 +159,10 @@ pub enum Field {
     /// `cpu`, `cuda` or `cuda:N`.
     #[allow(missing_docs)] // as Int
     Device { get: fn(&Config) -> Device, set: fn(&mut Config, Device) },
+    /// `min_len` to `max_len` integers in `[lo, hi]` (text: "300000,490000"; "" = none, where
+    /// `min_len` is 0).
+    #[allow(missing_docs)] // as Int
+    List { min_len: usize, max_len: usize, lo: u64, hi: u64, get: fn(&Config) -> &[u64], set: fn(&mut Config, Vec<u64>) },
     /// A file path of at most `max_bytes` bytes without NUL; empty = not set.
     #[allow(missing_docs)] // as Int
     Path { max_bytes: usize, get: fn(&Config) -> &str, set: fn(&mut Config, String) },
@@ -196,6 +200,9 @@ macro_rules! field {
     };
     (Widths, $name:ident, $max:expr, $lo:expr, $hi:expr) => {
         Field::Widths { max_len: $max, lo: $lo, hi: $hi, get: |c| &c.$name[..], set: |c, v| c.$name = v }
+    };
+    (List, $name:ident, $min:expr, $max:expr, $lo:expr, $hi:expr) => {
+        Field::List { min_len: $min, max_len: $max, lo: $lo, hi: $hi, get: |c| &c.$name[..], set: |c, v| c.$name = v }
     };
     (Device, $name:ident,) => {
         Field::Device { get: |c| c.$name, set: |c, v| c.$name = v }
@@ -304,6 +311,16 @@ config_table! {
     diag_pool: u32 = 256, Int(1, 1 << 20);
     /// E: the diagnostic also averages each candidate over E fresh reset seeds (0 = only the round's seed)
     diag_episodes: u32 = 0, Int(0, 10_000);
+    /// P: the diagnostic's signal floor: theta_base on P fresh seeds, and P subspace perturbations of norm 1e-6 and of 1e-4 on the round's seed (0 = off)
+    diag_floor: u32 = 0, Int(0, 65_536);
+    /// variant td3: a measurement-only round (tfms3's K, T, N, radius, surrogate) every k-th scheduled round, at the end of the episode it falls in; never applied, training unchanged (0 = off; tfms3_train* only)
+    probe_every: u32 = 0, Int(0, u32::MAX as u64);
+    /// env steps after which (at the end of the episode they fall in) every round design runs once on the current actor, measured only (empty = none; tfms3_train* only)
+    design_steps: Vec<u64> = Vec::new(), List(0, 64, 1, u64::MAX / 2);
+    /// round designs: trust_radius and sample_sigma multipliers
+    design_radii: Vec<u64> = vec![1, 3, 10, 30, 100], List(1, 16, 1, 1_000_000);
+    /// round designs: episodes_per_candidate values (each crossed with every radius and with the pfn / gp / random pickers)
+    design_episodes: Vec<u64> = vec![1, 2, 4], List(1, 16, 1, 10_000);
     // ---- beyond the paper ----
     /// store the K + T search rollouts' transitions in the replay buffer (the paper discards them)
     search_to_replay: bool = false, Bool();
@@ -447,6 +464,17 @@ impl Key {
                 let w = parts.iter().map(|p| parse_int(k, p, *lo, *hi).map(|x| x as u32)).collect::<Result<Vec<u32>>>()?;
                 set(c, w)
             }
+            Field::List { min_len, max_len, lo, hi, set, .. } => {
+                let t = value.trim();
+                let parts: Vec<&str> = if t.is_empty() { Vec::new() } else { t.split(',').map(str::trim).collect() };
+                if let Some(i) = parts.iter().position(|p| p.is_empty()) {
+                    return Err(Error::invalid(format!("{k}: '{value}' has an empty entry at position {i} (write \"1,3,10\")")));
+                }
+                if parts.len() < *min_len || parts.len() > *max_len {
+                    return Err(Error::invalid(format!("{k}: '{value}' must list {min_len} to {max_len} integers")));
+                }
+                set(c, parts.iter().map(|p| parse_int(k, p, *lo, *hi)).collect::<Result<Vec<u64>>>()?)
+            }
             Field::Path { max_bytes, set, .. } => {
                 check_path(k, value, *max_bytes)?;
                 set(c, value.to_string())
@@ -467,6 +495,16 @@ impl Key {
                 _ => Ok(()),
             },
             Field::Widths { max_len, lo, hi, get, .. } => check_widths(k, get(c), *max_len, *lo, *hi),
+            Field::List { min_len, max_len, lo, hi, get, .. } => {
+                let v = get(c);
+                if v.len() < *min_len || v.len() > *max_len {
+                    return Err(Error::invalid(format!("{k}: needs {min_len} to {max_len} entries, got {}", v.len())));
+                }
+                match v.iter().find(|&&x| x < *lo || x > *hi) {
+                    Some(x) => Err(Error::invalid(format!("{k}: {x} is out of range [{lo}, {hi}]"))),
+                    None => Ok(()),
+                }
+            }
             Field::Path { max_bytes, get, .. } => check_path(k, get(c), *max_bytes),
         }
     }
@@ -481,6 +519,7 @@ impl Key {
             Field::Device { get, .. } => get(c).name(),
             Field::Choice { names, get, .. } => names[get(c)].to_string(),
             Field::Widths { get, .. } => get(c).iter().map(|h| h.to_string()).collect::<Vec<_>>().join(","),
+            Field::List { get, .. } => get(c).iter().map(|h| h.to_string()).collect::<Vec<_>>().join(","),
             Field::Path { get, .. } => get(c).to_string(),
         }
     }
@@ -489,7 +528,7 @@ impl Key {
     fn json(&self, c: &Config) -> String {
         match &self.field {
             Field::Int { .. } | Field::Float { .. } | Field::Bool { .. } => self.text(c),
-            Field::Widths { .. } => format!("[{}]", self.text(c)),
+            Field::Widths { .. } | Field::List { .. } => format!("[{}]", self.text(c)),
             Field::Choice { .. } | Field::Path { .. } | Field::Device { .. } => json_string(&self.text(c)),
         }
     }
@@ -503,6 +542,7 @@ impl Key {
             Field::Device { .. } => "cpu / cuda / cuda:N".into(),
             Field::Choice { names, .. } => names.join(" / "),
             Field::Widths { max_len, lo, hi, .. } => format!("1 to {max_len} integers in [{lo}, {hi}]"),
+            Field::List { min_len, max_len, lo, hi, .. } => format!("{min_len} to {max_len} integers in [{lo}, {hi}]"),
             Field::Path { max_bytes, .. } => format!("path of at most {max_bytes} bytes"),
         }
     }
@@ -544,12 +584,32 @@ impl Config {
     pub fn validate(&self) -> Result<()> {
         KEYS.iter().try_for_each(|k| k.check(self))?;
         // Rules across keys: a configuration that cannot work fails here, not at a round.
+        if self.probe_every > 0 && self.variant != Variant::Td3 {
+            return Err(Error::invalid(format!(
+                "probe_every = {}: probe rounds measure a td3 run (variant td3); a {} run's own rounds are measured \
+                 (holdout_episodes, diag_every)",
+                self.probe_every,
+                self.variant.name()
+            )));
+        }
+        if self.measures() && self.inner_iters == 0 {
+            return Err(Error::invalid(
+                "probe_every / design_steps: probe rounds and the surrogate pickers of the round designs need inner_iters >= 1",
+            ));
+        }
+        if !self.design_steps.is_empty() && self.holdout_episodes == 0 {
+            return Err(Error::invalid(
+                "design_steps: a round design is measured by its held-out gain, so it needs holdout_episodes > 0",
+            ));
+        }
+        let probed = self.variant == Variant::Td3 && self.probe_every > 0;
         if self.diag_every > 0
+            && !probed
             && (!matches!(self.variant, Variant::Tfms3 | Variant::Oneshot) || (self.variant == Variant::Tfms3 && self.inner_iters == 0))
         {
             return Err(Error::invalid(format!(
                 "diag_every = {}: the pool diagnostic rolls out the candidates a surrogate screened, so it needs \
-                 variant tfms3 (with inner_iters >= 1) or oneshot, not {}",
+                 variant tfms3 (with inner_iters >= 1) or oneshot, or td3 with probe_every > 0, not {}",
                 self.diag_every,
                 self.variant.name()
             )));
@@ -559,6 +619,8 @@ impl Config {
                 Some("holdout_episodes > 0 (a held-out check needs fresh-seed episodes)")
             } else if self.diag_every > 0 {
                 Some("diag_every > 0 (the pool diagnostic needs hundreds of extra episodes)")
+            } else if self.measures() {
+                Some("probe_every / design_steps (measurement rounds need episodes of their own)")
             } else {
                 None
             };
@@ -578,9 +640,20 @@ impl Config {
         Ok(())
     }
 
+    /// Whether the run has measurement-only rounds (`crate::search::measure`): td3 probe rounds
+    /// or round designs.
+    pub fn measures(&self) -> bool {
+        (self.variant == Variant::Td3 && self.probe_every > 0) || !self.design_steps.is_empty()
+    }
+
     /// The largest context a round's surrogate is fitted on: K rows for one-shot, K + T - 1
-    /// for TFM-S3 (the last iteration's fit holds every earlier pick); 0 without a surrogate.
+    /// for TFM-S3 (the last iteration's fit holds every earlier pick; so for a run's probe
+    /// rounds and round designs); 0 without a surrogate.
     pub fn max_surrogate_context(&self) -> u64 {
+        let tfms3 = self.context_size as u64 + (self.inner_iters as u64).saturating_sub(1);
+        if self.measures() {
+            return tfms3.max(if self.variant == Variant::Oneshot { self.context_size as u64 } else { 0 });
+        }
         match self.variant {
             Variant::Tfms3 => self.context_size as u64 + (self.inner_iters as u64).saturating_sub(1),
             Variant::Oneshot => self.context_size as u64,
@@ -605,7 +678,7 @@ impl Config {
         let name = self.surrogate.name();
         check_pretraining_limits(0, self.subspace_rank as usize, on_cpu, false, how)
             .map_err(|e| Error::invalid(format!("subspace_rank = {} (surrogate = {name}): {}", self.subspace_rank, e.message)))?;
-        let ctx = if self.variant == Variant::Tfms3 {
+        let ctx = if self.variant == Variant::Tfms3 || self.measures() {
             format!("context_size + inner_iters - 1 = {} + {} - 1 = {rows}", self.context_size, self.inner_iters)
         } else {
             format!("context_size = {rows}")

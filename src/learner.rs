@@ -172,6 +172,7 @@ impl Learner {
             self.agent.episode.as_mut().unwrap().action = a;
             // Store, update, snapshot, schedule.
             let done = self.transition(&to_f32(&obs64), out.reward, out.terminated, out.truncated)?;
+            let mut ended = done.map(|info| info.length);
             let mut keep_going = done.is_none_or(|info| on_episode(&info));
             // Round.
             if self.search.due {
@@ -179,6 +180,7 @@ impl Learner {
                 // here (its transitions stay stored) and a new one starts after the round.
                 if self.agent.episode.is_some() {
                     let info = self.agent.end_episode(false);
+                    ended = Some(info.length);
                     keep_going &= on_episode(&info);
                 }
                 let mut envs = match search_envs.as_deref_mut() {
@@ -186,6 +188,16 @@ impl Learner {
                     None => Envs::One(&mut *env),
                 };
                 self.search.run_due_round(&mut self.agent, &mut envs)?;
+            }
+            // Measurements (probe rounds, round designs) due within the episode that just ended:
+            // between episodes, so that training goes on exactly as without them.
+            if let (Some(len), true) = (ended, self.agent.cfg.measures()) {
+                let last = self.agent.stats.env_steps;
+                let mut envs = match search_envs.as_deref_mut() {
+                    Some(many) => Envs::Many(many),
+                    None => Envs::One(&mut *env),
+                };
+                self.search.measure_after_episode(&mut self.agent, &mut envs, (last + 1).saturating_sub(len), last)?;
             }
             if !keep_going {
                 return Err(Error::interrupted("stopped by the episode callback"));

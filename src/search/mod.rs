@@ -9,6 +9,8 @@
 //!   (needs no agent and no environment);
 //! * [`schedule`]: when rounds happen (Algorithm 1);
 //! * `state` ([`SearchState`]): the learner's search state, and a round run against the agent's rollouts;
+//! * `measure`: rounds that only measure (a td3 trial's probe rounds, the round designs at fixed
+//!   steps) and the pool diagnostic with its signal floor; they never change training;
 //! * `stream`: a round on the live `tfms3_step` stream (`search_mode = stream`), one
 //!   candidate per episode, for hosts with a single plant.
 
@@ -17,6 +19,7 @@
 // other modules are reached through the re-exports below.
 pub mod gp;
 mod gradient_history;
+pub(crate) mod measure;
 pub mod sampler;
 pub mod schedule;
 mod search_round;

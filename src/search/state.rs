@@ -54,6 +54,94 @@ pub(crate) struct RoundExtra {
     pub(crate) holdout_seed: Option<u64>,
     /// Held-out steps of this round outside the search budget (accept = best).
     pub(crate) holdout_env_steps: u64,
+    /// A measurement-only round (`crate::search::measure`): its index and its log object.
+    pub(crate) measure: Option<Measure>,
+}
+
+/// What the log line of a measurement-only round adds: the index it is logged under (`round`)
+/// and the `measure` object (`{"kind": "probe" | "design", ...}`).
+pub(crate) struct Measure {
+    pub(crate) index: u64,
+    pub(crate) json: String,
+}
+
+/// Where the candidates' reset seeds come from (see the module notes on common random numbers).
+#[derive(Clone, Copy)]
+pub(crate) struct CandidateSeeds {
+    /// The round's common reset seed.
+    pub(crate) round_seed: u64,
+    /// The first fresh reset seed (common seeds off).
+    pub(crate) fresh_seed: u64,
+    /// Episodes averaged into one J.
+    pub(crate) episodes: u64,
+    /// Every candidate on `round_seed, round_seed + 1, ...`.
+    pub(crate) common: bool,
+}
+
+/// The first reset seed of round `round_index`'s held-out check (a stream of its own).
+pub(crate) fn holdout_seed_of(cfg: &Config, round_index: u64) -> u64 {
+    const HOLDOUT_STREAM: u64 = 0x686f_6c64_6f75_7421; // "holdout!"
+    Rng::stream(cfg.seed ^ HOLDOUT_STREAM, round_index).next_u64() >> 1
+}
+
+/// The mean return of each of `thetas` over the same `h` reset seeds `seed, seed + 1, ...`
+/// (nothing stored), and the env steps of every finished episode (also after a failure).
+pub(crate) fn mean_returns(agent: &Agent, envs: &mut Envs<'_, '_>, thetas: &[&[f32]], h: u64, seed: u64) -> (Result<Vec<f64>>, u64) {
+    let jobs: Vec<(usize, u64)> = (0..thetas.len()).flat_map(|k| (0..h).map(move |e| (k, seed.wrapping_add(e)))).collect();
+    let batch = rollout::collect(envs.run(&agent.td3, thetas, &jobs, false));
+    let means = batch.episodes.map(|eps| {
+        (0..thetas.len()).map(|k| eps[k * h as usize..(k + 1) * h as usize].iter().map(|e| e.ret).sum::<f64>() / h as f64).collect()
+    });
+    (means, batch.steps)
+}
+
+/// Algorithm 2 with the agent's rollouts as J: each candidate's mean return over
+/// `seeds.episodes` episodes, their transitions into the replay buffer when `store`. Returns
+/// the outcome (or the first error) and the env steps spent, also on failure.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn search_with_rollouts(
+    agent: &mut Agent,
+    envs: &mut Envs<'_, '_>,
+    params: &SearchParams,
+    basis: &Subspace,
+    theta_base: &[f32],
+    sur: Option<&mut dyn Surrogate>,
+    rng: &mut Rng,
+    seeds: CandidateSeeds,
+    store: bool,
+) -> (Result<RoundOutcome>, u64) {
+    let CandidateSeeds { round_seed, mut fresh_seed, episodes, common } = seeds;
+    let mut spent = 0u64;
+    let result = {
+        let spent = &mut spent;
+        let mut rollouts = |thetas: &[Vec<f32>]| -> Result<Vec<f64>> {
+            // Each candidate's `episodes` reset seeds, in candidate order as in a
+            // one-at-a-time round.
+            let mut jobs = Vec::with_capacity(thetas.len() * episodes as usize);
+            for k in 0..thetas.len() {
+                let base = if common {
+                    round_seed
+                } else {
+                    let s = fresh_seed;
+                    fresh_seed = fresh_seed.wrapping_add(episodes);
+                    s
+                };
+                jobs.extend((0..episodes).map(|e| (k, base.wrapping_add(e))));
+            }
+            let views: Vec<&[f32]> = thetas.iter().map(|t| t.as_slice()).collect();
+            let batch = rollout::collect(envs.run(&agent.td3, &views, &jobs, store));
+            *spent += batch.steps;
+            let eps = batch.episodes?;
+            let mut means = vec![0.0; thetas.len()];
+            for (&(k, _), ep) in jobs.iter().zip(&eps) {
+                means[k] += ep.ret;
+                agent.store_transitions(&ep.transitions);
+            }
+            Ok(means.into_iter().map(|t| t / episodes as f64).collect())
+        };
+        run_round_batched(params, basis, theta_base, sur, rng, &mut rollouts)
+    };
+    (result, spent)
 }
 
 /// What `start_round` hands to a round.
@@ -91,7 +179,8 @@ pub struct SearchState {
 impl SearchState {
     /// The search state of an agent with this config and actor dimension.
     pub fn new(cfg: &Config, actor_dim: usize) -> SearchState {
-        let grad_history = if cfg.variant == Variant::Td3 {
+        // A td3 run records G only for its measurement rounds (recording changes no weight).
+        let grad_history = if cfg.variant == Variant::Td3 && !cfg.measures() {
             None
         } else {
             GradientHistory::new(actor_dim, cfg.grad_window as usize, cfg.grad_stride).ok()
@@ -147,7 +236,16 @@ impl SearchState {
     /// that cannot load fails there and not at the first round, 150k steps later. Nothing to
     /// load for the GP or for variants without a surrogate.
     pub fn prepare_surrogate(&mut self, cfg: &Config) -> Result<()> {
-        let needs = SearchParams::from_config(cfg).needs_surrogate();
+        let needs = SearchParams::from_config(cfg).needs_surrogate() || cfg.measures();
+        // The round designs' pfn picker is the shipped PFN when the config's surrogate is gp.
+        let mut pc;
+        let cfg = if cfg.surrogate == SurrogateKind::Gp && !cfg.design_steps.is_empty() {
+            pc = cfg.clone();
+            pc.surrogate = SurrogateKind::Pfn;
+            &pc
+        } else {
+            cfg
+        };
         if needs && cfg.surrogate != SurrogateKind::Gp && self.tabpfn.is_none() {
             self.tabpfn = Some(crate::search::tabpfn::TabpfnSurrogate::load(cfg).map_err(|e| {
                 Error::new(
@@ -279,48 +377,18 @@ impl SearchState {
             ));
         }
         envs.check(&|e| agent.check_env(e))?;
-        let RoundStart { basis, params, theta_base, mut rng, round_seed, mut fresh_seed, t0 } = self.start_round(agent)?;
-        let episodes = cfg.episodes_per_candidate as u64;
-        let common = cfg.common_seed;
+        let RoundStart { basis, params, theta_base, mut rng, round_seed, fresh_seed, t0 } = self.start_round(agent)?;
         let steps_before = agent.stats.search_env_steps;
         let sur: Option<&mut dyn Surrogate> = if params.needs_surrogate() { Some(self.surrogate(&cfg)?) } else { None };
+        let seeds = CandidateSeeds { round_seed, fresh_seed, episodes: cfg.episodes_per_candidate as u64, common: cfg.common_seed };
 
         // On failure the search RNG and the actor stay as they were; the steps spent count.
-        let mut spent = 0u64;
         let fail = |agent: &mut Agent, spent: u64, e: Error| {
             agent.stats.search_env_steps = steps_before + spent;
             Err(e)
         };
-        let result = {
-            let agent_ref: &mut Agent = agent;
-            let envs_ref: &mut Envs<'_, '_> = envs;
-            let mut rollouts = |thetas: &[Vec<f32>]| -> Result<Vec<f64>> {
-                // Each candidate's `episodes` reset seeds, in candidate order as in a
-                // one-at-a-time round.
-                let mut jobs = Vec::with_capacity(thetas.len() * episodes as usize);
-                for k in 0..thetas.len() {
-                    let base = if common {
-                        round_seed
-                    } else {
-                        let s = fresh_seed;
-                        fresh_seed = fresh_seed.wrapping_add(episodes);
-                        s
-                    };
-                    jobs.extend((0..episodes).map(|e| (k, base.wrapping_add(e))));
-                }
-                let views: Vec<&[f32]> = thetas.iter().map(|t| t.as_slice()).collect();
-                let batch = rollout::collect(envs_ref.run(&agent_ref.td3, &views, &jobs, cfg.search_to_replay));
-                spent += batch.steps;
-                let eps = batch.episodes?;
-                let mut means = vec![0.0; thetas.len()];
-                for (&(k, _), ep) in jobs.iter().zip(&eps) {
-                    means[k] += ep.ret;
-                    agent_ref.store_transitions(&ep.transitions);
-                }
-                Ok(means.into_iter().map(|t| t / episodes as f64).collect())
-            };
-            run_round_batched(&params, &basis, &theta_base, sur, &mut rng, &mut rollouts)
-        };
+        let (result, mut spent) =
+            search_with_rollouts(agent, envs, &params, &basis, &theta_base, sur, &mut rng, seeds, cfg.search_to_replay);
         let mut outcome = match result {
             Ok(o) => o,
             Err(e) => return fail(agent, spent, e),
@@ -334,23 +402,19 @@ impl SearchState {
         let mut holdout_seed = None;
         let mut measured = 0u64;
         if h > 0 {
-            const HOLDOUT_STREAM: u64 = 0x686f_6c64_6f75_7421; // "holdout!"
-            let hold_seed = Rng::stream(cfg.seed ^ HOLDOUT_STREAM, round_index).next_u64() >> 1;
+            let hold_seed = holdout_seed_of(&cfg, round_index);
             holdout_seed = Some(hold_seed);
-            // theta_base's H episodes, then theta*'s.
-            let jobs: Vec<(usize, u64)> = (0..2).flat_map(|k| (0..h).map(move |e| (k, hold_seed.wrapping_add(e)))).collect();
-            let batch = rollout::collect(envs.run(&agent.td3, &[&theta_base, &outcome.theta_star], &jobs, false));
+            let (means, steps) = mean_returns(agent, envs, &[&theta_base, &outcome.theta_star], h, hold_seed);
             if cfg.accept == Accept::Validated {
-                spent += batch.steps;
+                spent += steps;
             } else {
-                measured += batch.steps;
+                measured += steps;
             }
             agent.stats.holdout_env_steps += measured;
-            match batch.episodes {
-                Ok(eps) => {
-                    let mean = |k: usize| eps[k * h as usize..(k + 1) * h as usize].iter().map(|e| e.ret).sum::<f64>() / h as f64;
-                    outcome.holdout_base = Some(mean(0));
-                    outcome.holdout_best = Some(mean(1));
+            match means {
+                Ok(m) => {
+                    outcome.holdout_base = Some(m[0]);
+                    outcome.holdout_best = Some(m[1]);
                 }
                 Err(e) => return fail(agent, spent, e),
             }
@@ -359,7 +423,7 @@ impl SearchState {
         // own counter: see the module notes).
         let diagnostic = match (&outcome.screened, cfg.diag_every) {
             (Some(sc), k) if k > 0 && round_index.is_multiple_of(k as u64) => {
-                match Self::diagnostic(agent, envs, &cfg, &basis, &theta_base, sc, round_seed, round_index) {
+                match crate::search::measure::diagnostic(agent, envs, &cfg, &basis, &theta_base, sc, round_seed, round_index) {
                     Ok(d) => Some(d),
                     Err(e) => return fail(agent, spent, e),
                 }
@@ -374,86 +438,15 @@ impl SearchState {
             diagnostic,
             holdout_seed,
             holdout_env_steps: measured,
+            measure: None,
         };
         self.commit_round(agent, &mut outcome, rng, t0, &extra)?;
         Ok(outcome)
     }
 
-    /// Roll out the first `diag_pool` screened candidates of `sc`: one episode on the round's
-    /// reset seed (the first of its common seeds) and, with `diag_episodes` = E > 0, E episodes
-    /// on fresh seeds shared by every candidate (and by theta_base, for reference). Returns the
-    /// JSON object for the round log.
-    #[allow(clippy::too_many_arguments)]
-    fn diagnostic(
-        agent: &mut Agent,
-        envs: &mut Envs<'_, '_>,
-        cfg: &Config,
-        basis: &Subspace,
-        theta_base: &[f32],
-        sc: &crate::search::search_round::Screened,
-        round_seed: u64,
-        round_index: u64,
-    ) -> Result<String> {
-        const DIAG_STREAM: u64 = 0x6469_6167_706f_6f6c; // "diagpool"
-        let mut rng = Rng::stream(cfg.seed ^ DIAG_STREAM, round_index);
-        let fresh = rng.next_u64() >> 1;
-        let r = basis.rank();
-        let n = (cfg.diag_pool as usize).min(sc.mean.len());
-        let e = cfg.diag_episodes as u64;
-        let t0 = Instant::now();
-        let (mut single, mut means) = (Vec::with_capacity(n), Vec::with_capacity(n));
-        let mut steps_total = 0u64;
-        let per_batch = 2 * envs.len();
-        // Every episode counts as a diagnostic step once it has finished, also when a later
-        // one fails (as one at a time).
-        let mut run = |agent: &mut Agent, thetas: &[&[f32]], jobs: &[(usize, u64)]| -> Result<Vec<f64>> {
-            let batch = rollout::collect(envs.run(&agent.td3, thetas, jobs, false));
-            agent.stats.diagnostic_env_steps += batch.steps;
-            steps_total += batch.steps;
-            Ok(batch.episodes?.iter().map(|ep| ep.ret).collect())
-        };
-        let mut base_mean = None;
-        if e > 0 {
-            let jobs: Vec<(usize, u64)> = (0..e).map(|k| (0, fresh.wrapping_add(k))).collect();
-            base_mean = Some(run(agent, &[theta_base], &jobs)?.iter().sum::<f64>() / e as f64);
-        }
-        // The candidates a few per env at a time (their parameters are D floats each); per
-        // candidate the round's seed, then the E fresh seeds.
-        let mut thetas: Vec<Vec<f32>> = Vec::new();
-        for zs in sc.candidates[..n * r].chunks(per_batch * r) {
-            let m = zs.len() / r;
-            thetas.resize_with(m, || vec![0.0f32; theta_base.len()]);
-            for (z, theta) in zs.chunks_exact(r).zip(thetas.iter_mut()) {
-                basis.apply(theta_base, z, theta)?;
-            }
-            let jobs: Vec<(usize, u64)> = (0..m)
-                .flat_map(|k| std::iter::once((k, round_seed)).chain((0..e).map(move |j| (k, fresh.wrapping_add(j)))))
-                .collect();
-            let views: Vec<&[f32]> = thetas[..m].iter().map(|t| t.as_slice()).collect();
-            let rets = run(agent, &views, &jobs)?;
-            for k in 0..m {
-                let per = &rets[k * (1 + e as usize)..(k + 1) * (1 + e as usize)];
-                single.push(per[0]);
-                if e > 0 {
-                    means.push(per[1..].iter().sum::<f64>() / e as f64);
-                }
-            }
-        }
-        use crate::search::search_round::{arr, opt};
-        Ok(format!(
-            "{{\"iteration\":{},\"context_rows\":{},\"pool\":{n},\"episodes\":{e},\"fresh_seed\":{fresh},\
-             \"candidates\":{},\"pred_mean\":{},\"pred_std\":{},\"true_single\":{},\"true_mean\":{},\
-             \"base_mean\":{},\"env_steps\":{steps_total},\"wall_s\":{:?}}}",
-            sc.iteration,
-            sc.context_rows,
-            arr(&sc.candidates[..n * r]),
-            arr(&sc.mean[..n]),
-            sc.std.as_ref().map_or_else(|| "null".to_string(), |s| arr(&s[..n])),
-            arr(&single),
-            if e > 0 { arr(&means) } else { "null".into() },
-            opt(base_mean),
-            t0.elapsed().as_secs_f64()
-        ))
+    /// Append one line (with its newline) to the round log, if there is one.
+    pub(crate) fn append_log_line(&self, line: &str) -> Result<()> {
+        self.append_log(line)
     }
 
     fn append_log(&self, line: &str) -> Result<()> {
@@ -466,7 +459,7 @@ impl SearchState {
         f.write_all(line.as_bytes()).map_err(|e| Error::io(format!("search log {}: {e}", path.display())))
     }
 
-    fn log(&self, agent: &Agent, outcome: &RoundOutcome, wall: f64, extra: &RoundExtra) -> Result<()> {
+    pub(crate) fn log(&self, agent: &Agent, outcome: &RoundOutcome, wall: f64, extra: &RoundExtra) -> Result<()> {
         if self.log_path.is_none() {
             return Ok(());
         }
@@ -478,8 +471,8 @@ impl SearchState {
                  \"episodes_per_candidate\":{},\"common_seed\":{},\"wall_s\":{wall:?},\"round_seed\":{},\
                  \"singular_values\":[{}],\"diagnostic_env_steps\":{},\"holdout_seed\":{},\"holdout_episodes\":{},\
                  \"round_holdout_env_steps\":{},\"holdout_env_steps\":{},\"accept\":{},\"search_to_replay\":{},\"search_mode\":{},\
-                 \"weights\":{},\"diagnostic\":{}}}",
-                agent.stats.search_rounds,
+                 \"weights\":{},\"diagnostic\":{},\"measure\":{}}}",
+                extra.measure.as_ref().map_or(agent.stats.search_rounds, |m| m.index),
                 outcome.env_steps,
                 agent.stats.env_steps,
                 agent.stats.search_env_steps,
@@ -497,6 +490,7 @@ impl SearchState {
                 json_string(agent.cfg.search_mode.name()),
                 self.weights().map_or_else(|| "null".to_string(), |w| w.to_json()),
                 extra.diagnostic.as_deref().unwrap_or("null"),
+                extra.measure.as_ref().map_or_else(|| "null".to_string(), |m| m.json.clone()),
             ));
         }
         line.push('\n');

@@ -195,7 +195,7 @@ impl SearchState {
         let StreamRound { machine, round_seed, singular_values, steps, t0, .. } = sr;
         let (mut outcome, rng) = machine.finish()?;
         outcome.env_steps = steps;
-        let extra = RoundExtra { round_seed, singular_values, diagnostic: None, holdout_seed: None, holdout_env_steps: 0 };
+        let extra = RoundExtra { round_seed, singular_values, diagnostic: None, holdout_seed: None, holdout_env_steps: 0, measure: None };
         self.commit_round(agent, &mut outcome, rng, t0, &extra)?;
         Ok(Some(outcome))
     }
