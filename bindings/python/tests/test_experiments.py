@@ -301,6 +301,29 @@ def test_report_keeps_one_record_per_round_the_last_written():
     assert [(r["round"], r["v"]) for r in out] == [(1, "a"), (2, "kept"), (3, "c")]
 
 
+def test_measurement_records_are_not_the_runs_rounds(tmp_path):
+    # Probe rounds (a td3 run's) and round designs are logged like rounds but never changed the
+    # actor: the loader keeps them apart, one record each (the last written).
+    from tfms3.experiments.report import load_trials
+
+    d = tmp_path / "runs" / "t"
+    d.mkdir(parents=True)
+    (d / "trial.json").write_text(json.dumps({"name": "t", "env": "HalfCheetah-v5", "group": "td3"}))
+    recs = [
+        {"round": 1, "env_step": 100, "iterations": [], "measure": None},
+        {"round": 5, "env_step": 190, "iterations": [], "measure": {"kind": "probe", "applied": False}},
+        {"round": 5, "env_step": 190, "iterations": [], "v": "kept", "measure": {"kind": "probe", "applied": False}},
+        {"round": 1, "env_step": 300, "iterations": [], "measure": {"kind": "design", "step": 300, "design": 1}},
+        {"round": 2, "env_step": 300, "iterations": [], "measure": {"kind": "design", "step": 300, "design": 2}},
+        {"env_step": 50, "skipped": "too early", "measure": {"kind": "design"}},
+    ]
+    (d / "search.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
+    (t,) = load_trials(tmp_path / "runs")
+    assert [r["env_step"] for r in t["rounds"]] == [100]
+    assert [(r["round"], r.get("v")) for r in t["probes"]] == [(5, "kept")]
+    assert sorted(r["measure"]["design"] for r in t["designs"]) == [1, 2]
+
+
 def test_cost_table_of_a_partial_grid_counts_only_started_trials():
     # Mid-grid reports: a group with no finished seed shows its running trials, marked, and
     # the seeds that have not started do not enter the means as zeros.

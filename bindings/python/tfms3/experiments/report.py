@@ -100,10 +100,17 @@ def load_trials(root: Path) -> List[Dict[str, Any]]:
             cfg = json.loads((d / "config.json").read_text())
         except (OSError, ValueError):
             pass
-        rounds = _unique_rounds(r for r in _jsonl(d / "search.jsonl") if "iterations" in r)
+        records = _jsonl(d / "search.jsonl")
+        # Measurement-only records (src/search/measure.rs: a td3 run's probe rounds, the round
+        # designs) are not the run's rounds: they never changed its actor.
+        kind = lambda r: (r.get("measure") or {}).get("kind")  # noqa: E731
+        rounds = _unique_rounds(r for r in records if "iterations" in r and kind(r) is None)
+        probes = _unique_rounds(r for r in records if "iterations" in r and kind(r) == "probe")
+        designs = list({(r["measure"].get("step"), r["measure"].get("design")): r
+                        for r in records if "iterations" in r and kind(r) == "design"}.values())
         trials.append({"dir": d, "trial": t, "status": st, "config": cfg, "eval": _csv(d / "eval.csv"),
-                       "progress": _csv(d / "progress.csv"), "rounds": rounds,
-                       "done": st.get("state") == "done"})
+                       "progress": _csv(d / "progress.csv"), "rounds": rounds, "probes": probes,
+                       "designs": designs, "done": st.get("state") == "done"})
     return trials
 
 
