@@ -27,6 +27,8 @@ from typing import Any, Dict, Iterable, List, Optional, Sequence, Tuple
 
 import numpy as np
 
+from . import paper as PAPER
+from . import signal as SIGNAL
 from . import stats as S
 from .spec import _text as spec_text_value
 
@@ -241,6 +243,24 @@ def _table1(groups) -> List[str]:
         to90 = _steps(gx[hit[0]]) if hit.size and gm[-1] > 0 else "n/a"
         pct = 100 * sd / abs(m) if m else float("nan")
         lines.append(f"| {label} | {len(use)} of {len(rs)} | {_fmt(m)} ± {_fmt(sd)} | {_fmt(pct)} | {to90} |")
+    return lines
+
+
+def _paper_table1(env: str, groups) -> List[str]:
+    """The paper's Table I row for ``env`` beside ours, when the grid runs the paper's budget
+    (1M steps); nothing otherwise (a 300k grid's report says so in its setup)."""
+    ref = PAPER.TABLE1.get(env)
+    steps = {int(r["trial"].get("steps", 0)) for rs in groups.values() for r in rs}
+    if not ref or steps != {PAPER.TABLE1_STEPS}:
+        return []
+    lines = ["", "The paper's Table I at the same budget (1M steps, 5 seeds; its Std (%) and Steps (%) as printed, "
+             "Steps = the fraction of the 1M budget to reach 90% of the final return):", "",
+             "| paper | final return (mean) | Std (%) | steps to 90% of final |", "|---|---|---|---|"]
+    kinds = [_kind(rs) for rs in groups.values()]
+    for v in PAPER_ORDER:
+        if v in ref and v in kinds:
+            m, sd, st = ref[v]
+            lines.append(f"| {v} | {_fmt(m)} | {_fmt(sd)} | {_steps(st / 100 * PAPER.TABLE1_STEPS)} |")
     return lines
 
 
@@ -762,6 +782,7 @@ def write_report(root: Path, out: Optional[Path] = None, title: Optional[str] = 
                "the interactions every finished trial reached. Dashed: a group with no finished seed yet "
                "(its running trials).", "", "### Table I", ""]
         md += _table1(groups)
+        md += _paper_table1(env, groups)
         md += ["", "Final return = the last evaluation of each finished seed; std % = std / mean; steps to 90% = the first evaluation step at which the seeds' mean return reaches 90% of its final value.",
                "", "### The paper's ordering: TFM-S3 ≥ one-shot ≥ random ≥ TD3", ""]
         lines, verdicts = _ordering(groups, x_total)
@@ -804,6 +825,10 @@ def write_report(root: Path, out: Optional[Path] = None, title: Optional[str] = 
                    "where the candidate the surrogate would pick (the argmax) ranks by its true return.", ""]
         else:
             md += ["(no pool diagnostics in these trials: set `diag_every`)", ""]
+        # Grids with measurement-only data (probe rounds, the signal floor, round designs).
+        md += SIGNAL.ranking_section(env, groups, out)
+        md += SIGNAL.signal_section(env, groups, out)
+        md += SIGNAL.designs_section(env, groups)
         md += ["### In-round gain against held-out gain", ""]
         gn, table = _gains(env, groups, out)
         if gn:
