@@ -189,15 +189,23 @@ impl Learner {
                 };
                 self.search.run_due_round(&mut self.agent, &mut envs)?;
             }
-            // Measurements (probe rounds, round designs) due within the episode that just ended:
-            // between episodes, so that training goes on exactly as without them.
-            if let (Some(len), true) = (ended, self.agent.cfg.measures()) {
+            // Measurements (probe rounds, round designs), so that training goes on exactly as
+            // without them: on separate search envs right after the step they are due at; on the
+            // training env only between episodes (at the end of the episode their step fell in).
+            if self.agent.cfg.measures() {
                 let last = self.agent.stats.env_steps;
-                let mut envs = match search_envs.as_deref_mut() {
-                    Some(many) => Envs::Many(many),
-                    None => Envs::One(&mut *env),
+                let due = match (&search_envs, ended) {
+                    (Some(_), _) => Some(last),
+                    (None, Some(len)) => Some((last + 1).saturating_sub(len)),
+                    (None, None) => None,
                 };
-                self.search.measure_after_episode(&mut self.agent, &mut envs, (last + 1).saturating_sub(len), last)?;
+                if let Some(first) = due {
+                    let mut envs = match search_envs.as_deref_mut() {
+                        Some(many) => Envs::Many(many),
+                        None => Envs::One(&mut *env),
+                    };
+                    self.search.measure_after_episode(&mut self.agent, &mut envs, first, last)?;
+                }
             }
             if !keep_going {
                 return Err(Error::interrupted("stopped by the episode callback"));

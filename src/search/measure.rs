@@ -27,9 +27,12 @@
 //! The rules that keep training unchanged: every seed and candidate comes from a stream of its
 //! own (keyed by the round index or the design step, so nothing is added to checkpoints); no
 //! transition is stored; every step counts in `diagnostic_env_steps` (held-out steps of a probe
-//! included), never in `search_env_steps`; probes and designs run only between training
-//! episodes (library-driven training, `tfms3_train*`), where the next training episode starts
-//! from a fresh reset whatever the envs did. The surrogates keep no state across fits.
+//! included), never in `search_env_steps`; the surrogates keep no state across fits. When they
+//! run (library-driven training, `tfms3_train*`): with separate search envs
+//! (`tfms3_train_parallel`) right after the step they are due at, the training env untouched;
+//! with the training env alone only between episodes, at the end of the episode their step fell
+//! in (the next training episode starts from a fresh reset whatever the rollouts did), so a
+//! step in the last, unfinished episode of a run is not measured there.
 
 use crate::agent::Agent;
 use crate::config::{json_string, Config, SurrogateKind, Variant};
@@ -54,8 +57,8 @@ pub(crate) const FLOOR_NORMS: [f64; 2] = [1e-6, 1e-4];
 const PICKERS: [&str; 3] = ["pfn", "gp", "random"];
 
 impl SearchState {
-    /// After a training episode that covered env steps `first..=last` (library-driven
-    /// training): the probe rounds and round designs that fell due in it, in step order.
+    /// The probe rounds and round designs due at env steps `first..=last` (library-driven
+    /// training: the step just taken, or the training episode that just ended), in step order.
     pub(crate) fn measure_after_episode(
         &mut self,
         agent: &mut Agent,

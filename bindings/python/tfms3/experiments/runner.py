@@ -171,6 +171,14 @@ def progress_line(root: Path, t: Trial) -> str:
         return f"  {t.name:<40} running"
 
 
+def trial_cpus(t: Trial) -> int:
+    """The CPUs a trial takes from Ray: its `threads` (the TD3 update's and the rollouts')."""
+    try:
+        return max(1, int(t.sets.get("threads", "1")))
+    except ValueError:
+        return 1
+
+
 def run_trial(trial: Dict[str, Any], trial_dir: str, host: str, assets: str) -> Dict[str, Any]:
     """Run (or resume) one trial to its end. Self-contained (stdlib only): Ray ships it by
     value to workers that may not have tfms3 installed. ``trial["host_flags"]``, when given,
@@ -189,10 +197,11 @@ def run_trial(trial: Dict[str, Any], trial_dir: str, host: str, assets: str) -> 
     resume = _os.path.isfile(ckpt)
     flags = trial["host_flags"] if "host_flags" in trial else host_flags(host)
     force = not resume and "--force" in flags
-    # One CPU per trial (Ray's num_cpus=1): the search rollouts on one env instance, not one
-    # per core (the results are the same either way).
+    # As many search env instances as the trial has CPUs from Ray (its `threads`): the rounds'
+    # results are the same on any number; measurement-only rounds (probe_every, design_steps)
+    # run right after their step on separate envs and at the end of its episode on one.
     args = ([host] + trial["host_args"] + ["--out", d, "--assets", assets]
-            + (["--search-envs", "1"] if "--search-envs" in flags else [])
+            + (["--search-envs", str(trial.get("cpus", 1))] if "--search-envs" in flags else [])
             + (["--resume"] if resume else []) + (["--force"] if force else []))
     start_step = 0
     if resume:
@@ -318,6 +327,10 @@ def run_spec(spec: Spec, root: Path, address: Optional[str] = None, num_cpus: Op
         kw["address"] = address
     else:
         kw["num_cpus"] = num_cpus or os.cpu_count() or 1
+        need = max(trial_cpus(t) for t in todo)
+        if need > kw["num_cpus"]:
+            raise ValueError(f"{spec.name}: a trial with threads = {need} needs {need} CPUs, this run has "
+                             f"--num-cpus {kw['num_cpus']} (it would never be scheduled)")
     started_here = not ray.is_initialized()
     ray.init(**kw)
     failed = 0
@@ -334,8 +347,9 @@ def run_spec(spec: Spec, root: Path, address: Optional[str] = None, num_cpus: Op
         remote = ray.remote(num_cpus=1, max_retries=0)(run_trial)
         flags = sorted(host_flags(host_p))
         for t in todo:
-            payload = {**t.to_json(), "host_args": t.host_args(), "host_flags": flags}
-            futures[remote.remote(payload, str(root / t.name), str(host_p), str(assets_p))] = t
+            payload = {**t.to_json(), "host_args": t.host_args(), "host_flags": flags, "cpus": trial_cpus(t)}
+            futures[remote.options(num_cpus=trial_cpus(t)).remote(payload, str(root / t.name), str(host_p),
+                                                                  str(assets_p))] = t
         n_done = counts["done"]
         last = time.time()
         while futures:
