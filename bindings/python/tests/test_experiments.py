@@ -324,6 +324,109 @@ def test_measurement_records_are_not_the_runs_rounds(tmp_path):
     assert sorted(r["measure"]["design"] for r in t["designs"]) == [1, 2]
 
 
+MEASURED = """
+    name = "measured"
+    envs = ["HalfCheetah-v5"]
+    seeds = [4]
+    surrogates = ["pfn"]
+    [budget]
+    steps = 2000
+    eval_every = 500
+    eval_episodes = 1
+    checkpoint_every = 1000
+    [set]
+    hidden_sizes = [32, 32]
+    batch_size = 64
+    start_steps = 500
+    search_start = 1000
+    search_period = 500
+    grad_window = 16
+    context_size = 4
+    inner_iters = 2
+    candidates = 32
+    holdout_episodes = 2
+    diag_every = 2
+    diag_pool = 12
+    diag_episodes = 2
+    diag_floor = 3
+    design_steps = "1500"
+    design_radii = "1,10"
+    design_episodes = "1"
+    [[variants]]
+    variant = "td3"
+    set = { probe_every = 1, threads = 2 }
+    [[variants]]
+    variant = "tfms3"
+"""
+
+
+def test_a_measured_grid_runs_and_its_report_has_the_signal_sections(tmp_path):
+    # End to end on the real host: a td3 trial with probe rounds and a tfms3 trial, both with
+    # the signal floor and round designs, then the report's measurement sections.
+    from tfms3.experiments import load_spec
+    from tfms3.experiments.report import load_trials, write_report
+    from tfms3.experiments.runner import run_spec
+    from tfms3.experiments.signal import diagnostics
+
+    spec_file = tmp_path / "measured.toml"
+    spec_file.write_text(textwrap.dedent(MEASURED))
+    root = tmp_path / "runs"
+    spec = load_spec(spec_file)
+    with pytest.raises(ValueError, match="threads = 2 needs 2 CPUs"):
+        run_spec(spec, root, num_cpus=1)
+    assert run_spec(spec, root, num_cpus=2) == 0
+    assert "--search-envs 2" in (root / "halfcheetah-td3-s4" / "host.log").read_text()
+    trials = {t["trial"]["variant"]: t for t in load_trials(root)}
+    td3, tf = trials["td3"], trials["tfms3"]
+    # Rounds (and td3's probes) at 1000, 1500, 2000, diagnostics at every 2nd: 1500. td3 has
+    # threads = 2, so 2 CPUs from Ray and 2 search envs: its probes run right after their step
+    # (with one env, 1500 would wait for the episode's end at 2000).
+    assert td3["rounds"] == [] and [(p["round"], p["env_step"]) for p in td3["probes"]] == [(1, 1000), (2, 1500), (3, 2000)]
+    assert [r["env_step"] for r in tf["rounds"]] == [1000, 1500, 2000] and tf["probes"] == []
+    for t in (td3, tf):
+        assert len(t["designs"]) == 2 * 1 * 3
+        assert {d["measure"]["picker"] for d in t["designs"]} == {"pfn", "gp", "random"}
+        ds = diagnostics(t)
+        assert [d["step"] for d in ds] == [1500]
+        assert all(d["fresh"].shape == (12, 2) and len(d["floor"]["perturbed"]) == 2 for d in ds)
+        np.testing.assert_allclose(ds[0]["fresh"].mean(1), ds[0]["mean"])
+    # The measurements changed nothing: td3's evaluation is the same as without them would be is
+    # tested in Rust (tests/measure.rs); here their steps are measurement, not interactions.
+    ev = _rows(root / "halfcheetah-td3-s4" / "eval.csv")
+    assert [int(r["total_env_steps"]) for r in ev] == [0, 500, 1000, 1500, 2000]
+
+    md = write_report(root, tmp_path / "report").read_text()
+    for section in ("### The paper's ranking figure and top-1 table", "### Where the signal is",
+                    "### Round designs at fixed checkpoints", "| paper: TFM-S3 |", "td3 (probe rounds)",
+                    "What limits the ranking:", "Most honest gain per interaction"):
+        assert section in md, section
+    for png in ("ranking_halfcheetah.png", "signal_halfcheetah.png"):
+        assert (tmp_path / "report" / png).stat().st_size > 10_000, png
+    # 2k-step trials get no paper Table I row (the paper's budget is 1M).
+    assert "The paper's Table I at the same budget" not in md
+
+
+def test_split_half_and_the_paper_table1_row():
+    from tfms3.experiments.report import _paper_table1
+    from tfms3.experiments.signal import split_half
+
+    rng = np.random.default_rng(0)
+    signal = np.linspace(0, 10, 50)
+    fresh = signal[:, None] + rng.normal(0, 1, (50, 4))
+    rho, ceiling = split_half(fresh)
+    assert rho == pytest.approx(S.spearman(fresh[:, :2].mean(1), fresh[:, 2:].mean(1)))
+    assert ceiling == pytest.approx(2 * rho / (1 + rho)) and rho < ceiling < 1
+    noise = rng.normal(0, 1, (50, 4))
+    assert abs(split_half(noise)[0]) < 0.4
+    assert np.isnan(split_half(fresh[:, :1])[0])
+    run = lambda v, steps: {"trial": {"variant": v, "steps": steps}}  # noqa: E731
+    groups = {"td3": [run("td3", 1_000_000)], "tfms3 / tabpfn": [run("tfms3", 1_000_000)]}
+    lines = _paper_table1("HalfCheetah-v5", groups)
+    assert "| tfms3 | 9,863.4 | 40.5 | 627k |" in lines and "| td3 | 9,624.1 | 39.6 | 713k |" in lines
+    assert not any("random" in l for l in lines), "only the grid's own variants"
+    assert _paper_table1("HalfCheetah-v5", {"td3": [run("td3", 300_000)]}) == []
+
+
 def test_cost_table_of_a_partial_grid_counts_only_started_trials():
     # Mid-grid reports: a group with no finished seed shows its running trials, marked, and
     # the seeds that have not started do not enter the means as zeros.
