@@ -30,6 +30,8 @@ for line in open(sys.argv[1]):
     r = json.loads(line)
     if "skipped" in r:
         print(f"  step {r['env_step']}: skipped ({r['skipped']})"); continue
+    if r.get("measure"):  # a measurement-only round (probe_every / design_steps): not the run's
+        continue
     w = r.get("weights") or {}
     held = ""
     if r.get("holdout_base") is not None and r.get("holdout_best") is not None:
