@@ -52,6 +52,12 @@ check "stream: progress.csv lists training episodes only" '[ "$(tail -n +2 "$TMP
 cp -r "$TMP/stream" "$TMP/stream2"
 echo '{"env_step":2500,"variant":"tfms3","round":2,"iterations":[]}' >> "$TMP/stream2/search.jsonl"
 check "--resume drops search.jsonl rounds after the checkpoint" '"$BIN" "${STREAM[@]}" --steps 3000 --out "$TMP/stream2" --resume 2>/dev/null && [ "$(wc -l < "$TMP/stream2/search.jsonl")" -eq 1 ] && grep -q "\"round\":1" "$TMP/stream2/search.jsonl"'
+# Measurement-only lines (probe rounds, round designs) number their rounds on their own: they go
+# by env step (kept: one at 2900 numbered 5; dropped: one at 3500, past the checkpoint's 3000).
+cp -r "$TMP/stream" "$TMP/stream3"
+echo '{"env_step":2900,"round":5,"iterations":[],"measure":{"kind":"probe","applied":false}}' >> "$TMP/stream3/search.jsonl"
+echo '{"env_step":3500,"round":1,"iterations":[],"measure":{"kind":"design","step":3500,"design":1}}' >> "$TMP/stream3/search.jsonl"
+check "--resume keeps measurement lines up to the checkpoint's step and drops those after it" '"$BIN" "${STREAM[@]}" --steps 3000 --out "$TMP/stream3" --resume 2>/dev/null && [ "$(wc -l < "$TMP/stream3/search.jsonl")" -eq 2 ] && grep -q "^{\"env_step\":2900," "$TMP/stream3/search.jsonl" && ! grep -q "\"env_step\":3500" "$TMP/stream3/search.jsonl"'
 
 check "unknown env rejected" '! "$BIN" --env Nope-v0 --steps 10 --seed 1 --out "$TMP/x" --assets "$ASSETS" 2>/dev/null'
 check "bad --set rejected" '! "$BIN" --env HalfCheetah-v5 --steps 10 --seed 1 --out "$TMP/y" --assets "$ASSETS" --set no_such_key=1 2>/dev/null'
