@@ -66,14 +66,19 @@ impl SearchState {
         first: u64,
         last: u64,
     ) -> Result<()> {
-        let cfg = agent.cfg.clone();
-        if first > last {
+        // Called after every step on separate search envs: nothing is allocated unless due.
+        let cfg = &agent.cfg;
+        let probes = cfg.variant == Variant::Td3 && cfg.probe_every > 0;
+        let (s, p) = (cfg.search_start, cfg.search_period);
+        let probe_due =
+            probes && schedule::rounds_due_through(last, s, p) > schedule::rounds_due_through(first.saturating_sub(1), s, p);
+        if first > last || (!probe_due && !cfg.design_steps.iter().any(|d| (first..=last).contains(d))) {
             return Ok(());
         }
+        let cfg = agent.cfg.clone();
         let mut due: Vec<(u64, Option<u64>)> = Vec::new();
-        if cfg.variant == Variant::Td3 && cfg.probe_every > 0 {
-            let (s, p) = (cfg.search_start, cfg.search_period);
-            let before = schedule::rounds_due_through(first - 1, s, p);
+        if probes {
+            let before = schedule::rounds_due_through(first.saturating_sub(1), s, p);
             let through = schedule::rounds_due_through(last, s, p);
             for i in (before + 1)..=through {
                 if i.is_multiple_of(cfg.probe_every as u64) {
