@@ -189,17 +189,15 @@ impl Learner {
                 };
                 self.search.run_due_round(&mut self.agent, &mut envs)?;
             }
-            // Measurements (probe rounds, round designs), so that training goes on exactly as
-            // without them: on separate search envs right after the step they are due at; on the
-            // training env only between episodes (at the end of the episode their step fell in).
+            // Measurements (probe rounds, round designs) due within the episode that just ended:
+            // only between episodes, so that training goes on exactly as without them. (Not
+            // mid-episode even with search envs: a host may pass the training env among them, as
+            // tfms3-mujoco does, and the next training step would then start from the rollouts'
+            // state.)
             if self.agent.cfg.measures() {
                 let last = self.agent.stats.env_steps;
-                let due = match (&search_envs, ended) {
-                    (Some(_), _) => Some(last),
-                    (None, Some(len)) => Some((last + 1).saturating_sub(len)),
-                    (None, None) => None,
-                };
-                if let Some(first) = due {
+                if let Some(len) = ended {
+                    let first = (last + 1).saturating_sub(len);
                     let mut envs = match search_envs.as_deref_mut() {
                         Some(many) => Envs::Many(many),
                         None => Envs::One(&mut *env),

@@ -27,12 +27,12 @@
 //! The rules that keep training unchanged: every seed and candidate comes from a stream of its
 //! own (keyed by the round index or the design step, so nothing is added to checkpoints); no
 //! transition is stored; every step counts in `diagnostic_env_steps` (held-out steps of a probe
-//! included), never in `search_env_steps`; the surrogates keep no state across fits. When they
-//! run (library-driven training, `tfms3_train*`): with separate search envs
-//! (`tfms3_train_parallel`) right after the step they are due at, the training env untouched;
-//! with the training env alone only between episodes, at the end of the episode their step fell
-//! in (the next training episode starts from a fresh reset whatever the rollouts did), so a
-//! step in the last, unfinished episode of a run is not measured there.
+//! included), never in `search_env_steps`; the surrogates keep no state across fits. They run
+//! (library-driven training, `tfms3_train*`) only between training episodes, at the end of the
+//! episode their step fell in: the next training episode starts from a fresh reset whatever the
+//! rollouts did, also when the training env is one of the search envs (tfms3-mujoco passes it as
+//! the first). So a step in a run's last, unfinished episode is not measured; on tasks without
+//! early termination (HalfCheetah) and at round steps (a round ends the episode) nothing waits.
 
 use crate::agent::Agent;
 use crate::config::{json_string, Config, SurrogateKind, Variant};
@@ -57,8 +57,8 @@ pub(crate) const FLOOR_NORMS: [f64; 2] = [1e-6, 1e-4];
 const PICKERS: [&str; 3] = ["pfn", "gp", "random"];
 
 impl SearchState {
-    /// The probe rounds and round designs due at env steps `first..=last` (library-driven
-    /// training: the step just taken, or the training episode that just ended), in step order.
+    /// The probe rounds and round designs due within the training episode that just ended
+    /// (env steps `first..=last`), in step order.
     pub(crate) fn measure_after_episode(
         &mut self,
         agent: &mut Agent,
@@ -66,7 +66,7 @@ impl SearchState {
         first: u64,
         last: u64,
     ) -> Result<()> {
-        // Called after every step on separate search envs: nothing is allocated unless due.
+        // Called after every training episode: nothing is allocated unless something is due.
         let cfg = &agent.cfg;
         let probes = cfg.variant == Variant::Td3 && cfg.probe_every > 0;
         let (s, p) = (cfg.search_start, cfg.search_period);

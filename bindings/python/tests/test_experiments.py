@@ -356,6 +356,10 @@ MEASURED = """
     variant = "td3"
     set = { probe_every = 1, threads = 2 }
     [[variants]]
+    name = "td3-plain"
+    variant = "td3"
+    set = { threads = 2, design_steps = "", diag_every = 0 }
+    [[variants]]
     variant = "tfms3"
 """
 
@@ -376,18 +380,24 @@ def test_a_measured_grid_runs_and_its_report_has_the_signal_sections(tmp_path):
         run_spec(spec, root, num_cpus=1)
     assert run_spec(spec, root, num_cpus=2) == 0
     assert "--search-envs 2" in (root / "halfcheetah-td3-s4" / "host.log").read_text()
-    trials = {t["trial"]["variant"]: t for t in load_trials(root)}
+    trials = {t["trial"]["variant_name"]: t for t in load_trials(root)}
     td3, tf = trials["td3"], trials["tfms3"]
-    # Rounds (and td3's probes) at 1000, 1500, 2000, diagnostics at every 2nd: 1500. td3 has
-    # threads = 2, so 2 CPUs from Ray and 2 search envs: its probes run right after their step
-    # (with one env, 1500 would wait for the episode's end at 2000).
-    assert td3["rounds"] == [] and [(p["round"], p["env_step"]) for p in td3["probes"]] == [(1, 1000), (2, 1500), (3, 2000)]
+    # Rounds (and td3's probes) due at 1000, 1500, 2000, diagnostics at every 2nd (1500). A td3
+    # probe runs at the end of the episode its step fell in: 1500's at 2000. td3 has threads = 2,
+    # so 2 CPUs from Ray and 2 search envs (the first of them the training env).
+    assert td3["rounds"] == [] and [(p["round"], p["env_step"]) for p in td3["probes"]] == [(1, 1000), (2, 2000), (3, 2000)]
     assert [r["env_step"] for r in tf["rounds"]] == [1000, 1500, 2000] and tf["probes"] == []
+    assert "--search-envs 2" in (root / "halfcheetah-td3-plain-s4" / "host.log").read_text()
+    # Training is the same with the measurements as without them, to the last digit.
+    plain = root / "halfcheetah-td3-plain-s4"
+    for f in ("progress.csv", "eval.csv"):
+        cut = lambda p: [row.split(",")[:4] for row in p.read_text().splitlines()]  # noqa: E731
+        assert cut(root / "halfcheetah-td3-s4" / f) == cut(plain / f), f
     for t in (td3, tf):
         assert len(t["designs"]) == 2 * 1 * 3
         assert {d["measure"]["picker"] for d in t["designs"]} == {"pfn", "gp", "random"}
         ds = diagnostics(t)
-        assert [d["step"] for d in ds] == [1500]
+        assert [d["step"] for d in ds] == [2000 if t is td3 else 1500]
         assert all(d["fresh"].shape == (12, 2) and len(d["floor"]["perturbed"]) == 2 for d in ds)
         np.testing.assert_allclose(ds[0]["fresh"].mean(1), ds[0]["mean"])
     # The measurements changed nothing: td3's evaluation is the same as without them would be is

@@ -198,8 +198,7 @@ def run_trial(trial: Dict[str, Any], trial_dir: str, host: str, assets: str) -> 
     flags = trial["host_flags"] if "host_flags" in trial else host_flags(host)
     force = not resume and "--force" in flags
     # As many search env instances as the trial has CPUs from Ray (its `threads`): the rounds'
-    # results are the same on any number; measurement-only rounds (probe_every, design_steps)
-    # run right after their step on separate envs and at the end of its episode on one.
+    # results are the same on any number.
     args = ([host] + trial["host_args"] + ["--out", d, "--assets", assets]
             + (["--search-envs", str(trial.get("cpus", 1))] if "--search-envs" in flags else [])
             + (["--resume"] if resume else []) + (["--force"] if force else []))
