@@ -8,6 +8,7 @@ import json
 import lzma
 import tarfile
 import textwrap
+from pathlib import Path
 
 import pytest
 
@@ -190,3 +191,21 @@ def test_without_the_library_the_driver_says_so_in_one_message(tmp_path):
     assert p.returncode == 2, p.stderr
     assert p.stderr.startswith("tfms3.experiments: ") and "no-such-libtfms3.so" in p.stderr
     assert "Traceback" not in p.stderr and "Exception ignored" not in p.stderr
+
+
+def test_table1_across_grids_from_the_committed_archives(tmp_path):
+    # The cross-environment Table I is built from the archived trials alone: the committed
+    # HalfCheetah grid (30 trials) and a grid with no archive yet (its rows are simply absent).
+    from tfms3.experiments import load_spec
+    from tfms3.experiments.table1 import write_table1
+
+    repo = Path(__file__).resolve().parents[3]
+    specs = [load_spec(repo / "docs/experiments/halfcheetah/spec.toml"), load_spec(repo / "docs/experiments/humanoid/spec.toml")]
+    md = write_table1(specs, tmp_path / "t1.md").read_text()
+    assert "(halfcheetah: 30, humanoid: 0 trials)" in md
+    rows = [l for l in md.splitlines() if l.startswith("| HalfCheetah-v5 | td3 |")]
+    assert len(rows) == 1 and "5 of 5" in rows[0] and "(300k)" in rows[0] and "9,624.1 (std 39.6%)" in rows[0]
+    assert "(no search)" in rows[0]
+    verdict = [l for l in md.splitlines() if l.startswith("| HalfCheetah-v5 | tfms3 / tabpfn against td3 |")]
+    assert len(verdict) == 1 and "no measurable difference" in verdict[0] and "at 300k" in verdict[0]
+    assert "Humanoid-v5" not in md

@@ -91,8 +91,17 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     rep.add_argument("--out", type=Path, default=None,
                      help="output folder (default: RUNDIR; for a SPEC, the spec's folder)")
     rep.add_argument("--title", default=None)
+    t1 = sub.add_parser("table1", help="one Table I across several grids (their archived trials), with the "
+                                        "paper's beside ours and the verdict per environment")
+    t1.add_argument("spec", type=Path, nargs="+")
+    t1.add_argument("--out", type=Path, required=True, help="the markdown file to write")
     a = p.parse_args(argv)
     try:
+        if a.cmd == "table1":
+            from .table1 import write_table1
+
+            print(write_table1([load_spec(s) for s in a.spec], a.out))
+            return 0
         if a.cmd == "report":
             from .report import write_report
 
