@@ -633,7 +633,9 @@ enum tfms3_status tfms3_evaluate(struct tfms3_agent *agent,
 /**
  * Save the full training state (networks, targets, optimizer moments, replay buffer, RNG
  * states, counters, the episode in progress, the search state) to `path`, atomically
- * (temp file + rename), with a format version and a CRC32 checksum.
+ * (temp file + rename), with a format version and a CRC32 checksum. `path` must name a
+ * regular file or a new file in an existing directory: a FIFO, device or directory there is
+ * `TFMS3_INVALID_ARGUMENT` and is left as it is (never renamed over).
  *
  * # Safety
  * `agent` valid; `path` NUL-terminated.
@@ -643,7 +645,8 @@ enum tfms3_status tfms3_save(const struct tfms3_agent *agent, const char *path);
 /**
  * Load a checkpoint written by `tfms3_save` into a new agent (`*agent_out`). Continuing
  * from it gives bit-identical results to never having stopped. A missing file gives
- * `TFMS3_NOT_FOUND`, a corrupt or truncated one `TFMS3_CORRUPT_FILE`.
+ * `TFMS3_NOT_FOUND`, a corrupt or truncated one `TFMS3_CORRUPT_FILE`; a FIFO, device or
+ * directory, or a file larger than this process may allocate, `TFMS3_INVALID_ARGUMENT`.
  *
  * # Safety
  * `path` NUL-terminated; `agent_out` writable.
@@ -771,7 +774,9 @@ enum tfms3_status tfms3_config_validate(const struct tfms3_config *cfg);
 
 /**
  * Append one JSON line per search round to the file at `path` (e.g. `RUN/search.jsonl`).
- * NULL stops logging.
+ * NULL stops logging. `path` must name a regular file or a new file in an existing
+ * directory: a FIFO, device or directory is `TFMS3_INVALID_ARGUMENT` (checked here and at
+ * every line written), never opened.
  *
  * # Safety
  * `agent` valid; `path` NUL-terminated or NULL.

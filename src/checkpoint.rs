@@ -274,6 +274,9 @@ pub fn save(learner: &Learner, path: &Path) -> Result<()> {
     file.extend_from_slice(&crc32fast::hash(&payload).to_le_bytes());
     let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
     let name = path.file_name().ok_or_else(|| Error::io(format!("{}: not a file path", path.display())))?;
+    // A FIFO, device or directory at `path` is refused before anything is written: the
+    // rename below would replace it (as root, /dev/null itself).
+    crate::files::check_writable(path, "checkpoint")?;
     let tmp = dir.join(format!(".{}.tmp.{}", name.to_string_lossy(), std::process::id()));
     let io = |e: std::io::Error| Error::io(format!("writing {}: {e}", path.display()));
     // Temporary files of earlier saves to this path whose process is gone (killed during a
@@ -290,12 +293,17 @@ pub fn save(learner: &Learner, path: &Path) -> Result<()> {
         }
     }
     let written = (|| -> Result<()> {
-        let mut f = std::fs::File::create(&tmp).map_err(io)?;
+        let mut f = crate::files::create_new(&tmp, "checkpoint temporary file")?;
         f.write_all(&file).map_err(io)?;
         f.sync_all().map_err(io)
     })();
     if let Err(e) = written {
         let _ = std::fs::remove_file(&tmp); // a failed save leaves nothing behind
+        return Err(e);
+    }
+    // Checked again just before the rename: the path may have changed during the write.
+    if let Err(e) = crate::files::check_writable(path, "checkpoint") {
+        let _ = std::fs::remove_file(&tmp);
         return Err(e);
     }
     std::fs::rename(&tmp, path).map_err(|e| {
@@ -307,15 +315,9 @@ pub fn save(learner: &Learner, path: &Path) -> Result<()> {
 
 /// Read a checkpoint file into a new learner.
 pub fn load(path: &Path) -> Result<Learner> {
-    // Only regular files: reading a FIFO would block forever, a device would never end.
-    crate::error::check_regular_file(path, "checkpoint")?;
-    let data = std::fs::read(path).map_err(|e| {
-        if e.kind() == std::io::ErrorKind::NotFound {
-            Error::not_found(format!("checkpoint {} not found", path.display()))
-        } else {
-            Error::io(format!("reading {}: {e}", path.display()))
-        }
-    })?;
+    // Only regular files (a FIFO would block forever, a device never ends), and none larger
+    // than this process may allocate (an allocation failure aborts the host).
+    let data = crate::files::read_bounded(path, "checkpoint", crate::files::max_read_bytes())?;
     parse_file(&data)
 }
 

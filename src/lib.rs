@@ -25,6 +25,7 @@ pub mod surrogate;
 // paths are not part of the API.
 mod adam;
 mod agent;
+mod files;
 mod join;
 mod learner;
 mod memory;
@@ -54,5 +55,6 @@ pub use learner::Learner;
 #[doc(hidden)]
 pub mod internals {
     pub use crate::error::check_regular_file;
+    pub use crate::files::check_writable;
     pub use crate::memory::bytes_needed;
 }

@@ -411,6 +411,9 @@ fn cli_refuses_oversize_and_special_files() {
         (predict_args(ck, Path::new("/dev/zero"), &te, &out), "is a device"),
         (predict_args(ck, &d, &te, &out), "is a directory"),
         (predict_args(fifo.to_str().unwrap(), &tr, &te, &out), "FIFO"),
+        // The output too: a FIFO without a reader blocked the CLI forever.
+        (predict_args(ck, &tr, &te, &fifo), "is a FIFO"),
+        (predict_args(ck, &tr, &te, &d), "is a directory"),
     ] {
         let o = tfms3_within(&args, 30);
         assert_eq!(o.status.code(), Some(1), "{args:?}");

@@ -298,7 +298,18 @@ fn fmt_num(v: f64) -> String {
 
 fn write_predictions(path: &Path, o: &tabpfn_v2::RegressorOutput, rows: usize) -> Result<()> {
     let err = |e: &dyn std::fmt::Display| Error::io(format!("cannot write {}: {e}", path.display()));
-    let f = File::create(path).map_err(|e| err(&e))?;
+    // Never a FIFO (no reader: blocks forever) or a device: a regular file or a new one.
+    tfms3::internals::check_writable(path, "--out file")?;
+    let f = std::fs::OpenOptions::new()
+        .write(true)
+        .create(true)
+        .truncate(true)
+        .custom_flags(libc::O_NONBLOCK)
+        .open(path)
+        .map_err(|e| err(&e))?;
+    if !f.metadata().map_err(|e| err(&e))?.is_file() {
+        return Err(Error::invalid(format!("--out file {} is not a regular file", path.display())));
+    }
     let mut w = csv::Writer::from_writer(BufWriter::new(f));
     let mut header = vec!["mean".to_string(), "median".to_string()];
     header.extend((1..=9).map(|k| format!("q{}", k * 10)));

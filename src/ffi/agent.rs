@@ -535,7 +535,9 @@ pub unsafe extern "C" fn tfms3_evaluate(
 
 /// Save the full training state (networks, targets, optimizer moments, replay buffer, RNG
 /// states, counters, the episode in progress, the search state) to `path`, atomically
-/// (temp file + rename), with a format version and a CRC32 checksum.
+/// (temp file + rename), with a format version and a CRC32 checksum. `path` must name a
+/// regular file or a new file in an existing directory: a FIFO, device or directory there is
+/// `TFMS3_INVALID_ARGUMENT` and is left as it is (never renamed over).
 ///
 /// # Safety
 /// `agent` valid; `path` NUL-terminated.
@@ -550,7 +552,8 @@ pub unsafe extern "C" fn tfms3_save(agent: *const tfms3_agent, path: *const c_ch
 
 /// Load a checkpoint written by `tfms3_save` into a new agent (`*agent_out`). Continuing
 /// from it gives bit-identical results to never having stopped. A missing file gives
-/// `TFMS3_NOT_FOUND`, a corrupt or truncated one `TFMS3_CORRUPT_FILE`.
+/// `TFMS3_NOT_FOUND`, a corrupt or truncated one `TFMS3_CORRUPT_FILE`; a FIFO, device or
+/// directory, or a file larger than this process may allocate, `TFMS3_INVALID_ARGUMENT`.
 ///
 /// # Safety
 /// `path` NUL-terminated; `agent_out` writable.

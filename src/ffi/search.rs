@@ -50,7 +50,9 @@ impl From<&RoundOutcome> for tfms3_search_result {
 }
 
 /// Append one JSON line per search round to the file at `path` (e.g. `RUN/search.jsonl`).
-/// NULL stops logging.
+/// NULL stops logging. `path` must name a regular file or a new file in an existing
+/// directory: a FIFO, device or directory is `TFMS3_INVALID_ARGUMENT` (checked here and at
+/// every line written), never opened.
 ///
 /// # Safety
 /// `agent` valid; `path` NUL-terminated or NULL.
@@ -58,7 +60,13 @@ impl From<&RoundOutcome> for tfms3_search_result {
 pub unsafe extern "C" fn tfms3_search_log_path(agent: *mut tfms3_agent, path: *const c_char) -> tfms3_status {
     guard(|| {
         let a = agent_mut(agent)?;
-        a.learner.search.log_path = if path.is_null() { None } else { Some(cstr(path, "path")?.into()) };
+        let p: Option<std::path::PathBuf> = if path.is_null() { None } else { Some(cstr(path, "path")?.into()) };
+        // Checked now, so that a FIFO or a missing folder is an error here rather than at the
+        // end of the first round (the log is opened again, and checked again, at each line).
+        if let Some(p) = &p {
+            crate::files::check_writable(p, "search log")?;
+        }
+        a.learner.search.log_path = p;
         Ok(())
     })
 }

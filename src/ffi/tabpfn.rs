@@ -118,9 +118,13 @@ fn load_model(path: Option<&str>) -> Result<TabPfnModel> {
         None => Ok(TabPfnModel::from_bytes(SHIPPED_PFN)?),
         Some(p) => {
             let p = std::path::Path::new(p);
-            // A FIFO or device must not block or stream forever: refuse before opening.
-            crate::error::check_regular_file(p, "TabPFN checkpoint")?;
-            Ok(TabPfnModel::load(p)?)
+            // A FIFO or device must not block or stream forever, a file larger than memory
+            // must not abort: read like a tfms3 checkpoint.
+            let bytes = crate::files::read_bounded(p, "TabPFN checkpoint", crate::files::max_read_bytes())?;
+            TabPfnModel::from_bytes(&bytes).map_err(|e| {
+                let e = Error::from(e);
+                Error::new(e.kind, format!("{}: {}", p.display(), e.message))
+            })
         }
     }
 }

@@ -458,11 +458,8 @@ impl SearchState {
 
     fn append_log(&self, line: &str) -> Result<()> {
         let Some(path) = &self.log_path else { return Ok(()) };
-        let mut f = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(path)
-            .map_err(|e| Error::io(format!("search log {}: {e}", path.display())))?;
+        // Never a FIFO (a reader-less one would block the round's end forever) or a device.
+        let mut f = crate::files::open_append(path, "search log")?;
         f.write_all(line.as_bytes()).map_err(|e| Error::io(format!("search log {}: {e}", path.display())))
     }
 

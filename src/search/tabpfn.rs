@@ -184,7 +184,8 @@ pub fn load_regressor(cfg: &Config) -> Result<(Regressor, WeightsInfo)> {
         Err(e) if !named && e.kind() == ErrorKind::NotFound => return shipped_regressor(cfg),
         Err(e) => return Err(e.into()),
     };
-    let bytes = std::fs::read(&path).map_err(|e| Error::io(format!("reading {}: {e}", path.display())))?;
+    // Checked like a tfms3 checkpoint: a FIFO in tabpfn_model must not block agent creation.
+    let bytes = crate::files::read_bounded(&path, "TabPFN checkpoint", crate::files::max_read_bytes())?;
     let info = WeightsInfo { source: "official", path: path.display().to_string(), sha256: sha256_hex(&bytes) };
     let rc = tabpfn_v2::RegressorConfig {
         n_estimators: cfg.tabpfn_n_estimators as usize,
