@@ -134,6 +134,10 @@ impl Device {
 
 /// Most hidden layers `hidden_sizes` may list.
 pub const MAX_HIDDEN_LAYERS: usize = 8;
+/// Longest `stream_window`. A window carries on through truncations, so on a task that only
+/// truncates nothing but W ends it: bounded, every round of stream mode ends after at most
+/// (K + T) x episodes_per_candidate x W steps (`tfms3_train` in stream mode returns).
+pub const MAX_STREAM_WINDOW: u64 = 1_000_000;
 /// Longest `tabpfn_model` path in bytes.
 pub const MAX_PATH_BYTES: usize = 1023;
 
@@ -311,7 +315,7 @@ config_table! {
     /// rollout (the library rolls candidates out in a second env) or stream (on the live tfms3_step stream, one candidate per episode)
     search_mode: SearchMode = SearchMode::Rollout, Choice(SearchMode);
     /// stream mode: evaluate a candidate over W steps instead of an episode (0 = episodes; for long or continuing tasks)
-    stream_window: u64 = 0, Int(0, i64::MAX as u64);
+    stream_window: u64 = 0, Int(0, MAX_STREAM_WINDOW);
     /// stream mode: store the candidates' transitions in the replay buffer (real experience)
     stream_store: bool = true, Bool();
     /// stream mode: keep updating the critics during a round (the actor stays fixed; off = pause all updates)

@@ -351,3 +351,26 @@ fn library_driven_training_in_stream_mode_runs_rounds_on_its_one_env() {
     // Critic updates went on during the rounds: more updates than training steps past start_steps.
     assert!(s.updates - updates_before > 800 - 100, "{s:?}");
 }
+
+#[test]
+fn a_window_is_bounded_so_every_round_ends_on_a_task_that_only_truncates() {
+    // A window carries on through truncations: on a task that only truncates, an unbounded W
+    // never ended a round (tfms3_train never returned). W is bounded, and the largest W ends.
+    let mut c = cfg("stream");
+    let e = c.set("stream_window", "9223372036854775807").unwrap_err();
+    assert_eq!(e.kind, ErrorKind::InvalidArgument);
+    assert!(e.message.contains("stream_window"), "{}", e.message);
+    let max = tfms3::config::MAX_STREAM_WINDOW;
+    assert!(c.set("stream_window", &(max + 1).to_string()).is_err());
+    for (k, v) in [("stream_window", max.to_string()), ("context_size", "2".into()), ("inner_iters", "0".into())] {
+        c.set(k, &v).unwrap();
+    }
+    let mut l = learner(&c);
+    let mut plant = Plant::new(50);
+    let mut on_ep = |_: &EpisodeInfo| true;
+    l.train(&mut plant, 500, &mut on_ep).unwrap();
+    let s = *l.stats();
+    assert_eq!(s.env_steps, 500);
+    assert_eq!(s.search_rounds, 1);
+    assert_eq!(s.search_env_steps, 2 * max);
+}
