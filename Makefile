@@ -153,11 +153,13 @@ test: setup
 	$(MAKE) --no-print-directory test-all
 
 # Bounded fuzzing of the TabPFN checkpoint loader (libFuzzer via cargo-fuzz or stable Rust, else the
-# stable mutation fuzzer in crates/tabpfn/tests/tabpfn_loader_fuzz.rs).
+# stable mutation fuzzer in crates/tabpfn/tests/tabpfn_loader_fuzz.rs), of the tfms3 checkpoint
+# loader, and of the controller FMU's fmi2DeSerializeFMUstate (fuzz/fmu_state.c, make/fmu.mk).
 FUZZ_SECONDS ?= 30
 fuzz-loader:
 	bash crates/tabpfn/fuzz/run.sh $(FUZZ_SECONDS)
 	bash fuzz/run.sh $(FUZZ_SECONDS)
+	$(MAKE) --no-print-directory fuzz-fmu-state FUZZ_SECONDS=$(FUZZ_SECONDS)
 
 # Long runs of both loaders (>= 1M executions each on this machine's CPU; the counts go in
 # bench/RESULTS.md). Not part of `make test`.

@@ -1,13 +1,20 @@
 /*
  * gym_env.c - machinery shared by the Gymnasium v5 MuJoCo tasks (see gym_env.h).
  */
+#ifndef _POSIX_C_SOURCE
+#define _POSIX_C_SOURCE 200809L /* open, fstat */
+#endif
 #include "gym_env.h"
 
+#include <errno.h>
+#include <fcntl.h>
 #include <math.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/stat.h>
+#include <unistd.h>
 
 /** xoshiro256** state (public-domain algorithm by Blackman and Vigna). */
 typedef struct gym_rng {
@@ -145,6 +152,28 @@ const gym_task *gym_task_by_name(const char *name) {
 gym_env *gym_env_new(const gym_task *task, const char *xml_path, uint64_t seed, char *err, size_t err_len) {
     if (!task || !xml_path) {
         write_err(err, err_len, "gym_env_new: task and xml_path must not be NULL");
+        return NULL;
+    }
+    /* MuJoCo's XML loader opens whatever it is given: a FIFO would block it forever and a
+     * file larger than memory makes it throw std::bad_alloc through C (the host aborts). So
+     * the file is checked first, as tfms3 checks a checkpoint: a regular file (opened with
+     * O_NONBLOCK, so that a FIFO cannot block here either) of at most GYM_MAX_XML_BYTES. */
+    int fd = open(xml_path, O_RDONLY | O_NONBLOCK | O_CLOEXEC);
+    if (fd < 0) {
+        write_err(err, err_len, "%s: cannot open '%s': %s", task->name, xml_path, strerror(errno));
+        return NULL;
+    }
+    struct stat sb;
+    int st = fstat(fd, &sb);
+    close(fd);
+    if (st != 0 || !S_ISREG(sb.st_mode)) {
+        write_err(err, err_len, "%s: '%s' is not a regular file (a FIFO, device or directory is never loaded)",
+                  task->name, xml_path);
+        return NULL;
+    }
+    if ((unsigned long long)sb.st_size > GYM_MAX_XML_BYTES) {
+        write_err(err, err_len, "%s: '%s' has %lld bytes, more than the %llu an MJCF file may have", task->name,
+                  xml_path, (long long)sb.st_size, (unsigned long long)GYM_MAX_XML_BYTES);
         return NULL;
     }
     char lerr[1000] = "";

@@ -34,6 +34,10 @@
 
 #include <mujoco/mujoco.h>
 
+/** Largest MJCF file gym_env_new loads (the Gymnasium XMLs have about 10 KB); a larger file,
+ *  a FIFO, a device or a directory is refused before MuJoCo's loader sees it. */
+#define GYM_MAX_XML_BYTES (16u << 20)
+
 #ifdef __cplusplus
 extern "C" {
 #endif

@@ -202,10 +202,17 @@ fmi2Status model_init(fmu_instance *c) {
     const char *ck = str_param(c, FMU_VR_CHECKPOINT);
     char path[CTRL_PATH_MAX] = "";
     if (ck[0] == '/') {
+        /* Never truncated: a shortened path would name another file, which would be loaded. */
+        if (strlen(ck) >= sizeof path) {
+            fmu_log(c, fmi2Error, "parameter 'checkpoint' has %zu bytes, more than the %d a path may have",
+                    strlen(ck), CTRL_PATH_MAX - 1);
+            return fmi2Error;
+        }
         snprintf(path, sizeof path, "%s", ck);
     } else if (ck[0]) {
         if (fmu_resource_path(c, ck, path, sizeof path) != 0) {
-            fmu_log(c, fmi2Error, "parameter 'checkpoint' = '%s' is relative but the resource location is unknown", ck);
+            fmu_log(c, fmi2Error, "parameter 'checkpoint' = '%s' is relative, and the resource location is unknown "
+                    "or the joined path is longer than %d bytes", ck, CTRL_PATH_MAX - 1);
             return fmi2Error;
         }
     } else if (fmu_resource_path(c, CKPT_RESOURCE, path, sizeof path) != 0 || !file_exists(path)) {
@@ -260,8 +267,17 @@ fmi2Status model_step(fmu_instance *c, double t, double h) {
     (void)t;
     (void)h;
     ctrl *m = (ctrl *)c->model;
+    if (!m || !m->agent) { /* cannot happen through a validated state; never a NULL dereference */
+        fmu_log(c, fmi2Error, "fmi2DoStep: the controller has no agent (not initialized)");
+        return fmi2Error;
+    }
     double seq = c->r[FMU_VR_OBS_SEQ];
     if (m->st.sync) {
+        if (!isfinite(seq)) {
+            /* NaN never equals the last sequence number: every doStep would count as new. */
+            fmu_log(c, fmi2Error, "input 'obs_seq' = %g is not finite", seq);
+            return fmi2Error;
+        }
         if (seq == 0.0 || seq == m->st.last_seq) return fmi2OK; /* no new observation: hold */
         m->st.last_seq = seq;
     } else {
@@ -408,52 +424,110 @@ fmi2Status model_get_state(fmu_instance *c, unsigned char **buf, size_t *len) {
     return ret;
 }
 
-fmi2Status model_set_state(fmu_instance *c, const unsigned char *buf, size_t len) {
+/* The controller part of a state: the flag (1 = an agent follows), ctrl_state, and then the
+ * agent's checkpoint bytes. Checked field by field, and against the instance phase the state
+ * restores: an agent exists exactly in step mode and after fmi2Terminate (a state taken before
+ * initialization holds none, and one that claims step mode without an agent would make the next
+ * fmi2DoStep dereference NULL). */
+static int check_ctrl_header(fmu_instance *c, fmu_phase phase, const unsigned char *buf, size_t len,
+                             ctrl_state *st) {
     size_t hdr = sizeof(uint8_t) + sizeof(ctrl_state);
-    if (!buf || len < hdr || buf[0] > 1) {
-        fmu_log(c, fmi2Error, "fmi2SetFMUstate: corrupt controller state");
-        return fmi2Error;
+    const char *bad = NULL;
+    int has_agent = buf && len >= 1 ? buf[0] : -1;
+    if (!buf || len < hdr || buf[0] > 1) bad = "truncated, or its agent flag is neither 0 nor 1";
+    else if (has_agent != (phase == FMU_ST_STEP || phase == FMU_ST_TERMINATED))
+        bad = has_agent ? "it holds an agent but restores a phase before initialization"
+                        : "it restores step mode (or terminated) but holds no agent";
+    else if (!has_agent && len != hdr) bad = "it holds no agent but has trailing bytes";
+    else if (has_agent && len < hdr + 24) bad = "its agent snapshot is truncated";
+    if (!bad) {
+        memcpy(st, buf + 1, sizeof *st);
+        int flags_ok = (st->mode == 0 || st->mode == 1) && (st->sync == 0 || st->sync == 1) &&
+                       (st->training == 0 || st->training == 1) && (st->episode_active == 0 || st->episode_active == 1) &&
+                       (st->warned_search == 0 || st->warned_search == 1);
+        if (!flags_ok) bad = "a flag (mode, sync, training, episode, warning) is neither 0 nor 1";
+        else if (st->training && st->mode != 0) bad = "it trains in act mode";
+        else if (st->phase != TFMS3_PHASE_TRAINING && st->phase != TFMS3_PHASE_CANDIDATE) bad = "unknown stream phase";
+        else if (st->phase == TFMS3_PHASE_CANDIDATE && st->round == 0) bad = "a candidate phase outside a round";
+        else if (st->train_steps < 0) bad = "negative train_steps";
+        else if (!isfinite(st->last_seq) || !isfinite(st->ep_return) || !isfinite(st->last_return) ||
+                 !isfinite(st->seq_out))
+            bad = "a non-finite sequence number or return";
+        else if (!(st->episodes >= 0 && st->episodes <= 9007199254740992.0 && floor(st->episodes) == st->episodes))
+            bad = "the episode count is not a non-negative integer";
     }
-    if (buf[0] == 0) { /* a state taken before initialization */
-        model_free(c);
-        return fmi2OK;
+    if (bad) {
+        fmu_log(c, fmi2Error, "corrupt controller state: %s", bad);
+        return 0;
     }
+    return 1;
+}
+
+/* The agent of a state (its checkpoint bytes, validated by tfms3_load like any checkpoint and
+ * checked against this FMU's sizes and bounds); NULL after logging why. */
+static tfms3_agent *load_state_agent(fmu_instance *c, const char *fn, const unsigned char *bytes, size_t n) {
     char dir[512], file[600];
     if (make_tmp(dir, sizeof dir, file, sizeof file) != 0) {
-        fmu_log(c, fmi2Error, "fmi2SetFMUstate: cannot create a temporary folder");
-        return fmi2Error;
+        fmu_log(c, fmi2Error, "%s: cannot create a temporary folder", fn);
+        return NULL;
     }
-    fmi2Status ret = fmi2Error;
     FILE *f = fopen(file, "wb");
-    int ok = f && fwrite(buf + hdr, 1, len - hdr, f) == len - hdr;
+    int ok = f && fwrite(bytes, 1, n, f) == n;
     if (f && fclose(f) != 0) ok = 0;
     tfms3_agent *a = NULL;
     if (!ok) {
-        fmu_log(c, fmi2Error, "fmi2SetFMUstate: cannot write the agent snapshot");
+        fmu_log(c, fmi2Error, "%s: cannot write the agent snapshot", fn);
     } else {
         tfms3_status s = tfms3_load(file, &a);
         if (s != TFMS3_OK) {
-            lib_error(c, "fmi2SetFMUstate: tfms3_load", s);
-        } else {
-            ctrl *m = (ctrl *)c->model;
-            if (!m) {
-                m = calloc(1, sizeof *m);
-                if (!m) {
-                    tfms3_agent_free(a);
-                    a = NULL;
-                }
-                c->model = m;
-            }
-            if (m) {
-                tfms3_agent_free(m->agent);
-                m->agent = a;
-                memcpy(&m->st, buf + 1, sizeof m->st);
-                snprintf(m->save_path, sizeof m->save_path, "%s", str_param(c, FMU_VR_SAVE_PATH));
-                ret = fmi2OK;
-            }
+            char what[128];
+            snprintf(what, sizeof what, "%s: the state's agent (tfms3_load)", fn);
+            lib_error(c, what, s);
+            a = NULL;
+        } else if (!check_dims(c, a, "in the FMU state")) {
+            tfms3_agent_free(a);
+            a = NULL;
         }
     }
     unlink(file);
     rmdir(dir);
-    return ret;
+    return a;
+}
+
+fmi2Status model_check_state(fmu_instance *c, fmu_phase phase, const unsigned char *buf, size_t len) {
+    ctrl_state st;
+    if (!check_ctrl_header(c, phase, buf, len, &st)) return fmi2Error;
+    if (buf[0] == 0) return fmi2OK;
+    size_t hdr = sizeof(uint8_t) + sizeof(ctrl_state);
+    tfms3_agent *a = load_state_agent(c, "fmi2DeSerializeFMUstate", buf + hdr, len - hdr);
+    if (!a) return fmi2Error;
+    tfms3_agent_free(a);
+    return fmi2OK;
+}
+
+fmi2Status model_set_state(fmu_instance *c, fmu_phase phase, const unsigned char *buf, size_t len) {
+    ctrl_state st;
+    if (!check_ctrl_header(c, phase, buf, len, &st)) return fmi2Error;
+    if (buf[0] == 0) { /* a state taken before initialization */
+        model_free(c);
+        return fmi2OK;
+    }
+    size_t hdr = sizeof(uint8_t) + sizeof(ctrl_state);
+    tfms3_agent *a = load_state_agent(c, "fmi2SetFMUstate", buf + hdr, len - hdr);
+    if (!a) return fmi2Error;
+    ctrl *m = (ctrl *)c->model;
+    if (!m) {
+        m = calloc(1, sizeof *m);
+        if (!m) {
+            tfms3_agent_free(a);
+            fmu_log(c, fmi2Error, "fmi2SetFMUstate: out of memory");
+            return fmi2Error;
+        }
+        c->model = m;
+    }
+    tfms3_agent_free(m->agent);
+    m->agent = a;
+    m->st = st;
+    snprintf(m->save_path, sizeof m->save_path, "%s", str_param(c, FMU_VR_SAVE_PATH));
+    return fmi2OK;
 }

@@ -9,6 +9,7 @@
 #define _POSIX_C_SOURCE 200809L
 #include "fmu_common.h"
 
+#include <math.h>
 #include <stdarg.h>
 #include <stdint.h>
 #include <stdio.h>
@@ -103,6 +104,7 @@ static int allowed(fmu_instance *c, const char *fn, unsigned phases) {
 }
 #define P(x) (1u << (x))
 #define ANY_BUT_ERROR (P(FMU_ST_INSTANTIATED) | P(FMU_ST_INIT) | P(FMU_ST_STEP) | P(FMU_ST_TERMINATED))
+#define ANY_PHASE (ANY_BUT_ERROR | P(FMU_ST_ERROR))
 
 static int check_vr(fmu_instance *c, const char *fn, fmi2ValueReference vr, fmu_type type) {
     if (vr >= FMU_NUM_VARS) {
@@ -216,6 +218,10 @@ fmi2Status fmi2SetupExperiment(fmi2Component comp, fmi2Boolean toleranceDefined,
     (void)stopTime;
     fmu_instance *c = inst(comp);
     if (!allowed(c, "fmi2SetupExperiment", P(FMU_ST_INSTANTIATED))) return fmi2Error;
+    if (!isfinite(startTime)) {
+        fmu_log(c, fmi2Error, "fmi2SetupExperiment: start time %g is not finite", startTime);
+        return fmi2Error;
+    }
     c->time = startTime;
     return fmi2OK;
 }
@@ -262,7 +268,7 @@ fmi2Status fmi2Reset(fmi2Component comp) {
 #define GETTER(fn, ctype, ftype, expr)                                                               \
     fmi2Status fn(fmi2Component comp, const fmi2ValueReference vr[], size_t nvr, ctype value[]) {   \
         fmu_instance *c = inst(comp);                                                               \
-        if (!allowed(c, #fn, ANY_BUT_ERROR)) return fmi2Error;                                      \
+        if (!allowed(c, #fn, ANY_PHASE)) return fmi2Error; /* FMI 2.0: also in the error state */  \
         if (nvr > 0 && (!vr || !value)) {                                                           \
             fmu_log(c, fmi2Error, #fn ": NULL array");                                             \
             return fmi2Error;                                                                       \
@@ -356,7 +362,7 @@ fmi2Status fmi2SetFMUstate(fmi2Component comp, fmi2FMUstate state) {
         fmu_log(c, fmi2Error, "fmi2SetFMUstate: not a state of this FMU");
         return fmi2Error;
     }
-    if (model_set_state(c, s->model_buf, s->model_len) != fmi2OK) return fmi2Error;
+    if (model_set_state(c, s->phase, s->model_buf, s->model_len) != fmi2OK) return fmi2Error;
     c->phase = s->phase;
     c->time = s->time;
     memcpy(c->r, s->r, sizeof s->r);
@@ -452,6 +458,26 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component comp, const fmi2Byte in[], size
         fmu_log(c, fmi2Error, "fmi2DeSerializeFMUstate: corrupt or truncated state");
         return fmi2Error;
     }
+    /* Every field is checked, as a checkpoint's are: a state is bytes from anywhere. */
+    const char *bad = NULL;
+    int bad_vr = -1;
+    if (!isfinite(s->time)) bad = "its time is not finite";
+    for (int v = 0; v < FMU_NUM_VARS && !bad; v++) {
+        if (FMU_VARS[v].type == FMU_BOOLEAN && s->i[v] != 0 && s->i[v] != 1) bad = "a Boolean is neither 0 nor 1";
+        else if (FMU_VARS[v].type == FMU_REAL && FMU_VARS[v].causality == FMU_OUTPUT && !isfinite(s->r[v]))
+            bad = "an output is not finite";
+        if (bad) bad_vr = v;
+    }
+    if (bad) {
+        fmu_log(c, fmi2Error, "fmi2DeSerializeFMUstate: corrupt state: %s%s%s", bad, bad_vr >= 0 ? ": " : "",
+                bad_vr >= 0 ? FMU_VARS[bad_vr].name : "");
+        free(s);
+        return fmi2Error;
+    }
+    if (model_check_state(c, (fmu_phase)phase, p, (size_t)ml) != fmi2OK) {
+        free(s);
+        return fmi2Error;
+    }
     s->phase = (fmu_phase)phase;
     s->model_len = (size_t)ml;
     s->model_buf = ml ? malloc(ml) : NULL;
@@ -475,6 +501,13 @@ fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real currentCommunicationPoint, fm
     if (!allowed(c, "fmi2DoStep", P(FMU_ST_STEP))) return fmi2Error;
     if (!(communicationStepSize > 0)) {
         fmu_log(c, fmi2Error, "fmi2DoStep: communication step size %g must be > 0", communicationStepSize);
+        return fmi2Error;
+    }
+    if (!isfinite(communicationStepSize) || !isfinite(currentCommunicationPoint) ||
+        !isfinite(currentCommunicationPoint + communicationStepSize)) {
+        /* A non-finite time would be kept and reported by fmi2LastSuccessfulTime. */
+        fmu_log(c, fmi2Error, "fmi2DoStep: communication point %g and step size %g must be finite",
+                currentCommunicationPoint, communicationStepSize);
         return fmi2Error;
     }
     fmi2Status s = model_step(c, currentCommunicationPoint, communicationStepSize);

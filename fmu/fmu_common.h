@@ -76,7 +76,12 @@ fmi2Status model_terminate(fmu_instance *c);
 void model_free(fmu_instance *c);
 /** Serialize the model's state into a malloc'ed buffer (fmi2GetFMUstate). fmi2Error if unsupported. */
 fmi2Status model_get_state(fmu_instance *c, unsigned char **buf, size_t *len);
-/** Restore a state from model_get_state. fmi2Error if unsupported or corrupt. */
-fmi2Status model_set_state(fmu_instance *c, const unsigned char *buf, size_t len);
+/** Validate the model part of a deserialized state (fmi2DeSerializeFMUstate) as thoroughly as a
+ *  checkpoint is validated: every field, its consistency with `phase` (the instance phase the
+ *  state restores) and with this FMU (dimensions), and its size. fmi2Error after logging why. */
+fmi2Status model_check_state(fmu_instance *c, fmu_phase phase, const unsigned char *buf, size_t len);
+/** Restore a state from model_get_state, taken in instance phase `phase`. fmi2Error if
+ *  unsupported or corrupt (the instance is then unchanged). */
+fmi2Status model_set_state(fmu_instance *c, fmu_phase phase, const unsigned char *buf, size_t len);
 
 #endif

@@ -97,6 +97,19 @@ fmi2Status model_step(fmu_instance *c, double t, double h) {
             }
         }
         if (plant_env_step(m->env, act, obs, &r, &te, &tr) != 0) return env_fail(c, m, "step");
+        /* A finite action can still overflow the task's arithmetic (HalfCheetah's control cost
+         * of an action of 1e300 is -inf): a non-finite output is an error, never published. */
+        if (!isfinite(r)) {
+            fmu_log(c, fmi2Error, "the step with this action gives a non-finite reward (%g): not published", r);
+            return fmi2Error;
+        }
+        for (int i = 0; i < FMU_OBS_DIM; i++) {
+            if (!isfinite(obs[i])) {
+                fmu_log(c, fmi2Error, "the step with this action gives a non-finite observation[%d] (%g): not "
+                        "published", i, obs[i]);
+                return fmi2Error;
+            }
+        }
         m->ep_return += r;
         if (te || tr) {
             m->done_pending = 1;
@@ -131,7 +144,12 @@ fmi2Status model_get_state(fmu_instance *c, unsigned char **buf, size_t *len) {
     return fmi2Error;
 }
 
-fmi2Status model_set_state(fmu_instance *c, const unsigned char *buf, size_t len) {
+fmi2Status model_check_state(fmu_instance *c, fmu_phase phase, const unsigned char *buf, size_t len) {
+    return model_set_state(c, phase, buf, len);
+}
+
+fmi2Status model_set_state(fmu_instance *c, fmu_phase phase, const unsigned char *buf, size_t len) {
+    (void)phase;
     (void)buf;
     (void)len;
     fmu_log(c, fmi2Error, "the plant FMUs do not support FMU states (canGetAndSetFMUstate=false)");

@@ -19,12 +19,18 @@ plant_env *plant_env_new(const plant_params *p, uint32_t obs_dim, uint32_t act_d
         return NULL;
     }
     char path[4096];
+    int n = -1;
+    /* A path that does not fit is an error: a truncated one would name another file. */
     if (p->model_path && p->model_path[0]) {
-        snprintf(path, sizeof path, "%s", p->model_path);
+        n = snprintf(path, sizeof path, "%s", p->model_path);
     } else if (p->resource_dir && p->resource_dir[0]) {
-        snprintf(path, sizeof path, "%s/%s", p->resource_dir, PLANT_XML_FILE);
+        n = snprintf(path, sizeof path, "%s/%s", p->resource_dir, PLANT_XML_FILE);
     } else {
         snprintf(err, err_len, "no model_path given and the resource location is unknown");
+        return NULL;
+    }
+    if (n < 0 || (size_t)n >= sizeof path) {
+        snprintf(err, err_len, "the MJCF path has %d bytes, more than the %zu a path may have", n, sizeof path - 1);
         return NULL;
     }
     char gerr[512] = "";

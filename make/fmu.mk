@@ -149,5 +149,17 @@ test-fmu-asan: $(SHAREDLIB)
 	  TFMS3_FMU_DIR=$(abspath $(BUILD)/asan/fmu) TFMS3_LIB=$(abspath $(SHAREDLIB)) TFMS3_FMU_STAGE=$(abspath $(BUILD)/asan/fmu/stage) \
 	  $(PY) -m pytest -q -p no:cacheprovider tests/fmu
 
+# Crafted bytes for the controller's fmi2DeSerializeFMUstate (fuzz/fmu_state.c), under ASan + UBSan,
+# for FUZZ_SECONDS; part of `make fuzz-loader`.
+FUZZ_SECONDS ?= 30
+FUZZ_FMU_STATE := $(FMU_BUILD)/fuzz_fmu_state
+$(FUZZ_FMU_STATE): fuzz/fmu_state.c $(FMU_STAGE)/TFMS3Controller_pm/modelDescription.xml $(FMU_SRC)/controller.c $(FMU_COMMON) include/tfms3.h $(STATICLIB)
+	$(CC) $(FMU_SAN_CFLAGS) -D_POSIX_C_SOURCE=200809L -I$(FMU_STAGE)/TFMS3Controller_pm -I$(FMU_SRC) -I$(FMI_INCLUDE) -Iinclude \
+	  fuzz/fmu_state.c $(FMU_SRC)/controller.c $(FMU_SRC)/fmu_common.c $(STATICLIB) $(NATIVE_LIBS) -fsanitize=address,undefined -o $@
+.PHONY: fuzz-fmu-state
+fuzz-fmu-state: $(FUZZ_FMU_STATE)
+	@mkdir -p fuzz/artifacts
+	ASAN_OPTIONS=detect_leaks=1 TMPDIR=$${TMPDIR:-/tmp} $(FUZZ_FMU_STATE) $(FUZZ_SECONDS)
+
 fmu-clean:
 	rm -rf $(FMU_BUILD)

@@ -1,0 +1,199 @@
+"""Issue 33 through FMPy: FMU states are validated like checkpoints (every field, phase vs
+agent present, sizes), paths are never truncated and never a FIFO, a plant never publishes a
+non-finite output with OK, and non-finite times and sequence numbers are refused.
+"""
+import math
+import os
+import shutil
+import struct
+import threading
+
+import numpy as np
+import pytest
+from fmpy import read_model_description
+
+from conftest import simulate, CONTROLLER, CONTROLLER_PM, HALF_CHEETAH, require
+from test_fmu import make_checkpoint, open_slave
+
+GUID_FIELD = 64
+# fmu_common.c's serialized layout: magic, GUID, phase (int32), time, r[], i[] (int32), model length.
+PHASE_AT = 4 + GUID_FIELD
+TIME_AT = PHASE_AT + 4
+# controller.c's model part: a flag (1 = an agent follows), then ctrl_state (x86-64 layout).
+CTRL_FIELDS = {"mode": (0, "i"), "sync": (4, "i"), "training": (8, "i"), "phase": (20, "I"),
+               "ep_return": (56, "d"), "episodes": (72, "d")}
+ST_INSTANTIATED, ST_STEP = 0, 2
+
+
+def header_size(md):
+    n = max(v.valueReference for v in md.modelVariables) + 1
+    return 4 + GUID_FIELD + 4 + 8 + 8 * n + 4 * n + 8
+
+
+def within(secs, fn):
+    """fn() on a thread; a call that blocks (a FIFO opened) fails the test instead of hanging it."""
+    out = {}
+
+    def run():
+        try:
+            out["value"] = fn()
+        except Exception as e:  # noqa: BLE001 - reported below
+            out["error"] = e
+    t = threading.Thread(target=run, daemon=True)
+    t.start()
+    t.join(secs)
+    assert not t.is_alive(), f"still blocked after {secs} s"
+    return out
+
+
+def patched(blob, at, fmt, value):
+    b = bytearray(blob)
+    struct.pack_into("<" + fmt, b, at, value)
+    return bytes(b)
+
+
+def test_a_state_before_initialization_that_claims_step_mode_is_refused(log):
+    """It holds no agent: accepted, the next fmi2DoStep dereferenced NULL (SIGSEGV)."""
+    fmu, vr, unzipdir = open_slave(require(CONTROLLER_PM), "ctrl", log)
+    try:
+        state = fmu.getFMUstate()
+        blob = bytes(fmu.serializeFMUstate(state))
+        fmu.freeFMUstate(state)
+        ok = fmu.deSerializeFMUstate(blob)  # the state as it is: accepted
+        fmu.freeFMUstate(ok)
+        with pytest.raises(Exception):
+            fmu.deSerializeFMUstate(patched(blob, PHASE_AT, "i", ST_STEP))
+        assert "restores step mode (or terminated) but holds no agent" in log.text(), log.text()
+        with pytest.raises(Exception):
+            fmu.deSerializeFMUstate(patched(blob, TIME_AT, "d", math.nan))
+        assert "time is not finite" in log.text(), log.text()
+    finally:
+        fmu.freeInstance()
+        shutil.rmtree(unzipdir, ignore_errors=True)
+
+
+def test_every_field_of_a_trained_state_is_checked(log):
+    md = read_model_description(require(CONTROLLER_PM))
+    fmu, vr, unzipdir = open_slave(require(CONTROLLER_PM), "ctrl", log)
+    try:
+        fmu.setupExperiment(startTime=0)
+        fmu.setBoolean([vr["sync"]], [False])
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+        for k in range(30):
+            fmu.setReal([vr["obs[0]"], vr["reward"]], [0.1 * k, -0.01 * k])
+            fmu.doStep(currentCommunicationPoint=0.1 * k, communicationStepSize=0.1)
+        state = fmu.getFMUstate()
+        blob = bytes(fmu.serializeFMUstate(state))
+        fmu.freeFMUstate(state)
+        model = header_size(md)
+        assert blob[model] == 1  # the agent flag
+        ctrl = model + 1
+        cases = [
+            (patched(blob, PHASE_AT, "i", ST_INSTANTIATED), "holds an agent but restores a phase before"),
+            (patched(blob, ctrl + CTRL_FIELDS["mode"][0], "i", 7), "neither 0 nor 1"),
+            (patched(blob, ctrl + CTRL_FIELDS["training"][0], "i", 5), "neither 0 nor 1"),
+            (patched(blob, ctrl + CTRL_FIELDS["phase"][0], "I", 9), "unknown stream phase"),
+            (patched(blob, ctrl + CTRL_FIELDS["ep_return"][0], "d", math.inf), "non-finite"),
+            (patched(blob, ctrl + CTRL_FIELDS["episodes"][0], "d", -3.0), "episode count"),
+            (blob[:-1] + bytes([blob[-1] ^ 0xFF]), "checksum"),  # the agent's checkpoint bytes
+            (blob[:model] + b"\x02" + blob[model + 1:], "agent flag"),
+        ]
+        for bad, reason in cases:
+            with pytest.raises(Exception):
+                fmu.deSerializeFMUstate(bad)
+            assert reason in log.text(), (reason, log.text())
+        # The valid state still restores, and training goes on.
+        s2 = fmu.deSerializeFMUstate(blob)
+        fmu.setFMUstate(s2)
+        fmu.freeFMUstate(s2)
+        fmu.doStep(currentCommunicationPoint=3.0, communicationStepSize=0.1)
+        # Non-finite times: refused, and the last successful time stays finite.
+        for t, h in [(math.nan, 0.1), (3.1, math.inf), (math.inf, 0.1)]:
+            with pytest.raises(Exception):
+                fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+        assert "must be finite" in log.text()
+        fmu.terminate()
+    finally:
+        fmu.freeInstance()
+        shutil.rmtree(unzipdir, ignore_errors=True)
+
+
+def test_obs_seq_nan_with_sync_is_refused(log):
+    """NaN never equals the last sequence number: every doStep counted as a new observation."""
+    fmu, vr, unzipdir = open_slave(require(CONTROLLER_PM), "ctrl", log)
+    try:
+        fmu.setupExperiment(startTime=0)
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+        fmu.setReal([vr["obs_seq"]], [math.nan])
+        with pytest.raises(Exception):
+            fmu.doStep(currentCommunicationPoint=0, communicationStepSize=0.1)
+        assert "'obs_seq' = nan is not finite" in log.text(), log.text()
+    finally:
+        fmu.freeInstance()
+        shutil.rmtree(unzipdir, ignore_errors=True)
+
+
+def test_a_checkpoint_path_too_long_is_an_error_not_a_shorter_path(tfms3, tmp_path, log):
+    """A 4,108-byte path was cut to 4,095 bytes, and the FMU loaded whatever the cut path named."""
+    d = tmp_path / "d"
+    d.mkdir()
+    prefix = str(d) + "/"
+    name = "ck.tfms3" if (4095 - len(prefix) - len("ck.tfms3")) % 2 == 0 else "ck1.tfms3"
+    cut = prefix + "./" * ((4095 - len(prefix) - len(name)) // 2) + name
+    assert len(cut) == 4095
+    tfms3.free(make_checkpoint(tfms3, d / name, 17, 6, seed=3))
+    long_path = cut + "-not-this-one"
+    with pytest.raises(Exception):
+        simulate(require(CONTROLLER), stop_time=0.1, step_size=0.1, start_values={"checkpoint": long_path},
+                 fmi_type="CoSimulation", log=log)
+    assert "more than the 4095 a path may have" in log.text(), log.text()
+
+
+def test_a_search_log_on_a_fifo_fails_initialization_without_blocking(tmp_path, log):
+    fifo = tmp_path / "search.jsonl"
+    os.mkfifo(fifo)
+    out = within(60, lambda: simulate(require(CONTROLLER_PM), stop_time=0.1, step_size=0.1,
+                                      start_values={"search_log": str(fifo)}, fmi_type="CoSimulation", log=log))
+    assert "error" in out, "initialization must fail"
+    assert "is a FIFO" in log.text(), log.text()
+
+
+@pytest.mark.parametrize("kind", ["fifo", "huge", "long"])
+def test_a_plant_model_path_is_checked_before_mujoco_loads_it(tmp_path, log, kind):
+    """A FIFO blocked MuJoCo's XML loader forever; a file larger than memory made it throw
+    std::bad_alloc through C (abort); a too-long path was truncated."""
+    p = tmp_path / "model.xml"
+    if kind == "fifo":
+        os.mkfifo(p)
+        reason = "is not a regular file"
+    elif kind == "huge":
+        with open(p, "wb") as f:
+            f.truncate((16 << 20) + 1)  # sparse: no disk used
+        reason = "more than the 16777216 an MJCF file may have"
+    else:
+        p = "/" + "a/" * 2100 + "model.xml"
+        reason = "more than the 4095 a path may have"
+    out = within(60, lambda: simulate(require(HALF_CHEETAH), stop_time=0.1, step_size=0.05,
+                                      start_values={"model_path": str(p)}, fmi_type="CoSimulation", log=log))
+    assert "error" in out, "initialization must fail"
+    assert reason in log.text(), log.text()
+
+
+def test_a_plant_never_publishes_a_non_finite_reward(log):
+    """HalfCheetah's control cost of an action of 1e300 is -inf: an error, not an output."""
+    fmu, vr, unzipdir = open_slave(require(HALF_CHEETAH), "plant", log)
+    try:
+        fmu.setupExperiment(startTime=0)
+        fmu.setBoolean([vr["sync"]], [False])
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+        fmu.setReal([vr[f"action[{j}]"] for j in range(6)], [1e300] + [0.0] * 5)
+        with pytest.raises(Exception):
+            fmu.doStep(currentCommunicationPoint=0, communicationStepSize=0.05)
+        assert "non-finite reward" in log.text(), log.text()
+        assert all(np.isfinite(fmu.getReal([vr["reward"]])))
+    finally:
+        fmu.freeInstance()
+        shutil.rmtree(unzipdir, ignore_errors=True)
