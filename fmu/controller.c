@@ -12,6 +12,7 @@
  * `save_path` in fmi2Terminate. FMU states snapshot the agent with tfms3_save/tfms3_load.
  */
 #define _POSIX_C_SOURCE 200809L
+#include <float.h>
 #include <math.h>
 #include <stdbool.h>
 #include <stdint.h>
@@ -336,6 +337,12 @@ fmi2Status model_step(fmu_instance *c, double t, double h) {
             }
         }
     } else {
+        /* Act mode sums the rewards itself (tfms3_step checks them in train mode): the same rule,
+         * finite as a 32-bit float, so that the episode return cannot become NaN. */
+        if (m->st.episode_active && !(isfinite(reward) && fabs(reward) <= FLT_MAX)) {
+            fmu_log(c, fmi2Error, "input 'reward' = %g is not finite (as a 32-bit float, |x| <= 3.4e38)", reward);
+            return fmi2Error;
+        }
         if (!m->st.episode_active) {
             m->st.episode_active = 1;
             m->st.ep_return = 0;

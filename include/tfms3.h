@@ -932,8 +932,9 @@ enum tfms3_status tfms3_tabpfn_fit(struct tfms3_tabpfn *tabpfn,
  * the predictive mean of each row to `mean_out` (`m` doubles). `m` = 0 writes nothing.
  *
  * Errors: `TFMS3_INVALID_STATE` (no fit yet), `TFMS3_DIMENSION_MISMATCH` (`d` differs from
- * the fit's), `TFMS3_NON_FINITE`, `TFMS3_INVALID_ARGUMENT` (`m * d` overflows). Nothing is
- * written on failure.
+ * the fit's), `TFMS3_NON_FINITE` (a non-finite input, or a prediction that would not be
+ * finite: targets too large for the model's f32 arithmetic), `TFMS3_INVALID_ARGUMENT`
+ * (`m * d` overflows). Nothing is written on failure.
  *
  * # Safety
  * `tabpfn` valid; `x` readable for `m * d` doubles; `mean_out` writable for `m`.

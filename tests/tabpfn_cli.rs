@@ -503,3 +503,24 @@ fn cli_pretraining_limits() {
     assert!(e.contains("nope.ckpt") && !e.contains("training rows"), "past the limits, to the model: {e}");
     std::fs::remove_dir_all(&d).ok();
 }
+
+/// Issue 33: targets of +-3e38 gave NaN predictions and exit 0, and +-1e308 (refused by C and
+/// Python) gave all-NaN output and exit 0. Both are errors now (exit 1, no output file).
+#[test]
+fn cli_refuses_targets_whose_predictions_would_not_be_finite() {
+    let d = tmpdir("nonfinite");
+    let ck = data_dir().join("tiny_reg.ckpt");
+    let ck = ck.to_str().unwrap();
+    let (tr, te) = (d.join("train.csv"), d.join("test.csv"));
+    std::fs::write(&te, "a\n1\n2\n").unwrap();
+    for (big, what) in [("3e38", "TabPFN prediction"), ("1e308", "target y")] {
+        let out = d.join(format!("pred-{big}.csv"));
+        std::fs::write(&tr, format!("a,y\n1,{big}\n2,-{big}\n3,{big}\n4,-{big}\n")).unwrap();
+        let o = tfms3(&predict_args(ck, &tr, &te, &out));
+        let e = stderr(&o);
+        assert_eq!(o.status.code(), Some(1), "y = +-{big}: {e}");
+        assert!(e.contains(what), "y = +-{big}: {e}");
+        assert!(!out.exists(), "y = +-{big}: no output");
+    }
+    std::fs::remove_dir_all(&d).ok();
+}

@@ -325,3 +325,25 @@ fn caps_equal_the_clis() {
     }
     ok(set(&h, "n_threads", &MAX_THREADS.to_string()));
 }
+
+/// Issue 33: targets of +-3e38 are finite as f32 and accepted, but overflow the model's f32
+/// normalization: the predictions were NaN with an OK status. Now TFMS3_NON_FINITE, nothing
+/// written.
+#[test]
+fn predictions_that_would_not_be_finite_are_an_error() {
+    let (x, _, xt, d) = problem();
+    let n = x.len() / d;
+    let y: Vec<f64> = (0..n).map(|i| if i % 2 == 0 { 3e38 } else { -3e38 }).collect();
+    let h = Handle::new(None, 1, 0, &[]);
+    h.fit(&x, &y, d);
+    let m = xt.len() / d;
+    let mut mean = vec![7.0; m];
+    let s = unsafe { tfms3_tabpfn_predict(h.0, xt.as_ptr(), m, d, mean.as_mut_ptr()) };
+    assert_eq!(s, TFMS3_NON_FINITE, "{}", last_error());
+    assert!(last_error().contains("TabPFN prediction"), "{}", last_error());
+    assert!(mean.iter().all(|v| *v == 7.0), "nothing written");
+    let s = unsafe {
+        tfms3_tabpfn_predict_full(h.0, xt.as_ptr(), m, d, mean.as_mut_ptr(), std::ptr::null_mut(), std::ptr::null_mut())
+    };
+    assert_eq!(s, TFMS3_NON_FINITE, "{}", last_error());
+}

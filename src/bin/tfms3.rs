@@ -365,6 +365,8 @@ fn run_predict(a: &PredictArgs) -> Result<()> {
                 if v.is_nan() {
                     return Err(Error::non_finite(format!("{}: data row {}: missing target y", a.train.display(), r + 1)));
                 }
+                // The rule of the C ABI and Python: a target finite as a 32-bit float.
+                tfms3::error::check_finite_scalar(v, &format!("{}: data row {}: target y", a.train.display(), r + 1))?;
                 y.push(v);
             } else {
                 x.push(v);
@@ -387,6 +389,7 @@ fn run_predict(a: &PredictArgs) -> Result<()> {
     let mut reg = tfms3::search::tabpfn::regressor_on(&path, a.device, cfg)?;
     reg.fit(&x, &y, f)?;
     let o = reg.predict(&test.values)?;
+    tfms3::search::tabpfn::check_output(&o)?;
     write_predictions(&a.out, &o, test.rows)
 }
 

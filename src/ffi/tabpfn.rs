@@ -328,8 +328,9 @@ fn fitted(inner: &Inner, d: usize) -> Result<&TabPfnRegressor> {
 /// the predictive mean of each row to `mean_out` (`m` doubles). `m` = 0 writes nothing.
 ///
 /// Errors: `TFMS3_INVALID_STATE` (no fit yet), `TFMS3_DIMENSION_MISMATCH` (`d` differs from
-/// the fit's), `TFMS3_NON_FINITE`, `TFMS3_INVALID_ARGUMENT` (`m * d` overflows). Nothing is
-/// written on failure.
+/// the fit's), `TFMS3_NON_FINITE` (a non-finite input, or a prediction that would not be
+/// finite: targets too large for the model's f32 arithmetic), `TFMS3_INVALID_ARGUMENT`
+/// (`m * d` overflows). Nothing is written on failure.
 ///
 /// # Safety
 /// `tabpfn` valid; `x` readable for `m * d` doubles; `mean_out` writable for `m`.
@@ -349,6 +350,7 @@ pub unsafe extern "C" fn tfms3_tabpfn_predict(
         let mean = slice_mut(mean_out, m, "mean_out")?;
         check_features(xs, "x")?;
         let o = reg.predict(xs)?;
+        crate::search::tabpfn::check_output(&o)?;
         mean.copy_from_slice(&o.mean);
         Ok(())
     })
@@ -379,6 +381,7 @@ pub unsafe extern "C" fn tfms3_tabpfn_predict_full(
         let xs = slice(x, len, "x")?;
         check_features(xs, "x")?;
         let o = reg.predict(xs)?;
+        crate::search::tabpfn::check_output(&o)?;
         if !mean_out.is_null() {
             slice_mut(mean_out, m, "mean_out")?.copy_from_slice(&o.mean);
         }

@@ -264,6 +264,31 @@ impl Surrogate for TabpfnSurrogate {
     }
 }
 
+/// Every value of a prediction finite, else NonFinite: the model computes in f32, so targets
+/// finite as f64 (even as f32, such as +-3e38) can overflow its normalization and give NaN.
+/// The rule of the C ABI, the CLI and the search rounds: never an OK status with a NaN.
+pub fn check_output(o: &tabpfn_v2::RegressorOutput) -> Result<()> {
+    let bad = |what: &str, i: usize, v: f64| {
+        Err(Error::non_finite(format!(
+            "TabPFN prediction {what} of row {i} is {v}: the fitted targets are too large in magnitude for the              model's 32-bit arithmetic (rescale y)"
+        )))
+    };
+    for (i, (m, md)) in o.mean.iter().zip(&o.median).enumerate() {
+        if !m.is_finite() {
+            return bad("mean", i, *m);
+        }
+        if !md.is_finite() {
+            return bad("median", i, *md);
+        }
+    }
+    for (i, q) in o.quantiles.iter().enumerate() {
+        if let Some(v) = q.iter().find(|v| !v.is_finite()) {
+            return bad("quantile", i, *v);
+        }
+    }
+    Ok(())
+}
+
 impl Surrogate for Regressor {
     fn name(&self) -> &'static str {
         "tabpfn"
@@ -277,6 +302,7 @@ impl Surrogate for Regressor {
     /// 2.563 standard deviations).
     fn predict(&mut self, z: &[f64]) -> Result<Prediction> {
         let o = Regressor::predict(self, z)?;
+        check_output(&o)?;
         let std = o.quantiles.iter().map(|q| (q[8] - q[0]) / 2.563).collect();
         Ok(Prediction { mean: o.mean, std: Some(std) })
     }

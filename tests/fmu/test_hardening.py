@@ -197,3 +197,24 @@ def test_a_plant_never_publishes_a_non_finite_reward(log):
     finally:
         fmu.freeInstance()
         shutil.rmtree(unzipdir, ignore_errors=True)
+
+
+@pytest.mark.parametrize("reward", [math.nan, math.inf, 1e300])
+def test_act_mode_refuses_a_non_finite_reward(log, reward):
+    """The episode return became NaN: act mode sums the rewards without the library."""
+    fmu, vr, unzipdir = open_slave(require(CONTROLLER_PM), "ctrl", log)
+    try:
+        fmu.setupExperiment(startTime=0)
+        fmu.setBoolean([vr["sync"]], [False])
+        fmu.setInteger([vr["mode"]], [1])
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+        fmu.setReal([vr["obs[0]"], vr["reward"]], [0.1, 0.0])
+        fmu.doStep(currentCommunicationPoint=0, communicationStepSize=0.1)  # the episode's first observation
+        fmu.setReal([vr["reward"]], [reward])
+        with pytest.raises(Exception):
+            fmu.doStep(currentCommunicationPoint=0.1, communicationStepSize=0.1)
+        assert "input 'reward' =" in log.text(), log.text()
+    finally:
+        fmu.freeInstance()
+        shutil.rmtree(unzipdir, ignore_errors=True)
