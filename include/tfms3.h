@@ -532,7 +532,8 @@ enum tfms3_status tfms3_agent_stats(const struct tfms3_agent *agent, struct tfms
  *
  * If a callback fails (`TFMS3_CALLBACK_FAILED`) or an observation/reward is not finite
  * (`TFMS3_NON_FINITE`), the failing transition is not stored and the agent keeps the
- * steps taken before it.
+ * steps taken before it. The same holds for a transition whose update or next action would
+ * not be finite (`TFMS3_NON_FINITE`, as in `tfms3_step`).
  *
  * # Safety
  * `agent` and `env` valid; the env callbacks must honour the documented contract.
@@ -581,6 +582,14 @@ enum tfms3_status tfms3_train_parallel(struct tfms3_agent *agent,
  *
  * Bad input (NULL, wrong `obs_dim`/`act_dim`, non-finite obs or reward) gives an error
  * status and changes nothing. `info_out` may be NULL.
+ *
+ * No OK status comes with a non-finite result, and no accepted input makes the agent's
+ * state non-finite: a call whose TD3 update would make a loss, a gradient, an Adam moment
+ * or a weight non-finite, or whose returned action would not be finite (an observation of
+ * 3e38 overflows the actor's 32-bit arithmetic), is refused with `TFMS3_NON_FINITE`, the
+ * message naming the input, and is undone (nothing stored, nothing updated). When the update
+ * failed on a transition stored earlier, that transition is removed from the replay buffer,
+ * so that it cannot fail the next updates.
  *
  * # Safety
  * `obs` readable for `obs_dim` doubles; `action_out` writable for `act_dim` doubles.

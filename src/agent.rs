@@ -51,6 +51,14 @@ pub struct Stats {
     pub holdout_env_steps: u64,
 }
 
+/// What [`Agent::undo`] restores.
+pub(crate) struct Undo {
+    episode: Option<Episode>,
+    stats: Stats,
+    rng_train: Rng,
+    buffer: crate::replay_buffer::PushUndo,
+}
+
 /// The episode in progress.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Episode {
@@ -112,6 +120,8 @@ pub struct Agent {
     /// Episodes started in library-driven mode (their reset seeds are `seed + 1000003 * k`).
     pub episodes_started: u64,
     batch: Batch,
+    /// The replay slot that made the last update fail: removed once the call is undone.
+    quarantine: Option<usize>,
     tape: Tape,
 }
 
@@ -162,6 +172,7 @@ impl Agent {
             episode: None,
             episodes_started: 0,
             batch: Batch::default(),
+            quarantine: None,
             tape: Tape::default(),
         })
     }
@@ -244,14 +255,105 @@ impl Agent {
         ep.obs.extend_from_slice(next_obs);
     }
 
-    /// A critic-only TD3 update (`stream_critic_updates`), counted in `updates`.
-    pub(crate) fn critic_update(&mut self) {
+    /// A critic-only TD3 update (`stream_critic_updates`), counted in `updates`. Refused as
+    /// `update`.
+    pub(crate) fn critic_update(&mut self) -> Result<()> {
         if self.buffer.is_empty() {
-            return;
+            return Ok(());
         }
+        let rng = self.rng_train.clone();
         self.buffer.sample(self.cfg.batch_size as usize, &mut self.rng_train, &mut self.batch);
-        self.td3.critic_step(&self.batch, &mut self.rng_train);
+        if let Err(e) = self.td3.critic_step(&self.batch, &mut self.rng_train) {
+            return Err(self.refused_update(e, rng));
+        }
         self.stats.updates += 1;
+        Ok(())
+    }
+
+    /// A refused update: the RNG back to `rng` (as before the batch was drawn), and the batch's
+    /// transition with the largest inputs marked for removal from the replay buffer: left
+    /// there, it would fail every later update that samples it (the agent would be stuck).
+    fn refused_update(&mut self, e: Error, rng: Rng) -> Error {
+        let (o, size) = (self.obs_dim, self.buffer.len() as u64);
+        let mut replay = rng.clone();
+        let mut worst = (0usize, -1f32);
+        for j in 0..self.batch.n {
+            let slot = replay.below(size) as usize; // the draws `sample` made
+            let big = |v: &[f32]| v.iter().fold(0f32, |m, x| if x.is_nan() { f32::INFINITY } else { m.max(x.abs()) });
+            let score = big(&self.batch.obs[j * o..(j + 1) * o])
+                .max(big(&self.batch.next_obs[j * o..(j + 1) * o]))
+                .max(big(&self.batch.reward[j..j + 1]));
+            if score > worst.1 {
+                worst = (slot, score);
+            }
+        }
+        self.rng_train = rng;
+        self.quarantine = Some(worst.0);
+        Error::new(
+            e.kind,
+            format!(
+                "{} The stored transition with the largest inputs (|x| up to {:e}) is removed from the replay buffer; \
+                 the call changed nothing else.",
+                e.message, worst.1
+            ),
+        )
+    }
+
+    /// The state before a transition and its update: [`Agent::undo`] restores it, so that a
+    /// call refused after it (an update or an action that would not be finite) changes nothing.
+    pub(crate) fn undo_point(&self) -> Undo {
+        Undo { episode: self.episode.clone(), stats: self.stats, rng_train: self.rng_train.clone(), buffer: self.buffer.undo_point() }
+    }
+
+    /// Back to `u`: the transition stored since, and the update done since (if any), undone.
+    pub(crate) fn undo(&mut self, u: Undo) {
+        // `updates` counts applied updates only: it says whether one is to be undone.
+        if self.stats.updates != u.stats.updates {
+            self.td3.undo_update();
+        }
+        // Always correct: with no push since, it restores the values that are there.
+        let pushed = u.buffer.slot();
+        self.buffer.undo(u.buffer);
+        // The transition that failed an update goes, unless it is the one just undone.
+        if let Some(i) = self.quarantine.take() {
+            if i != pushed && i < self.buffer.len() {
+                self.buffer.remove(i);
+            }
+        }
+        self.episode = u.episode;
+        self.stats = u.stats;
+        self.rng_train = u.rng_train;
+    }
+
+    /// The action the policy (the actor, or `params`) takes at `obs` must be finite: an
+    /// observation finite as an f32 can still overflow the actor's 32-bit arithmetic (obs[0] =
+    /// 3e38 gave NaN actions with an OK status). Checked before the action is returned, while
+    /// the call can still be undone. The uniform actions before `start_steps` need no check.
+    pub(crate) fn check_policy(&mut self, params: Option<&[f32]>, obs: &[f32]) -> Result<()> {
+        if params.is_none() && self.stats.env_steps < self.cfg.start_steps {
+            return Ok(());
+        }
+        let mut a = [0f32; 8];
+        let mut heap = Vec::new();
+        let out: &mut [f32] = if self.act_dim <= a.len() {
+            &mut a[..self.act_dim]
+        } else {
+            heap.resize(self.act_dim, 0.0);
+            &mut heap
+        };
+        let p = params.unwrap_or(&self.td3.actor);
+        self.td3.act_with(p, obs, &mut self.tape, out);
+        match out.iter().position(|v| !v.is_finite()) {
+            None => Ok(()),
+            Some(j) => {
+                let big = obs.iter().fold(0f32, |m, x| m.max(x.abs()));
+                Err(Error::non_finite(format!(
+                    "the observation (largest |obs[i]| = {big:e}) makes the policy's action[{j}] {}: an observation that \
+                     large overflows the actor's 32-bit arithmetic; nothing was stored or changed",
+                    out[j]
+                )))
+            }
+        }
     }
 
     /// The deterministic action of the actor `params` for `obs` (no noise).
@@ -263,17 +365,22 @@ impl Agent {
 
     /// The TD3 iteration that is due after the last stored transition, if any. Returns
     /// true when it updated the actor (its gradient is then in `td3.actor_grad`).
-    pub(crate) fn update(&mut self) -> bool {
+    /// Refused (NonFinite, nothing changed) when its loss or gradients would not be finite.
+    pub(crate) fn update(&mut self) -> Result<bool> {
         if self.stats.env_steps <= self.cfg.start_steps {
-            return false;
+            return Ok(false);
         }
+        let rng = self.rng_train.clone();
         self.buffer.sample(self.cfg.batch_size as usize, &mut self.rng_train, &mut self.batch);
-        let actor_updated = self.td3.train_step(&self.batch, &mut self.rng_train);
+        let actor_updated = match self.td3.train_step(&self.batch, &mut self.rng_train) {
+            Ok(a) => a,
+            Err(e) => return Err(self.refused_update(e, rng)),
+        };
         self.stats.updates += 1;
         if actor_updated {
             self.stats.actor_updates += 1;
         }
-        actor_updated
+        Ok(actor_updated)
     }
 
     /// End the episode in progress and report it.

@@ -88,10 +88,25 @@ impl Learner {
     /// Store one transition of the episode in progress and do what Algorithm 1 does after
     /// it: the TD3 update, the gradient snapshot and the schedule. Returns the finished
     /// episode's info if this transition ended it.
+    ///
+    /// A transition whose update (loss, gradients) or next action would not be finite is
+    /// refused (NonFinite) and changes nothing: the store and the update are undone.
     fn transition(&mut self, next_obs: &[f32], reward: f64, terminated: bool, truncated: bool) -> Result<Option<EpisodeInfo>> {
+        let undo = self.agent.undo_point();
         self.agent.store(next_obs, reward, terminated);
-        if self.agent.update() {
-            self.search.record_gradient(&self.agent.td3.actor_grad);
+        let checked = self.agent.update().and_then(|actor_updated| {
+            if !(terminated || truncated) {
+                self.agent.check_policy(None, next_obs)?;
+            }
+            Ok(actor_updated)
+        });
+        match checked {
+            Ok(true) => self.search.record_gradient(&self.agent.td3.actor_grad),
+            Ok(false) => {}
+            Err(e) => {
+                self.agent.undo(undo);
+                return Err(e);
+            }
         }
         // Debug builds check the state after every update (an internal overflow is a bug to
         // see at the update that caused it); release builds check it before every save.
@@ -146,8 +161,10 @@ impl Learner {
                 let k = self.agent.episodes_started;
                 env.reset(self.agent.cfg.seed.wrapping_add(1_000_003u64.wrapping_mul(k)), &mut obs64)?;
                 crate::error::check_finite(&obs64, "observation from env reset")?;
+                let o = to_f32(&obs64);
+                self.agent.check_policy(None, &o)?;
                 self.agent.episodes_started += 1;
-                self.agent.begin_episode(to_f32(&obs64));
+                self.agent.begin_episode(o);
             }
             // Act. The action is drawn from a copy of the RNG so that a failing env step
             // leaves the agent exactly as it was.
@@ -249,6 +266,7 @@ impl Learner {
             return self.stream_step(o, reward, terminated, truncated, action_out);
         }
         if self.agent.episode.is_none() {
+            self.agent.check_policy(None, &o)?;
             let a = self.agent.explore(&o);
             write_action(action_out, &a);
             self.agent.episode = Some(Episode { obs: o, action: a, ret: 0.0, len: 0 });
@@ -289,6 +307,7 @@ impl Learner {
         let theta = self.search.stream.as_ref().unwrap().theta().to_vec();
         if self.agent.episode.is_none() {
             // The reset observation of a candidate episode.
+            self.agent.check_policy(Some(&theta), &o)?;
             let a = self.agent.act_params(&theta, &o);
             write_action(action_out, &a);
             self.agent.episode = Some(Episode { obs: o, action: a, ret: 0.0, len: 0 });
@@ -296,15 +315,24 @@ impl Learner {
         }
         let cfg = &self.agent.cfg;
         let (push, critic, window) = (cfg.stream_store, cfg.stream_critic_updates, cfg.stream_window);
+        let ended = terminated || truncated;
+        // Checked before anything changes: the candidate's action at `o` (its theta is the same
+        // unless this step ends its evaluation), then the critics' update (undone with the store).
+        if !ended {
+            self.agent.check_policy(Some(&theta), &o)?;
+        }
+        let undo = self.agent.undo_point();
         self.agent.store_search(&o, reward, terminated, push);
         if critic {
-            self.agent.critic_update();
+            if let Err(e) = self.agent.critic_update() {
+                self.agent.undo(undo);
+                return Err(e);
+            }
         }
         let sr = self.search.stream.as_mut().unwrap();
         sr.ret += reward;
         sr.len += 1;
         sr.steps += 1;
-        let ended = terminated || truncated;
         let evaluated = if window > 0 { sr.len >= window || terminated } else { ended };
         let mut round_over = false;
         if evaluated {

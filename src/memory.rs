@@ -29,7 +29,10 @@ pub fn param_counts(cfg: &Config, obs_dim: usize, act_dim: usize) -> (u128, u128
 pub fn bytes_needed(cfg: &Config, obs_dim: usize, act_dim: usize) -> u128 {
     let f = 4u128;
     let (na, nc) = param_counts(cfg, obs_dim, act_dim);
-    let nets = 5 * na + 5 * 2 * nc;
+    // Actor: weights, target, Adam m and v, gradient; critics the same (the gradient scratch
+    // included). Twice, less the critics' gradient: an update writes into spare vectors and
+    // swaps them in, keeping the old ones until the next (td3.rs: an update can be undone).
+    let nets = 5 * na + 5 * 2 * nc + 5 * na + 4 * 2 * nc;
     let buffer = cfg.buffer_size as u128 * (2 * obs_dim as u128 + act_dim as u128 + 2);
     let hidden_max = cfg.hidden_sizes.iter().copied().max().unwrap_or(1) as usize;
     let widest = hidden_max.max(obs_dim + act_dim).max(1) as u128;

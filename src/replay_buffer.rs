@@ -21,6 +21,31 @@ pub struct ReplayBuffer {
     pub not_done: Vec<f32>,
 }
 
+/// One transition's values.
+#[derive(Clone, Debug)]
+pub struct Slot {
+    obs: Vec<f32>,
+    act: Vec<f32>,
+    reward: f32,
+    next_obs: Vec<f32>,
+    not_done: f32,
+}
+
+/// What undoes one `push` ([`ReplayBuffer::undo_point`]).
+#[derive(Clone, Debug)]
+pub struct PushUndo {
+    ptr: usize,
+    size: usize,
+    slot: Option<Slot>,
+}
+
+impl PushUndo {
+    /// The slot the push writes.
+    pub fn slot(&self) -> usize {
+        self.ptr
+    }
+}
+
 /// A sampled mini-batch (row-major arrays).
 #[derive(Clone, Debug, Default)]
 pub struct Batch {
@@ -54,6 +79,71 @@ impl ReplayBuffer {
     }
     pub fn is_empty(&self) -> bool {
         self.size == 0
+    }
+
+    /// What the next `push` will change, for [`ReplayBuffer::undo`]: the counters, and the
+    /// slot it overwrites once the buffer is full.
+    pub fn undo_point(&self) -> PushUndo {
+        let slot = (self.size == self.capacity || self.ptr != self.size).then(|| {
+            let (o, a, i) = (self.obs_dim, self.act_dim, self.ptr);
+            Slot {
+                obs: self.obs[i * o..(i + 1) * o].to_vec(),
+                act: self.act[i * a..(i + 1) * a].to_vec(),
+                reward: self.reward[i],
+                next_obs: self.next_obs[i * o..(i + 1) * o].to_vec(),
+                not_done: self.not_done[i],
+            }
+        });
+        PushUndo { ptr: self.ptr, size: self.size, slot }
+    }
+
+    /// Undo the `push` that followed `u = undo_point()`.
+    pub fn undo(&mut self, u: PushUndo) {
+        let (o, a, i) = (self.obs_dim, self.act_dim, u.ptr);
+        match u.slot {
+            None => {
+                self.obs.truncate(i * o);
+                self.act.truncate(i * a);
+                self.reward.truncate(i);
+                self.next_obs.truncate(i * o);
+                self.not_done.truncate(i);
+            }
+            Some(s) => {
+                self.obs[i * o..(i + 1) * o].copy_from_slice(&s.obs);
+                self.act[i * a..(i + 1) * a].copy_from_slice(&s.act);
+                self.reward[i] = s.reward;
+                self.next_obs[i * o..(i + 1) * o].copy_from_slice(&s.next_obs);
+                self.not_done[i] = s.not_done;
+            }
+        }
+        self.ptr = u.ptr;
+        self.size = u.size;
+    }
+
+    /// Remove the transition in slot `i` (one that made an update fail, see `Agent::update`).
+    /// Not full: the last one moves into its slot (order does not matter to uniform sampling).
+    /// Full: the oldest (the next to be overwritten) is copied into it, so the buffer holds
+    /// that one twice until the next push replaces the copy at `ptr`.
+    pub fn remove(&mut self, i: usize) {
+        assert!(i < self.size);
+        let (o, a) = (self.obs_dim, self.act_dim);
+        let src = if self.size < self.capacity { self.size - 1 } else { self.ptr };
+        if src != i {
+            self.obs.copy_within(src * o..(src + 1) * o, i * o);
+            self.act.copy_within(src * a..(src + 1) * a, i * a);
+            self.reward[i] = self.reward[src];
+            self.next_obs.copy_within(src * o..(src + 1) * o, i * o);
+            self.not_done[i] = self.not_done[src];
+        }
+        if self.size < self.capacity {
+            self.size -= 1;
+            self.ptr = self.size;
+            self.obs.truncate(self.size * o);
+            self.act.truncate(self.size * a);
+            self.reward.truncate(self.size);
+            self.next_obs.truncate(self.size * o);
+            self.not_done.truncate(self.size);
+        }
     }
 
     pub fn push(&mut self, obs: &[f32], act: &[f32], reward: f32, next_obs: &[f32], terminated: bool) {

@@ -11,8 +11,9 @@
 //!
 //! `not_done` is `1 - terminated`: truncation bootstraps, termination does not.
 
-use crate::adam::Adam;
+use crate::adam::{Adam, Spare};
 use crate::config::Config;
+use crate::error::{Error, Result};
 use crate::join::{both, Join, Pair, WorkerSlot};
 use crate::nn::{Mlp, OutAct, Tape};
 use crate::replay_buffer::Batch;
@@ -52,9 +53,69 @@ pub struct Td3 {
     /// Gradient of the actor loss at the last actor update (same layout as `actor`).
     pub actor_grad: Vec<f32>,
     critic_grad: Vec<f32>,
+    /// What the last update replaced, so that [`Td3::undo_update`] restores it exactly.
+    prev: Prev,
     ws: Workspace,
     /// The second thread of `threads = 2`, started at the first update.
     worker: WorkerSlot,
+}
+
+/// The values the last update swapped out (the update wrote its results into these vectors
+/// and swapped them in: no copy), and the counters before it.
+#[derive(Clone, Debug, Default)]
+struct Prev {
+    critic: Spare,
+    actor: Spare,
+    actor_target: Vec<f32>,
+    critic_target: Vec<f32>,
+    actor_grad: Vec<f32>,
+    total_it: u64,
+    /// What the last update changed: nothing (none yet, or undone), the critics, or all.
+    done: Done,
+}
+
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+enum Done {
+    #[default]
+    Nothing,
+    Critics,
+    All,
+}
+
+/// Largest |gradient| an update applies. It makes the update's result provably finite:
+/// with |g| <= G_MAX, (1 - b2) g^2 <= 1e33 and the second moment v' = b2 v + (1 - b2) g^2
+/// stays finite, the first moment is a convex combination of finite values, and an Adam
+/// step moves a weight by at most lr (1 - b1) / sqrt(1 - b2) ~ 3.2 lr (lr <= 1), so finite
+/// weights stay finite, and so do the Polyak targets (convex combinations of them). An
+/// update whose loss or gradients fail this is not applied: a NaN action or an inf moment
+/// can then only come from a state that was never finite, which no loader accepts.
+const G_MAX: f32 = 1e18;
+
+/// The index of the first value that is NaN or beyond `limit` in magnitude. The scan is a
+/// branch-free fold (it vectorizes): it costs a small fraction of the products that made
+/// the values.
+fn first_bad(v: &[f32], limit: f32) -> Option<usize> {
+    // `within` is false for NaN as for a value beyond the limit.
+    let within = |x: &f32| x.abs() <= limit;
+    let bad = v.iter().fold(false, |acc, x| acc | !within(x));
+    if bad {
+        v.iter().position(|x| !within(x))
+    } else {
+        None
+    }
+}
+
+/// Why an update is refused: what would not be finite, and the batch's most extreme
+/// inputs (the transitions that caused it are among them).
+fn refused(what: String, b: &Batch) -> Error {
+    let max_abs = |v: &[f32]| v.iter().fold(0f32, |m, x| if x.abs() > m || x.is_nan() { x.abs() } else { m });
+    Error::non_finite(format!(
+        "the TD3 update would make {what}; it was not applied. The sampled batch's largest inputs: \
+         |reward| {:e}, |obs| {:e}, |next obs| {:e} (an input that large overflows the networks' 32-bit arithmetic)",
+        max_abs(&b.reward),
+        max_abs(&b.obs),
+        max_abs(&b.next_obs)
+    ))
 }
 
 #[derive(Clone, Debug, Default)]
@@ -121,6 +182,7 @@ impl Td3 {
             critic_opt: Adam::new(critic.len(), cfg.lr_critic),
             actor_grad: vec![0.0; actor.len()],
             critic_grad: vec![0.0; critic.len()],
+            prev: Prev::default(),
             actor,
             critic,
             actor_net,
@@ -163,14 +225,40 @@ impl Td3 {
     /// One critic update alone (the streaming search's `stream_critic_updates`: the actor
     /// stays fixed while candidates are evaluated). Not counted in `total_it`, so the actor's
     /// delayed-update phase is unchanged.
-    pub fn critic_step(&mut self, b: &Batch, rng: &mut Rng) {
+    /// Refused (nothing changed but `rng`'s draws) as `train_step`.
+    pub fn critic_step(&mut self, b: &Batch, rng: &mut Rng) -> Result<()> {
         let mut ws = std::mem::take(&mut self.ws);
-        self.update_critics(b, rng, &mut ws);
+        self.prev.done = Done::Nothing;
+        let r = self.update_critics(b, rng, &mut ws);
         self.ws = ws;
+        if r.is_ok() {
+            self.prev.total_it = self.total_it;
+            self.prev.done = Done::Critics;
+        }
+        r
     }
 
-    /// The critics' TD3 step: the clipped double-Q target and one Adam step on both critics.
-    fn update_critics(&mut self, b: &Batch, rng: &mut Rng, ws: &mut Workspace) {
+    /// Undo the last `train_step` or `critic_step` (the state is then bit for bit the one
+    /// before it; the caller restores the RNG it drew from). Only the last one, once.
+    pub fn undo_update(&mut self) {
+        let done = std::mem::take(&mut self.prev.done);
+        if done == Done::Nothing {
+            return;
+        }
+        self.critic_opt.undo_swap(&mut self.critic, &mut self.prev.critic);
+        if done == Done::All {
+            self.actor_opt.undo_swap(&mut self.actor, &mut self.prev.actor);
+            std::mem::swap(&mut self.actor_target, &mut self.prev.actor_target);
+            std::mem::swap(&mut self.critic_target, &mut self.prev.critic_target);
+            std::mem::swap(&mut self.actor_grad, &mut self.prev.actor_grad);
+        }
+        self.total_it = self.prev.total_it;
+    }
+
+    /// The critics' TD3 step: the clipped double-Q target and one Adam step on both critics
+    /// (undoable: `prev.critic` keeps what it replaced). Refused before the step when the loss
+    /// or a gradient would not be finite (see G_MAX).
+    fn update_critics(&mut self, b: &Batch, rng: &mut Rng, ws: &mut Workspace) -> Result<()> {
         let n = b.n;
         let (od, ad) = (self.obs_dim, self.act_dim);
         let nc = self.critic_net.n_params;
@@ -229,17 +317,40 @@ impl Td3 {
             || step(p1, &mut ws.tape_q1, &mut ws.dq, g1, x, y),
             || step(p2, &mut ws.tape_q2, &mut ws.dq2, g2, x, y),
         );
-        self.critic_opt.step_join(&mut self.critic, &self.critic_grad, &pair);
+        // The loss mse(Q1, y) + mse(Q2, y), in f64 from the residuals (dq = scale (q - y)): it
+        // must be finite as the f32 the reference computes it in, and so must every gradient.
+        let loss: f64 = ws.dq.iter().chain(&ws.dq2).map(|d| (*d as f64 / scale as f64).powi(2)).sum::<f64>() / n as f64;
+        if loss.is_nan() || loss > f32::MAX as f64 {
+            return Err(refused(format!("the critic loss {loss:e} non-finite"), b));
+        }
+        if let Some(i) = first_bad(&self.critic_grad, G_MAX) {
+            return Err(refused(format!("the critic gradient [{i}] = {:e} non-finite or too large", self.critic_grad[i]), b));
+        }
+        self.critic_opt.step_swap(&mut self.critic, &self.critic_grad, &mut self.prev.critic, &pair);
+        Ok(())
     }
 
     /// One TD3 training iteration on a sampled batch. Returns true when the actor (and the
     /// targets) were updated; the actor's gradient is then in `self.actor_grad`.
-    pub fn train_step(&mut self, b: &Batch, rng: &mut Rng) -> bool {
-        self.total_it += 1;
+    ///
+    /// An update whose loss or gradients would not be finite (or beyond G_MAX) is refused
+    /// (NonFinite, naming what and the batch's largest inputs) and changes nothing but `rng`'s
+    /// draws (the caller restores them); [`Td3::undo_update`] undoes an applied one.
+    pub fn train_step(&mut self, b: &Batch, rng: &mut Rng) -> Result<bool> {
         let mut ws = std::mem::take(&mut self.ws);
-        self.update_critics(b, rng, &mut ws);
+        self.prev.done = Done::Nothing;
+        let r = self.train_step_ws(b, rng, &mut ws);
+        self.ws = ws;
+        r
+    }
+
+    fn train_step_ws(&mut self, b: &Batch, rng: &mut Rng, ws: &mut Workspace) -> Result<bool> {
+        let it = self.total_it + 1;
+        self.update_critics(b, rng, ws)?;
+        self.prev.total_it = self.total_it;
+        self.prev.done = Done::Critics;
         let (n, od, ad, nc) = (b.n, self.obs_dim, self.act_dim, self.critic_net.n_params);
-        let actor_updated = self.total_it.is_multiple_of(self.policy_delay);
+        let actor_updated = it.is_multiple_of(self.policy_delay);
         if actor_updated {
             // ---- actor update: maximise Q1(s, pi(s)) ----
             // With `threads = 2` every product here is split between the threads (rows of the
@@ -260,34 +371,53 @@ impl Td3 {
                 let row = &ws.dx[i * (od + ad) + od..(i + 1) * (od + ad)];
                 ws.da.extend(row.iter().zip(&self.act_half).map(|(d, h)| d * h));
             }
-            self.actor_net.backward_join(&self.actor, &mut ws.tape_a, &ws.da, Some(&mut self.actor_grad), None, &pair);
-            self.actor_opt.step_join(&mut self.actor, &self.actor_grad, &pair);
+            // Into the spare gradient: the actor's last gradient is state (the search's snapshot).
+            let g = &mut self.prev.actor_grad;
+            g.resize(self.actor.len(), 0.0);
+            self.actor_net.backward_join(&self.actor, &mut ws.tape_a, &ws.da, Some(g), None, &pair);
+            if let Some(i) = first_bad(g, G_MAX) {
+                let v = g[i];
+                self.undo_update(); // the critics' step of this iteration
+                return Err(refused(format!("the actor gradient [{i}] = {v:e} non-finite or too large"), b));
+            }
+            std::mem::swap(&mut self.actor_grad, &mut self.prev.actor_grad);
+            self.actor_opt.step_swap(&mut self.actor, &self.actor_grad, &mut self.prev.actor, &pair);
 
-            // Both targets, cut into two halves of equal work (the critics are the larger).
+            // Both targets, cut into two halves of equal work (the critics are the larger),
+            // written into the spares and swapped in (undoable, no copy).
             let tau = self.tau;
             let h = ((self.critic.len() + self.actor.len()) / 2).min(self.critic.len());
-            let (ct0, ct1) = self.critic_target.split_at_mut(h);
+            let (pct, pat) = (&mut self.prev.critic_target, &mut self.prev.actor_target);
+            pct.resize(self.critic_target.len(), 0.0);
+            pat.resize(self.actor_target.len(), 0.0);
+            let (nt0, nt1) = pct.split_at_mut(h);
+            let (ct0, ct1) = self.critic_target.split_at(h);
             let (c0, c1) = self.critic.split_at(h);
-            let (at, a) = (&mut self.actor_target, &self.actor);
+            let (nat, at, a) = (pat, &self.actor_target, &self.actor);
             pair.join(
-                || soft_update(ct0, c0, tau),
+                || soft_update_to(nt0, ct0, c0, tau),
                 || {
-                    soft_update(ct1, c1, tau);
-                    soft_update(at, a, tau);
+                    soft_update_to(nt1, ct1, c1, tau);
+                    soft_update_to(nat, at, a, tau);
                 },
             );
+            std::mem::swap(&mut self.critic_target, &mut self.prev.critic_target);
+            std::mem::swap(&mut self.actor_target, &mut self.prev.actor_target);
+            self.prev.done = Done::All;
         }
-        self.ws = ws;
-        actor_updated
+        self.total_it = it;
+        Ok(actor_updated)
     }
 }
 
-/// `target = tau * p + (1 - tau) * target`, as PyTorch's `copy_(tau*p + (1-tau)*t)`.
-pub fn soft_update(target: &mut [f32], params: &[f32], tau: f32) {
-    for (t, p) in target.iter_mut().zip(params) {
-        *t = tau * p + (1.0 - tau) * *t;
+/// `out = tau * p + (1 - tau) * target`, as PyTorch's `copy_(tau*p + (1-tau)*t)`, into a
+/// separate vector (the update keeps the old target for its undo).
+fn soft_update_to(out: &mut [f32], target: &[f32], params: &[f32], tau: f32) {
+    for ((o, t), p) in out.iter_mut().zip(target).zip(params) {
+        *o = tau * p + (1.0 - tau) * *t;
     }
 }
+
 
 #[cfg(test)]
 mod tests {
@@ -322,7 +452,7 @@ mod tests {
         td3.critic_net.forward(&td3.critic_target[nc..], &x, 1, &mut tape);
         let q2 = tape.acts.last().unwrap()[0];
         let before = td3.critic.clone();
-        td3.train_step(&batch, &mut rng);
+        td3.train_step(&batch, &mut rng).unwrap();
         for i in 0..2 {
             let expect = if batch.not_done[i] == 0.0 { 1.0 } else { 1.0 + 0.99 * q1.min(q2) };
             assert!((td3.ws.y[i] - expect).abs() < 1e-6, "{} vs {expect}", td3.ws.y[i]);
@@ -344,10 +474,10 @@ mod tests {
         let a0 = td3.actor.clone();
         let t0 = td3.actor_target.clone();
         buf.sample(16, &mut rng, &mut batch);
-        assert!(!td3.train_step(&batch, &mut rng));
+        assert!(!td3.train_step(&batch, &mut rng).unwrap());
         assert_eq!(td3.actor, a0);
         assert_eq!(td3.actor_target, t0);
-        assert!(td3.train_step(&batch, &mut rng));
+        assert!(td3.train_step(&batch, &mut rng).unwrap());
         assert_ne!(td3.actor, a0);
         for ((t, old), p) in td3.actor_target.iter().zip(&t0).zip(&td3.actor) {
             let e = 0.005 * p + 0.995 * old;
@@ -373,7 +503,7 @@ mod tests {
             let mut batch = Batch::default();
             for _ in 0..40 {
                 buf.sample(32, &mut rng, &mut batch);
-                td3.train_step(&batch, &mut rng);
+                td3.train_step(&batch, &mut rng).unwrap();
             }
             td3
         };
@@ -389,8 +519,8 @@ mod tests {
         buf.sample(32, &mut rng, &mut batch);
         let mut r1 = Rng::new(1);
         let mut r2 = Rng::new(1);
-        two.train_step(&batch, &mut r1);
-        clone.train_step(&batch, &mut r2);
+        two.train_step(&batch, &mut r1).unwrap();
+        clone.train_step(&batch, &mut r2).unwrap();
         assert_eq!(two.critic, clone.critic);
         let two = run("2");
         assert_eq!(one.threads, 1);
@@ -421,7 +551,7 @@ mod tests {
             let mut batch = Batch::default();
             for _ in 0..6 {
                 buf.sample(256, &mut rng, &mut batch);
-                td3.train_step(&batch, &mut rng);
+                td3.train_step(&batch, &mut rng).unwrap();
             }
             td3
         };
@@ -462,8 +592,8 @@ mod tests {
         buf.push(&[-0.2, 0.5], &[0.0], 0.0, &[0.0, 0.0], false);
         let mut batch = Batch::default();
         buf.sample(4, &mut rng, &mut batch);
-        td3.train_step(&batch, &mut rng);
-        td3.train_step(&batch, &mut rng);
+        td3.train_step(&batch, &mut rng).unwrap();
+        td3.train_step(&batch, &mut rng).unwrap();
         let g = td3.actor_grad.clone();
         let nc = td3.critic_net.n_params;
         let loss = |actor: &[f32]| -> f64 {

@@ -159,3 +159,214 @@ fn a_tabpfn_model_on_a_fifo_is_refused_without_blocking() {
     assert!(e.message.contains("FIFO") || e.message.contains("not a regular file"), "{}", e.message);
     std::fs::remove_dir_all(&d).ok();
 }
+
+/// The learner's full state (what a checkpoint holds), to compare before and after a call.
+fn state(l: &Learner) -> Vec<u8> {
+    tfms3::checkpoint::to_bytes(l)
+}
+
+/// A td3 learner past start_steps (updates running) on a 2-d observation.
+fn stepping(variant: &str) -> (Learner, [f64; 1]) {
+    let mut l = Learner::new(&cfg(variant), 2, 1, &[-1.0], &[1.0]).unwrap();
+    let mut act = [0.0];
+    l.step(&[0.1, 0.2], 0.0, false, false, &mut act).unwrap();
+    for k in 0..120 {
+        l.step(&[0.1 + 0.001 * k as f64, 0.2], -0.1, false, false, &mut act).unwrap();
+    }
+    assert!(l.stats().updates > 0);
+    (l, act)
+}
+
+/// One transition with obs[0] = 3e38 (finite as f32, accepted): 1,867 of the next 2,000
+/// tfms3_step calls returned OK with NaN actions. Now that call is refused, changing nothing,
+/// and training goes on finite.
+#[test]
+fn an_observation_that_overflows_the_actor_is_refused_and_changes_nothing() {
+    for hidden in ["16,16", "64,64,64"] {
+        let mut c = cfg("td3");
+        c.set("hidden_sizes", hidden).unwrap();
+        let mut l = Learner::new(&c, 2, 1, &[-1.0], &[1.0]).unwrap();
+        let mut act = [0.0];
+        l.step(&[0.1, 0.2], 0.0, false, false, &mut act).unwrap();
+        for k in 0..120 {
+            l.step(&[0.1 + 0.001 * k as f64, 0.2], -0.1, false, false, &mut act).unwrap();
+        }
+        let before = state(&l);
+        match l.step(&[3e38, -3e38], -0.1, false, false, &mut act) {
+            // Accepted only with a finite action (a saturated tanh); its updates are guarded.
+            Ok(_) => assert!(act[0].is_finite()),
+            Err(e) => {
+                assert_eq!(e.kind, ErrorKind::NonFinite, "{}", e.message);
+                assert!(e.message.contains("3e38"), "{}", e.message);
+                assert!(state(&l) == before, "a refused step changes nothing");
+            }
+        }
+        // The next 2000 calls: each OK has a finite action; a refused one (an update that sampled
+        // the huge transition) removes it, so at most a few are refused; the state stays finite.
+        let mut refused = 0;
+        for k in 0..2000 {
+            match l.step(&[0.1 + 1e-4 * k as f64, 0.2], -0.1, (k + 1) % 100 == 0, false, &mut act) {
+                Ok(_) => assert!(act[0].is_finite()),
+                Err(e) => {
+                    assert_eq!(e.kind, ErrorKind::NonFinite, "{}", e.message);
+                    assert!(e.message.contains("removed from the replay buffer"), "{}", e.message);
+                    refused += 1;
+                }
+            }
+        }
+        assert!(refused <= 2, "{hidden}: {refused} refused");
+        l.check_state().unwrap();
+    }
+}
+
+/// 100 rewards of 1e20 made the critic's Adam moments inf (every later save failed), and so
+/// did one env reward of 3e38 inside train. Now an update that would is refused (NonFinite,
+/// naming the reward), nothing changes, and the state stays finite: saves keep working.
+#[test]
+fn rewards_that_would_overflow_an_update_are_refused_and_the_state_stays_finite() {
+    let (mut l, mut act) = stepping("td3");
+    let mut refused = 0;
+    for k in 0..100 {
+        let before = state(&l);
+        match l.step(&[0.1, 0.2 + 1e-3 * k as f64], 1e20, false, false, &mut act) {
+            Ok(_) => assert!(act[0].is_finite()),
+            Err(e) => {
+                assert_eq!(e.kind, ErrorKind::NonFinite, "{}", e.message);
+                assert!(e.message.contains("|reward| 1e20"), "{}", e.message);
+                // Nothing changed but the removal of one stored 1e20 transition.
+                let after = tfms3::checkpoint::from_bytes(&state(&l)).unwrap();
+                let was = tfms3::checkpoint::from_bytes(&before).unwrap();
+                assert_eq!(after.agent.td3.critic, was.agent.td3.critic);
+                assert_eq!(after.stats(), was.stats());
+                assert!(after.agent.buffer.len() + 1 >= was.agent.buffer.len());
+                refused += 1;
+            }
+        }
+        l.check_state().unwrap();
+    }
+    assert!(refused > 0, "1e20 rewards overflow the critic loss");
+    let p = std::env::temp_dir().join(format!("tfms3_hardening_rewards_{}.tfms3", std::process::id()));
+    tfms3::checkpoint::save(&l, &p).unwrap();
+    std::fs::remove_file(&p).ok();
+
+    // Library-driven: the env's reward of 3e38 stops train with NonFinite, the state finite.
+    struct Huge(u64);
+    impl Env for Huge {
+        fn obs_dim(&self) -> usize {
+            2
+        }
+        fn act_dim(&self) -> usize {
+            1
+        }
+        fn reset(&mut self, _: u64, obs: &mut [f64]) -> Result<()> {
+            obs.copy_from_slice(&[0.1, -0.1]);
+            Ok(())
+        }
+        fn step(&mut self, a: &[f64], obs: &mut [f64]) -> Result<StepOut> {
+            self.0 += 1;
+            obs.copy_from_slice(&[0.1 + 0.01 * a[0], -0.1]);
+            let reward = if self.0 >= 80 { 3e38 } else { -a[0] * a[0] };
+            Ok(StepOut { reward, terminated: false, truncated: self.0.is_multiple_of(10) })
+        }
+    }
+    let mut l = Learner::new(&cfg("td3"), 2, 1, &[-1.0], &[1.0]).unwrap();
+    let mut on_ep = |_: &EpisodeInfo| true;
+    let e = l.train(&mut Huge(0), 400, &mut on_ep).unwrap_err();
+    assert_eq!(e.kind, ErrorKind::NonFinite, "{}", e.message);
+    l.check_state().unwrap();
+}
+
+/// A checkpoint with absurd but finite weights (1e38, as flipped bytes with a recomputed CRC
+/// give) loaded and went non-finite within 60 steps. Now every step is either OK with a finite
+/// action or refused, and the state stays finite (it can always be saved).
+#[test]
+fn a_checkpoint_with_huge_weights_never_poisons_the_agent() {
+    let (l, _) = stepping("td3");
+    let mut bad = tfms3::checkpoint::from_bytes(&tfms3::checkpoint::to_bytes(&l)).unwrap();
+    bad.agent.td3.critic[3] = 1e38;
+    bad.agent.td3.actor[5] = -1e38;
+    let mut l = tfms3::checkpoint::from_bytes(&tfms3::checkpoint::to_bytes(&bad)).unwrap();
+    let mut act = [0.0];
+    let (mut ok, mut refused) = (0, 0);
+    for k in 0..200 {
+        match l.step(&[0.1 + 1e-3 * k as f64, 0.2], -0.1, false, false, &mut act) {
+            Ok(_) => {
+                assert!(act[0].is_finite());
+                ok += 1;
+            }
+            Err(e) => {
+                assert_eq!(e.kind, ErrorKind::NonFinite, "{}", e.message);
+                refused += 1;
+            }
+        }
+        l.check_state().unwrap();
+    }
+    assert!(ok + refused == 200);
+}
+
+/// The property: random accepted extremes (observations and rewards up to +-3.4e38, one value
+/// in 200) through
+/// step, train and save. Never an OK with a non-finite action, a refused call changes
+/// nothing, and the state stays finite (every save works).
+#[test]
+fn random_accepted_extremes_never_poison_step_train_or_save() {
+    let mut rng = tfms3::rng::Rng::new(33);
+    let extremes = [0.0, 1.0, -1.0, 1e3, -1e5, 1e10, -1e20, 1e30, 3e38, -3.4e38];
+    let pick = |rng: &mut tfms3::rng::Rng| {
+        if rng.uniform() < 0.995 {
+            rng.normal()
+        } else {
+            extremes[(rng.uniform() * extremes.len() as f64) as usize % extremes.len()]
+        }
+    };
+    let p = std::env::temp_dir().join(format!("tfms3_hardening_prop_{}.tfms3", std::process::id()));
+    for variant in ["td3", "tfms3"] {
+        let mut l = Learner::new(&cfg(variant), 2, 1, &[-1.0], &[1.0]).unwrap();
+        let mut act = [0.0];
+        let mut start = true;
+        let (mut ok, mut refused) = (0, 0);
+        for k in 0..1500u64 {
+            let obs = [pick(&mut rng), pick(&mut rng)];
+            let reward = if start { 0.0 } else { pick(&mut rng) };
+            let trunc = !start && k % 25 == 0;
+            let before = state(&l);
+            match l.step(&obs, reward, false, trunc, &mut act) {
+                Ok(done) => {
+                    assert!(act[0].is_finite(), "OK with a non-finite action");
+                    start = done.is_some();
+                    ok += 1;
+                }
+                Err(e) => {
+                    assert!(matches!(e.kind, ErrorKind::NonFinite | ErrorKind::InvalidState), "{}", e.message);
+                    if e.kind == ErrorKind::NonFinite && !e.message.contains("removed from the replay buffer") {
+                        assert!(state(&l) == before, "a refused step changes nothing: {}", e.message);
+                    }
+                    let was = tfms3::checkpoint::from_bytes(&before).unwrap();
+                    assert_eq!(l.stats(), was.stats(), "a refused step counts nothing");
+                    refused += 1;
+                }
+            }
+            if l.search_due() {
+                let _ = l.search_round(&mut Plant { n: 0 });
+            }
+            if k % 250 == 0 {
+                tfms3::checkpoint::save(&l, &p).unwrap();
+            }
+        }
+        l.check_state().unwrap();
+        tfms3::checkpoint::save(&l, &p).unwrap();
+        // Refused calls are rare (an extreme input, or an update that sampled one and removed it).
+        assert!(ok > 1400 && refused > 0, "{variant}: {ok} ok, {refused} refused");
+        // Library-driven training after all that still runs and stays finite: a refused update
+        // stops it (NonFinite) having removed the transition, and training goes on when called again.
+        let mut on_ep = |_: &EpisodeInfo| true;
+        let mut tries = 0;
+        while let Err(e) = l.train(&mut Plant { n: 0 }, 200, &mut on_ep) {
+            assert_eq!(e.kind, ErrorKind::NonFinite, "{}", e.message);
+            tries += 1;
+            assert!(tries < 20, "training does not recover: {}", e.message);
+        }
+        l.check_state().unwrap();
+    }
+    std::fs::remove_file(&p).ok();
+}

@@ -324,7 +324,8 @@ unsafe fn episode_callback(on_episode: tfms3_episode_fn, user: *mut c_void) -> i
 ///
 /// If a callback fails (`TFMS3_CALLBACK_FAILED`) or an observation/reward is not finite
 /// (`TFMS3_NON_FINITE`), the failing transition is not stored and the agent keeps the
-/// steps taken before it.
+/// steps taken before it. The same holds for a transition whose update or next action would
+/// not be finite (`TFMS3_NON_FINITE`, as in `tfms3_step`).
 ///
 /// # Safety
 /// `agent` and `env` valid; the env callbacks must honour the documented contract.
@@ -428,6 +429,14 @@ pub const TFMS3_PHASE_CANDIDATE: u32 = 1;
 ///
 /// Bad input (NULL, wrong `obs_dim`/`act_dim`, non-finite obs or reward) gives an error
 /// status and changes nothing. `info_out` may be NULL.
+///
+/// No OK status comes with a non-finite result, and no accepted input makes the agent's
+/// state non-finite: a call whose TD3 update would make a loss, a gradient, an Adam moment
+/// or a weight non-finite, or whose returned action would not be finite (an observation of
+/// 3e38 overflows the actor's 32-bit arithmetic), is refused with `TFMS3_NON_FINITE`, the
+/// message naming the input, and is undone (nothing stored, nothing updated). When the update
+/// failed on a transition stored earlier, that transition is removed from the replay buffer,
+/// so that it cannot fail the next updates.
 ///
 /// # Safety
 /// `obs` readable for `obs_dim` doubles; `action_out` writable for `act_dim` doubles.
