@@ -17,9 +17,10 @@ use std::io::Write;
 use std::path::Path;
 
 const MAGIC: &[u8; 8] = b"TFMS3CKP";
-pub(crate) const FORMAT_VERSION: u32 = 4;
-/// Version 1 files (before `diagnostic_env_steps`), 2 (before `holdout_env_steps`) and 3
-/// (before the streaming round in progress) still load, with the missing parts at 0 / none.
+pub(crate) const FORMAT_VERSION: u32 = 5;
+/// Version 1 files (before `diagnostic_env_steps`), 2 (before `holdout_env_steps`), 3
+/// (before the streaming round in progress) and 4 (before the round's own configuration)
+/// still load, with the missing parts at 0 / none / unchecked.
 const OLDEST_READABLE: u32 = 1;
 
 fn w_rng(w: &mut Writer, r: &Rng) {
@@ -101,7 +102,7 @@ pub fn to_bytes(learner: &Learner) -> Vec<u8> {
     w.u64(agent.stats.diagnostic_env_steps);
     // version 3
     w.u64(agent.stats.holdout_env_steps);
-    // version 4
+    // version 4 (version 5: with the round's configuration)
     search.write_stream(&mut w);
     w.buf
 }
@@ -195,7 +196,7 @@ fn from_bytes_v(bytes: &[u8], version: u32) -> Result<Learner> {
         a.stats.holdout_env_steps = r.u64()?;
     }
     if version >= 4 {
-        search.read_stream(&mut r, a, &cfg)?;
+        search.read_stream(&mut r, a, &cfg, version)?;
     }
     if r.remaining() != 0 {
         return Err(Error::corrupt(format!("checkpoint: {} unexpected trailing bytes", r.remaining())));
@@ -245,6 +246,27 @@ fn check_semantics(l: &Learner, cfg: &Config) -> Result<()> {
     }
     if s.episodes > transitions || a.buffer.len() as u64 > transitions {
         return bad(format!("{} episodes / {} stored transitions for {transitions} steps", s.episodes, a.buffer.len()));
+    }
+    // Every other counter is bounded by the steps too (2^64 - 1 loaded, and the next increment
+    // overflowed): a round takes at least one search step and an episode's length is its
+    // steps. Episodes started may exceed the steps (an episode abandoned before its first
+    // step), so that count is only kept far from overflowing.
+    let in_progress = a.episode.as_ref().map_or(0, |e| e.len);
+    for (name, v, max) in [
+        ("search_rounds", s.search_rounds, s.search_env_steps),
+        ("last episode length", s.last_episode_length, transitions),
+        ("episode in progress length", in_progress, transitions),
+        ("episodes_started", a.episodes_started, 1 << 62),
+        ("diagnostic_env_steps", s.diagnostic_env_steps, 1 << 62),
+        ("holdout_env_steps", s.holdout_env_steps, 1 << 62),
+    ] {
+        if v > max {
+            return bad(format!("{name} = {v} is more than the {max} the step counters allow"));
+        }
+    }
+    // The actor's last gradient is state: the search's next snapshot starts from it.
+    if let Some(i) = t.actor_grad.iter().position(|x| !x.is_finite()) {
+        return bad(format!("actor gradient[{i}] is {}", t.actor_grad[i]));
     }
     if !s.last_episode_return.is_finite() || a.episode.as_ref().is_some_and(|e| !e.ret.is_finite() || e.obs.iter().any(|v| !v.is_finite())) {
         return bad("a non-finite episode return or observation".into());

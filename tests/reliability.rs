@@ -308,3 +308,31 @@ fn training_that_fails_midway_equals_training_that_stopped_just_before() {
         assert!(tfms3::checkpoint::to_bytes(&l) == want, "env failure at step {at}: state differs from {} clean steps", at - 1);
     }
 }
+
+/// Issue 33: counters at 2^64 - 1 (search_rounds, the episode length, episodes_started)
+/// loaded, and the next increment overflowed; a NaN actor gradient (the search's next
+/// snapshot) loaded too. Each counter is bounded by what the rest of the file allows.
+#[test]
+fn counters_beyond_what_the_steps_allow_are_refused() {
+    let mut l = trained_120("tfms3");
+    let mut on_ep = |_: &EpisodeInfo| true;
+    l.train(&mut Plant { reward: 0.0, at: u64::MAX, n: 120 }, 5, &mut on_ep).unwrap(); // mid-episode
+    type Poison = Box<dyn Fn(&mut Learner)>;
+    let cases: Vec<(&str, Poison)> = vec![
+        ("search_rounds", Box::new(|l| l.agent.stats.search_rounds = u64::MAX)),
+        ("last episode length", Box::new(|l| l.agent.stats.last_episode_length = u64::MAX)),
+        ("episodes_started", Box::new(|l| l.agent.episodes_started = u64::MAX)),
+        ("diagnostic_env_steps", Box::new(|l| l.agent.stats.diagnostic_env_steps = u64::MAX)),
+        ("holdout_env_steps", Box::new(|l| l.agent.stats.holdout_env_steps = u64::MAX)),
+        ("episode in progress length", Box::new(|l| l.agent.episode.as_mut().unwrap().len = u64::MAX)),
+        ("actor gradient[", Box::new(|l| l.agent.td3.actor_grad[4] = f32::NAN)),
+    ];
+    assert!(l.agent.episode.is_some());
+    for (what, poison) in cases {
+        let mut bad = tfms3::checkpoint::from_bytes(&tfms3::checkpoint::to_bytes(&l)).unwrap();
+        poison(&mut bad);
+        let e = tfms3::checkpoint::parse_file(&frame(&bad)).err().unwrap_or_else(|| panic!("{what}: accepted"));
+        assert_eq!(e.kind, ErrorKind::CorruptFile, "{what}: {}", e.message);
+        assert!(e.message.contains(what), "{what}: {}", e.message);
+    }
+}

@@ -374,3 +374,56 @@ fn a_window_is_bounded_so_every_round_ends_on_a_task_that_only_truncates() {
     assert_eq!(s.search_rounds, 1);
     assert_eq!(s.search_env_steps, 2 * max);
 }
+
+/// A learner in the middle of a streaming round (candidate 2 of 10 or later).
+fn mid_round() -> Learner {
+    let c = cfg("stream");
+    let mut l = learner(&c);
+    let mut plant = Plant::new(5);
+    let mut host = Host::default();
+    for _ in 0..300 {
+        drive(&mut l, &mut plant, 3, &mut host);
+        if l.stream_position().is_some_and(|(_, cand, _, ret)| cand >= 2 && ret != 0.0) {
+            return l;
+        }
+    }
+    panic!("no round in progress");
+}
+
+/// Issue 33: a round in progress was taken with a configuration edited in mid-round (only
+/// subspace_rank and variant = td3 were caught), with search_mode = rollout, or with sums at
+/// +-1e308 (the round failed later). Each is refused as corrupt, naming what is wrong.
+#[test]
+fn a_round_in_progress_is_checked_against_the_checkpoints_configuration() {
+    let l = mid_round();
+    assert!(tfms3::checkpoint::from_bytes(&tfms3::checkpoint::to_bytes(&l)).is_ok());
+    for (k, v) in [
+        ("trust_radius", "0.25"),
+        ("context_size", "7"),
+        ("inner_iters", "3"),
+        ("episodes_per_candidate", "2"),
+        ("stream_window", "9"),
+        ("seed", "5"),
+        ("variant", "random"),
+        ("search_mode", "rollout"),
+    ] {
+        let mut bad = tfms3::checkpoint::from_bytes(&tfms3::checkpoint::to_bytes(&l)).unwrap();
+        bad.agent.cfg.set(k, v).unwrap();
+        let e = tfms3::checkpoint::from_bytes(&tfms3::checkpoint::to_bytes(&bad)).err().unwrap_or_else(|| panic!("{k}: accepted"));
+        assert_eq!(e.kind, ErrorKind::CorruptFile, "{k}: {}", e.message);
+        assert!(e.message.contains(k), "{k}: {}", e.message);
+    }
+    // The round's sums: ys (f64s), evals_done, sum, ret, len, steps, then its config text.
+    let bytes = tfms3::checkpoint::to_bytes(&l);
+    let cfg_len = l.config().to_text().len();
+    let end = bytes.len() - (8 + cfg_len);
+    let (sum_at, ret_at) = (end - 8 - 8 - 8 - 8, end - 8 - 8 - 8);
+    for at in [sum_at, ret_at] {
+        for v in [1e308, -1e308, f64::NAN] {
+            let mut b = bytes.clone();
+            b[at..at + 8].copy_from_slice(&f64::to_le_bytes(v));
+            let e = tfms3::checkpoint::from_bytes(&b).err().unwrap_or_else(|| panic!("{v} at {at}: accepted"));
+            assert!(e.message.contains("32-bit"), "{}", e.message);
+        }
+    }
+}

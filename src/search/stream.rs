@@ -37,7 +37,7 @@
 //! during a round: the actor is not updated) and checked against a checksum.
 
 use crate::agent::Agent;
-use crate::config::Config;
+use crate::config::{Choice, Config};
 use crate::error::{Error, ErrorKind, Result};
 use crate::rng::Rng;
 use crate::search::search_round::RoundMachine;
@@ -56,6 +56,9 @@ pub struct StreamRound {
     rng_start: Rng,
     round_seed: u64,
     basis_crc: u32,
+    /// The configuration the round started with (`Config::to_text`): a checkpoint whose
+    /// config differs (edited in mid-round) cannot go on with this round.
+    cfg_text: String,
     singular_values: Vec<f64>,
     /// J of every candidate evaluated so far.
     ys: Vec<f64>,
@@ -154,6 +157,7 @@ impl SearchState {
             rng_start: rng,
             round_seed,
             basis_crc,
+            cfg_text: cfg.to_text(),
             singular_values,
             ys: ys.to_vec(),
             evals_done: 0,
@@ -200,7 +204,8 @@ impl SearchState {
         Ok(Some(outcome))
     }
 
-    /// Checkpoint part (format version 4): the round in progress, if any.
+    /// Checkpoint part (format version 4; 5 adds the round's configuration): the round in
+    /// progress, if any.
     pub fn write_stream(&self, w: &mut Writer) {
         match &self.stream {
             None => w.u8(0),
@@ -218,12 +223,16 @@ impl SearchState {
                 w.f64(sr.ret);
                 w.u64(sr.len);
                 w.u64(sr.steps);
+                w.str(&sr.cfg_text);
             }
         }
     }
 
     /// Read `write_stream`'s part and rebuild the round by replaying its returns.
-    pub fn read_stream(&mut self, r: &mut Reader, agent: &Agent, cfg: &Config) -> Result<()> {
+    /// Everything is checked against the rest of the file: the counters, the returns (finite
+    /// and within the surrogates' 32-bit range), the mode, and (version 5) the round's
+    /// configuration against the checkpoint's, naming the first key that differs.
+    pub fn read_stream(&mut self, r: &mut Reader, agent: &Agent, cfg: &Config, version: u32) -> Result<()> {
         self.stream = None;
         if !r.bool()? {
             return Ok(());
@@ -240,12 +249,37 @@ impl SearchState {
         let ret = r.f64()?;
         let len = r.u64()?;
         let steps = r.u64()?;
+        let round_cfg = if version >= 5 { Some(r.str()?) } else { None };
+        if cfg.search_mode != crate::config::SearchMode::Stream {
+            return Err(bad(&format!(
+                "a stream round in progress, but the checkpoint's search_mode is {}",
+                cfg.search_mode.name()
+            )));
+        }
+        if let Some(text) = &round_cfg {
+            let mut started = Config::default();
+            for line in text.lines() {
+                started.set_pair(line).map_err(|e| bad(&format!("its configuration: {}", e.message)))?;
+            }
+            for k in crate::config::KEYS {
+                let (a, b) = (started.get(k.name)?, cfg.get(k.name)?);
+                if a != b {
+                    return Err(bad(&format!(
+                        "the round started with {} = {a}, the checkpoint's configuration has {b}: it cannot go on",
+                        k.name
+                    )));
+                }
+            }
+        }
         let params = SearchParams::from_config(cfg);
         if index != agent.stats.search_rounds + 1 || ys.len() >= params.budget() || evals_done >= cfg.episodes_per_candidate {
             return Err(bad("counters out of range"));
         }
-        if !(ys.iter().all(|y| y.is_finite()) && sum.is_finite() && ret.is_finite()) {
-            return Err(bad("a non-finite return"));
+        // The surrogates fit the returns as 32-bit floats: a return beyond that range (1e308 is
+        // finite) would only fail the round later.
+        let in_range = |v: f64| crate::error::f32_finite(v);
+        if !(ys.iter().all(|y| in_range(*y)) && in_range(sum) && in_range(ret)) {
+            return Err(bad("a return that is not finite as a 32-bit float (|x| <= 3.4e38)"));
         }
         if steps > agent.stats.search_env_steps {
             return Err(bad("more round steps than search steps"));
