@@ -289,14 +289,23 @@ impl Agent {
         }
         self.rng_train = rng;
         self.quarantine = Some(worst.0);
-        Error::new(
-            e.kind,
+        let cap = self.buffer.capacity;
+        let what = if worst.0 == (self.buffer.ptr + cap - 1) % cap {
+            // The transition this call stored (undone with the call): its reward or next
+            // observation, or the episode's current observation, which only a reset replaces.
             format!(
-                "{} The stored transition with the largest inputs (|x| up to {:e}) is removed from the replay buffer; \
-                 the call changed nothing else.",
-                e.message, worst.1
-            ),
-        )
+                "It is this call's transition (|x| up to {:e}): nothing was stored or changed (if the episode's current \
+                 observation is the large one, abandon the episode with tfms3_episode_reset).",
+                worst.1
+            )
+        } else {
+            format!(
+                "The stored transition with the largest inputs (|x| up to {:e}) is removed from the replay buffer; the \
+                 call changed nothing else.",
+                worst.1
+            )
+        };
+        Error::new(e.kind, format!("{} {what}", e.message))
     }
 
     /// The state before a transition and its update: [`Agent::undo`] restores it, so that a
@@ -343,17 +352,30 @@ impl Agent {
         };
         let p = params.unwrap_or(&self.td3.actor);
         self.td3.act_with(p, obs, &mut self.tape, out);
-        match out.iter().position(|v| !v.is_finite()) {
-            None => Ok(()),
-            Some(j) => {
-                let big = obs.iter().fold(0f32, |m, x| m.max(x.abs()));
-                Err(Error::non_finite(format!(
-                    "the observation (largest |obs[i]| = {big:e}) makes the policy's action[{j}] {}: an observation that \
-                     large overflows the actor's 32-bit arithmetic; nothing was stored or changed",
-                    out[j]
-                )))
-            }
+        // The hidden activations too: a saturated tanh hides an overflow (obs = 3e38 gives a
+        // finite action from activations of 1e37), which the critics' updates would meet. Below
+        // ACT_MAX, the products of an update stay below its gradient bound (td3.rs, G_MAX).
+        const ACT_MAX: f32 = 1e9;
+        let acts = &self.tape.acts;
+        let hidden = acts[1..acts.len() - 1].iter().flatten().fold(0f32, |m, x| if x.is_nan() { f32::INFINITY } else { m.max(x.abs()) });
+        let big = || obs.iter().fold(0f32, |m, x| m.max(x.abs()));
+        if let Some(j) = out.iter().position(|v| !v.is_finite()) {
+            return Err(Error::non_finite(format!(
+                "the observation (largest |obs[i]| = {:e}) makes the policy's action[{j}] {}: an observation that large \
+                 overflows the actor's 32-bit arithmetic; nothing was stored or changed",
+                big(),
+                out[j]
+            )));
         }
+        if hidden > ACT_MAX {
+            return Err(Error::non_finite(format!(
+                "the observation (largest |obs[i]| = {:e}) drives the policy's hidden activations to {hidden:e} (more than \
+                 {ACT_MAX:e}): an observation that large overflows the networks' 32-bit arithmetic in the updates; nothing \
+                 was stored or changed",
+                big()
+            )));
+        }
+        Ok(())
     }
 
     /// The deterministic action of the actor `params` for `obs` (no noise).

@@ -254,8 +254,8 @@ fn checkpoint_keeps_the_gradient_history() {
     let b1 = tfms3::checkpoint::parse_file(&v1).unwrap();
     assert_eq!((b1.stats().diagnostic_env_steps, b1.stats().holdout_env_steps), (0, 0));
     assert_eq!(b1.agent.td3.actor, a2.agent.td3.actor);
-    v1[8] = 5; // a version from the future is refused
-    assert!(tfms3::checkpoint::parse_file(&v1).err().unwrap().message.contains("version 5"));
+    v1[8] = 6; // a version from the future is refused
+    assert!(tfms3::checkpoint::parse_file(&v1).err().unwrap().message.contains("version 6"));
     std::fs::remove_dir_all(&dir).ok();
 }
 

@@ -192,29 +192,19 @@ fn an_observation_that_overflows_the_actor_is_refused_and_changes_nothing() {
             l.step(&[0.1 + 0.001 * k as f64, 0.2], -0.1, false, false, &mut act).unwrap();
         }
         let before = state(&l);
-        match l.step(&[3e38, -3e38], -0.1, false, false, &mut act) {
-            // Accepted only with a finite action (a saturated tanh); its updates are guarded.
-            Ok(_) => assert!(act[0].is_finite()),
-            Err(e) => {
-                assert_eq!(e.kind, ErrorKind::NonFinite, "{}", e.message);
-                assert!(e.message.contains("3e38"), "{}", e.message);
-                assert!(state(&l) == before, "a refused step changes nothing");
-            }
-        }
-        // The next 2000 calls: each OK has a finite action; a refused one (an update that sampled
-        // the huge transition) removes it, so at most a few are refused; the state stays finite.
-        let mut refused = 0;
+        // Refused at the boundary, even where a saturated tanh gives a finite action: the
+        // hidden activations (1e37) are what the critics' updates would overflow on.
+        let e = l.step(&[3e38, -3e38], -0.1, false, false, &mut act).unwrap_err();
+        assert_eq!(e.kind, ErrorKind::NonFinite, "{}", e.message);
+        assert!(e.message.contains("3e38"), "{}", e.message);
+        assert!(state(&l) == before, "a refused step changes nothing");
+        // The next 2000 calls: every one OK with a finite action (nothing was stored).
         for k in 0..2000 {
             match l.step(&[0.1 + 1e-4 * k as f64, 0.2], -0.1, (k + 1) % 100 == 0, false, &mut act) {
                 Ok(_) => assert!(act[0].is_finite()),
-                Err(e) => {
-                    assert_eq!(e.kind, ErrorKind::NonFinite, "{}", e.message);
-                    assert!(e.message.contains("removed from the replay buffer"), "{}", e.message);
-                    refused += 1;
-                }
+                Err(e) => panic!("{hidden}: step {k}: {}", e.message),
             }
         }
-        assert!(refused <= 2, "{hidden}: {refused} refused");
         l.check_state().unwrap();
     }
 }
@@ -369,4 +359,38 @@ fn random_accepted_extremes_never_poison_step_train_or_save() {
         l.check_state().unwrap();
     }
     std::fs::remove_file(&p).ok();
+}
+
+/// seed = 18446744073709551616 (2^64) was stored as 2^64 - 1: the float fallback of the
+/// integer parser saturated. Integers beyond a key's range are refused, never bent (C,
+/// Python and the CLIs all parse through here).
+#[test]
+fn integers_beyond_a_keys_range_are_refused_not_saturated() {
+    let mut c = Config::default();
+    for (k, v) in [
+        ("seed", "18446744073709551616"),
+        ("seed", "18446744073709551621"),
+        ("seed", "1.8446744073709552e19"),
+        ("start_steps", "1e30"),
+        ("seed", "2.5"),
+        ("seed", "1e-3"),
+        ("stream_window", "9223372036854775807"),
+    ] {
+        let before = c.clone();
+        let e = c.set(k, v).err().unwrap_or_else(|| panic!("{k}={v}: accepted as {}", c.get(k).unwrap()));
+        assert_eq!(e.kind, ErrorKind::InvalidArgument, "{k}={v}");
+        assert!(e.message.contains(k), "{k}={v}: {}", e.message);
+        assert_eq!(c, before, "{k}={v}: a refused set changes nothing");
+    }
+    c.set("seed", "18446744073709551615").unwrap();
+    assert_eq!(c.seed, u64::MAX);
+    c.set("start_steps", "1e6").unwrap();
+    assert_eq!(c.start_steps, 1_000_000);
+    // Integral decimals are read from their digits, exactly (an f64 would round this one).
+    c.set("seed", "9007199254740993.0").unwrap();
+    assert_eq!(c.seed, 9_007_199_254_740_993);
+    c.set("seed", "1.8446744073709551615e19").unwrap();
+    assert_eq!(c.seed, u64::MAX);
+    c.set("seed", "2.5e1").unwrap();
+    assert_eq!(c.seed, 25);
 }
