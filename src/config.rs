@@ -350,14 +350,60 @@ fn parse_int(key: &str, v: &str, lo: u64, hi: u64) -> Result<u64> {
     let t = raw.replace('_', "");
     let x: u64 = match t.parse::<u64>() {
         Ok(x) => x,
-        // Accept integral floats such as "1e6" or "25000.0".
-        Err(_) => match t.parse::<f64>() {
-            Ok(f) if f.is_finite() && f >= 0.0 && f.fract() == 0.0 && f <= u64::MAX as f64 => f as u64,
-            _ => return Err(Error::invalid(format!("{key}: '{v}' is not a non-negative integer"))),
+        // Accept integral decimals such as "1e6" or "25000.0", read exactly from the digits:
+        // through an f64, "18446744073709551616" (2^64) saturated to 2^64 - 1 and
+        // "9007199254740993.0" rounded to ...992, numbers bent silently.
+        Err(_) => match exact_decimal(&t) {
+            Some(Some(x)) => x,
+            Some(None) => return Err(Error::invalid(format!("{key}: {} is out of range [{lo}, {hi}]", t))),
+            None => return Err(Error::invalid(format!("{key}: '{v}' is not a non-negative integer"))),
         },
     };
     check_int(key, x, lo, hi)?;
     Ok(x)
+}
+
+/// `t` as an exact non-negative integer written in decimal ("25000", "25000.0", "2.5e4",
+/// "1E6"): Some(Some(x)); Some(None) when it is such an integer but above u64::MAX; None when
+/// it is not an integer (a fraction, a sign, anything else).
+fn exact_decimal(t: &str) -> Option<Option<u64>> {
+    let (mant, exp) = match t.find(['e', 'E']) {
+        Some(i) => (&t[..i], t[i + 1..].strip_prefix('+').unwrap_or(&t[i + 1..]).parse::<i32>().ok()?),
+        None => (t, 0),
+    };
+    let (int, frac) = mant.split_once('.').unwrap_or((mant, ""));
+    if int.is_empty() && frac.is_empty() || !int.bytes().chain(frac.bytes()).all(|b| b.is_ascii_digit()) {
+        return None;
+    }
+    // digits * 10^(exp - frac digits), an integer iff the digits shifted out are zeros.
+    let digits = format!("{int}{frac}");
+    let shift = exp as i64 - frac.len() as i64;
+    let digits = digits.trim_start_matches('0');
+    let (kept, dropped) = if shift >= 0 {
+        (digits, "")
+    } else {
+        digits.split_at(digits.len().saturating_sub((-shift) as usize))
+    };
+    if dropped.bytes().any(|b| b != b'0') {
+        return None;
+    }
+    let mut x: u64 = 0;
+    for b in kept.bytes() {
+        x = match x.checked_mul(10).and_then(|x| x.checked_add((b - b'0') as u64)) {
+            Some(x) => x,
+            None => return Some(None),
+        };
+    }
+    for _ in 0..shift.max(0) {
+        if x == 0 {
+            break;
+        }
+        x = match x.checked_mul(10) {
+            Some(x) => x,
+            None => return Some(None),
+        };
+    }
+    Some(Some(x))
 }
 
 fn check_int(key: &str, x: u64, lo: u64, hi: u64) -> Result<()> {

@@ -103,3 +103,59 @@ def test_python_arguments_are_not_silently_narrowed(tmp_path, pm_env):
         assert a.stats.env_steps == 0, "nothing refused was stored"
         a.step(np.array([0.2]), 0.5, terminated=np.bool_(False))
         assert a.stats.env_steps == 1
+
+
+def test_close_during_search_round_parallel_raises_busy():
+    """Issue 33: search_round_parallel was missing from the serialized calls, so close() from
+    one of its callbacks returned normally though the library refused the free: the object
+    said "closed" and the agent leaked."""
+    with tfms3.Agent(3, 1, [-1.0], [1.0], seed=0, variant="random", hidden_sizes=(8, 8), start_steps=10,
+                     batch_size=8, grad_window=2, subspace_rank=2, context_size=4, inner_iters=0,
+                     search_start=10**9) as a:
+        ok = tfms3.CallbackEnv(None, 3, 1, -1.0, 1.0)
+        ok.reset = lambda seed: np.zeros(3)
+        ok.step = lambda action: (np.zeros(3), 0.0, False, True)
+        a.train(ok, 60)
+        seen = []
+
+        class Closing(tfms3.CallbackEnv):
+            def reset(self, seed):
+                if not seen:
+                    with pytest.raises(tfms3.BusyError) as e:
+                        a.close()
+                    seen.append(e.value)
+                return np.zeros(3)
+
+            def step(self, action):
+                return np.zeros(3), 0.0, False, True
+
+        assert a.search_round_parallel([Closing(None, 3, 1, -1.0, 1.0) for _ in range(2)]).rollouts == 4
+        assert len(seen) == 1
+        assert a.stats.search_rounds == 1, "the agent is still open and usable"
+
+
+def test_size_helpers_use_the_c_ranges_and_refuse_negatives():
+    """memory_bytes(2**32 + 3, 2) equalled memory_bytes(3, 2) through c_uint32, and
+    memory_bytes(-1, 2) was about 3.5e16; seed = 2**64 + 5 was stored as 2**64 - 1."""
+    for bad in (2**32 + 3, -1):
+        with pytest.raises(tfms3.InvalidArgumentError, match="obs_dim"):
+            tfms3.memory_bytes(bad, 2)
+        with pytest.raises(tfms3.InvalidArgumentError, match="act_dim"):
+            tfms3.memory_bytes(2, bad)
+    for seed in (2**64, 2**64 + 5, -1):
+        with pytest.raises(tfms3.InvalidArgumentError, match="seed"):
+            tfms3.Agent(1, 1, -1.0, 1.0, seed=seed, **SMALL)
+        with pytest.raises(tfms3.InvalidArgumentError, match="seed"):
+            tfms3.memory_bytes(1, 1, seed=seed)
+    with tfms3.Agent(1, 1, -1.0, 1.0, seed=2**64 - 1, **SMALL) as a:
+        assert a.config["seed"] == 2**64 - 1
+
+
+def test_tabpfn_predictions_that_would_not_be_finite_raise():
+    """Targets of +-3e38 gave NaN predictions with no error."""
+    reg = tfms3.TabPFNRegressor(n_estimators=1)
+    x = np.linspace(0, 1, 40).reshape(20, 2)
+    y = np.where(np.arange(20) % 2 == 0, 3e38, -3e38)
+    reg.fit(x, y)
+    with pytest.raises(tfms3.NonFiniteError, match="TabPFN prediction"):
+        reg.predict(x[:3])

@@ -148,9 +148,12 @@ def memory_bytes(obs_dim: int, act_dim: int, seed: int = 0, **config: Any) -> in
     """Bytes an :class:`Agent` with this configuration needs once its replay buffer is full,
     computed without allocating (``tfms3_memory_bytes``). ``Agent(...)`` refuses a
     configuration that needs more than the process may use."""
-    cfg = _make_config(int(seed), config)
+    # The C parameters are uint32: through ctypes 2**32 + 3 became 3 and -1 became 2**32 - 1.
+    obs_dim = _int_arg("obs_dim", obs_dim, 0, 2**32 - 1)
+    act_dim = _int_arg("act_dim", act_dim, 0, 2**32 - 1)
+    cfg = _make_config(_int_arg("seed", seed, 0, 2**64 - 1), config)
     out = ctypes.c_uint64(0)
-    _lib.check(_lib.lib().tfms3_memory_bytes(cfg, int(obs_dim), int(act_dim), byref(out)))
+    _lib.check(_lib.lib().tfms3_memory_bytes(cfg, obs_dim, act_dim, byref(out)))
     return int(out.value)
 
 
@@ -224,7 +227,7 @@ class Agent:
                                  n, "act_high")
         if not (np.isfinite(low).all() and np.isfinite(high).all()):
             raise NonFiniteError("action bounds must be finite")
-        cfg = _make_config(int(seed), config)
+        cfg = _make_config(_int_arg("seed", seed, 0, 2**64 - 1), config)
         h = _lib.AGENT_P()
         _lib.check(L.tfms3_agent_new(cfg, int(obs_dim), n, _dp(low), _dp(high), byref(h)))
         self._init(h, int(obs_dim), n, low.copy(), high.copy())
@@ -644,8 +647,10 @@ def _serialized(fn: Callable[..., Any]) -> Callable[..., Any]:
     return call
 
 
-for _name in ("step", "episode_reset", "act", "train", "evaluate", "search_round", "save", "actor_state_dict",
-              "save_actor_safetensors"):
+# Every call that reaches the handle, above all those that run Python callbacks (train,
+# evaluate, search_round, search_round_parallel): close() during one of them raises BusyError.
+for _name in ("step", "episode_reset", "act", "train", "evaluate", "search_round", "search_round_parallel", "save",
+              "actor_state_dict", "save_actor_safetensors"):
     setattr(Agent, _name, _serialized(getattr(Agent, _name)))
 for _name in ("search_due", "search_log_path", "stats", "config", "surrogate_weights", "actor_params",
               "actor_param_count"):
