@@ -11,7 +11,8 @@
  * The agent is created (or loaded from `checkpoint`) in fmi2ExitInitializationMode, saved to
  * `save_path` in fmi2Terminate. FMU states snapshot the agent with tfms3_save/tfms3_load.
  */
-#define _POSIX_C_SOURCE 200809L
+#define _GNU_SOURCE /* dladdr: where this binary is (packaged_checkpoint); implies POSIX 2008 */
+#include <dlfcn.h>
 #include <float.h>
 #include <math.h>
 #include <stdbool.h>
@@ -64,6 +65,24 @@ static fmi2Status lib_error(fmu_instance *c, const char *what, tfms3_status s) {
 static int file_exists(const char *path) {
     struct stat sb;
     return stat(path, &sb) == 0 && S_ISREG(sb.st_mode);
+}
+
+/* The checkpoint this FMU was packaged with, found from the binary's own location
+ * (binaries/<platform>/X.so -> resources/agent.tfms3) rather than from fmuResourceLocation:
+ * 1 (with its path in buf) if there is one. A host that passes a wrong resourceLocation
+ * must get an error, not a fresh agent trained without a word. */
+static int packaged_checkpoint(char *buf, size_t len) {
+    Dl_info info;
+    if (!dladdr((void *)&packaged_checkpoint, &info) || !info.dli_fname) return 0;
+    char so[CTRL_PATH_MAX];
+    if (snprintf(so, sizeof so, "%s", info.dli_fname) >= (int)sizeof so) return 0;
+    for (int up = 0; up < 3; up++) { /* X.so, <platform>, binaries */
+        char *slash = strrchr(so, '/');
+        if (!slash) return 0;
+        *slash = 0;
+    }
+    int n = snprintf(buf, len, "%s/resources/%s", so[0] ? so : "", CKPT_RESOURCE);
+    return n > 0 && (size_t)n < len && file_exists(buf);
 }
 
 /* Applies one hyperparameter by name; logs the library's message on failure. */
@@ -217,6 +236,13 @@ fmi2Status model_init(fmu_instance *c) {
             return fmi2Error;
         }
     } else if (fmu_resource_path(c, CKPT_RESOURCE, path, sizeof path) != 0 || !file_exists(path)) {
+        char own[CTRL_PATH_MAX];
+        if (packaged_checkpoint(own, sizeof own)) {
+            fmu_log(c, fmi2Error, "this FMU is packaged with a checkpoint (%s), but the resource location '%s' "
+                    "has no %s: a wrong fmuResourceLocation? (set 'checkpoint' to load another agent)", own,
+                    c->resource_dir, CKPT_RESOURCE);
+            return fmi2Error;
+        }
         path[0] = 0;
     }
     if (path[0]) {
@@ -522,6 +548,15 @@ fmi2Status model_set_state(fmu_instance *c, fmu_phase phase, const unsigned char
     size_t hdr = sizeof(uint8_t) + sizeof(ctrl_state);
     tfms3_agent *a = load_state_agent(c, "fmi2SetFMUstate", buf + hdr, len - hdr);
     if (!a) return fmi2Error;
+    /* A checkpoint holds no log path: the instance's search_log goes on with the restored agent. */
+    const char *slog = str_param(c, FMU_VR_SEARCH_LOG);
+    if (slog[0] == '/') {
+        tfms3_status s = tfms3_search_log_path(a, slog);
+        if (s != TFMS3_OK) {
+            tfms3_agent_free(a);
+            return lib_error(c, "fmi2SetFMUstate: the search log", s);
+        }
+    }
     ctrl *m = (ctrl *)c->model;
     if (!m) {
         m = calloc(1, sizeof *m);

@@ -1,11 +1,15 @@
 /* C test of the core library through include/tfms3.h and libtfms3.a:
  * TD3 learns the point mass through tfms3_train and through tfms3_step; every bad input
- * gives its status and leaves the agent unchanged; save/load and resume equivalence. */
+ * gives its status and leaves the agent unchanged; save/load and resume equivalence; issue 33's
+ * cases (accepted extremes never give OK with a non-finite action, special files are never
+ * written, numbers are never bent). */
+#define _POSIX_C_SOURCE 200809L /* mkdtemp, mkfifo */
 #include <math.h>
 #include <stddef.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/stat.h>
 #include <unistd.h>
 
 #include "point_mass.h"
@@ -505,6 +509,51 @@ static void test_version_macros(void) {
     CHECK(strcmp(tfms3_version(), want) == 0, "header says %s, library %s", want, tfms3_version());
 }
 
+static void test_issue33_extremes_paths_and_numbers(void) {
+    tfms3_agent *a = new_agent(7);
+    double obs[1] = {0.1}, act[1];
+    tfms3_step_info info;
+    tfms3_step(a, obs, 1, 0, false, false, act, 1, &info);
+    int refused = 0, nan_ok = 0;
+    for (int i = 0; i < 2000; i++) {
+        double r = -0.1;
+        obs[0] = 0.5 * sin(i * 0.05);
+        if (i == 800) obs[0] = 3e38; /* finite as a float: accepted at the boundary */
+        if (i >= 900 && i < 1000) r = 1e20;
+        tfms3_status s = tfms3_step(a, obs, 1, r, false, i % 97 == 96, act, 1, &info);
+        if (s == TFMS3_OK) {
+            nan_ok += !isfinite(act[0]);
+            if (info.episode_done) tfms3_step(a, obs, 1, 0, false, false, act, 1, NULL);
+        } else {
+            CHECK(s == TFMS3_NON_FINITE, "step %d: %s: %s", i, tfms3_status_name(s), tfms3_last_error_message());
+            refused++;
+        }
+    }
+    CHECK(nan_ok == 0, "%d OK statuses with a non-finite action", nan_ok);
+    CHECK(refused > 0, "rewards of 1e20 overflow the critic loss: some calls are refused");
+    char dir[] = "/tmp/tfms3_c33_XXXXXX", path[64], fifo[64];
+    CHECK(mkdtemp(dir) != NULL, "mkdtemp");
+    snprintf(path, sizeof path, "%s/a.tfms3", dir);
+    snprintf(fifo, sizeof fifo, "%s/fifo", dir);
+    CHECK_STATUS(tfms3_save(a, path), TFMS3_OK); /* the state stayed finite */
+    CHECK(mkfifo(fifo, 0600) == 0, "mkfifo");
+    CHECK_STATUS(tfms3_save(a, fifo), TFMS3_INVALID_ARGUMENT);
+    CHECK_STATUS(tfms3_save(a, "/dev/null"), TFMS3_INVALID_ARGUMENT);
+    CHECK_STATUS(tfms3_search_log_path(a, fifo), TFMS3_INVALID_ARGUMENT);
+    struct stat sb;
+    CHECK(stat(fifo, &sb) == 0 && S_ISFIFO(sb.st_mode), "the FIFO is left as it is");
+    CHECK(stat("/dev/null", &sb) == 0 && S_ISCHR(sb.st_mode), "/dev/null is left as it is");
+    unlink(fifo);
+    unlink(path);
+    rmdir(dir);
+    tfms3_config *c = small_config(1);
+    CHECK_STATUS(tfms3_config_set(c, "seed", "18446744073709551616"), TFMS3_INVALID_ARGUMENT);
+    CHECK(strcmp(get(c, "seed"), "1") == 0, "a refused seed changes nothing: %s", get(c, "seed"));
+    CHECK_STATUS(tfms3_config_set(c, "stream_window", "9223372036854775807"), TFMS3_INVALID_ARGUMENT);
+    tfms3_config_free(c);
+    tfms3_agent_free(a);
+}
+
 int main(void) {
     test_config();
     test_agent_config();
@@ -519,6 +568,7 @@ int main(void) {
     test_step_learns();
     test_search_api_guards();
     test_version_macros();
+    test_issue33_extremes_paths_and_numbers();
     printf("test_core: %d passed, %d failed\n", passed, failed);
     return failed ? 1 : 0;
 }

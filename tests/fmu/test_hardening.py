@@ -218,3 +218,36 @@ def test_act_mode_refuses_a_non_finite_reward(log, reward):
     finally:
         fmu.freeInstance()
         shutil.rmtree(unzipdir, ignore_errors=True)
+
+
+def test_a_packaged_checkpoint_that_cannot_be_found_is_an_error(tfms3, tmp_path, log):
+    """An FMU packaged with resources/agent.tfms3 but instantiated with a wrong
+    resourceLocation trained a fresh agent without a word."""
+    import subprocess
+    import sys
+    from ctypes import byref
+    from fmpy import extract
+    from fmpy.fmi2 import FMU2Slave, fmi2CoSimulation
+    from conftest import ROOT, STAGE_DIR
+    ck = tmp_path / "trained.tfms3"
+    tfms3.free(make_checkpoint(tfms3, ck, 17, 6, seed=11))
+    out = tmp_path / "TFMS3Controller.fmu"
+    subprocess.run([sys.executable, str(ROOT / "fmu" / "gen_fmu.py"), "pack", "--dir",
+                    str(STAGE_DIR / "TFMS3Controller_test"), "--out", str(out), "--checkpoint", str(ck)], check=True)
+    md = read_model_description(str(out))
+    unzipdir = extract(str(out))
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir, modelIdentifier=md.coSimulation.modelIdentifier,
+                    instanceName="c")
+    try:
+        fmu.callbacks = log.callbacks()
+        fmu.component = fmu.fmi2Instantiate(b"c", fmi2CoSimulation, md.guid.encode(), b"file:///nonexistent/resources",
+                                            byref(fmu.callbacks), False, False)
+        assert fmu.component
+        fmu.setupExperiment(startTime=0)
+        fmu.enterInitializationMode()
+        with pytest.raises(Exception):
+            fmu.exitInitializationMode()
+        assert "packaged with a checkpoint" in log.text() and "wrong fmuResourceLocation" in log.text(), log.text()
+    finally:
+        fmu.freeInstance()
+        shutil.rmtree(unzipdir, ignore_errors=True)
