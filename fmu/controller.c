@@ -461,14 +461,15 @@ fmi2Status model_get_state(fmu_instance *c, unsigned char **buf, size_t *len) {
  * agent's checkpoint bytes. Checked field by field, and against the instance phase the state
  * restores: an agent exists exactly in step mode and after fmi2Terminate (a state taken before
  * initialization holds none, and one that claims step mode without an agent would make the next
- * fmi2DoStep dereference NULL). */
+ * fmi2DoStep dereference NULL); a state of the error state may hold one or not (a failed step
+ * keeps its agent, a failed initialization has none), and nothing steps from there. */
 static int check_ctrl_header(fmu_instance *c, fmu_phase phase, const unsigned char *buf, size_t len,
                              ctrl_state *st) {
     size_t hdr = sizeof(uint8_t) + sizeof(ctrl_state);
     const char *bad = NULL;
     int has_agent = buf && len >= 1 ? buf[0] : -1;
     if (!buf || len < hdr || buf[0] > 1) bad = "truncated, or its agent flag is neither 0 nor 1";
-    else if (has_agent != (phase == FMU_ST_STEP || phase == FMU_ST_TERMINATED))
+    else if (phase != FMU_ST_ERROR && has_agent != (phase == FMU_ST_STEP || phase == FMU_ST_TERMINATED))
         bad = has_agent ? "it holds an agent but restores a phase before initialization"
                         : "it restores step mode (or terminated) but holds no agent";
     else if (!has_agent && len != hdr) bad = "it holds no agent but has trailing bytes";

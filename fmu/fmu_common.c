@@ -328,7 +328,8 @@ typedef struct fmu_saved_state {
 
 fmi2Status fmi2GetFMUstate(fmi2Component comp, fmi2FMUstate *state) {
     fmu_instance *c = inst(comp);
-    if (!allowed(c, "fmi2GetFMUstate", ANY_BUT_ERROR)) return fmi2Error;
+    /* FMI 2.0 allows fmi2GetFMUstate in the error state (to inspect what failed). */
+    if (!allowed(c, "fmi2GetFMUstate", ANY_PHASE)) return fmi2Error;
     if (!state) {
         fmu_log(c, fmi2Error, "fmi2GetFMUstate: NULL state pointer");
         return fmi2Error;
@@ -453,7 +454,7 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component comp, const fmi2Byte in[], size
         s->i[v] = x;
     }
     memcpy(&ml, p, 8), p += 8;
-    if (phase < FMU_ST_INSTANTIATED || phase > FMU_ST_TERMINATED || ml != size - header_size()) {
+    if (phase < FMU_ST_INSTANTIATED || phase > FMU_ST_ERROR || ml != size - header_size()) {
         free(s);
         fmu_log(c, fmi2Error, "fmi2DeSerializeFMUstate: corrupt or truncated state");
         return fmi2Error;

@@ -251,3 +251,27 @@ def test_a_packaged_checkpoint_that_cannot_be_found_is_an_error(tfms3, tmp_path,
     finally:
         fmu.freeInstance()
         shutil.rmtree(unzipdir, ignore_errors=True)
+
+
+def test_getters_and_get_fmu_state_work_in_the_error_state(log):
+    """FMI 2.0 allows the getters and fmi2GetFMUstate in the error state."""
+    fmu, vr, unzipdir = open_slave(require(CONTROLLER_PM), "ctrl", log)
+    try:
+        fmu.setupExperiment(startTime=0)
+        fmu.setBoolean([vr["sync"]], [False])
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+        fmu.setReal([vr["obs[0]"]], [math.nan])
+        with pytest.raises(Exception):
+            fmu.doStep(currentCommunicationPoint=0, communicationStepSize=0.1)  # a NaN observation: error state
+        assert np.isfinite(fmu.getReal([vr["action[0]"]])).all()
+        state = fmu.getFMUstate()
+        blob = bytes(fmu.serializeFMUstate(state))
+        fmu.freeFMUstate(state)
+        assert struct.unpack_from("<i", blob, PHASE_AT)[0] == 4  # FMU_ST_ERROR
+        fmu.freeFMUstate(fmu.deSerializeFMUstate(blob))  # and it deserializes
+        with pytest.raises(Exception):
+            fmu.doStep(currentCommunicationPoint=0, communicationStepSize=0.1)  # still nothing steps
+    finally:
+        fmu.freeInstance()
+        shutil.rmtree(unzipdir, ignore_errors=True)
