@@ -328,6 +328,13 @@ fn counters_beyond_what_the_steps_allow_are_refused() {
         ("actor gradient[", Box::new(|l| l.agent.td3.actor_grad[4] = f32::NAN)),
     ];
     assert!(l.agent.episode.is_some());
+    // A NaN in the gradient history (its block: magic, dim, window, stride, pushes, len, values).
+    let payload = tfms3::checkpoint::to_bytes(&l);
+    let at = payload.windows(4).position(|w| w == b"TGH1").expect("a gradient history block") + 4 + 8 + 8 + 4 + 8 + 8;
+    let mut bad = payload.clone();
+    bad[at..at + 4].copy_from_slice(&f32::NAN.to_le_bytes());
+    let e = tfms3::checkpoint::from_bytes(&bad).err().expect("a NaN gradient snapshot is refused");
+    assert!(e.message.contains("gradient history") && e.message.contains("not finite"), "{}", e.message);
     for (what, poison) in cases {
         let mut bad = tfms3::checkpoint::from_bytes(&tfms3::checkpoint::to_bytes(&l)).unwrap();
         poison(&mut bad);
