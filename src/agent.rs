@@ -122,6 +122,10 @@ pub struct Agent {
     batch: Batch,
     /// The replay slot that made the last update fail: removed once the call is undone.
     quarantine: Option<usize>,
+    /// The actor's deterministic action for an observation, from the last `check_policy`, for
+    /// the `explore` that follows it in the same call (the check's forward is then the only
+    /// one). Cleared by `forget_checked` at every entry that may change the actor in between.
+    checked: Option<(Vec<f32>, Vec<f32>)>,
     tape: Tape,
 }
 
@@ -173,6 +177,7 @@ impl Agent {
             episodes_started: 0,
             batch: Batch::default(),
             quarantine: None,
+            checked: None,
             tape: Tape::default(),
         })
     }
@@ -217,7 +222,12 @@ impl Agent {
                 *aj = self.rng_act.uniform_range(lo, hi) as f32;
             }
         } else {
-            self.td3.act_with(&self.td3.actor, obs, &mut self.tape, &mut a);
+            // The forward `check_policy` just made for this observation, if it did (same actor:
+            // see `checked`), else a new one: the same bits either way.
+            match self.checked.take() {
+                Some((o, out)) if o == obs => a.copy_from_slice(&out),
+                _ => self.td3.act_with(&self.td3.actor, obs, &mut self.tape, &mut a),
+            }
             for ((aj, &lo), &hi) in a.iter_mut().zip(&self.act_low).zip(&self.act_high) {
                 let h = 0.5 * (hi - lo);
                 let v = *aj as f64 + self.rng_act.normal() * self.cfg.expl_noise * h;
@@ -352,6 +362,7 @@ impl Agent {
         };
         let p = params.unwrap_or(&self.td3.actor);
         self.td3.act_with(p, obs, &mut self.tape, out);
+        self.checked = None;
         // The hidden activations too: a saturated tanh hides an overflow (obs = 3e38 gives a
         // finite action from activations of 1e37), which the critics' updates would meet. Below
         // ACT_MAX, the products of an update stay below its gradient bound (td3.rs, G_MAX).
@@ -375,7 +386,16 @@ impl Agent {
                 big()
             )));
         }
+        if params.is_none() {
+            self.checked = Some((obs.to_vec(), out.to_vec()));
+        }
         Ok(())
+    }
+
+    /// Forget `checked` (the actor may change before the next `explore`: a round, a load, a
+    /// host setting the parameters). Called at the start of every call into the learner.
+    pub(crate) fn forget_checked(&mut self) {
+        self.checked = None;
     }
 
     /// The deterministic action of the actor `params` for `obs` (no noise).

@@ -151,6 +151,7 @@ impl Learner {
         on_episode: &mut dyn FnMut(&EpisodeInfo) -> bool,
     ) -> Result<()> {
         self.agent.check_env(env)?;
+        self.agent.forget_checked();
         if self.agent.cfg.search_mode == SearchMode::Stream {
             return self.train_stream(env, n_steps, on_episode);
         }
@@ -202,6 +203,7 @@ impl Learner {
                     Some(many) => Envs::Many(many),
                     None => Envs::One(&mut *env),
                 };
+                self.agent.forget_checked(); // the round may change the actor
                 self.search.run_due_round(&mut self.agent, &mut envs)?;
             }
             if !keep_going {
@@ -253,6 +255,7 @@ impl Learner {
         truncated: bool,
         action_out: &mut [f64],
     ) -> Result<Option<EpisodeInfo>> {
+        self.agent.forget_checked();
         self.agent.check_obs(obs)?;
         self.agent.check_action_len(action_out.len())?;
         crate::error::check_finite_scalar(reward, "reward")?;
