@@ -189,6 +189,13 @@ impl Agent {
         let o = to_f32(obs);
         let mut a = vec![0.0f32; self.act_dim];
         self.td3.act_with(&self.td3.actor, &o, &mut self.tape, &mut a);
+        // Never an OK status with a NaN action (an observation of 3e38 overflows the actor).
+        if let Some(j) = a.iter().position(|v| !v.is_finite()) {
+            return Err(Error::non_finite(format!(
+                "the observation makes the policy's action[{j}] {}: too large for the actor's 32-bit arithmetic",
+                a[j]
+            )));
+        }
         for (d, s) in out.iter_mut().zip(&a) {
             *d = *s as f64;
         }

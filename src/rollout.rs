@@ -186,6 +186,14 @@ pub(crate) fn episode(
             *d = *s as f32;
         }
         td3.act_with(params, &o, tape, &mut a);
+        // A NaN action is never handed to the host's env (an observation of 3e38, or a
+        // candidate far outside the trust region, overflows the actor's arithmetic).
+        if let Some(j) = a.iter().position(|v| !v.is_finite()) {
+            return Err(crate::error::Error::non_finite(format!(
+                "a rollout's action[{j}] is {} (the observation or the parameters overflow the actor's 32-bit arithmetic)",
+                a[j]
+            )));
+        }
         for (d, s) in a64.iter_mut().zip(&a) {
             *d = *s as f64;
         }

@@ -394,3 +394,19 @@ fn integers_beyond_a_keys_range_are_refused_not_saturated() {
     c.set("seed", "2.5e1").unwrap();
     assert_eq!(c.seed, 25);
 }
+
+/// tfms3_act (and evaluate's rollouts) returned OK with NaN actions for an observation that
+/// overflows the actor.
+#[test]
+fn act_never_returns_a_non_finite_action_with_ok() {
+    let mut c = cfg("td3");
+    c.set("hidden_sizes", "64,64,64").unwrap();
+    let mut l = Learner::new(&c, 2, 1, &[-1.0], &[1.0]).unwrap();
+    let mut out = [0.0];
+    for obs in [[3e38, -3e38], [3.4e38, 3.4e38], [-3e38, 1e38]] {
+        match l.act(&obs, &mut out) {
+            Ok(()) => assert!(out[0].is_finite(), "{obs:?}"),
+            Err(e) => assert_eq!(e.kind, ErrorKind::NonFinite, "{}", e.message),
+        }
+    }
+}

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Cost of the non-finite guard of the TD3 update (issue 33: at most 2 % of TD3 throughput).
-# usage: bench/td3_throughput/guard_overhead.sh [BASE=main] [steps=1500] [warmup=300] [runs=5]
-#        (run from the repo root, on a quiet machine)
+# usage: bench/td3_throughput/guard_overhead.sh [BASE] [steps=1500] [warmup=300] [runs=5]
+#        (run from the repo root, on a quiet machine; BASE defaults to 82f302f, the commit
+#        before the guard; the first run builds it, a few minutes)
 # Builds examples/td3_throughput.rs of BASE (a commit before the guard; a temporary git worktree,
 # its own target folder) and of the working tree, runs them alternately `runs` times (1 thread,
 # then threads = 2), and prints each run and the medians of the thread-CPU and wall rates with
@@ -9,16 +10,17 @@
 # swaps of the update (undo), the undo point of each transition and the finite-action check.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
-BASE="${1:-main}"
+BASE="${1:-82f302f}"
 STEPS="${2:-1500}"
 WARMUP="${3:-300}"
 RUNS="${4:-5}"
-WT=$(mktemp -d /tmp/tfms3-guard-base.XXXXXX)
-trap 'git worktree remove --force "$WT" >/dev/null 2>&1 || true; rm -rf "$WT"' EXIT
+TMP=$(mktemp -d /tmp/tfms3-guard.XXXXXX)
+WT="$TMP/base"
+trap 'git worktree remove --force "$WT" >/dev/null 2>&1 || true; rm -rf "$TMP"' EXIT
 git worktree add --detach "$WT" "$BASE" >/dev/null
 export OMP_NUM_THREADS=1 RAYON_NUM_THREADS=1
-(cd "$WT" && CARGO_TARGET_DIR="$PWD/../$(basename "$WT")-target" cargo build -q --release --example td3_throughput)
-BASE_BIN="$WT/../$(basename "$WT")-target/release/examples/td3_throughput"
+CARGO_TARGET_DIR="$TMP/target" cargo build -q --release --example td3_throughput --manifest-path "$WT/Cargo.toml"
+BASE_BIN="$TMP/target/release/examples/td3_throughput"
 cargo build -q --release --example td3_throughput
 NEW_BIN=target/release/examples/td3_throughput
 echo "machine: $(nproc --all) cores, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs), load $(cut -d' ' -f1-3 /proc/loadavg)"
@@ -44,4 +46,3 @@ for key in ("cpu_steps_per_s", "wall_steps_per_s"):
           % (sys.argv[1], key, b, n, ratio, 100 * (1 - ratio), "  (goal <= 2 %)" if key.startswith("cpu") else ""))
 ' "$threads"
 done
-rm -rf "$WT/../$(basename "$WT")-target"
