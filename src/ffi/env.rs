@@ -132,7 +132,10 @@ pub(crate) unsafe fn env_ref<'a>(env: *const tfms3_env, agent: &crate::agent::Ag
 // SAFETY: a `CEnv` is only a view of the host's callbacks and `user` pointer. The parallel
 // rollout calls (`tfms3_search_round_parallel`, `tfms3_train_parallel`) move each instance to
 // one library thread for the length of the call; their documented contract makes the host
-// responsible for callbacks of distinct instances running concurrently.
+// responsible for callbacks of distinct instances running concurrently. The one shared use
+// this allows (instances stepped from library threads) is exercised by tests/c/test_threads.c
+// (four C instances, also under ThreadSanitizer) and tests/parallel_rollouts.rs (the C ABI's
+// parallel round from Rust, each instance seen on its own thread).
 unsafe impl Send for CEnv<'_> {}
 
 /// Most env instances one parallel call takes (a thread each).
