@@ -51,6 +51,14 @@ pub struct Stats {
     pub holdout_env_steps: u64,
 }
 
+/// What [`Agent::undo`] restores.
+pub(crate) struct Undo {
+    episode: Option<Episode>,
+    stats: Stats,
+    rng_train: Rng,
+    buffer: crate::replay_buffer::PushUndo,
+}
+
 /// The episode in progress.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Episode {
@@ -112,6 +120,12 @@ pub struct Agent {
     /// Episodes started in library-driven mode (their reset seeds are `seed + 1000003 * k`).
     pub episodes_started: u64,
     batch: Batch,
+    /// The replay slot that made the last update fail: removed once the call is undone.
+    quarantine: Option<usize>,
+    /// The actor's deterministic action for an observation, from the last `check_policy`, for
+    /// the `explore` that follows it in the same call (the check's forward is then the only
+    /// one). Cleared by `forget_checked` at every entry that may change the actor in between.
+    checked: Option<(Vec<f32>, Vec<f32>)>,
     tape: Tape,
 }
 
@@ -162,6 +176,8 @@ impl Agent {
             episode: None,
             episodes_started: 0,
             batch: Batch::default(),
+            quarantine: None,
+            checked: None,
             tape: Tape::default(),
         })
     }
@@ -173,6 +189,13 @@ impl Agent {
         let o = to_f32(obs);
         let mut a = vec![0.0f32; self.act_dim];
         self.td3.act_with(&self.td3.actor, &o, &mut self.tape, &mut a);
+        // Never an OK status with a NaN action (an observation of 3e38 overflows the actor).
+        if let Some(j) = a.iter().position(|v| !v.is_finite()) {
+            return Err(Error::non_finite(format!(
+                "the observation makes the policy's action[{j}] {}: too large for the actor's 32-bit arithmetic",
+                a[j]
+            )));
+        }
         for (d, s) in out.iter_mut().zip(&a) {
             *d = *s as f64;
         }
@@ -206,7 +229,12 @@ impl Agent {
                 *aj = self.rng_act.uniform_range(lo, hi) as f32;
             }
         } else {
-            self.td3.act_with(&self.td3.actor, obs, &mut self.tape, &mut a);
+            // The forward `check_policy` just made for this observation, if it did (same actor:
+            // see `checked`), else a new one: the same bits either way.
+            match self.checked.take() {
+                Some((o, out)) if o == obs => a.copy_from_slice(&out),
+                _ => self.td3.act_with(&self.td3.actor, obs, &mut self.tape, &mut a),
+            }
             for ((aj, &lo), &hi) in a.iter_mut().zip(&self.act_low).zip(&self.act_high) {
                 let h = 0.5 * (hi - lo);
                 let v = *aj as f64 + self.rng_act.normal() * self.cfg.expl_noise * h;
@@ -244,14 +272,137 @@ impl Agent {
         ep.obs.extend_from_slice(next_obs);
     }
 
-    /// A critic-only TD3 update (`stream_critic_updates`), counted in `updates`.
-    pub(crate) fn critic_update(&mut self) {
+    /// A critic-only TD3 update (`stream_critic_updates`), counted in `updates`. Refused as
+    /// `update`.
+    pub(crate) fn critic_update(&mut self) -> Result<()> {
         if self.buffer.is_empty() {
-            return;
+            return Ok(());
         }
+        let rng = self.rng_train.clone();
         self.buffer.sample(self.cfg.batch_size as usize, &mut self.rng_train, &mut self.batch);
-        self.td3.critic_step(&self.batch, &mut self.rng_train);
+        if let Err(e) = self.td3.critic_step(&self.batch, &mut self.rng_train) {
+            return Err(self.refused_update(e, rng));
+        }
         self.stats.updates += 1;
+        Ok(())
+    }
+
+    /// A refused update: the RNG back to `rng` (as before the batch was drawn), and the batch's
+    /// transition with the largest inputs marked for removal from the replay buffer: left
+    /// there, it would fail every later update that samples it (the agent would be stuck).
+    fn refused_update(&mut self, e: Error, rng: Rng) -> Error {
+        let (o, size) = (self.obs_dim, self.buffer.len() as u64);
+        let mut replay = rng.clone();
+        let mut worst = (0usize, -1f32);
+        for j in 0..self.batch.n {
+            let slot = replay.below(size) as usize; // the draws `sample` made
+            let big = |v: &[f32]| v.iter().fold(0f32, |m, x| if x.is_nan() { f32::INFINITY } else { m.max(x.abs()) });
+            let score = big(&self.batch.obs[j * o..(j + 1) * o])
+                .max(big(&self.batch.next_obs[j * o..(j + 1) * o]))
+                .max(big(&self.batch.reward[j..j + 1]));
+            if score > worst.1 {
+                worst = (slot, score);
+            }
+        }
+        self.rng_train = rng;
+        self.quarantine = Some(worst.0);
+        let cap = self.buffer.capacity;
+        let what = if worst.0 == (self.buffer.ptr + cap - 1) % cap {
+            // The transition this call stored (undone with the call): its reward or next
+            // observation, or the episode's current observation, which only a reset replaces.
+            format!(
+                "It is this call's transition (|x| up to {:e}): nothing was stored or changed (if the episode's current \
+                 observation is the large one, abandon the episode with tfms3_episode_reset).",
+                worst.1
+            )
+        } else {
+            format!(
+                "The stored transition with the largest inputs (|x| up to {:e}) is removed from the replay buffer; the \
+                 call changed nothing else.",
+                worst.1
+            )
+        };
+        Error::new(e.kind, format!("{} {what}", e.message))
+    }
+
+    /// The state before a transition and its update: [`Agent::undo`] restores it, so that a
+    /// call refused after it (an update or an action that would not be finite) changes nothing.
+    pub(crate) fn undo_point(&self) -> Undo {
+        Undo { episode: self.episode.clone(), stats: self.stats, rng_train: self.rng_train.clone(), buffer: self.buffer.undo_point() }
+    }
+
+    /// Back to `u`: the transition stored since, and the update done since (if any), undone.
+    pub(crate) fn undo(&mut self, u: Undo) {
+        // `updates` counts applied updates only: it says whether one is to be undone.
+        if self.stats.updates != u.stats.updates {
+            self.td3.undo_update();
+        }
+        // Always correct: with no push since, it restores the values that are there.
+        let pushed = u.buffer.slot();
+        self.buffer.undo(u.buffer);
+        // The transition that failed an update goes, unless it is the one just undone.
+        if let Some(i) = self.quarantine.take() {
+            if i != pushed && i < self.buffer.len() {
+                self.buffer.remove(i);
+            }
+        }
+        self.episode = u.episode;
+        self.stats = u.stats;
+        self.rng_train = u.rng_train;
+    }
+
+    /// The action the policy (the actor, or `params`) takes at `obs` must be finite: an
+    /// observation finite as an f32 can still overflow the actor's 32-bit arithmetic (obs[0] =
+    /// 3e38 gave NaN actions with an OK status). Checked before the action is returned, while
+    /// the call can still be undone. The uniform actions before `start_steps` need no check.
+    pub(crate) fn check_policy(&mut self, params: Option<&[f32]>, obs: &[f32]) -> Result<()> {
+        if params.is_none() && self.stats.env_steps < self.cfg.start_steps {
+            return Ok(());
+        }
+        let mut a = [0f32; 8];
+        let mut heap = Vec::new();
+        let out: &mut [f32] = if self.act_dim <= a.len() {
+            &mut a[..self.act_dim]
+        } else {
+            heap.resize(self.act_dim, 0.0);
+            &mut heap
+        };
+        let p = params.unwrap_or(&self.td3.actor);
+        self.td3.act_with(p, obs, &mut self.tape, out);
+        self.checked = None;
+        // The hidden activations too: a saturated tanh hides an overflow (obs = 3e38 gives a
+        // finite action from activations of 1e37), which the critics' updates would meet. Below
+        // ACT_MAX, the products of an update stay below its gradient bound (td3.rs, G_MAX).
+        const ACT_MAX: f32 = 1e9;
+        let acts = &self.tape.acts;
+        let hidden = acts[1..acts.len() - 1].iter().flatten().fold(0f32, |m, x| if x.is_nan() { f32::INFINITY } else { m.max(x.abs()) });
+        let big = || obs.iter().fold(0f32, |m, x| m.max(x.abs()));
+        if let Some(j) = out.iter().position(|v| !v.is_finite()) {
+            return Err(Error::non_finite(format!(
+                "the observation (largest |obs[i]| = {:e}) makes the policy's action[{j}] {}: an observation that large \
+                 overflows the actor's 32-bit arithmetic; nothing was stored or changed",
+                big(),
+                out[j]
+            )));
+        }
+        if hidden > ACT_MAX {
+            return Err(Error::non_finite(format!(
+                "the observation (largest |obs[i]| = {:e}) drives the policy's hidden activations to {hidden:e} (more than \
+                 {ACT_MAX:e}): an observation that large overflows the networks' 32-bit arithmetic in the updates; nothing \
+                 was stored or changed",
+                big()
+            )));
+        }
+        if params.is_none() {
+            self.checked = Some((obs.to_vec(), out.to_vec()));
+        }
+        Ok(())
+    }
+
+    /// Forget `checked` (the actor may change before the next `explore`: a round, a load, a
+    /// host setting the parameters). Called at the start of every call into the learner.
+    pub(crate) fn forget_checked(&mut self) {
+        self.checked = None;
     }
 
     /// The deterministic action of the actor `params` for `obs` (no noise).
@@ -263,17 +414,22 @@ impl Agent {
 
     /// The TD3 iteration that is due after the last stored transition, if any. Returns
     /// true when it updated the actor (its gradient is then in `td3.actor_grad`).
-    pub(crate) fn update(&mut self) -> bool {
+    /// Refused (NonFinite, nothing changed) when its loss or gradients would not be finite.
+    pub(crate) fn update(&mut self) -> Result<bool> {
         if self.stats.env_steps <= self.cfg.start_steps {
-            return false;
+            return Ok(false);
         }
+        let rng = self.rng_train.clone();
         self.buffer.sample(self.cfg.batch_size as usize, &mut self.rng_train, &mut self.batch);
-        let actor_updated = self.td3.train_step(&self.batch, &mut self.rng_train);
+        let actor_updated = match self.td3.train_step(&self.batch, &mut self.rng_train) {
+            Ok(a) => a,
+            Err(e) => return Err(self.refused_update(e, rng)),
+        };
         self.stats.updates += 1;
         if actor_updated {
             self.stats.actor_updates += 1;
         }
-        actor_updated
+        Ok(actor_updated)
     }
 
     /// End the episode in progress and report it.
