@@ -17,10 +17,14 @@ RUNS="${4:-5}"
 TMP=$(mktemp -d /tmp/tfms3-guard.XXXXXX)
 WT="$TMP/base"
 trap 'git worktree remove --force "$WT" >/dev/null 2>&1 || true; rm -rf "$TMP"' EXIT
-git worktree add --detach "$WT" "$BASE" >/dev/null
 export OMP_NUM_THREADS=1 RAYON_NUM_THREADS=1
-CARGO_TARGET_DIR="$TMP/target" cargo build -q --release --example td3_throughput --manifest-path "$WT/Cargo.toml"
-BASE_BIN="$TMP/target/release/examples/td3_throughput"
+# BASE_BIN=path: a td3_throughput binary of BASE built before (e.g. while the machine was busy),
+# so that the quiet window is spent measuring, not compiling.
+if [ -z "${BASE_BIN:-}" ]; then
+    git worktree add --detach "$WT" "$BASE" >/dev/null
+    CARGO_TARGET_DIR="$TMP/target" cargo build -q --release --example td3_throughput --manifest-path "$WT/Cargo.toml"
+    BASE_BIN="$TMP/target/release/examples/td3_throughput"
+fi
 cargo build -q --release --example td3_throughput
 NEW_BIN=target/release/examples/td3_throughput
 echo "machine: $(nproc --all) cores, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs), load $(cut -d' ' -f1-3 /proc/loadavg)"
