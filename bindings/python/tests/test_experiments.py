@@ -646,3 +646,19 @@ def test_holdout_gain_is_compared_along_the_ordering_between_searching_tiers():
     assert rows["oneshot ≥ random"][-1].startswith("fewer than 2 finished seeds")
     assert verdicts == ["tfms3 / tabpfn ≥ random on held-out gain per round: holds (p < 0.05)"]
     assert _holdout_ordering({"td3": groups["td3"]}) == ([], [])
+
+
+def test_the_report_says_where_the_equal_interactions_comparison_stands():
+    from tfms3.experiments.report import _interactions_note
+
+    def run(v, total):
+        return {"trial": {"variant": v}, "done": True,
+                "eval": {"env_step": np.array([0.0, 300000.0]), "total_env_steps": np.array([0.0, total]),
+                         "eval_mean": np.array([0.0, 1.0])}}
+
+    groups = {"td3": [run("td3", 300000.0)], "tfms3": [run("tfms3", 972000.0)]}
+    (line, _blank) = _interactions_note(groups, 300000.0)
+    assert "td3's trials end at 300k" in line and "up to 972k" in line and "made at 300k" in line
+    # Nothing to say when td3 reaches about as far, or without td3.
+    assert _interactions_note({"td3": [run("td3", 900000.0)], "tfms3": [run("tfms3", 972000.0)]}, 900000.0) == []
+    assert _interactions_note({"tfms3": [run("tfms3", 972000.0)]}, 972000.0) == []

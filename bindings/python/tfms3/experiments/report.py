@@ -246,6 +246,25 @@ def _table1(groups) -> List[str]:
     return lines
 
 
+def _interactions_note(groups, x_total: float) -> List[str]:
+    """Where the equal-interactions comparison stands when td3 stops far short of the searching
+    groups' interactions: only up to td3's end, and nothing answers beyond it (issue 30: a longer
+    td3 run is the reference there)."""
+    td3 = [r for lab, rs in groups.items() if _kind(rs) == "td3" for r in _final_set(rs)]
+    other = [r for lab, rs in groups.items() if _kind(rs) != "td3" for r in _final_set(rs)]
+    if not td3 or not other or not math.isfinite(x_total):
+        return []
+    end_td3 = max(r["eval"]["total_env_steps"][-1] for r in td3)
+    end_other = max(r["eval"]["total_env_steps"][-1] for r in other)
+    if end_other < 1.5 * end_td3:
+        return []
+    return [f"Where the comparison at equal interactions stands: td3's trials end at {_steps(end_td3)} "
+            f"interactions (their training steps), the searching groups' at up to {_steps(end_other)}, so the "
+            f"comparison is made at {_steps(x_total)}, where the searching groups have trained for fewer steps. "
+            "Beyond that this grid has no td3 reference; a td3 run as long as the searching groups' interactions "
+            "(the 1M-step grid, docs/experiments/halfcheetah-1m/) gives it.", ""]
+
+
 def _paper_table1(env: str, groups) -> List[str]:
     """The paper's Table I row for ``env`` beside ours, when the grid runs the paper's budget
     (1M steps); nothing otherwise (a 300k grid's report says so in its setup)."""
@@ -780,7 +799,9 @@ def write_report(root: Path, out: Optional[Path] = None, title: Optional[str] = 
                "and pool diagnostics are measurements and are not counted). Bands: 95% t-interval of "
                f"the mean over seeds. The dotted line marks {_steps(x_total) if math.isfinite(x_total) else 'n/a'}, "
                "the interactions every finished trial reached. Dashed: a group with no finished seed yet "
-               "(its running trials).", "", "### Table I", ""]
+               "(its running trials).", ""]
+        md += _interactions_note(groups, x_total)
+        md += ["### Table I", ""]
         md += _table1(groups)
         md += _paper_table1(env, groups)
         md += ["", "Final return = the last evaluation of each finished seed; std % = std / mean; steps to 90% = the first evaluation step at which the seeds' mean return reaches 90% of its final value.",
