@@ -89,7 +89,7 @@ def _verdicts(env: str, rows: "OrderedDict[str, Dict[str, Any]]") -> List[str]:
 
 def table1_lines(trials_by_grid: Sequence[Tuple[str, List[Dict[str, Any]]]]) -> List[str]:
     """The markdown of the cross-environment Table I for the loaded trials of each grid."""
-    table = ["| environment | group | seeds done | final return, ours (mean ± std, training steps) | steps to 90% of final "
+    table = ["| environment | group | seeds finished (of those archived) | final return, ours (mean ± std, training steps) | steps to 90% of final "
              "| paper: final return (1M steps, 5 seeds) | paper: steps to 90% | held-out gain per round (mean ± 95% CI over seeds) |",
              "|---|---|---|---|---|---|---|---|"]
     verdict = ["| environment | comparison | equal training steps: difference (Welch p) | equal total interactions |",
