@@ -28,6 +28,7 @@ from typing import Any, Dict, Iterable, List, Optional, Sequence, Tuple
 import numpy as np
 
 from . import paper as PAPER
+from ._common import _fmt, _plt, _steps, _top1
 from . import signal as SIGNAL
 from . import stats as S
 from .spec import _text as spec_text_value
@@ -140,28 +141,14 @@ def _band(xs: List[np.ndarray], ys: List[np.ndarray], n: int = 120):
     return grid, m, h
 
 
-def _fmt(x: float, nd: int = 1) -> str:
-    return "n/a" if x is None or not math.isfinite(x) else f"{x:,.{nd}f}"
 
 
 def _kind(group_rs: List[Dict[str, Any]]) -> str:
     return group_rs[0]["trial"]["variant"]
 
 
-def _steps(x: float) -> str:
-    return f"{x / 1e6:g}M" if abs(x) >= 1e6 else (f"{x / 1e3:g}k" if abs(x) >= 1e3 else f"{x:g}")
 
 
-def _plt():
-    try:
-        import matplotlib
-    except ImportError as e:
-        raise ImportError("the experiment report draws with matplotlib: pip install 'tfms3[experiments]'") from e
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
 
 
 def _curves(env: str, groups, out: Path) -> Tuple[str, float]:
@@ -522,10 +509,6 @@ def _diag_rows(rs):
     return out
 
 
-def _top1(pred: np.ndarray, true: np.ndarray) -> float:
-    """Top-x% position of the argmax-predicted candidate's true return (0 = the best)."""
-    i = int(np.argmax(pred))
-    return 100.0 * float(np.sum(true > true[i])) / true.size
 
 
 def _screening(env: str, groups, out: Path) -> Tuple[Optional[str], List[str]]:

@@ -21,26 +21,16 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 import numpy as np
 
 from . import paper as P
+from ._common import _fmt, _plt, _steps, _top1
 from . import stats as S
 
 __all__ = ["diagnostics", "ranking_section", "signal_section", "designs_section", "split_half"]
 
 
-def _fmt(x: Optional[float], nd: int = 1) -> str:
-    return "n/a" if x is None or not math.isfinite(x) else f"{x:,.{nd}f}"
 
 
-def _steps(x: float) -> str:
-    return f"{x / 1e6:g}M" if abs(x) >= 1e6 else (f"{x / 1e3:g}k" if abs(x) >= 1e3 else f"{x:g}")
 
 
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
 
 
 def _std(x: Sequence[float]) -> float:
@@ -91,9 +81,6 @@ def _has_floor(groups) -> bool:
     return any(d["floor"] for _, rows in _group_diags(groups) for d in rows)
 
 
-def _top1(pred: np.ndarray, true: np.ndarray) -> float:
-    i = int(np.argmax(pred))
-    return 100.0 * float(np.sum(true > true[i])) / true.size
 
 
 def _nearest(rows: List[Dict[str, Any]], step: int) -> Optional[Dict[str, Any]]:
