@@ -5,6 +5,7 @@
 #define _POSIX_C_SOURCE 200809L /* open, fstat */
 #endif
 #include "gym_env.h"
+#include "mjcf_loader.h"
 
 #include <errno.h>
 #include <fcntl.h>
@@ -155,9 +156,10 @@ gym_env *gym_env_new(const gym_task *task, const char *xml_path, uint64_t seed, 
         return NULL;
     }
     /* MuJoCo's XML loader opens whatever it is given: a FIFO would block it forever and a
-     * file larger than memory makes it throw std::bad_alloc through C (the host aborts). So
-     * the file is checked first, as tfms3 checks a checkpoint: a regular file (opened with
-     * O_NONBLOCK, so that a FIFO cannot block here either) of at most GYM_MAX_XML_BYTES. */
+     * file larger than memory makes it throw std::bad_alloc. So the file is checked first, as
+     * tfms3 checks a checkpoint: a regular file (opened with O_NONBLOCK, so that a FIFO cannot
+     * block here either) of at most GYM_MAX_XML_BYTES. A small file can still need more memory
+     * than the process may have: gym_mjcf_load turns the exception into an error message. */
     int fd = open(xml_path, O_RDONLY | O_NONBLOCK | O_CLOEXEC);
     if (fd < 0) {
         write_err(err, err_len, "%s: cannot open '%s': %s", task->name, xml_path, strerror(errno));
@@ -177,7 +179,7 @@ gym_env *gym_env_new(const gym_task *task, const char *xml_path, uint64_t seed, 
         return NULL;
     }
     char lerr[1000] = "";
-    mjModel *m = mj_loadXML(xml_path, NULL, lerr, (int)sizeof lerr);
+    mjModel *m = gym_mjcf_load(xml_path, lerr, (int)sizeof lerr);
     if (!m) {
         write_err(err, err_len, "%s: cannot load '%s': %s", task->name, xml_path, lerr);
         return NULL;

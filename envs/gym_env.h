@@ -19,7 +19,10 @@
  *
  * Several instances may live in one process; each owns its mjModel and mjData. An instance
  * must not be used from two threads at once; create instances from one thread at a time
- * (MuJoCo's XML parser is not documented as thread-safe). MuJoCo reports internal errors
+ * (MuJoCo's XML parser is not documented as thread-safe). A C++ exception of MuJoCo's XML
+ * loader (std::bad_alloc for a model that needs more memory than the process may have) never
+ * leaves gym_env_new: it returns NULL with the message (envs/mjcf_loader.cc, so a program that
+ * links these files also links the C++ runtime, -lstdc++). MuJoCo reports internal errors
  * through mju_user_error, whose default ends the process; warnings go through
  * mju_user_warning (default: MUJOCO_LOG.TXT and stdout). All functions return GYM_OK (0) on success and
  * a negative gym_status otherwise; gym_env_last_error() describes the last failure of that

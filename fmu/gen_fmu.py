@@ -84,8 +84,9 @@ def expand_units(runs):
 # with every kind: the point mass header includes it for its types (no library needed).
 SOURCES = {
     "controller": (["controller.c", "fmu_common.c"], ["fmu_common.h", "tfms3.h"]),
-    "mujoco": (["plant.c", "plant_mujoco.c", "fmu_common.c", "gym_env.c", "half_cheetah.c", "ant.c", "humanoid.c"],
-               ["fmu_common.h", "plant_env.h", "gym_env.h", "tfms3.h"]),
+    "mujoco": (["plant.c", "plant_mujoco.c", "fmu_common.c", "gym_env.c", "half_cheetah.c", "ant.c", "humanoid.c",
+                "mjcf_loader.cc"],
+               ["fmu_common.h", "plant_env.h", "gym_env.h", "mjcf_loader.h", "tfms3.h"]),
     "point_mass": (["plant.c", "plant_point_mass.c", "fmu_common.c"],
                    ["fmu_common.h", "plant_env.h", "point_mass.h", "tfms3.h"]),
 }
@@ -107,16 +108,18 @@ or by hand: cc -shared -fPIC -I. -I<FMI 2.0 headers> controller.c fmu_common.c
 libtfms3.a -lgcc_s -lutil -lrt -lpthread -lm -ldl -lc -o TFMS3Controller.so
 """,
     "mujoco": """This plant runs on MuJoCo's C API (MuJoCo 2.2.2 or later: <mujoco/mujoco.h>, -lmujoco; Debian:
-libmujoco-dev). Link -lmujoco after the objects, e.g. with FMPy (0.3.32; its `fmpy compile`
-command ignores --cmake-options):
+libmujoco-dev). All files are C but one: mjcf_loader.cc (C++17) keeps C++ exceptions of
+MuJoCo's XML loader from unwinding into the host, so the plant links as C++ (or with -lstdc++).
+Link -lmujoco after the objects, e.g. with FMPy (0.3.32; its `fmpy compile` command ignores
+--cmake-options; CMake links the target as C++, so the libraries go in the CXX variable):
 
     from fmpy import extract
     from fmpy.build import build_platform_binary
     d = extract("HalfCheetah.fmu")
-    build_platform_binary(d, cmake_options={"CMAKE_C_STANDARD_LIBRARIES:STRING": "-lmujoco -lm"})
+    build_platform_binary(d, cmake_options={"CMAKE_CXX_STANDARD_LIBRARIES:STRING": "-lmujoco -lm"})
 
-(add -I/-L flags to CMAKE_C_FLAGS / CMAKE_SHARED_LINKER_FLAGS for a MuJoCo outside the
-default paths). With plain `fmpy compile` the link succeeds but the binary does not name
+(add -I/-L flags to CMAKE_C_FLAGS, CMAKE_CXX_FLAGS and CMAKE_SHARED_LINKER_FLAGS for a MuJoCo
+outside the default paths). With plain `fmpy compile` the link succeeds but the binary does not name
 libmujoco and fails to load, unless LDFLAGS="-Wl,--no-as-needed -lmujoco" is set.
 """,
     "point_mass": """Pure C (C99 or later, libm only): `fmpy compile PointMass.fmu` builds it as it is.

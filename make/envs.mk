@@ -18,17 +18,23 @@ ENVS_VARIANT ?= $(if $(MUJOCO_DIR),wheel,sys)
 ENVS_OUT = $(BUILD)/envs/$(ENVS_VARIANT)
 ENVS_SRCDIR := envs
 ENVS_SRC := $(ENVS_SRCDIR)/gym_env.c $(ENVS_SRCDIR)/half_cheetah.c $(ENVS_SRCDIR)/ant.c $(ENVS_SRCDIR)/humanoid.c
-ENVS_HDR := $(ENVS_SRCDIR)/gym_env.h
-ENVS_OBJ = $(patsubst $(ENVS_SRCDIR)/%.c,$(ENVS_OUT)/%.o,$(ENVS_SRC))
+# The one C++ unit: MuJoCo's XML loader behind a try/catch (envs/mjcf_loader.h), so whatever
+# links libgym_envs.a also links the C++ runtime ($(ENVS_CXXLIBS)).
+ENVS_CXX_SRC := $(ENVS_SRCDIR)/mjcf_loader.cc
+ENVS_HDR := $(ENVS_SRCDIR)/gym_env.h $(ENVS_SRCDIR)/mjcf_loader.h
+ENVS_OBJ = $(patsubst $(ENVS_SRCDIR)/%.c,$(ENVS_OUT)/%.o,$(ENVS_SRC)) $(patsubst $(ENVS_SRCDIR)/%.cc,$(ENVS_OUT)/%.o,$(ENVS_CXX_SRC))
+ENVS_CXXLIBS ?= -lstdc++
 ENVS_LIB = $(ENVS_OUT)/libgym_envs.a
 ENVS_TEST = $(ENVS_OUT)/test_gym_envs
 ENVS_ASSETS ?= $(BUILD)/assets
 ENVS_GOLDEN ?= tests/golden/gym
 
 ENVS_CFLAGS ?= -std=c11 -D_POSIX_C_SOURCE=200809L -O2 -g -Wall -Wextra -Wshadow -Wstrict-prototypes
+ENVS_CXXFLAGS ?= -std=c++17 -O2 -g -Wall -Wextra -Wshadow
 ENVS_SAN_FLAGS := -fsanitize=address,undefined -fno-sanitize-recover=undefined -fno-omit-frame-pointer
 ifeq ($(ENVS_VARIANT),asan)
 ENVS_CFLAGS += -O1 $(ENVS_SAN_FLAGS)
+ENVS_CXXFLAGS += -O1 $(ENVS_SAN_FLAGS)
 ENVS_LDFLAGS += $(ENVS_SAN_FLAGS)
 endif
 
@@ -53,6 +59,10 @@ $(ENVS_OUT)/%.o: $(ENVS_SRCDIR)/%.c $(ENVS_HDR)
 	@mkdir -p $(@D)
 	$(CC) $(ENVS_CFLAGS) $(MUJOCO_CFLAGS) -I$(ENVS_SRCDIR) -c $< -o $@
 
+$(ENVS_OUT)/%.o: $(ENVS_SRCDIR)/%.cc $(ENVS_HDR)
+	@mkdir -p $(@D)
+	$(CXX) $(ENVS_CXXFLAGS) $(MUJOCO_CFLAGS) -I$(ENVS_SRCDIR) -c $< -o $@
+
 $(ENVS_LIB): $(ENVS_OBJ)
 	@rm -f $@
 	ar rcs $@ $^
@@ -62,7 +72,7 @@ $(ENVS_OUT)/test_gym_envs.o: tests/c/test_gym_envs.c $(ENVS_HDR)
 	$(CC) $(ENVS_CFLAGS) $(MUJOCO_CFLAGS) -I$(ENVS_SRCDIR) -c $< -o $@
 
 $(ENVS_TEST): $(ENVS_OUT)/test_gym_envs.o $(ENVS_LIB)
-	$(CC) $(ENVS_LDFLAGS) $^ $(MUJOCO_LIBS) -lm -o $@
+	$(CC) $(ENVS_LDFLAGS) $^ $(MUJOCO_LIBS) $(ENVS_CXXLIBS) -lm -o $@
 
 envs-check-assets:
 	@test -f $(ENVS_ASSETS)/half_cheetah.xml -a -f $(ENVS_ASSETS)/ant.xml -a -f $(ENVS_ASSETS)/humanoid.xml || \
@@ -99,7 +109,7 @@ tfms3-mujoco: $(TFMS3_MUJOCO)
 $(TFMS3_MUJOCO): examples_c/tfms3_mujoco.c $(ENVS_HDR) $(ENVS_LIB) $(TFMS3_LIB) $(wildcard $(TFMS3_INCLUDE)/tfms3.h)
 	@mkdir -p $(@D)
 	$(CC) $(ENVS_CFLAGS) $(MUJOCO_CFLAGS) -I$(TFMS3_INCLUDE) -I$(ENVS_SRCDIR) $< $(ENVS_LIB) $(TFMS3_LIB) \
-	  $(MUJOCO_LIBS) $(TFMS3_NATIVE_LIBS) -o $@
+	  $(MUJOCO_LIBS) $(ENVS_CXXLIBS) $(TFMS3_NATIVE_LIBS) -o $@
 
 test-tfms3-mujoco: $(TFMS3_MUJOCO) envs-check-assets
 	bash tests/c/test_tfms3_mujoco.sh $(TFMS3_MUJOCO) $(ENVS_ASSETS)

@@ -45,12 +45,17 @@ FMU_CFLAGS ?= -std=c11 -O2 -g -fPIC -Wall -Wextra -Wshadow
 FMU_LDFLAGS := -shared -Wl,-S -Wl,--version-script=$(FMU_SRC)/exports.map -Wl,--gc-sections -Wl,-z,defs
 FMU_COMMON := $(FMU_SRC)/fmu_common.c $(FMU_SRC)/fmu_common.h $(FMU_SRC)/exports.map
 ENVS_C := $(ENVS_DIR)/gym_env.c $(ENVS_DIR)/half_cheetah.c $(ENVS_DIR)/ant.c $(ENVS_DIR)/humanoid.c
+# MuJoCo's XML loader behind a try/catch (envs/mjcf_loader.h): the plants' one C++ unit, so they
+# link the C++ runtime (-z defs checks that nothing is left unresolved).
+ENVS_CXX := $(ENVS_DIR)/mjcf_loader.cc
+ENVS_H := $(ENVS_DIR)/gym_env.h $(ENVS_DIR)/mjcf_loader.h
+FMU_CXXFLAGS ?= $(filter-out -std=%,$(FMU_CFLAGS)) -std=c++17
 # What each FMU ships in sources/ (FMI 2.0 source code; gen_fmu.py's SOURCES lists the same
 # files in <SourceFiles> and pack refuses a stage that lacks one). The generated fmu_model.h is
 # added by pack.
 FMU_SOURCES_CTRL := $(FMU_SRC)/controller.c $(FMU_SRC)/fmu_common.c $(FMU_SRC)/fmu_common.h include/tfms3.h
 FMU_SOURCES_MUJOCO := $(FMU_SRC)/plant.c $(FMU_SRC)/plant_mujoco.c $(FMU_SRC)/fmu_common.c $(FMU_SRC)/fmu_common.h \
-  $(FMU_SRC)/plant_env.h $(ENVS_C) $(ENVS_DIR)/gym_env.h include/tfms3.h
+  $(FMU_SRC)/plant_env.h $(ENVS_C) $(ENVS_CXX) $(ENVS_H) include/tfms3.h
 FMU_SOURCES_PM := $(FMU_SRC)/plant.c $(FMU_SRC)/plant_point_mass.c $(FMU_SRC)/fmu_common.c $(FMU_SRC)/fmu_common.h \
   $(FMU_SRC)/plant_env.h envs/point_mass.h include/tfms3.h
 # Version of generationTool (gen_fmu.py reads it from Cargo.toml).
@@ -106,10 +111,12 @@ $(eval $(call fmu_controller,TFMS3Controller_test,$(FMU_BUILD)/test/TFMS3Control
 define fmu_mujoco_plant
 $(FMU_STAGE)/$(1)/modelDescription.xml: $(FMU_DESCRIBE_DEPS) | fmu-check-deps
 	$(FMU_PY) $(FMU_SRC)/gen_fmu.py describe --kind mujoco --task $(2) --out-dir $$(@D)
-$(FMU_STAGE)/$(1)/binaries/linux64/$(1).so: $(FMU_STAGE)/$(1)/modelDescription.xml $(FMU_SRC)/plant.c $(FMU_SRC)/plant_mujoco.c $(FMU_SRC)/plant_env.h $(FMU_COMMON) $(ENVS_C) $(ENVS_DIR)/gym_env.h include/tfms3.h
+$(FMU_STAGE)/$(1)/binaries/linux64/$(1).so: $(FMU_STAGE)/$(1)/modelDescription.xml $(FMU_SRC)/plant.c $(FMU_SRC)/plant_mujoco.c $(FMU_SRC)/plant_env.h $(FMU_COMMON) $(ENVS_C) $(ENVS_CXX) $(ENVS_H) include/tfms3.h
 	@mkdir -p $$(@D)
+	$(CXX) $(FMU_CXXFLAGS) $(FMU_MUJOCO_CFLAGS) -I$(ENVS_DIR) -c $(ENVS_CXX) -o $(FMU_STAGE)/$(1)/mjcf_loader.o
 	$(CC) $(FMU_CFLAGS) -D_POSIX_C_SOURCE=200809L $(FMU_MUJOCO_CFLAGS) -I$(FMU_STAGE)/$(1) -I$(FMU_SRC) -I$(FMI_INCLUDE) -I$(ENVS_DIR) \
-	  $(FMU_SRC)/plant.c $(FMU_SRC)/plant_mujoco.c $(FMU_SRC)/fmu_common.c $(ENVS_C) $(FMU_LDFLAGS) $(FMU_MUJOCO_LIBS) -lm -o $$@
+	  $(FMU_SRC)/plant.c $(FMU_SRC)/plant_mujoco.c $(FMU_SRC)/fmu_common.c $(ENVS_C) $(FMU_STAGE)/$(1)/mjcf_loader.o \
+	  $(FMU_LDFLAGS) $(FMU_MUJOCO_LIBS) -lstdc++ -lm -o $$@
 	cp $(FMU_SOURCES_MUJOCO) $(FMU_STAGE)/$(1)/sources/
 $(FMU_BUILD)/$(1).fmu: $(FMU_STAGE)/$(1)/binaries/linux64/$(1).so
 	@test -f "$(FMU_ASSET_DIR)/$(3)" || { echo "$(3) not found in '$(FMU_ASSET_DIR)': run scripts/setup.sh or set FMU_ASSET_DIR"; exit 1; }

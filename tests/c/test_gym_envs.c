@@ -19,6 +19,9 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/resource.h>
+#include <sys/wait.h>
+#include <unistd.h>
 
 #include "gym_env.h"
 
@@ -599,6 +602,63 @@ static void test_state_roundtrip(void) {
     gym_env_free(env);
 }
 
+/* MuJoCo's XML loader throws std::bad_alloc when a model needs more memory than the process may
+ * have (issue 33, req. 3). Uncaught, it unwound through gym_env_new into a C caller and the
+ * process aborted; now gym_env_new returns NULL with a message. A child process caps its address
+ * space (RLIMIT_AS) 64 MiB above what it uses and loads an 8 MB MJCF of 100,000 bodies, which
+ * is under GYM_MAX_XML_BYTES but needs far more than 64 MiB to parse. */
+static void test_loader_exception_is_an_error(void) {
+#if defined(__SANITIZE_ADDRESS__)
+    printf("  loader exception: not run under AddressSanitizer (its shadow memory needs the address "
+           "space that RLIMIT_AS caps); the plain and wheel builds run it\n");
+    return;
+#else
+    char path[] = "/tmp/tfms3_big_mjcf_XXXXXX";
+    int fd = mkstemp(path);
+    FILE *f = fd >= 0 ? fdopen(fd, "w") : NULL;
+    CHECK(f != NULL, "temporary MJCF file");
+    if (!f) return;
+    fputs("<mujoco><worldbody>\n", f);
+    for (int i = 0; i < 100000; i++)
+        fprintf(f, "<body name=\"b%d\" pos=\"0 0 %g\"><geom type=\"sphere\" size=\"0.1\"/></body>\n", i, 0.01 * i);
+    fputs("</worldbody></mujoco>\n", f);
+    fclose(f);
+    int pipefd[2];
+    CHECK(pipe(pipefd) == 0, "pipe");
+    fflush(stdout);
+    pid_t pid = fork();
+    if (pid == 0) {
+        close(pipefd[0]);
+        long pages = 0;
+        FILE *st = fopen("/proc/self/statm", "r");
+        if (!st || fscanf(st, "%ld", &pages) != 1) _exit(3);
+        fclose(st);
+        rlim_t cap = (rlim_t)pages * (rlim_t)sysconf(_SC_PAGESIZE) + ((rlim_t)64 << 20);
+        struct rlimit r = {cap, cap};
+        if (setrlimit(RLIMIT_AS, &r) != 0) _exit(4);
+        char err[512] = "";
+        gym_env *env = gym_env_new(&gym_task_half_cheetah_v5, path, 0, err, sizeof err);
+        if (write(pipefd[1], err, strlen(err)) < 0) _exit(5);
+        _exit(env == NULL ? 0 : 6);
+    }
+    close(pipefd[1]);
+    char msg[512] = "";
+    ssize_t n = read(pipefd[0], msg, sizeof msg - 1);
+    msg[n > 0 ? n : 0] = '\0';
+    close(pipefd[0]);
+    int status = 0;
+    waitpid(pid, &status, 0);
+    unlink(path);
+    CHECK(WIFEXITED(status) && WEXITSTATUS(status) == 0,
+          "a model needing more memory than allowed: gym_env_new returns NULL, the process lives "
+          "(exit %d, signal %d)", WIFEXITED(status) ? WEXITSTATUS(status) : -1, WIFSIGNALED(status) ? WTERMSIG(status) : 0);
+    /* 2.2.2's loader throws (our catch names it); the 4.x wheel's catches it itself and reports
+     * a parse error. Either way the message says the model was not loaded, and why. */
+    const char *why = strstr(msg, "cannot load");
+    CHECK(why && strchr(why, ':') && strlen(strchr(why, ':')) > 2, "the error says why the model was not loaded: '%s'", msg);
+#endif
+}
+
 static void test_pairwise_sum(void) {
     double x[300];
     for (int i = 0; i < 300; i++) x[i] = (i % 7 - 3) * 0.25;
@@ -644,6 +704,7 @@ int main(int argc, char **argv) {
     test_margin_compat();
     test_reset_clears_contact_forces();
     test_pairwise_sum();
+    test_loader_exception_is_an_error();
     printf("%d passed, %d failed\n", g_pass, g_fail);
     return g_fail ? 1 : 0;
 }

@@ -275,3 +275,53 @@ def test_getters_and_get_fmu_state_work_in_the_error_state(log):
     finally:
         fmu.freeInstance()
         shutil.rmtree(unzipdir, ignore_errors=True)
+
+
+_LOADER_CHILD = r'''
+import os, resource, sys
+sys.path.insert(0, sys.argv[1])
+from conftest import LogCollector
+from test_fmu import open_slave
+log = LogCollector()
+fmu, vr, _ = open_slave(sys.argv[2], "plant", log)
+fmu.setupExperiment(startTime=0)
+fmu.setString([vr["model_path"]], [sys.argv[3]])
+fmu.enterInitializationMode()
+pages = int(open("/proc/self/statm").read().split()[0])
+cap = pages * os.sysconf("SC_PAGESIZE") + (64 << 20)
+resource.setrlimit(resource.RLIMIT_AS, (cap, resource.RLIM_INFINITY))
+try:
+    fmu.exitInitializationMode()
+    outcome = "ok"
+except Exception as e:  # FMPy raises on fmi2Error
+    outcome = "error"
+resource.setrlimit(resource.RLIMIT_AS, (resource.RLIM_INFINITY, resource.RLIM_INFINITY))
+print("OUTCOME", outcome)
+print(log.text())
+'''
+
+
+def test_a_model_that_exhausts_memory_in_mujocos_loader_is_an_fmu_error(tmp_path):
+    """Issue 33, req. 3: MuJoCo's XML loader throws std::bad_alloc for a model that needs more
+    memory than the process may have; the exception crossed the plant's C code and aborted the
+    host. Now fmi2ExitInitializationMode returns fmi2Error with the loader's message. The
+    process caps its address space 64 MiB above what it uses and loads an 8 MB MJCF (under the
+    16 MiB file limit) of 100,000 bodies."""
+    import subprocess
+    import sys
+    if "asan" in os.environ.get("LD_PRELOAD", ""):
+        pytest.skip("RLIMIT_AS cannot cap a process under AddressSanitizer (its shadow memory); "
+                    "make test-fmu runs this test")
+    xml = tmp_path / "big.xml"
+    with open(xml, "w") as f:
+        f.write("<mujoco><worldbody>\n")
+        for i in range(100_000):
+            f.write(f'<body name="b{i}" pos="0 0 {0.01 * i:g}"><geom type="sphere" size="0.1"/></body>\n')
+        f.write("</worldbody></mujoco>\n")
+    assert xml.stat().st_size < 16 << 20
+    here = os.path.dirname(os.path.abspath(__file__))
+    r = subprocess.run([sys.executable, "-c", _LOADER_CHILD, here, str(require(HALF_CHEETAH)), str(xml)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, f"the host died (status {r.returncode}): {r.stderr[-2000:]}"
+    assert "OUTCOME error" in r.stdout, r.stdout
+    assert "creating the environment failed" in r.stdout and "cannot load" in r.stdout, r.stdout

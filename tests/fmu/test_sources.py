@@ -57,7 +57,9 @@ def compile_fmu(fmu, tmp_path, libs=None):
     unzipdir = extract(str(src), unzipdir=str(tmp_path / "unzipped"))
     build_dir = tmp_path / "build"
     build_dir.mkdir()
-    options = {"CMAKE_C_STANDARD_LIBRARIES:STRING": libs} if libs else None
+    # CMake takes a target's standard libraries from its linker language: C for the controller
+    # and the point mass, C++ for the MuJoCo plants (their one C++ unit, mjcf_loader.cc).
+    options = {"CMAKE_C_STANDARD_LIBRARIES:STRING": libs, "CMAKE_CXX_STANDARD_LIBRARIES:STRING": libs} if libs else None
     try:
         build_platform_binary(unzipdir, build_dir=build_dir, cmake_options=options)
     except subprocess.CalledProcessError as e:
