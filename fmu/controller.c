@@ -183,6 +183,14 @@ static void write_outputs(fmu_instance *c, ctrl *m, const double *act, double se
     if (m->agent && tfms3_agent_stats(m->agent, &stats) == TFMS3_OK) c->r[FMU_VR_SEARCH_ROUNDS] = (double)stats.search_rounds;
 }
 
+/* The controller's outputs describe its agent (actions, counters, a loaded checkpoint's steps),
+ * which fmi2ExitInitializationMode creates; building an agent for every getter would load the
+ * checkpoint twice. In initialization mode they read as before it (zero), as fmu/README.md says. */
+fmi2Status model_initial_outputs(fmu_instance *c) {
+    (void)c;
+    return fmi2OK;
+}
+
 fmi2Status model_init(fmu_instance *c) {
     model_free(c);
     ctrl *m = calloc(1, sizeof *m);

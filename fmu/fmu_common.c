@@ -230,6 +230,7 @@ fmi2Status fmi2EnterInitializationMode(fmi2Component comp) {
     fmu_instance *c = inst(comp);
     if (!allowed(c, "fmi2EnterInitializationMode", P(FMU_ST_INSTANTIATED))) return fmi2Error;
     c->phase = FMU_ST_INIT;
+    c->init_outputs_stale = 1;
     return fmi2OK;
 }
 
@@ -265,6 +266,24 @@ fmi2Status fmi2Reset(fmi2Component comp) {
 
 /* ---- get / set ----------------------------------------------------------------------- */
 
+/* In initialization mode the outputs hold their initial values: the first getter that reads one
+ * after a variable was set has the model compute them (model_initial_outputs). A failure there
+ * (an invalid parameter) is the error fmi2ExitInitializationMode would report. */
+static int initial_outputs(fmu_instance *c, const char *fn, const fmi2ValueReference vr[], size_t nvr) {
+    if (c->phase != FMU_ST_INIT || !c->init_outputs_stale) return 1;
+    int reads_output = 0;
+    for (size_t k = 0; k < nvr; k++) reads_output |= FMU_VARS[vr[k]].causality == FMU_OUTPUT;
+    if (!reads_output) return 1;
+    c->init_outputs_stale = 0;
+    if (model_initial_outputs(c) > fmi2Warning) {
+        model_free(c);
+        fmu_log(c, fmi2Error, "%s: the initial outputs cannot be computed from the values set", fn);
+        fail(c);
+        return 0;
+    }
+    return 1;
+}
+
 #define GETTER(fn, ctype, ftype, expr)                                                               \
     fmi2Status fn(fmi2Component comp, const fmi2ValueReference vr[], size_t nvr, ctype value[]) {   \
         fmu_instance *c = inst(comp);                                                               \
@@ -273,10 +292,10 @@ fmi2Status fmi2Reset(fmi2Component comp) {
             fmu_log(c, fmi2Error, #fn ": NULL array");                                             \
             return fmi2Error;                                                                       \
         }                                                                                           \
-        for (size_t k = 0; k < nvr; k++) {                                                          \
+        for (size_t k = 0; k < nvr; k++)                                                            \
             if (!check_vr(c, #fn, vr[k], ftype)) return fmi2Error;                                  \
-            value[k] = expr;                                                                        \
-        }                                                                                           \
+        if (!initial_outputs(c, #fn, vr, nvr)) return fmi2Error;                                    \
+        for (size_t k = 0; k < nvr; k++) value[k] = expr;                                           \
         return fmi2OK;                                                                              \
     }
 
@@ -295,6 +314,7 @@ GETTER(fmi2GetString, fmi2String, FMU_STRING, c->s[vr[k]])
         }                                                                                               \
         for (size_t k = 0; k < nvr; k++)                                                                \
             if (!check_vr(c, #fn, vr[k], ftype) || !settable(c, #fn, vr[k])) return fmi2Error;          \
+        c->init_outputs_stale = 1;                                                                      \
         for (size_t k = 0; k < nvr; k++) {                                                              \
             stmt;                                                                                       \
         }                                                                                               \
@@ -368,6 +388,7 @@ fmi2Status fmi2SetFMUstate(fmi2Component comp, fmi2FMUstate state) {
     c->time = s->time;
     memcpy(c->r, s->r, sizeof s->r);
     memcpy(c->i, s->i, sizeof s->i);
+    c->init_outputs_stale = 1;
     return fmi2OK;
 }
 

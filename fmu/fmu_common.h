@@ -51,6 +51,7 @@ typedef struct fmu_instance {
     int i[FMU_NUM_VARS];
     char *s[FMU_NUM_VARS];
     void *model; /* owned by the model hooks */
+    int init_outputs_stale; /* in initialization mode: a variable was set since the outputs were computed */
 } fmu_instance;
 
 /** Logs through the host's logger (errors and warnings always, info only with debug logging). */
@@ -68,6 +69,12 @@ int fmu_resource_path(const fmu_instance *c, const char *rel, char *buf, size_t 
 /** Called by fmi2ExitInitializationMode: validate parameters, create the model, set the
  *  initial outputs. Return fmi2OK, or fmi2Error after logging why. */
 fmi2Status model_init(fmu_instance *c);
+/** Called by a getter that reads an output in initialization mode, when a variable was set
+ *  since the last call (or on the first): set the outputs to the initial values
+ *  fmi2ExitInitializationMode will give them, so that a master reads them before it exits
+ *  initialization (FMI 2.0: outputs with initial="calculated" are computed from the parameters
+ *  and inputs set so far). c->model is NULL before and after. fmi2Error after logging why. */
+fmi2Status model_initial_outputs(fmu_instance *c);
 /** One communication step [t, t + h]. */
 fmi2Status model_step(fmu_instance *c, double t, double h);
 /** fmi2Terminate (e.g. save the agent). */

@@ -77,6 +77,15 @@ fmi2Status model_init(fmu_instance *c) {
     return fmi2OK;
 }
 
+/* The initial outputs are the reset observation: the environment is built with the values set
+ * so far, reset, published and freed again. Reset is deterministic in the seed, so
+ * fmi2ExitInitializationMode publishes the same values (tests/fmu/test_hardening.py). */
+fmi2Status model_initial_outputs(fmu_instance *c) {
+    fmi2Status s = model_init(c);
+    model_free(c);
+    return s;
+}
+
 fmi2Status model_step(fmu_instance *c, double t, double h) {
     (void)t;
     (void)h;

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from fmpy import read_model_description
 
-from conftest import simulate, CONTROLLER, CONTROLLER_PM, HALF_CHEETAH, require
+from conftest import simulate, CONTROLLER, CONTROLLER_PM, HALF_CHEETAH, POINT_MASS, require
 from test_fmu import make_checkpoint, open_slave
 
 GUID_FIELD = 64
@@ -325,3 +325,45 @@ def test_a_model_that_exhausts_memory_in_mujocos_loader_is_an_fmu_error(tmp_path
     assert r.returncode == 0, f"the host died (status {r.returncode}): {r.stderr[-2000:]}"
     assert "OUTCOME error" in r.stdout, r.stdout
     assert "creating the environment failed" in r.stdout and "cannot load" in r.stdout, r.stdout
+
+
+@pytest.mark.parametrize("fmu_path,obs_dim", [(HALF_CHEETAH, 17), (POINT_MASS, 1)], ids=["HalfCheetah", "PointMass"])
+def test_plant_outputs_hold_their_initial_values_in_initialization_mode(fmu_path, obs_dim, log):
+    """Issue 33, req. 7: a master that reads a plant's outputs before it exits initialization
+    (to hand the first observation to a controller) got zeros and obs_seq 0, then other values
+    after fmi2ExitInitializationMode. Now they are the initial values throughout, recomputed when
+    a parameter is set in initialization mode."""
+    fmu, vr, _ = open_slave(require(fmu_path), "plant", log)
+    outs = [vr[f"obs[{i}]"] for i in range(obs_dim)] + [vr["obs_seq"], vr["reward"], vr["episodes"]]
+    try:
+        fmu.setupExperiment(startTime=0)
+        fmu.setInteger([vr["seed"]], [3])
+        fmu.enterInitializationMode()
+        seed3 = fmu.getReal(outs)
+        fmu.setInteger([vr["seed"]], [4])  # a fixed parameter may still change here
+        seed4 = fmu.getReal(outs)
+        fmu.exitInitializationMode()
+        after = fmu.getReal(outs)
+        fmu.terminate()
+    finally:
+        fmu.freeInstance()
+    assert seed4 == after, "in initialization mode the outputs are the values initialization ends with"
+    assert after[obs_dim:] == [1.0, 0.0, 0.0], "obs_seq 1 (the first reset observation), reward 0, no episode"
+    if obs_dim == 17:
+        assert seed3 != seed4, "the seed's reset noise: the outputs follow a parameter set in initialization mode"
+
+
+def test_an_invalid_parameter_read_in_initialization_mode_is_the_exit_error(log):
+    """The outputs computed in initialization mode from a value that cannot work (seed -1) fail
+    there, with the message fmi2ExitInitializationMode gives."""
+    from fmpy.fmi1 import FMICallException
+    fmu, vr, _ = open_slave(require(HALF_CHEETAH), "plant", log)
+    try:
+        fmu.setupExperiment(startTime=0)
+        fmu.setInteger([vr["seed"]], [-1])
+        fmu.enterInitializationMode()
+        with pytest.raises(FMICallException):
+            fmu.getReal([vr["obs[0]"]])
+    finally:
+        fmu.freeInstance()
+    assert "parameter 'seed' = -1: must be >= 0" in log.text(), log.text()
