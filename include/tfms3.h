@@ -724,7 +724,8 @@ void tfms3_config_free(struct tfms3_config *cfg);
  * The bytes an agent with this configuration and these sizes needs once its replay buffer
  * is full (networks, optimizer state, buffer, batch workspaces, the search's history and
  * basis), computed without allocating. `tfms3_agent_new` refuses a configuration that needs
- * more than this process may use (the machine's memory or `ulimit -v`).
+ * more than this process may use (the machine's memory or `ulimit -v`). Sizes an agent may
+ * not have (0, or beyond 2^20 observations / 2^16 actions) give `TFMS3_DIMENSION_MISMATCH`.
  *
  * # Safety
  * `cfg` a valid config; `bytes_out` writable.

@@ -135,14 +135,25 @@ pub(crate) fn to_f32(v: &[f64]) -> Vec<f32> {
     v.iter().map(|&x| x as f32).collect()
 }
 
+/// The sizes an agent may have (also what `tfms3_memory_bytes` accepts, so that it never
+/// sizes an agent that `tfms3_agent_new` would refuse).
+pub(crate) fn check_dims(obs_dim: usize, act_dim: usize) -> Result<()> {
+    if obs_dim == 0 || act_dim == 0 || obs_dim > 1 << 20 || act_dim > 1 << 16 {
+        return Err(Error::dim(format!(
+            "obs_dim {obs_dim} / act_dim {act_dim} out of range (1 to {} / 1 to {})",
+            1u32 << 20,
+            1u32 << 16
+        )));
+    }
+    Ok(())
+}
+
 impl Agent {
     /// An agent for `cfg` (validated here) with observations of `obs_dim` values and
     /// actions of `act_dim` values in `[low[i], high[i]]` (finite, low < high).
     pub fn new(cfg: &Config, obs_dim: usize, act_dim: usize, low: &[f64], high: &[f64]) -> Result<Agent> {
         cfg.validate()?;
-        if obs_dim == 0 || act_dim == 0 || obs_dim > 1 << 20 || act_dim > 1 << 16 {
-            return Err(Error::dim(format!("obs_dim {obs_dim} / act_dim {act_dim} out of range")));
-        }
+        check_dims(obs_dim, act_dim)?;
         if low.len() != act_dim || high.len() != act_dim {
             return Err(Error::dim("action bounds must have act_dim entries"));
         }

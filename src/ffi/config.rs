@@ -105,7 +105,8 @@ pub unsafe extern "C" fn tfms3_config_free(cfg: *mut tfms3_config) {
 /// The bytes an agent with this configuration and these sizes needs once its replay buffer
 /// is full (networks, optimizer state, buffer, batch workspaces, the search's history and
 /// basis), computed without allocating. `tfms3_agent_new` refuses a configuration that needs
-/// more than this process may use (the machine's memory or `ulimit -v`).
+/// more than this process may use (the machine's memory or `ulimit -v`). Sizes an agent may
+/// not have (0, or beyond 2^20 observations / 2^16 actions) give `TFMS3_DIMENSION_MISMATCH`.
 ///
 /// # Safety
 /// `cfg` a valid config; `bytes_out` writable.
@@ -120,6 +121,7 @@ pub unsafe extern "C" fn tfms3_memory_bytes(
         let c = config_ref(cfg)?;
         c.validate()?;
         let out = bytes_out.as_mut().ok_or_else(|| Error::null("bytes_out"))?;
+        crate::agent::check_dims(obs_dim as usize, act_dim as usize)?;
         *out = u64::try_from(crate::memory::bytes_needed(&c, obs_dim as usize, act_dim as usize)).unwrap_or(u64::MAX);
         Ok(())
     })

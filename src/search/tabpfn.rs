@@ -270,7 +270,7 @@ impl Surrogate for TabpfnSurrogate {
 pub fn check_output(o: &tabpfn_v2::RegressorOutput) -> Result<()> {
     let bad = |what: &str, i: usize, v: f64| {
         Err(Error::non_finite(format!(
-            "TabPFN prediction {what} of row {i} is {v}: the fitted targets are too large in magnitude for the              model's 32-bit arithmetic (rescale y)"
+            "TabPFN prediction {what} of row {i} is {v}: the fitted targets are too large in magnitude for the model's 32-bit arithmetic (rescale y)"
         )))
     };
     for (i, (m, md)) in o.mean.iter().zip(&o.median).enumerate() {

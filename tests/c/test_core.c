@@ -131,6 +131,10 @@ static void test_config(void) {
     CHECK_STATUS(tfms3_memory_bytes(NULL, 3, 1, &bytes), TFMS3_NULL_POINTER);
     CHECK_STATUS(tfms3_memory_bytes(c, 3, 1, NULL), TFMS3_NULL_POINTER);
     CHECK_STATUS(tfms3_memory_bytes(c, 3, 1, &bytes), TFMS3_OK);
+    /* sizes tfms3_agent_new refuses are refused here too, never sized */
+    CHECK_STATUS(tfms3_memory_bytes(c, 0, 0, &bytes), TFMS3_DIMENSION_MISMATCH);
+    CHECK_STATUS(tfms3_memory_bytes(c, 3, 0, &bytes), TFMS3_DIMENSION_MISMATCH);
+    CHECK_STATUS(tfms3_memory_bytes(c, (1u << 20) + 1, 1, &bytes), TFMS3_DIMENSION_MISMATCH);
     CHECK(bytes > 1000000, "a million transitions: %llu bytes", (unsigned long long)bytes);
     tfms3_config_free(NULL); /* a no-op */
 

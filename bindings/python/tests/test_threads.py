@@ -159,3 +159,83 @@ def test_tabpfn_predictions_that_would_not_be_finite_raise():
     reg.fit(x, y)
     with pytest.raises(tfms3.NonFiniteError, match="TabPFN prediction"):
         reg.predict(x[:3])
+
+
+def _searching_agent(seed):
+    a = tfms3.Agent(3, 1, [-1.0], [1.0], seed=seed, variant="random", hidden_sizes=(8, 8), start_steps=10,
+                    batch_size=8, grad_window=2, subspace_rank=2, context_size=4, inner_iters=0,
+                    search_start=10**9)
+    ok = tfms3.CallbackEnv(None, 3, 1, -1.0, 1.0)
+    ok.reset = lambda seed: np.zeros(3)
+    ok.step = lambda action: (np.zeros(3), 0.0, False, True)
+    a.train(ok, 60)
+    return a
+
+
+@pytest.mark.parametrize("call", ["act", "stats", "step", "save"])
+def test_a_call_from_a_search_round_parallel_callback_is_busy_not_a_deadlock(call, tmp_path):
+    """Outside suite (issue 33): act(), stats or step() from an env callback of
+    search_round_parallel hung forever. The callback runs on a library thread while the calling
+    thread holds the agent's lock and waits in C for it; the callback waited for that lock. Now
+    it gets BusyError, as the library answers a re-entrant call, and the round completes."""
+    a = _searching_agent(4)
+    calls = {"act": lambda: a.act(np.zeros(3)), "stats": lambda: a.stats,
+             "step": lambda: a.step(np.zeros(3)), "save": lambda: a.save(tmp_path / "x.tfms3")}
+    seen = []
+
+    class Calling(tfms3.CallbackEnv):
+        def reset(self, seed):
+            try:
+                calls[call]()
+                seen.append(None)
+            except tfms3.BusyError as e:
+                seen.append(e)
+            return np.zeros(3)
+
+        def step(self, action):
+            return np.zeros(3), 0.0, False, True
+
+    out = {}
+    t = threading.Thread(target=lambda: out.setdefault("r", a.search_round_parallel(
+        [Calling(None, 3, 1, -1.0, 1.0) for _ in range(3)])), daemon=True)
+    t.start()
+    t.join(120)
+    assert not t.is_alive(), f"{call}() from a callback of search_round_parallel still blocked after 120 s"
+    assert out["r"].rollouts == 4
+    assert seen and all(isinstance(e, tfms3.BusyError) for e in seen), seen
+    assert a.stats.search_rounds == 1
+    a.close()
+
+
+def test_the_same_env_object_twice_in_search_round_parallel_is_refused():
+    """Outside suite (issue 33): a plain Python env given twice was wrapped anew each time, so
+    the check on the wrappers passed and one object was stepped from two threads at once."""
+    a = _searching_agent(5)
+
+    class Plain:
+        def reset(self, seed):
+            return np.zeros(3)
+
+        def step(self, action):
+            return np.zeros(3), 0.0, False, True
+
+    shared = Plain()
+    for envs in ([shared, shared], [tfms3.CallbackEnv(shared, 3, 1, -1.0, 1.0), shared],
+                 [tfms3.CallbackEnv(shared, 3, 1, -1.0, 1.0), tfms3.CallbackEnv(shared, 3, 1, -1.0, 1.0)]):
+        with pytest.raises(tfms3.InvalidArgumentError, match="given twice"):
+            a.search_round_parallel(envs)
+    assert a.stats.search_rounds == 0
+    assert a.search_round_parallel([Plain(), Plain()]).rollouts == 4, "distinct objects are fine"
+    a.close()
+
+
+def test_sizes_an_agent_cannot_have_and_rewards_beyond_the_float_range_are_refused():
+    """Outside suite (issue 33): memory_bytes(0, 0) sized an agent that Agent() refuses, and
+    step(reward=10**400) raised a bare OverflowError."""
+    for dims in ((0, 0), (3, 0), (0, 2)):
+        with pytest.raises(tfms3.DimensionMismatchError):
+            tfms3.memory_bytes(*dims)
+    with tfms3.Agent(1, 1, -1.0, 1.0, seed=1, **SMALL) as a:
+        a.step(np.zeros(1))
+        with pytest.raises(tfms3.NonFiniteError, match="reward"):
+            a.step(np.zeros(1), reward=10**400)

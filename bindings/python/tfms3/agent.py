@@ -15,7 +15,7 @@ from typing import Any, Callable, Dict, Optional, Sequence, Tuple, Union
 import numpy as np
 
 from . import _lib
-from .env import ArrayLike, CallbackEnv, as_float64_vector
+from .env import ArrayLike, CallbackEnv, as_float64_vector, callback_owner
 from .errors import (
     CallbackFailedError,
     DimensionMismatchError,
@@ -179,7 +179,19 @@ def _flag_arg(name: str, v: Any) -> bool:
 def _real_arg(name: str, v: Any) -> float:
     if isinstance(v, (bool, np.bool_, str, bytes)) or not isinstance(v, (int, float, np.integer, np.floating)):
         raise InvalidArgumentError(f"{name} must be a real number, got {type(v).__name__} {v!r}")
-    return float(v)
+    try:
+        return float(v)
+    except OverflowError:  # an int beyond the float range (10**400)
+        raise NonFiniteError(f"{name} is beyond the float range (larger than {np.finfo(np.float64).max:.6e})") from None
+
+
+def _stepped_object(env: CallbackEnv) -> Any:
+    """What a callback env delegates to (the gymnasium env, the plain Python env), else itself."""
+    for name in ("gym_env", "env"):
+        inner = getattr(env, name, None)
+        if inner is not None:
+            return inner
+    return env
 
 
 def _path_arg(path: PathLike) -> bytes:
@@ -350,7 +362,11 @@ class Agent:
     def _call_env(self, env: CallbackEnv, fn: Callable[..., int], *args: Any) -> int:
         """Call a C function taking the env struct; re-raise a Python callback's exception."""
         env.error = None
-        status = fn(self._h(), byref(env.struct), *args)
+        env._owner = self
+        try:
+            status = fn(self._h(), byref(env.struct), *args)
+        finally:
+            env._owner = None
         exc, env.error = env.error, None
         if exc is not None:
             _raise_callback(exc, status)
@@ -466,13 +482,21 @@ class Agent:
         es = [self._env(e) for e in envs]
         if not es:
             raise InvalidArgumentError("search_round_parallel needs at least one env instance")
-        if len({id(e) for e in es}) != len(es):
+        # The objects that get stepped: a plain env or a gymnasium env is wrapped anew for this
+        # call, so the wrappers are always distinct; what must differ is what they delegate to.
+        stepped = [_stepped_object(e) for e in es]
+        if len({id(e) for e in es}) != len(es) or len({id(o) for o in stepped}) != len(es):
             raise InvalidArgumentError("the same env instance is given twice: each is stepped from its own thread")
         arr = (_lib.CEnv * len(es))(*[e.struct for e in es])
         for e in es:
             e.error = None
+            e._owner = self  # a callback calling this agent on a library thread gets BusyError
         r = _lib.CSearchResult()
-        status = self._L.tfms3_search_round_parallel(self._h(), arr, len(es), byref(r))
+        try:
+            status = self._L.tfms3_search_round_parallel(self._h(), arr, len(es), byref(r))
+        finally:
+            for e in es:
+                e._owner = None
         errors = [e.error for e in es if e.error is not None]
         for e in es:
             e.error = None
@@ -637,12 +661,23 @@ def _serialized(fn: Callable[..., Any]) -> Callable[..., Any]:
 
     @functools.wraps(fn)
     def call(self: Agent, *args: Any, **kwargs: Any) -> Any:
-        with self._lock:
+        lock = self._lock
+        if not lock.acquire(blocking=False):
+            # Held by another thread. If that thread's call is what runs this callback (on a
+            # library thread of search_round_parallel), waiting would never end: the holder
+            # waits for this thread. Answer as the library does for re-entrant calls.
+            if callback_owner() is self:
+                raise error_for_status(12, f"{fn.__name__}() from an env callback of this agent's running call "
+                                           "(search_round_parallel): the agent is busy")
+            lock.acquire()
+        try:
             self._depth += 1
             try:
                 return fn(self, *args, **kwargs)
             finally:
                 self._depth -= 1
+        finally:
+            lock.release()
 
     return call
 

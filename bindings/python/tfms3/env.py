@@ -18,6 +18,7 @@ re-raised as they are).
 from __future__ import annotations
 
 import ctypes
+import threading
 from typing import Any, Optional, Protocol, Sequence, Tuple, Union
 
 import numpy as np
@@ -64,6 +65,18 @@ def _bounds(x: Optional[ArrayLike], n: int, what: str) -> Optional[np.ndarray]:
     return as_float64_vector(a, n, what)
 
 
+# The agent whose library call is running an env callback on this thread (see callback_owner).
+_running = threading.local()
+
+
+def callback_owner() -> Any:
+    """The object (an :class:`~tfms3.Agent`) whose library call is running an env callback on
+    this thread, or ``None`` outside a callback. The agent uses it to answer a call from a
+    callback that runs on a library thread (``search_round_parallel``) with ``BusyError``,
+    where waiting for its own lock would never end."""
+    return getattr(_running, "owner", None)
+
+
 class CallbackEnv:
     """A Python environment behind a ``tfms3_env`` struct.
 
@@ -89,6 +102,8 @@ class CallbackEnv:
             raise InvalidArgumentError("give both act_low and act_high, or neither")
         #: The exception raised by the last failing callback (consumed by the Agent).
         self.error: Optional[BaseException] = None
+        # The agent whose call steps this env (set by the agent for the call's length).
+        self._owner: Any = None
         self._obs_nbytes = self.obs_dim * 8
         self._act_type = ctypes.c_double * self.act_dim
         # Keep the CFUNCTYPE objects referenced for as long as the struct can be used.
@@ -125,15 +140,19 @@ class CallbackEnv:
         ctypes.memmove(addr, o.ctypes.data, self._obs_nbytes)
 
     def _reset(self, _user: Any, seed: int, obs_out: int) -> int:
+        prev, _running.owner = callback_owner(), getattr(self, "_owner", None)
         try:
             self._write_obs(self.reset(int(seed)), obs_out, "observation from reset()")
             return 0
         except BaseException as e:  # noqa: BLE001 - nothing may unwind through C
             self.error = e
             return 1
+        finally:
+            _running.owner = prev
 
     def _step(self, _user: Any, action: int, obs_out: int, reward_out: int,
               terminated_out: int, truncated_out: int) -> int:
+        prev, _running.owner = callback_owner(), getattr(self, "_owner", None)
         try:
             a = np.frombuffer(self._act_type.from_address(action), dtype=np.float64).copy()
             out = self.step(a)
@@ -151,6 +170,8 @@ class CallbackEnv:
         except BaseException as e:  # noqa: BLE001
             self.error = e
             return 1
+        finally:
+            _running.owner = prev
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.env!r}, obs_dim={self.obs_dim}, act_dim={self.act_dim})"
