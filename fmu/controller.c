@@ -13,6 +13,7 @@
  */
 #define _GNU_SOURCE /* dladdr: where this binary is (packaged_checkpoint); implies POSIX 2008 */
 #include <dlfcn.h>
+#include <errno.h>
 #include <float.h>
 #include <math.h>
 #include <stdbool.h>
@@ -254,8 +255,17 @@ fmi2Status model_init(fmu_instance *c) {
         path[0] = 0;
     }
     if (path[0]) {
-        if (!file_exists(path)) {
-            fmu_log(c, fmi2Error, "checkpoint file not found: '%s'", path);
+        struct stat sb;
+        if (stat(path, &sb) != 0) {
+            if (errno == ENOENT)
+                fmu_log(c, fmi2Error, "checkpoint file not found: '%s'", path);
+            else
+                fmu_log(c, fmi2Error, "checkpoint '%s' cannot be opened: %s", path, strerror(errno));
+            return fmi2Error;
+        }
+        if (!S_ISREG(sb.st_mode)) {
+            fmu_log(c, fmi2Error, "checkpoint '%s' is not a regular file (a FIFO, device or directory is never loaded)",
+                    path);
             return fmi2Error;
         }
         tfms3_status s = tfms3_load(path, &m->agent);

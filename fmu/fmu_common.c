@@ -277,7 +277,8 @@ static int initial_outputs(fmu_instance *c, const char *fn, const fmi2ValueRefer
     c->init_outputs_stale = 0;
     if (model_initial_outputs(c) > fmi2Warning) {
         model_free(c);
-        fmu_log(c, fmi2Error, "%s: the initial outputs cannot be computed from the values set", fn);
+        fmu_log(c, fmi2Error, "%s: an output read in initialization mode is computed from the values set so far, "
+                "and that failed for the reason logged before this message", fn);
         fail(c);
         return 0;
     }

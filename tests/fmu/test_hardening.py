@@ -367,3 +367,20 @@ def test_an_invalid_parameter_read_in_initialization_mode_is_the_exit_error(log)
     finally:
         fmu.freeInstance()
     assert "parameter 'seed' = -1: must be >= 0" in log.text(), log.text()
+
+
+@pytest.mark.parametrize("kind", ["fifo", "directory", "device"])
+def test_a_checkpoint_that_is_not_a_regular_file_says_so(tmp_path, log, kind):
+    """Outside suite (issue 33): a checkpoint parameter naming a FIFO, a directory or /dev/zero
+    failed fast, but said "checkpoint file not found"."""
+    if kind == "fifo":
+        p = tmp_path / "agent.tfms3"
+        os.mkfifo(p)
+    elif kind == "directory":
+        p = tmp_path
+    else:
+        p = "/dev/zero"
+    out = within(60, lambda: simulate(require(CONTROLLER), stop_time=0.1, step_size=0.1,
+                                      start_values={"checkpoint": str(p)}, fmi_type="CoSimulation", log=log))
+    assert "error" in out, "initialization must fail"
+    assert "is not a regular file" in log.text() and "not found" not in log.text(), log.text()
