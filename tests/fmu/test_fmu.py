@@ -585,7 +585,8 @@ def test_controller_boolean_inputs_end_episodes():
 def test_sources_folder_holds_every_source_file(fmu):
     root = xml_root(fmu)
     declared = [f.get("name") for f in root.iterfind("CoSimulation/SourceFiles/File")]
-    assert declared and all(n.endswith(".c") for n in declared)
+    # C units, and the MuJoCo plants' one C++ unit (envs/mjcf_loader.cc: MuJoCo's loader behind a try/catch)
+    assert declared and all(n.endswith((".c", ".cc")) for n in declared)
     with zipfile.ZipFile(require(fmu)) as z:
         names = set(z.namelist())
         for n in declared + ["fmu_model.h", "fmu_common.h", "README.txt"]:
