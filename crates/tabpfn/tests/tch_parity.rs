@@ -319,3 +319,50 @@ fn cuda_regressor_tiny_reg() {
 fn cuda_regressor_full() {
     check_regressor(&full(), cuda());
 }
+
+/// What `unsafe impl Sync for TchModel` allows: one model read by several threads at once.
+/// Four threads, released together by a barrier, run forwards on one `&TchModel` (through the
+/// plain call and through `Arc<dyn Forward>` clones, the way an agent's regressor holds it)
+/// and get, bit for bit, what the same forwards give one at a time (a forward that wrote to
+/// shared state would show here as logits that differ). `make test-tch` runs it.
+#[test]
+fn shared_by_threads() {
+    one_thread();
+    let tm = Arc::new(TchModel::load(&tiny_reg(), Device::Cpu).unwrap());
+    let ps: Vec<Problem> = (0..8).map(|k| problem(70 + k, 20 + k as usize, 9, 5, k % 3 == 1)).collect();
+    let want: Vec<Vec<f32>> = ps.iter().map(|p| tm.forward(&p.x_train, &p.y_train, &p.x_test, p.f).unwrap()).collect();
+    let threads = 4;
+    let barrier = std::sync::Barrier::new(threads);
+    let got: Vec<Vec<(usize, Vec<f32>)>> = std::thread::scope(|s| {
+        let handles: Vec<_> = (0..threads)
+            .map(|t| {
+                let (tm, ps, barrier) = (&tm, &ps, &barrier);
+                let dynamic: Arc<dyn Forward> = tm.clone();
+                s.spawn(move || {
+                    barrier.wait();
+                    (0..24)
+                        .map(|rep| {
+                            let k = (t * 3 + rep) % ps.len();
+                            let p = &ps[k];
+                            let out = if rep % 2 == 0 {
+                                tm.forward(&p.x_train, &p.y_train, &p.x_test, p.f)
+                            } else {
+                                dynamic.forward(&p.x_train, &p.y_train, &p.x_test, p.f)
+                            };
+                            (k, out.unwrap())
+                        })
+                        .collect()
+                })
+            })
+            .collect();
+        handles.into_iter().map(|h| h.join().unwrap()).collect()
+    });
+    let mut n = 0;
+    for (t, outs) in got.iter().enumerate() {
+        for (k, logits) in outs {
+            assert!(logits == &want[*k], "thread {t}, problem {k}: concurrent logits differ from the sequential ones");
+            n += 1;
+        }
+    }
+    assert_eq!(n, threads * 24);
+}

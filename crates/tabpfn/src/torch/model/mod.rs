@@ -74,7 +74,10 @@ pub struct TchModel {
 // tensors may be read from several threads at once (concurrent forwards, with or without
 // autograd, are supported by libtorch). Through `&TchModel` the weights are only read; they
 // are modified only through `var_store_mut` (`&mut self`) or by an optimiser that the
-// caller synchronises with its own forwards.
+// caller synchronises with its own forwards. Needed: `Forward: Send + Sync`, so that an
+// `Arc<dyn Forward>` (an agent's regressor) can move between threads. The shared use this
+// allows, concurrent forwards on one model from several threads, is exercised by
+// tests/tch_parity.rs::shared_by_threads (bit-equal to the same forwards one at a time).
 unsafe impl Sync for TchModel {}
 
 impl TchModel {
