@@ -282,16 +282,22 @@ def designs_section(env: str, groups) -> List[str]:
                 recs.append({"group": label, "seed": r["trial"]["seed"], "step": int(m["step"]),
                              "scale": float(m["radius_scale"]), "eps": int(m["episodes_per_candidate"]),
                              "picker": m["picker"], "gain": float(m["holdout_gain"]) if m.get("holdout_gain") is not None else float("nan"),
-                             "steps": float(m["rollout_steps"])})
+                             "steps": float(m["rollout_steps"]),
+                             # theta* = theta_base: no evaluated candidate beat z = 0 on the round's seed
+                             "kept": rd.get("z_best_norm") is not None and float(rd["z_best_norm"]) == 0.0})
     if not recs:
         return []
-    table = ["| radius x | episodes | picker | rounds | rollout steps per round | held-out gain (mean ± 95% CI) | "
-             "gain per 1k rollout steps | against random, same cost (paired diff, p) |", "|---|---|---|---|---|---|---|---|"]
+    table = ["| radius x | episodes | picker | rounds | kept theta_base | rollout steps per round | held-out gain (mean ± 95% CI) | "
+             "gain per 1k rollout steps | against random, same cost (paired diff, p) |", "|---|---|---|---|---|---|---|---|---|"]
     cells = sorted({(d["scale"], d["eps"], d["picker"]) for d in recs}, key=lambda c: (c[0], c[1], ["pfn", "gp", "random"].index(c[2]) if c[2] in ("pfn", "gp", "random") else 9))
     best = None
     beats = []
+    kept_by_scale: Dict[float, List[int]] = {}
     for scale, eps, picker in cells:
         xs = [d for d in recs if (d["scale"], d["eps"], d["picker"]) == (scale, eps, picker)]
+        kept = sum(d["kept"] for d in xs)
+        kb = kept_by_scale.setdefault(scale, [0, 0])
+        kb[0], kb[1] = kb[0] + kept, kb[1] + len(xs)
         g = np.array([d["gain"] for d in xs])
         m, h = S.mean_ci(g)
         st = float(np.mean([d["steps"] for d in xs]))
@@ -307,15 +313,21 @@ def designs_section(env: str, groups) -> List[str]:
                 beats.append((scale, eps, picker, float(np.mean(diffs)), p))
         if best is None or (math.isfinite(per_k) and per_k > best[3]):
             best = (scale, eps, picker, per_k, m, h)
-        table.append(f"| {scale:g} | {eps} | {picker} | {len(xs)} | {_fmt(st, 0)} | {_fmt(m)} ± {_fmt(h)} | {_fmt(per_k, 2)} | {cmp} |")
+        table.append(f"| {scale:g} | {eps} | {picker} | {len(xs)} | {kept} | {_fmt(st, 0)} | {_fmt(m)} ± {_fmt(h)} | {_fmt(per_k, 2)} | {cmp} |")
     lines = ["### Round designs at fixed checkpoints", "", *table, "",
              "Every design ran once per seed after each of the design steps "
              f"({', '.join(_steps(s) for s in sorted({d['step'] for d in recs}))}), from the same theta_base, basis and "
              "common reset seed; theta* and theta_base met the same fresh seeds (`holdout_episodes`). Radius x scales "
              "trust_radius and sample_sigma alike; random is K + T random subspace points, best kept, at the same "
              "budget. Gain per 1k rollout steps: the mean held-out gain over the rollout steps the round spent (held-out "
-             "check not counted). Paired differences: the same seed and step, t-test of the differences (two-sided, "
-             "uncorrected).", ""]
+             "check not counted). Kept theta_base: rounds where no evaluated candidate beat z = 0 on the round's seed, "
+             "so theta* = theta_base and the held-out gain is 0. Paired differences: the same seed and step, t-test of "
+             "the differences (two-sided, uncorrected).", ""]
+    if any(k for k, _n in kept_by_scale.values()):
+        lines.append("- Rounds that kept theta_base (no candidate beat it on the round's seed), by radius: "
+                     + ", ".join(f"x{sc:g} {k} of {n}" for sc, (k, n) in sorted(kept_by_scale.items()))
+                     + ". Where nearly every round keeps it, every step of that size lowers the return: the radius is "
+                     "too large to gain anything.")
     if best:
         lines.append(f"- Most honest gain per interaction: radius x{best[0]:g}, {best[1]} episode(s) per candidate, "
                      f"{best[2]} picker: {_fmt(best[3], 2)} per 1k rollout steps (held-out gain {_fmt(best[4])} ± {_fmt(best[5])}).")
