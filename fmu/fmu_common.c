@@ -275,8 +275,7 @@ static int initial_outputs(fmu_instance *c, const char *fn, const fmi2ValueRefer
     for (size_t k = 0; k < nvr; k++) reads_output |= FMU_VARS[vr[k]].causality == FMU_OUTPUT;
     if (!reads_output) return 1;
     c->init_outputs_stale = 0;
-    if (model_initial_outputs(c) > fmi2Warning) {
-        model_free(c);
+    if (model_initial_outputs(c) > fmi2Warning) { /* the hook leaves c->model NULL either way */
         fmu_log(c, fmi2Error, "%s: an output read in initialization mode is computed from the values set so far, "
                 "and that failed for the reason logged before this message", fn);
         fail(c);

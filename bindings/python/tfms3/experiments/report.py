@@ -141,14 +141,8 @@ def _band(xs: List[np.ndarray], ys: List[np.ndarray], n: int = 120):
     return grid, m, h
 
 
-
-
 def _kind(group_rs: List[Dict[str, Any]]) -> str:
     return group_rs[0]["trial"]["variant"]
-
-
-
-
 
 
 def _curves(env: str, groups, out: Path) -> Tuple[str, float]:
@@ -507,8 +501,6 @@ def _diag_rows(rs):
                             np.array(d["true_single"], float),
                             np.array(d["true_mean"], float) if d.get("true_mean") else None))
     return out
-
-
 
 
 def _screening(env: str, groups, out: Path) -> Tuple[Optional[str], List[str]]:

@@ -27,12 +27,6 @@ from . import stats as S
 __all__ = ["diagnostics", "ranking_section", "signal_section", "designs_section", "split_half"]
 
 
-
-
-
-
-
-
 def _std(x: Sequence[float]) -> float:
     a = np.asarray(x, float)
     return float(a.std(ddof=1)) if a.size > 1 else float("nan")
@@ -79,8 +73,6 @@ def _group_diags(groups) -> List[Tuple[str, List[Dict[str, Any]]]]:
 
 def _has_floor(groups) -> bool:
     return any(d["floor"] for _, rows in _group_diags(groups) for d in rows)
-
-
 
 
 def _nearest(rows: List[Dict[str, Any]], step: int) -> Optional[Dict[str, Any]]:
