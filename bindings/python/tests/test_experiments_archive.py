@@ -209,3 +209,107 @@ def test_table1_across_grids_from_the_committed_archives(tmp_path):
     verdict = [l for l in md.splitlines() if l.startswith("| HalfCheetah-v5 | tfms3 / tabpfn against td3 |")]
     assert len(verdict) == 1 and "no measurable difference" in verdict[0] and "at 300k" in verdict[0]
     assert "Humanoid-v5" not in md
+
+
+def _long_grid(tmp_path, seed0_eval: str, name="arch-long", commit=C2):
+    """A second spec next to the first, whose td3 runs longer (4000 steps, seeds 0 and 1), with
+    both trials finished and archived; ``seed0_eval``: the first 2000 steps of seed 0."""
+    d = tmp_path / name
+    d.mkdir()
+    (d / "spec.toml").write_text(textwrap.dedent(SPEC).replace('name = "arch"', f'name = "{name}"')
+                                 .replace("steps = 2000", "steps = 4000"))
+    spec = load_spec(d / "spec.toml")
+    root = tmp_path / f"runs-{name}"
+    for t in spec.trials:
+        r = root / t.name
+        r.mkdir(parents=True)
+        (r / "trial.json").write_text(json.dumps(t.to_json()))
+        (r / "status.json").write_text(json.dumps({"state": "done"}))
+        head = seed0_eval if t.seed == 0 else f"0,1.5,0,0\n2000,{t.seed + 7},0,2000\n"
+        (r / "eval.csv").write_text(f"env_step,eval_mean,eval_std,total_env_steps\n{head}4000,{t.seed + 50},0,4000\n")
+    (root / "bin").mkdir()
+    (root / "bin" / "BUILD.txt").write_text(commit + "\n")
+    pack(spec, root)
+    return spec
+
+
+def test_the_td3_reference_is_checked_when_the_spec_is_loaded(tmp_path):
+    from tfms3.experiments import SpecError
+
+    spec_file = tmp_path / "exp" / "spec.toml"
+    _grid(tmp_path)
+    _long_grid(tmp_path, "0,1.5,0,0\n2000,7,0,2000\n")
+    base = spec_file.read_text()
+
+    def with_ref(ref):
+        spec_file.write_text(f"td3_reference = {json.dumps(ref)}\n" + base)
+        return load_spec(spec_file)
+
+    assert with_ref("../arch-long/spec.toml").td3_reference == spec_file.parent / "../arch-long/spec.toml"
+    assert load_spec(tmp_path / "arch-long" / "spec.toml").td3_reference is None
+    for ref, message in (("../nowhere/spec.toml", "no such spec file"), ("spec.toml", "this grid itself"),
+                         ("", "the path of another spec")):
+        with pytest.raises(SpecError, match=message):
+            with_ref(ref)
+    # A reference that is not longer adds nothing: refused when given, not when reporting.
+    (tmp_path / "short").mkdir()
+    (tmp_path / "short" / "spec.toml").write_text(textwrap.dedent(SPEC).replace('"arch"', '"short"'))
+    with pytest.raises(SpecError, match="not more than this grid's 2,000"):
+        with_ref("../short/spec.toml")
+    # Two specs naming each other load (the reference's own reference is not followed).
+    long_file = tmp_path / "arch-long" / "spec.toml"
+    long_file.write_text('td3_reference = "../exp/spec.toml"\n' + long_file.read_text())
+    assert with_ref("../arch-long/spec.toml").td3_reference is not None
+
+
+@pytest.mark.parametrize("same", [True, False])
+def test_report_compares_with_a_longer_grids_td3_only_where_it_continues_this_ones(tmp_path, capsys, same):
+    from tfms3.experiments.__main__ import main
+
+    spec, root = _grid(tmp_path)
+    # This grid's finished td3 seed 0 scored 7 at 2000 steps; the reference continues it
+    # exactly, or (same=False) differs at 2000 steps: another program, left out.
+    _long_grid(tmp_path, "0,1.5,0,0\n2000,7,0,2000\n" if same else "0,1.5,0,0\n2000,7.000001,0,2000\n")
+    spec_file = tmp_path / "exp" / "spec.toml"
+    spec_file.write_text('td3_reference = "../arch-long/spec.toml"\n' + spec_file.read_text())
+    pack(spec, root)
+    assert main(["report", str(spec_file), "--out", str(tmp_path / "rep")]) == 0
+    assert "arch-long (td3 reference): 2 archived td3 trial(s) unpacked" in capsys.readouterr().err
+    md = (tmp_path / "rep" / "report.md").read_text()
+    assert "### Equal interactions beyond td3: the `arch-long` grid's td3" in md
+    if same:
+        assert "seed 0: its 2 evaluations up to 2k equal this grid's td3 seed 0 bit for bit" in md
+    else:
+        assert "seed 0: **differs** from this grid's td3 seed 0 at 1 of 2 shared evaluations" in md
+    assert "seed 1: no finished td3 trial of this seed here to check it against" in md
+    # A grid without searching groups has nothing to compare: no table, and no verdict.
+    assert "| claim | at interactions |" not in md
+
+
+def test_reference_comparison_per_searching_group_at_its_own_interactions():
+    import numpy as np
+
+    from tfms3.experiments.reference import comparison, identity_lines
+    from tfms3.experiments.report import _compare
+
+    def run(v, seed, total, ret):
+        xs = np.linspace(0, total, 5)
+        return {"trial": {"variant": v, "seed": seed, "steps": 1_000_000}, "done": True,
+                "eval": {"env_step": np.linspace(0, 300000, 5), "total_env_steps": xs,
+                         "eval_mean": ret * xs / total}}
+
+    ref = [run("td3", s, 1e6, 10000 + 100 * s) for s in range(3)]
+    groups = {"td3": [run("td3", s, 3e5, 3000 + 30 * s) for s in range(3)],
+              "tfms3": [run("tfms3", s, 9e5, 7000 + 50 * s) for s in range(3)],
+              "oneshot": [run("oneshot", s, 6e5, 8000) for s in range(1)]}
+    lines, verdicts = comparison(groups, ref, "long", _compare)
+    rows = {r[0]: r for r in ([c.strip() for c in line.split("|")[1:-1]] for line in lines[2:])}
+    # Each group at the interactions all its seeds reached: tfms3 at 900k, where td3 had 9,100.
+    assert rows["tfms3 ≥ td3 (long, n=3)"][1:3] == ["900k", "7,050.0"]
+    assert rows["tfms3 ≥ td3 (long, n=3)"][3] == "9,090.0" and rows["tfms3 ≥ td3 (long, n=3)"][-1] == "**reversed** (p < 0.05)"
+    assert rows["oneshot ≥ td3 (long, n=3)"][1] == "600k" and "no test" in rows["oneshot ≥ td3 (long, n=3)"][-1]
+    assert verdicts == ["tfms3 ≥ td3 run to 1M (long) at equal total interactions = 900k: **reversed** (p < 0.05)"]
+    # The reference's td3 runs a schedule this grid's td3 does not match (another eval curve up
+    # to 300k): left out, with the reason.
+    id_lines, ok = identity_lines(groups, ref, "long")
+    assert all("differs" in l for l in id_lines[:3]) and ok == []

@@ -55,7 +55,22 @@ def _report_archived(spec, out: Optional[Path], title: Optional[str]) -> Path:
         got = restore(spec, root, host_build=arch / "BUILD.txt")
         shutil.copyfile(spec.path, root / "spec.toml")
         print(f"{spec.name}: {len(got)} archived trial(s) of {len(spec.trials)} unpacked", file=sys.stderr)
-        return write_report(root, Path(out) if out else Path(spec.path).resolve().parent, title or spec.name)
+        reference = None
+        if spec.td3_reference is not None:
+            # The longer grid's td3, from its own archives (its own build: a grid is one
+            # program, and the report checks that its trials continue this grid's td3).
+            ref = load_spec(spec.td3_reference, check=False, follow_reference=False)
+            ref_arch = archive_dir(ref)
+            ref_root = None
+            if ref_arch is not None and any(ref_arch.glob("*.tar.xz")):
+                ref_root = Path(tmp) / "reference" / ref.name
+                ref_root.mkdir(parents=True)
+                n = len(restore(ref, ref_root, host_build=ref_arch / "BUILD.txt",
+                                trials=[t for t in ref.trials if t.variant == "td3"]))
+                print(f"{ref.name} (td3 reference): {n} archived td3 trial(s) unpacked", file=sys.stderr)
+            reference = (ref.name, ref_root)
+        return write_report(root, Path(out) if out else Path(spec.path).resolve().parent, title or spec.name,
+                            td3_reference=reference)
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:

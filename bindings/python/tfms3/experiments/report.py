@@ -29,6 +29,7 @@ import numpy as np
 
 from . import paper as PAPER
 from ._common import _fmt, _plt, _steps, _top1
+from . import reference as REF
 from . import signal as SIGNAL
 from . import stats as S
 from .spec import _text as spec_text_value
@@ -145,8 +146,10 @@ def _kind(group_rs: List[Dict[str, Any]]) -> str:
     return group_rs[0]["trial"]["variant"]
 
 
-def _curves(env: str, groups, out: Path) -> Tuple[str, float]:
-    """The two learning-curve panels; returns the figure name and the common total-interactions x."""
+def _curves(env: str, groups, out: Path, ref: Sequence[Dict[str, Any]] = (), ref_label: str = "") -> Tuple[str, float]:
+    """The two learning-curve panels; returns the figure name and the common total-interactions x.
+    ``ref``: a longer grid's td3 trials (reference.py), drawn on the interactions panel only (on
+    the training-steps panel they would only stretch the axis past this grid's budget)."""
     plt = _plt()
     from matplotlib.ticker import FuncFormatter
 
@@ -170,6 +173,13 @@ def _curves(env: str, groups, out: Path) -> Tuple[str, float]:
             ax.plot(gx, m, color=c, lw=2, ls="--" if running else "-",
                     label=f"{label} (n={len(use)}{', running' if running else ''})")
             ax.fill_between(gx, m - h, m + h, color=c, alpha=0.18, lw=0)
+    got = REF.band(list(ref))
+    if got is not None:
+        gx, rows = got
+        m, h = rows.mean(0), REF._ci(rows)
+        axes[1].plot(gx, m, color="black", lw=1.5, ls="-.", label=f"{ref_label} (n={rows.shape[0]})")
+        axes[1].fill_between(gx, m - h, m + h, color="black", alpha=0.10, lw=0)
+        axes[1].legend(fontsize=8, loc="best")
     for ax, xl in zip(axes, ("training env steps", "total env interactions (training + search)")):
         ax.set_xlabel(xl)
         ax.set_ylabel("evaluation return (deterministic policy)")
@@ -227,10 +237,10 @@ def _table1(groups) -> List[str]:
     return lines
 
 
-def _interactions_note(groups, x_total: float) -> List[str]:
+def _interactions_note(groups, x_total: float, ref_name: Optional[str] = None) -> List[str]:
     """Where the equal-interactions comparison stands when td3 stops far short of the searching
-    groups' interactions: only up to td3's end, and nothing answers beyond it (issue 30: a longer
-    td3 run is the reference there)."""
+    groups' interactions: only up to td3's end, and nothing in the grid answers beyond it (issue
+    30: a longer td3 run is the reference there; ``ref_name``, when the spec names one)."""
     td3 = [r for lab, rs in groups.items() if _kind(rs) == "td3" for r in _final_set(rs)]
     other = [r for lab, rs in groups.items() if _kind(rs) != "td3" for r in _final_set(rs)]
     if not td3 or not other or not math.isfinite(x_total):
@@ -242,8 +252,9 @@ def _interactions_note(groups, x_total: float) -> List[str]:
     return [f"Where the comparison at equal interactions stands: td3's trials end at {_steps(end_td3)} "
             f"interactions (their training steps), the searching groups' at up to {_steps(end_other)}, so the "
             f"comparison is made at {_steps(x_total)}, where the searching groups have trained for fewer steps. "
-            "Beyond that this grid has no td3 reference; a td3 run as long as the searching groups' interactions "
-            "(the 1M-step grid, docs/experiments/halfcheetah-1m/) gives it.", ""]
+            + (f"Beyond that, the td3 trials of the `{ref_name}` grid are the reference (below)."
+               if ref_name else "Beyond that this grid has no td3 reference; a td3 run as long as the searching "
+               "groups' interactions (the 1M-step grid, docs/experiments/halfcheetah-1m/) gives it."), ""]
 
 
 def _paper_table1(env: str, groups) -> List[str]:
@@ -747,8 +758,32 @@ def _setup(trials, spec_text: Optional[str]) -> List[str]:
     return lines
 
 
-def write_report(root: Path, out: Optional[Path] = None, title: Optional[str] = None) -> Path:
-    """Write ``report.md`` and its PNGs into ``out`` (default: ``root``); returns report.md."""
+def _reference_section(groups, ref_all, ref_name: str, ref_missing: Optional[str]) -> Tuple[List[str], List[str], List[Dict[str, Any]]]:
+    """The td3 reference's subsection (reference.py): returns (lines, verdicts, the reference
+    trials that stand in for td3)."""
+    md = [f"### Equal interactions beyond td3: the `{ref_name}` grid's td3", ""]
+    if ref_missing:
+        return md + [ref_missing, ""], [], []
+    if not ref_all:
+        return md + [f"(the `{ref_name}` grid has no finished td3 trial on this task yet)", ""], [], []
+    id_lines, ok = REF.identity_lines(groups, ref_all, ref_name)
+    md += [f"The `{ref_name}` grid runs td3 longer on the same seeds and configuration, so its trials are "
+           "this grid's td3 continued, checked seed by seed:", "", *[f"- {l}" for l in id_lines], ""]
+    lines, verdicts = REF.comparison(groups, ok, ref_name, _compare)
+    if lines:
+        md += ["Each searching group's return against the reference td3's at the same total interactions: "
+               "the interactions all the group's finished seeds reached (the dash-dotted curve of the "
+               "interactions panel is this reference):", "", *lines, "",
+               "Welch's t-test (two-sided) on the seeds' returns interpolated at that point; percentile "
+               "bootstrap CI of the difference. The reference's seeds are a subset of this grid's, so "
+               "with few of them only a large difference can show.", ""]
+    return md, verdicts, ok
+
+
+def write_report(root: Path, out: Optional[Path] = None, title: Optional[str] = None,
+                 td3_reference: Optional[Tuple[str, Optional[Path]]] = None) -> Path:
+    """Write ``report.md`` and its PNGs into ``out`` (default: ``root``); returns report.md.
+    ``td3_reference``: (grid name, folder of its trials, or None when it has none archived)."""
     root = Path(root)
     out = Path(out) if out else root
     out.mkdir(parents=True, exist_ok=True)
@@ -763,11 +798,21 @@ def write_report(root: Path, out: Optional[Path] = None, title: Optional[str] = 
           "Generated by `python -m tfms3.experiments report` from the trial folders; every number below "
           "is computed from the trials' own logs.", "", "## Setup", ""]
     md += _setup(trials, spec_text)
+    ref_name, ref_trials, ref_missing = None, [], None
+    if td3_reference is not None:
+        ref_name, ref_root = td3_reference
+        if ref_root is None:
+            ref_missing = f"(the `{ref_name}` grid has no archived trial yet)"
+        else:
+            ref_trials = load_trials(ref_root)
     all_verdicts, override_verdicts, holdout_verdicts, has_ordering = [], [], [], False
     for env in sorted({t["trial"]["env"] for t in trials}):
         groups = OrderedDict((lab, rs) for (e, lab), rs in _groups(trials).items() if e == env)
         md += ["", f"## {env}", "", "### Learning curves", ""]
-        name, x_total = _curves(env, groups, out)
+        ref_all = REF.reference_trials(ref_trials, env)
+        ref_md, ref_verdicts, ref_ok = (_reference_section(groups, ref_all, ref_name, ref_missing)
+                                        if ref_name else ([], [], []))
+        name, x_total = _curves(env, groups, out, ref_ok, f"td3 ({ref_name} grid)")
         md += [f"![learning curves]({name})", "",
                "Left: against training steps (the paper's axis). Right: against total environment "
                "interactions (training + the search rounds' rollouts; held-out checks with accept = best "
@@ -775,7 +820,9 @@ def write_report(root: Path, out: Optional[Path] = None, title: Optional[str] = 
                f"the mean over seeds. The dotted line marks {_steps(x_total) if math.isfinite(x_total) else 'n/a'}, "
                "the interactions every finished trial reached. Dashed: a group with no finished seed yet "
                "(its running trials).", ""]
-        md += _interactions_note(groups, x_total)
+        md += _interactions_note(groups, x_total, ref_name)
+        md += ref_md
+        all_verdicts += [f"{env}: {v}" for v in ref_verdicts]
         md += ["### Table I", ""]
         md += _table1(groups)
         md += _paper_table1(env, groups)

@@ -6,6 +6,9 @@ A spec is the product env x variant x surrogate x override x seed, with one budg
     envs = ["HalfCheetah-v5"]
     seeds = [0, 1, 2, 3, 4]
     surrogates = ["gp", "tabpfn"]         # for the variants that screen (tfms3, oneshot)
+    td3_reference = "../hc-1m/spec.toml"  # optional: a grid whose td3 runs longer; the report
+                                          # compares against its archived td3 trials at equal
+                                          # interactions beyond this grid's td3
 
     [budget]                              # tfms3-mujoco's run arguments
     steps = 300000
@@ -120,6 +123,10 @@ class Spec:
     path: Optional[Path]
     trials: List[Trial]
     raw: Dict[str, Any]
+    #: Another spec whose td3 trials run longer than this grid's (``td3_reference``, relative to
+    #: this spec's folder): the report's td3 reference at equal total interactions beyond this
+    #: grid's td3 (the searching groups' rollouts take their interactions far past it).
+    td3_reference: Optional[Path] = None
 
 
 def _text(key: str, value: Any) -> str:
@@ -177,15 +184,18 @@ def _check_config(sets: Dict[str, str], where: str) -> None:
         raise SpecError(f"{where}: {e}") from None
 
 
-def parse_spec(raw: Dict[str, Any], path: Optional[Path] = None, check: bool = True) -> Spec:
-    """Expand a parsed TOML document into trials (see the module docstring)."""
+def parse_spec(raw: Dict[str, Any], path: Optional[Path] = None, check: bool = True,
+               follow_reference: bool = True) -> Spec:
+    """Expand a parsed TOML document into trials (see the module docstring). A ``td3_reference``
+    is loaded and checked here, but not its own reference (``follow_reference``), so that two
+    specs naming each other cannot loop."""
     src = str(path) if path else "spec"
     try:
         name = raw.get("name") or (path.stem if path else None)
         if not name or not isinstance(name, str):
             raise SpecError("'name' is missing")
         known = {"name", "envs", "seeds", "surrogates", "budget", "set", "screening_set", "variants", "overrides",
-                 "description"}
+                 "description", "td3_reference"}
         unknown = sorted(set(raw) - known)
         if unknown:
             raise SpecError(f"unknown top-level keys {unknown} (known: {sorted(known)})")
@@ -257,12 +267,40 @@ def parse_spec(raw: Dict[str, Any], path: Optional[Path] = None, check: bool = T
                     checked.add(key)
                     full = {"variant": t.variant, **({"surrogate": t.surrogate} if t.surrogate else {}), **t.sets}
                     _check_config(full, f"trial {t.name}")
-        return Spec(name=name, path=path, trials=trials, raw=raw)
+        td3_reference = _td3_reference(raw, path, name, envs, budget["steps"]) if follow_reference else None
+        return Spec(name=name, path=path, trials=trials, raw=raw, td3_reference=td3_reference)
     except SpecError as e:
         raise SpecError(f"{src}: {e}") from None
 
 
-def load_spec(path: Path, check: bool = True) -> Spec:
+def _td3_reference(raw: Dict[str, Any], path: Optional[Path], name: str, envs: List[str], steps: int) -> Optional[Path]:
+    """The spec that ``td3_reference`` names, checked now rather than when the report is built:
+    it must exist, share an env with this grid, run td3, and run longer than this grid."""
+    ref = raw.get("td3_reference")
+    if ref is None:
+        return None
+    if not isinstance(ref, str) or not ref:
+        raise SpecError("td3_reference: the path of another spec, relative to this one "
+                        "(e.g. '../halfcheetah-1m/spec.toml')")
+    if path is None:
+        raise SpecError("td3_reference: needs a spec file (the path is relative to its folder)")
+    ref_path = Path(path).parent / ref
+    try:
+        other = load_spec(ref_path, check=False, follow_reference=False)
+    except SpecError as e:
+        raise SpecError(f"td3_reference: {e}") from None
+    if other.name == name:
+        raise SpecError(f"td3_reference: {ref} is this grid itself")
+    ref_td3 = [t for t in other.trials if t.variant == "td3" and t.env in envs]
+    if not ref_td3:
+        raise SpecError(f"td3_reference: {ref} has no td3 trial on {', '.join(envs)}")
+    if max(t.steps for t in ref_td3) <= steps:
+        raise SpecError(f"td3_reference: {ref}'s td3 runs {max(t.steps for t in ref_td3):,} steps, "
+                        f"not more than this grid's {steps:,}: it adds nothing at equal interactions")
+    return ref_path
+
+
+def load_spec(path: Path, check: bool = True, follow_reference: bool = True) -> Spec:
     path = Path(path)
     try:
         raw = tomllib.loads(path.read_text())
@@ -270,7 +308,7 @@ def load_spec(path: Path, check: bool = True) -> Spec:
         raise SpecError(f"{path}: no such spec file") from None
     except tomllib.TOMLDecodeError as e:
         raise SpecError(f"{path}: not valid TOML: {e}") from None
-    return parse_spec(raw, path, check)
+    return parse_spec(raw, path, check, follow_reference)
 
 
 def select(trials: Sequence[Trial], patterns: Sequence[str]) -> List[Trial]:
