@@ -12,7 +12,9 @@ def _fmt(x: float, nd: int = 1) -> str:
 
 
 def _steps(x: float) -> str:
-    return f"{x / 1e6:g}M" if abs(x) >= 1e6 else (f"{x / 1e3:g}k" if abs(x) >= 1e3 else f"{x:g}")
+    # Four significant digits: episodes that end early (Ant, Humanoid) leave odd interaction
+    # counts, and 802.289k claims a precision nobody reads.
+    return f"{x / 1e6:.4g}M" if abs(x) >= 1e6 else (f"{x / 1e3:.4g}k" if abs(x) >= 1e3 else f"{x:.4g}")
 
 
 def _plt():

@@ -253,8 +253,8 @@ def _interactions_note(groups, x_total: float, ref_name: Optional[str] = None) -
             f"interactions (their training steps), the searching groups' at up to {_steps(end_other)}, so the "
             f"comparison is made at {_steps(x_total)}, where the searching groups have trained for fewer steps. "
             + (f"Beyond that, the td3 trials of the `{ref_name}` grid are the reference (below)."
-               if ref_name else "Beyond that this grid has no td3 reference; a td3 run as long as the searching "
-               "groups' interactions (the 1M-step grid, docs/experiments/halfcheetah-1m/) gives it."), ""]
+               if ref_name else "Beyond that this grid has no td3 reference: a td3 run as long as the searching "
+               "groups' interactions would give it (a spec's `td3_reference` names such a grid)."), ""]
 
 
 def _paper_table1(env: str, groups) -> List[str]:
