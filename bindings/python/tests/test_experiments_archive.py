@@ -313,3 +313,18 @@ def test_reference_comparison_per_searching_group_at_its_own_interactions():
     # to 300k): left out, with the reason.
     id_lines, ok = identity_lines(groups, ref, "long")
     assert all("differs" in l for l in id_lines[:3]) and ok == []
+
+
+def test_table1_names_the_grid_of_an_env_that_two_grids_run(tmp_path):
+    # HalfCheetah at 300k and at the paper's 1M: one row per grid and group, each naming its
+    # grid, so that a 300k td3 and a 1M td3 are never one group.
+    from tfms3.experiments.table1 import write_table1
+
+    repo = Path(__file__).resolve().parents[3]
+    specs = [load_spec(repo / f"docs/experiments/{g}/spec.toml") for g in ("halfcheetah", "halfcheetah-1m")]
+    md = write_table1(specs, tmp_path / "t1.md").read_text()
+    short = [l for l in md.splitlines() if l.startswith("| HalfCheetah-v5 (halfcheetah) | td3 |")]
+    long = [l for l in md.splitlines() if l.startswith("| HalfCheetah-v5 (halfcheetah-1m) | td3 |")]
+    assert len(short) == 1 and "(300k)" in short[0]
+    assert len(long) == 1 and "(1M)" in long[0]
+    assert not [l for l in md.splitlines() if l.startswith("| HalfCheetah-v5 |")]

@@ -38,7 +38,7 @@ def archived_trials(spec: Spec, tmp: Path) -> List[Dict[str, Any]]:
     return load_trials(root)
 
 
-def _row(env: str, label: str, rs: List[Dict[str, Any]]) -> Tuple[str, Dict[str, Any]]:
+def _row(env: str, label: str, rs: List[Dict[str, Any]], shown: str) -> Tuple[str, Dict[str, Any]]:
     use = _final_set(rs)
     kind = _kind(rs)
     steps = sorted({int(r["trial"]["steps"]) for r in rs})
@@ -52,7 +52,7 @@ def _row(env: str, label: str, rs: List[Dict[str, Any]]) -> Tuple[str, Dict[str,
     else:
         gain = "(no search)" if kind == "td3" else "(not measured)"
     if not use:
-        return (f"| {env} | {label} | 0 of {len(rs)} | (no finished seed) | | {paper} | {gain} |",
+        return (f"| {shown} | {label} | 0 of {len(rs)} | (no finished seed) | | {paper} | {gain} |",
                 {"kind": kind, "use": use})
     finals = np.array([r["eval"]["eval_mean"][-1] for r in use])
     sd = finals.std(ddof=1) if finals.size > 1 else 0.0
@@ -60,7 +60,7 @@ def _row(env: str, label: str, rs: List[Dict[str, Any]]) -> Tuple[str, Dict[str,
     hit = np.nonzero(gm >= 0.9 * gm[-1])[0]
     to90 = _steps(gx[hit[0]]) if hit.size and gm[-1] > 0 else "n/a"
     budget = "/".join(_steps(s) for s in steps)
-    return (f"| {env} | {label} | {len(use)} of {len(rs)} | {_fmt(finals.mean())} ± {_fmt(sd)} ({budget}) | {to90} | "
+    return (f"| {shown} | {label} | {len(use)} of {len(rs)} | {_fmt(finals.mean())} ± {_fmt(sd)} ({budget}) | {to90} | "
             f"{paper} | {gain} |", {"kind": kind, "use": use})
 
 
@@ -94,20 +94,28 @@ def table1_lines(trials_by_grid: Sequence[Tuple[str, List[Dict[str, Any]]]]) -> 
              "|---|---|---|---|---|---|---|---|"]
     verdict = ["| environment | comparison | equal training steps: difference (Welch p) | equal total interactions |",
                "|---|---|---|---|"]
+    # An env in several grids (HalfCheetah at 300k and at the paper's 1M) names its grid on each
+    # of its rows, so that the two schedules are never read as one group.
+    grids_of: Dict[str, set] = {}
+    for grid, trials in trials_by_grid:
+        for t in trials:
+            grids_of.setdefault(t["trial"]["env"], set()).add(grid)
     for grid, trials in trials_by_grid:
         for env in sorted({t["trial"]["env"] for t in trials}):
+            shown = f"{env} ({grid})" if len(grids_of[env]) > 1 else env
             rows: "OrderedDict[str, Dict[str, Any]]" = OrderedDict()
             for (e, label), rs in _groups(trials).items():
                 if e != env:
                     continue
-                line, info = _row(env, label, rs)
+                line, info = _row(env, label, rs, shown)
                 table.append(line)
                 rows[label] = info
-            verdict += _verdicts(env, rows)
+            verdict += _verdicts(shown, rows)
     return ["## Table I across the paper's environments", "", *table, "",
             "Ours: each grid's finished seeds (the last evaluation, 10 episodes); the training budget is in "
-            "brackets (our grids run 300k steps with rounds from 100k; the paper 1M with rounds from 150k), so "
-            "the two columns are not the same experiment: ours is the paper's method early in training. Steps to "
+            "brackets (our 300k grids start their rounds at 100k; the paper, like a 1M grid of ours, runs 1M steps with rounds "
+            "from 150k), so a 300k row and the paper's columns are not the same experiment: it is the paper's method "
+            "early in training. Steps to "
             "90%: the first evaluation step at which the seeds' mean reaches 90% of its final value (the paper's "
             "Steps (%) converted to steps of its 1M budget). Held-out gain: theta* minus theta_base on 10 fresh "
             "seeds after each round, each seed's mean over its rounds.", "",
