@@ -10,7 +10,7 @@
 use crate::config::Config;
 use crate::env::Env;
 use crate::error::{check_finite, Error, Result};
-use crate::nn::Tape;
+use crate::nn::{to_f32, Tape};
 use crate::replay_buffer::{Batch, ReplayBuffer};
 use crate::rng::Rng;
 use crate::td3::Td3;
@@ -127,12 +127,6 @@ pub struct Agent {
     /// one). Cleared by `forget_checked` at every entry that may change the actor in between.
     checked: Option<(Vec<f32>, Vec<f32>)>,
     tape: Tape,
-}
-
-/// One stored transition: (obs, action, reward, next_obs, terminated).
-/// f64 observations as the f32 the networks and the buffer use.
-pub(crate) fn to_f32(v: &[f64]) -> Vec<f32> {
-    v.iter().map(|&x| x as f32).collect()
 }
 
 /// The sizes an agent may have (also what `tfms3_memory_bytes` accepts, so that it never

@@ -717,7 +717,7 @@ impl Config {
     /// on the CPU `MAX_CPU_SAMPLES` (the attention over the context is quadratic in its rows;
     /// `$TABPFN_ALLOW_CPU_LARGE_DATASET` lifts that one, as in the official package).
     fn check_surrogate_context(&self) -> Result<()> {
-        use crate::search::tabpfn::check_pretraining_limits;
+        use crate::search::tabpfn_limits::check_pretraining_limits;
         let rows = self.max_surrogate_context();
         if rows == 0 || self.surrogate == SurrogateKind::Gp {
             return Ok(());

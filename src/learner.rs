@@ -16,7 +16,8 @@
 //! round     library-driven: run it now; co-simulation: the host calls search_round
 //! ```
 
-use crate::agent::{to_f32, Agent, Episode, EpisodeInfo, Stats};
+use crate::agent::{Agent, Episode, EpisodeInfo, Stats};
+use crate::nn::to_f32;
 use crate::config::{Config, SearchMode, Variant};
 use crate::env::Env;
 use crate::error::{Error, Result};

@@ -62,6 +62,11 @@ fn split_rows<'a>(bufs: &'a mut [Vec<f32>], widths: &[usize], h: usize) -> (Vec<
     bufs.iter_mut().zip(widths).map(|(b, &w)| b.split_at_mut(h * w)).unzip()
 }
 
+/// f64 observations (the environment's) as the f32 the networks and the replay buffer use.
+pub(crate) fn to_f32(v: &[f64]) -> Vec<f32> {
+    v.iter().map(|&x| x as f32).collect()
+}
+
 /// `C (m x n) = A' B'` (or `C += ...`) where all buffers are row-major and `A'` is A or
 /// A^T as given. One thread.
 #[allow(clippy::too_many_arguments)]

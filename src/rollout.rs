@@ -204,7 +204,7 @@ pub(crate) fn episode(
         out.steps += 1;
         if keep {
             // (finite as f32: checked just above)
-            out.transitions.push((o.clone(), a.clone(), step.reward as f32, crate::agent::to_f32(&obs64), step.terminated));
+            out.transitions.push((o.clone(), a.clone(), step.reward as f32, crate::nn::to_f32(&obs64), step.terminated));
         }
         if step.terminated || step.truncated {
             return Ok(out);

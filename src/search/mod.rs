@@ -27,6 +27,7 @@ mod state;
 pub(crate) mod stream;
 mod subspace;
 pub mod tabpfn;
+pub(crate) mod tabpfn_limits;
 
 pub use gp::GpSurrogate;
 pub use gradient_history::GradientHistory;
