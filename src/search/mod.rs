@@ -12,7 +12,8 @@
 //! * `measure`: rounds that only measure (a td3 trial's probe rounds, the round designs at fixed
 //!   steps) and the pool diagnostic with its signal floor; they never change training;
 //! * `stream`: a round on the live `tfms3_step` stream (`search_mode = stream`), one
-//!   candidate per episode, for hosts with a single plant.
+//!   candidate per episode, for hosts with a single plant; `stream_round` holds the round in
+//!   progress (a leaf, so that `state` holds one without importing `stream`).
 
 // Public: the GP (and its Cholesky factorization, which crates/pfn's prior and baselines
 // share), the sampler, the schedule and the TabPFN surrogate with its input limits. The
@@ -25,6 +26,7 @@ pub mod schedule;
 mod search_round;
 mod state;
 pub(crate) mod stream;
+pub(crate) mod stream_round;
 mod subspace;
 pub mod tabpfn;
 pub(crate) mod tabpfn_limits;

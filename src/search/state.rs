@@ -173,7 +173,7 @@ pub struct SearchState {
     gp: GpSurrogate,
     tabpfn: Option<crate::search::tabpfn::TabpfnSurrogate>,
     /// The streaming round in progress (`search_mode = stream`), saved in checkpoints.
-    pub stream: Option<crate::search::stream::StreamRound>,
+    pub stream: Option<crate::search::stream_round::StreamRound>,
 }
 
 impl SearchState {
