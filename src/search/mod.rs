@@ -10,7 +10,9 @@
 //! * [`schedule`]: when rounds happen (Algorithm 1);
 //! * `state` ([`SearchState`]): the learner's search state, and a round run against the agent's rollouts;
 //! * `measure`: rounds that only measure (a td3 trial's probe rounds, the round designs at fixed
-//!   steps) and the pool diagnostic with its signal floor; they never change training;
+//!   steps); they never change training;
+//! * `pool_diagnostic`: the ground truth of a round's screened pool and its signal floor (a leaf
+//!   that the state's rounds and the measurement rounds both call);
 //! * `stream`: a round on the live `tfms3_step` stream (`search_mode = stream`), one
 //!   candidate per episode, for hosts with a single plant; `stream_round` holds the round in
 //!   progress (a leaf, so that `state` holds one without importing `stream`).
@@ -22,6 +24,7 @@ pub mod gp;
 mod gradient_history;
 pub(crate) mod measure;
 pub mod sampler;
+pub(crate) mod pool_diagnostic;
 pub mod schedule;
 mod search_round;
 mod state;

@@ -423,7 +423,7 @@ impl SearchState {
         // own counter: see the module notes).
         let diagnostic = match (&outcome.screened, cfg.diag_every) {
             (Some(sc), k) if k > 0 && round_index.is_multiple_of(k as u64) => {
-                match crate::search::measure::diagnostic(agent, envs, &cfg, &basis, &theta_base, sc, round_seed, round_index) {
+                match crate::search::pool_diagnostic::diagnostic(agent, envs, &cfg, &basis, &theta_base, sc, round_seed, round_index) {
                     Ok(d) => Some(d),
                     Err(e) => return fail(agent, spent, e),
                 }
