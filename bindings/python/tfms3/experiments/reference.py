@@ -12,8 +12,7 @@ with them at the interactions the searching groups reached.
 
 from __future__ import annotations
 
-import math
-from typing import Any, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Dict, List, Sequence, Tuple
 
 import numpy as np
 
@@ -98,27 +97,3 @@ def comparison(groups, ref: List[Dict[str, Any]], ref_name: str, compare) -> Tup
         lines.append(f"| {claim} | {_steps(x)} | {cells} | {v} |")
         verdicts.append(f"{lab} ≥ td3 run to {steps} ({ref_name}) at equal total interactions = {_steps(x)}: {v}")
     return lines, verdicts
-
-
-def band(ref: List[Dict[str, Any]]) -> Optional[Tuple[np.ndarray, np.ndarray]]:
-    """The reference's evaluations against total interactions: (x, per-seed rows), on the
-    evaluation steps every reference trial has."""
-    if not ref:
-        return None
-    xs = [r["eval"]["total_env_steps"] for r in ref]
-    common = xs[0]
-    for x in xs[1:]:
-        common = np.intersect1d(common, x)
-    if common.size == 0:
-        return None
-    rows = np.stack([np.interp(common, r["eval"]["total_env_steps"], r["eval"]["eval_mean"]) for r in ref])
-    return common, rows
-
-
-def _ci(rows: np.ndarray) -> np.ndarray:
-    from . import stats as S
-
-    n = rows.shape[0]
-    if n < 2:
-        return np.zeros(rows.shape[1])
-    return S.t_ppf(0.975, n - 1) * rows.std(0, ddof=1) / math.sqrt(n)

@@ -173,11 +173,10 @@ def _curves(env: str, groups, out: Path, ref: Sequence[Dict[str, Any]] = (), ref
             ax.plot(gx, m, color=c, lw=2, ls="--" if running else "-",
                     label=f"{label} (n={len(use)}{', running' if running else ''})")
             ax.fill_between(gx, m - h, m + h, color=c, alpha=0.18, lw=0)
-    got = REF.band(list(ref))
-    if got is not None:
-        gx, rows = got
-        m, h = rows.mean(0), REF._ci(rows)
-        axes[1].plot(gx, m, color="black", lw=1.5, ls="-.", label=f"{ref_label} (n={rows.shape[0]})")
+    if ref:
+        # The reference's band as the groups' own (same interpolation, same t-interval).
+        gx, m, h = _band([r["eval"]["total_env_steps"] for r in ref], [r["eval"]["eval_mean"] for r in ref])
+        axes[1].plot(gx, m, color="black", lw=1.5, ls="-.", label=f"{ref_label} (n={len(ref)})")
         axes[1].fill_between(gx, m - h, m + h, color="black", alpha=0.10, lw=0)
         axes[1].legend(fontsize=8, loc="best")
     for ax, xl in zip(axes, ("training env steps", "total env interactions (training + search)")):
