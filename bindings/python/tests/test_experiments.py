@@ -473,6 +473,31 @@ def test_cost_table_wall_time_is_median_and_range():
     assert row.split("|")[2].strip() == "30.0 (28.0-85.0)"
 
 
+def test_episodes_table_counts_terminations_and_leaves_out_the_budgets_cut():
+    # Ant and Humanoid end episodes early; the table says how often, late in training too, and how
+    # long search and held-out rollouts run. A task that never terminates gets no section.
+    from tfms3.experiments.report import _episodes
+
+    def trial(lengths, rounds=()):
+        steps = np.cumsum(lengths).astype(float)
+        return {"done": True, "eval": {"env_step": [steps[-1]]}, "trial": {"steps": int(steps[-1])},
+                "progress": {"env_step": steps, "length": np.asarray(lengths, float)}, "rounds": list(rounds)}
+
+    rd = {"round_env_steps": 3200, "rollouts": 32, "holdout_episodes": 10, "round_holdout_env_steps": 8000}
+    # 60,000 steps of 1000-step episodes, then 40 of 250 (terminated), then the budget's cut (300).
+    lengths = [1000] * 60 + [250] * 40 + [300]
+    lines = _episodes({"ant": [trial(lengths, [rd, rd])]})
+    assert lines[0] == "### Episodes and termination"
+    row = [c.strip() for c in lines[4].split("|")[1:-1]]
+    # 100 episodes (the cut one left out), 40 terminated; the last 50k steps hold 40 episodes of
+    # 1000 and the 40 of 250.
+    assert row[:6] == ["ant", "1", "100", "40%", "80", "50%"]
+    assert row[6] == "625"
+    assert row[7] == "100" and row[8] == "400"
+    # Never terminated: no section, so a HalfCheetah report keeps its text.
+    assert _episodes({"hc": [trial([1000] * 20)]}) == []
+
+
 def test_steps_to_90_percent_is_an_evaluation_step():
     # Table I reads "steps to 90% of final" off the seeds' mean at the evaluation steps they
     # share: an interpolation grid between them would report a step no evaluation was taken at

@@ -654,6 +654,69 @@ def _cost(groups) -> List[str]:
     return lines
 
 
+# Gymnasium v5's TimeLimit for all three tasks (envs/gym_env.c, max_episode_steps): an episode
+# shorter than this ended because the task terminated it (the torso left its healthy z-range).
+TIME_LIMIT = 1000
+# The window in which "late" episodes are counted: the policy the grid ends with, not the early
+# falls every learner goes through.
+LATE_STEPS = 50_000
+
+
+def _episodes(groups) -> List[str]:
+    """Training episodes, search rollouts and held-out episodes: how many the task terminates and
+    how long they run. Empty where no training episode terminates (HalfCheetah), so that grids
+    on such a task keep their reports."""
+    rows, any_fell = [], False
+    for label, rs in groups.items():
+        use = _final_set(rs) or [r for r in rs if r["progress"]]
+        n_all = fell_all = n_late = fell_late = 0
+        late_len: List[float] = []
+        roll_steps = rolls = hold_steps = holds = 0
+        for r in use:
+            p = r["progress"]
+            if p and "length" in p:
+                step, length = p["env_step"], p["length"]
+                # The last row may be the episode the budget cut short (its length says nothing
+                # about falling): leave it out when it ends exactly on the budget.
+                keep = ~((step >= r["trial"]["steps"]) & (length < TIME_LIMIT))
+                step, length = step[keep], length[keep]
+                fell = length < TIME_LIMIT
+                late = step > step.max() - LATE_STEPS if len(step) else step.astype(bool)
+                n_all += len(length)
+                fell_all += int(fell.sum())
+                n_late += int(late.sum())
+                fell_late += int((fell & late).sum())
+                late_len += list(length[late])
+            for rd in r["rounds"]:
+                roll_steps += rd.get("round_env_steps") or 0
+                rolls += rd.get("rollouts") or 0
+                h = rd.get("holdout_episodes") or 0
+                if h and rd.get("round_holdout_env_steps"):
+                    hold_steps += rd["round_holdout_env_steps"]
+                    holds += 2 * h
+        any_fell |= fell_all > 0
+        if not use:
+            continue
+        pct = lambda a, b: f"{100 * a / b:.0f}%" if b else "n/a"  # noqa: E731
+        per = lambda a, b: _fmt(a / b, 0) if b else "n/a"  # noqa: E731
+        med = _fmt(float(np.median(late_len)), 0) if late_len else "n/a"
+        rows.append(f"| {label} | {len(use)} | {n_all:,} | {pct(fell_all, n_all)} | {n_late:,} | "
+                    f"{pct(fell_late, n_late)} | {med} | {per(roll_steps, rolls)} | {per(hold_steps, holds)} |")
+    if not any_fell:
+        return []
+    return ["### Episodes and termination", "",
+            "| group | seeds | training episodes | terminated | episodes in the last 50k steps | "
+            "terminated | median length, last 50k | search rollout, mean steps | held-out episode, mean steps |",
+            "|---|---|---|---|---|---|---|---|---|", *rows, "",
+            f"Terminated: the episode ended before the TimeLimit ({TIME_LIMIT:,} steps) because the torso left "
+            "its healthy z-range (Ant 0.2-1.0, Humanoid 1.0-2.0: the robot fell, or on Ant also bounced too high). A terminated episode forfeits the "
+            "rest of its reward, so whether a candidate's one episode ends early can outweigh what the candidate "
+            "is worth, which a task that never terminates (HalfCheetah) does not know; short rollouts also make "
+            "a round cheaper in interactions. Search rollouts: the round's K + T "
+            "candidates (steps / rollouts over all rounds); held-out episodes: theta_base and theta* on the fresh "
+            "seeds. The episode the budget cut short is left out.", ""]
+
+
 def _round_shape(variant: str, cfg: Dict[str, Any]) -> Optional[str]:
     """A round's rollouts as the variant spends them (src/search/search_round.rs): tfms3 K + T,
     oneshot K + T - 1 then 1, random K + T and no guided one. The config keys alone would read
@@ -886,6 +949,7 @@ def write_report(root: Path, out: Optional[Path] = None, title: Optional[str] = 
                    "Welch's t-test on the seeds' mean held-out gains (two-sided, per comparison, not "
                    "corrected for the table's many); percentile bootstrap CI of the difference.", ""]
             holdout_verdicts += [f"{env}: {v}" for v in verdicts]
+        md += _episodes(groups)
         md += ["### Cost", ""]
         md += _cost(groups)
         md += ["", "Wall time is the host's, summed over resumes (it includes evaluation, held-out checks "
