@@ -105,6 +105,34 @@ def test_statistics_match_reference_values():
     assert S.bootstrap_diff([1, 2], [3, 4]) == S.bootstrap_diff([1, 2], [3, 4]), "own seeded RNG"
 
 
+def test_binomial_test_and_exact_interval_match_reference_values():
+    # R: binom.test(7, 20) gives p = 0.2632 and the interval 0.1539092-0.5921885; for 0 of n the
+    # exact upper bound is 1 - 0.025^(1/n) (and the mirror for n of n).
+    assert S.binom_test(7, 20, 0.5) == pytest.approx(0.2631760, abs=1e-6)
+    assert S.clopper_pearson(7, 20) == pytest.approx((0.1539092, 0.5921885), abs=1e-6)
+    assert S.clopper_pearson(0, 10) == pytest.approx((0.0, 1 - 0.025 ** 0.1), abs=1e-9)
+    assert S.clopper_pearson(10, 10) == pytest.approx((0.025 ** 0.1, 1.0), abs=1e-9)
+    # The CDF through the incomplete beta equals the direct sum of the pmf.
+    import math
+    n, p = 23, 0.3
+    for k in (0, 5, 11, 22):
+        direct = sum(math.comb(n, i) * p ** i * (1 - p) ** (n - i) for i in range(k + 1))
+        assert S.binom_cdf(k, n, p) == pytest.approx(direct, abs=1e-12)
+    # A pick that is as often in the top 20% as random gives p = 1, and far below the paper's rate a small p.
+    assert S.binom_test(4, 20, 0.2) == pytest.approx(1.0)
+    assert S.binom_test(3, 17, 0.635) < 1e-3
+
+
+def test_spearman_verdict_tests_against_the_papers_value_only_with_two_seeds():
+    from tfms3.experiments.signal import _spearman_verdict
+
+    one = _spearman_verdict([0.1], 0.726)
+    assert "1 seed: no interval, no test" in one and one.endswith("below it.")
+    three = _spearman_verdict([0.05, 0.10, 0.20], 0.726)
+    assert "over 3 seeds" in three and "does not reach it" in three and "p = " in three
+    assert "reaches it" in _spearman_verdict([0.70, 0.75, 0.80], 0.726)
+
+
 SMOKE = """
     name = "smoke"
     envs = ["HalfCheetah-v5"]

@@ -82,6 +82,27 @@ def _nearest(rows: List[Dict[str, Any]], step: int) -> Optional[Dict[str, Any]]:
     return best if abs(best["step"] - step) <= 10_000 else None
 
 
+def _p(p: float) -> str:
+    return "n/a" if not math.isfinite(p) else f"{p:.2g}" if p >= 1e-4 else "< 1e-4"
+
+
+def _spearman_verdict(vals: Sequence[float], want: float) -> str:
+    """The seeds' Spearman at one of the paper's steps against the paper's value: the mean, its
+    95% t-interval and a one-sample t-test where there are two seeds or more."""
+    v = np.asarray(vals, float)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return "Spearman undefined (a constant prediction or return)."
+    m, h = S.mean_ci(v)
+    if v.size == 1:
+        return (f"Spearman {_fmt(m, 3)} (1 seed: no interval, no test) against the paper's {want:.3f}: "
+                + ("at or above it." if m >= want else "below it."))
+    _, p = S.one_sample_t(v - want)
+    return (f"Spearman {_fmt(m, 3)} ± {_fmt(h, 3)} (95% CI over {v.size} seeds) against the paper's {want:.3f}: "
+            + ("reaches it" if m + h >= want else "does not reach it")
+            + f" (one-sample t-test against {want:.3f}, two-sided: p = {_p(p)}).")
+
+
 def ranking_section(env: str, groups, out: Path) -> List[str]:
     """The paper's ranking figure (Spearman over training, mean ± sd over seeds, the paper's
     two points drawn on it; scatter panels at 190k and 490k) and its top-1 table with the
@@ -117,18 +138,16 @@ def ranking_section(env: str, groups, out: Path) -> List[str]:
                     near = [d for d in use if abs(d["step"] - s) <= 10_000]
                     vals = [S.spearman(d["pred"], d["mean"]) for d in near]
                     if vals:
-                        m, h = S.mean_ci(vals)
-                        verdict.append(f"- {label} at {_steps(s)}: Spearman {_fmt(m, 3)} ± {_fmt(h, 3)} (95% CI over "
-                                       f"{len(vals)} seeds) against the paper's {want:.3f}: "
-                                       + ("reaches it" if m + h >= want else "does not reach it") + ".")
+                        verdict.append(f"- {label} at {_steps(s)}: " + _spearman_verdict(vals, want))
                 n20 = int(np.sum(top < 20))
                 k = top.size
-                # Exact-enough binomial bounds (normal approximation with continuity) for the top-20% share.
-                ph = n20 / k
-                hw = 1.96 * math.sqrt(max(ph * (1 - ph), 1e-12) / k) + 0.5 / k
-                verdict.append(f"- {label}: the pick lands in the pool's top 20% in {100 * ph:.1f}% of {k} diagnostics "
-                               f"(95% CI {100 * max(ph - hw, 0):.0f}-{100 * min(ph + hw, 1):.0f}%), the paper {P.TOP1[0]}%, "
-                               f"a random pick {P.TOP1_RANDOM[0]:.0f}%.")
+                # Each diagnostic is one pick; the exact interval and tests hold at these small counts.
+                lo, hi = S.clopper_pearson(n20, k)
+                verdict.append(f"- {label}: the pick lands in the pool's top 20% in {100 * n20 / k:.1f}% of {k} diagnostics "
+                               f"(95% CI {100 * lo:.0f}-{100 * hi:.0f}%, exact); against the paper's {P.TOP1[0]}%: "
+                               f"p = {_p(S.binom_test(n20, k, P.TOP1[0] / 100))}, against a random pick's "
+                               f"{P.TOP1_RANDOM[0]:.0f}%: p = {_p(S.binom_test(n20, k, P.TOP1_RANDOM[0] / 100))} "
+                               "(exact binomial tests, two-sided, each diagnostic one pick).")
     table.append(f"| paper: TFM-S3 | rollouts (3 seeds, all steps) | | {P.TOP1[0]} | {P.TOP1[1]} | {P.TOP1[2]} |")
     table.append(f"| random pick | | | {P.TOP1_RANDOM[0]} | {P.TOP1_RANDOM[1]} | {P.TOP1_RANDOM[2]} |")
     ps = sorted(P.SPEARMAN_PANELS)

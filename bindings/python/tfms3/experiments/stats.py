@@ -76,6 +76,56 @@ def t_ppf(q: float, df: float) -> float:
     return 0.5 * (lo + hi)
 
 
+def binom_pmf(k: int, n: int, p: float) -> float:
+    if k < 0 or k > n:
+        return 0.0
+    if p <= 0.0 or p >= 1.0:
+        return float(k == (0 if p <= 0.0 else n))
+    return math.exp(math.lgamma(n + 1) - math.lgamma(k + 1) - math.lgamma(n - k + 1)
+                    + k * math.log(p) + (n - k) * math.log1p(-p))
+
+
+def binom_cdf(k: int, n: int, p: float) -> float:
+    """P(X <= k) for X ~ Binomial(n, p), through the incomplete beta (no sum over k)."""
+    if k < 0:
+        return 0.0
+    if k >= n:
+        return 1.0
+    return betainc(n - k, k + 1, 1.0 - p)
+
+
+def binom_test(k: int, n: int, p: float) -> float:
+    """Two-sided exact binomial test of k successes in n at rate p: the probability of every
+    outcome no more likely than k (the usual definition, as R's binom.test)."""
+    if n <= 0:
+        return float("nan")
+    pk = binom_pmf(k, n, p)
+    tot = sum(q for q in (binom_pmf(i, n, p) for i in range(n + 1)) if q <= pk * (1 + 1e-7))
+    return float(min(1.0, tot))
+
+
+def _beta_ppf(q: float, a: float, b: float) -> float:
+    lo, hi = 0.0, 1.0
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if betainc(a, b, mid) < q:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
+def clopper_pearson(k: int, n: int, level: float = 0.95) -> Tuple[float, float]:
+    """Exact (Clopper-Pearson) confidence interval of a binomial proportion k / n: it holds its
+    level at small n and near 0 or 1, where the normal approximation does not."""
+    if n <= 0:
+        return float("nan"), float("nan")
+    a = (1 - level) / 2
+    lo = 0.0 if k == 0 else _beta_ppf(a, k, n - k + 1)
+    hi = 1.0 if k == n else _beta_ppf(1 - a, k + 1, n - k)
+    return lo, hi
+
+
 def mean_ci(x: Sequence[float], level: float = 0.95) -> Tuple[float, float]:
     """Mean and the half-width of its t confidence interval (0 for one value)."""
     a = np.asarray(x, dtype=float)
