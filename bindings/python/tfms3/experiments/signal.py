@@ -83,7 +83,8 @@ def _nearest(rows: List[Dict[str, Any]], step: int) -> Optional[Dict[str, Any]]:
 
 
 def _p(p: float) -> str:
-    return "n/a" if not math.isfinite(p) else f"{p:.2g}" if p >= 1e-4 else "< 1e-4"
+    """"p = 0.012", or "p < 1e-4" where two digits would print 0."""
+    return "p = n/a" if not math.isfinite(p) else f"p = {p:.2g}" if p >= 1e-4 else "p < 1e-4"
 
 
 def _spearman_verdict(vals: Sequence[float], want: float) -> str:
@@ -100,7 +101,7 @@ def _spearman_verdict(vals: Sequence[float], want: float) -> str:
     _, p = S.one_sample_t(v - want)
     return (f"Spearman {_fmt(m, 3)} ± {_fmt(h, 3)} (95% CI over {v.size} seeds) against the paper's {want:.3f}: "
             + ("reaches it" if m + h >= want else "does not reach it")
-            + f" (one-sample t-test against {want:.3f}, two-sided: p = {_p(p)}).")
+            + f" (one-sample t-test against {want:.3f}, two-sided: {_p(p)}).")
 
 
 def ranking_section(env: str, groups, out: Path) -> List[str]:
@@ -145,8 +146,8 @@ def ranking_section(env: str, groups, out: Path) -> List[str]:
                 lo, hi = S.clopper_pearson(n20, k)
                 verdict.append(f"- {label}: the pick lands in the pool's top 20% in {100 * n20 / k:.1f}% of {k} diagnostics "
                                f"(95% CI {100 * lo:.0f}-{100 * hi:.0f}%, exact); against the paper's {P.TOP1[0]}%: "
-                               f"p = {_p(S.binom_test(n20, k, P.TOP1[0] / 100))}, against a random pick's "
-                               f"{P.TOP1_RANDOM[0]:.0f}%: p = {_p(S.binom_test(n20, k, P.TOP1_RANDOM[0] / 100))} "
+                               f"{_p(S.binom_test(n20, k, P.TOP1[0] / 100))}, against a random pick's "
+                               f"{P.TOP1_RANDOM[0]:.0f}%: {_p(S.binom_test(n20, k, P.TOP1_RANDOM[0] / 100))} "
                                "(exact binomial tests, two-sided, each diagnostic one pick).")
     table.append(f"| paper: TFM-S3 | rollouts (3 seeds, all steps) | | {P.TOP1[0]} | {P.TOP1[1]} | {P.TOP1[2]} |")
     table.append(f"| random pick | | | {P.TOP1_RANDOM[0]} | {P.TOP1_RANDOM[1]} | {P.TOP1_RANDOM[2]} |")
@@ -252,9 +253,16 @@ def signal_section(env: str, groups, out: Path) -> List[str]:
                  if ceil < 0.3 else
                  "the surrogate: the pool can be ranked (the ceiling is high) and it ranks far below that"
                  if sur < 0.5 * ceil else "neither alone: the surrogate reaches a fair share of the ceiling")
+        # Each diagnostic is one pool (its own step and seed): paired over them, the gap to the
+        # ceiling and the surrogate's ranking against none at all.
+        gap = [row["ceiling"] - row["surrogate"] for row in allrows]
+        _, p_gap = S.one_sample_t(gap)
+        _, p_sur = S.one_sample_t([row["surrogate"] for row in allrows])
         summary.append(f"- {label}: over {len(allrows)} diagnostics the pool's spread on the round's seed is "
                        f"{_fmt(ratio, 2)}x the chaotic floor at 1e-6 (median); the ranking's ceiling averages "
-                       f"{_fmt(ceil, 3)} and the surrogate's Spearman {_fmt(sur, 3)}. What limits the ranking: {where}.")
+                       f"{_fmt(ceil, 3)} and the surrogate's Spearman {_fmt(sur, 3)} (the gap, paired over the "
+                       f"diagnostics: {_p(p_gap)}; the surrogate against no ranking, ρ = 0: {_p(p_sur)}; "
+                       f"t-tests, two-sided). What limits the ranking: {where}.")
     for ax in axes:
         ax.set_xlabel("training step")
         ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _p: _steps(v)))
