@@ -130,7 +130,9 @@ def test_spearman_verdict_tests_against_the_papers_value_only_with_two_seeds():
     assert "1 seed: no interval, no test" in one and one.endswith("below it.")
     three = _spearman_verdict([0.05, 0.10, 0.20], 0.726)
     assert "over 3 seeds" in three and "does not reach it" in three and "p = " in three
-    assert "reaches it" in _spearman_verdict([0.70, 0.75, 0.80], 0.726)
+    assert ": reaches it" in _spearman_verdict([0.70, 0.75, 0.80], 0.726)
+    # Two seeds far apart: a mean below the paper's value that the interval cannot tell from it.
+    assert "cannot rule it out" in _spearman_verdict([-0.04, 0.19], 0.726)
 
 
 SMOKE = """

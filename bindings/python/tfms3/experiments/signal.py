@@ -100,7 +100,8 @@ def _spearman_verdict(vals: Sequence[float], want: float) -> str:
                 + ("at or above it." if m >= want else "below it."))
     _, p = S.one_sample_t(v - want)
     return (f"Spearman {_fmt(m, 3)} ± {_fmt(h, 3)} (95% CI over {v.size} seeds) against the paper's {want:.3f}: "
-            + ("reaches it" if m + h >= want else "does not reach it")
+            + ("does not reach it" if m + h < want else "reaches it" if m >= want
+               else "below it, but the seeds cannot rule it out (the interval holds it)")
             + f" (one-sample t-test against {want:.3f}, two-sided: {_p(p)}).")
 
 
