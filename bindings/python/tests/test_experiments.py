@@ -112,12 +112,6 @@ def test_binomial_test_and_exact_interval_match_reference_values():
     assert S.clopper_pearson(7, 20) == pytest.approx((0.1539092, 0.5921885), abs=1e-6)
     assert S.clopper_pearson(0, 10) == pytest.approx((0.0, 1 - 0.025 ** 0.1), abs=1e-9)
     assert S.clopper_pearson(10, 10) == pytest.approx((0.025 ** 0.1, 1.0), abs=1e-9)
-    # The CDF through the incomplete beta equals the direct sum of the pmf.
-    import math
-    n, p = 23, 0.3
-    for k in (0, 5, 11, 22):
-        direct = sum(math.comb(n, i) * p ** i * (1 - p) ** (n - i) for i in range(k + 1))
-        assert S.binom_cdf(k, n, p) == pytest.approx(direct, abs=1e-12)
     # A pick that is as often in the top 20% as random gives p = 1, and far below the paper's rate a small p.
     assert S.binom_test(4, 20, 0.2) == pytest.approx(1.0)
     assert S.binom_test(3, 17, 0.635) < 1e-3

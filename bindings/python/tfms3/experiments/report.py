@@ -681,7 +681,7 @@ def _episodes(groups) -> List[str]:
                 keep = ~((step >= r["trial"]["steps"]) & (length < TIME_LIMIT))
                 step, length = step[keep], length[keep]
                 fell = length < TIME_LIMIT
-                late = step > step.max() - LATE_STEPS if len(step) else step.astype(bool)
+                late = step > (step.max() if len(step) else 0) - LATE_STEPS
                 n_all += len(length)
                 fell_all += int(fell.sum())
                 n_late += int(late.sum())

@@ -3,6 +3,8 @@
 * ``t_ppf`` / ``t_sf``: Student-t quantile and tail, through the regularized incomplete beta
   function (continued fraction, Lentz's method) and bisection.
 * ``welch``: Welch's unequal-variance t-test, two-sided.
+* ``binom_test`` / ``clopper_pearson``: exact binomial test (two-sided) and exact interval of a
+  proportion, through the same incomplete beta.
 * ``bootstrap_diff``: percentile bootstrap CI of a difference of means, own RNG (seeded).
 * ``spearman``: rank correlation with average ranks for ties.
 """
@@ -14,7 +16,8 @@ from typing import Sequence, Tuple
 
 import numpy as np
 
-__all__ = ["t_sf", "t_ppf", "mean_ci", "welch", "one_sample_t", "bootstrap_diff", "spearman", "ranks"]
+__all__ = ["t_sf", "t_ppf", "mean_ci", "welch", "one_sample_t", "binom_test", "clopper_pearson",
+           "bootstrap_diff", "spearman", "ranks"]
 
 
 def _betacf(a: float, b: float, x: float) -> float:
@@ -64,16 +67,20 @@ def t_sf(t: float, df: float) -> float:
     return tail if t > 0 else 1.0 - tail
 
 
-def t_ppf(q: float, df: float) -> float:
-    """The q-quantile of Student's t (bisection on ``t_sf``)."""
-    lo, hi = -1e3, 1e3
+def _quantile(cdf, q: float, lo: float, hi: float) -> float:
+    """The q-quantile of a continuous distribution given its CDF, by bisection on [lo, hi]."""
     for _ in range(200):
         mid = 0.5 * (lo + hi)
-        if 1.0 - t_sf(mid, df) < q:
+        if cdf(mid) < q:
             lo = mid
         else:
             hi = mid
     return 0.5 * (lo + hi)
+
+
+def t_ppf(q: float, df: float) -> float:
+    """The q-quantile of Student's t (bisection on ``t_sf``)."""
+    return _quantile(lambda t: 1.0 - t_sf(t, df), q, -1e3, 1e3)
 
 
 def binom_pmf(k: int, n: int, p: float) -> float:
@@ -83,15 +90,6 @@ def binom_pmf(k: int, n: int, p: float) -> float:
         return float(k == (0 if p <= 0.0 else n))
     return math.exp(math.lgamma(n + 1) - math.lgamma(k + 1) - math.lgamma(n - k + 1)
                     + k * math.log(p) + (n - k) * math.log1p(-p))
-
-
-def binom_cdf(k: int, n: int, p: float) -> float:
-    """P(X <= k) for X ~ Binomial(n, p), through the incomplete beta (no sum over k)."""
-    if k < 0:
-        return 0.0
-    if k >= n:
-        return 1.0
-    return betainc(n - k, k + 1, 1.0 - p)
 
 
 def binom_test(k: int, n: int, p: float) -> float:
@@ -104,25 +102,14 @@ def binom_test(k: int, n: int, p: float) -> float:
     return float(min(1.0, tot))
 
 
-def _beta_ppf(q: float, a: float, b: float) -> float:
-    lo, hi = 0.0, 1.0
-    for _ in range(200):
-        mid = 0.5 * (lo + hi)
-        if betainc(a, b, mid) < q:
-            lo = mid
-        else:
-            hi = mid
-    return 0.5 * (lo + hi)
-
-
 def clopper_pearson(k: int, n: int, level: float = 0.95) -> Tuple[float, float]:
     """Exact (Clopper-Pearson) confidence interval of a binomial proportion k / n: it holds its
     level at small n and near 0 or 1, where the normal approximation does not."""
     if n <= 0:
         return float("nan"), float("nan")
     a = (1 - level) / 2
-    lo = 0.0 if k == 0 else _beta_ppf(a, k, n - k + 1)
-    hi = 1.0 if k == n else _beta_ppf(1 - a, k + 1, n - k)
+    lo = 0.0 if k == 0 else _quantile(lambda x: betainc(k, n - k + 1, x), a, 0.0, 1.0)
+    hi = 1.0 if k == n else _quantile(lambda x: betainc(k + 1, n - k, x), 1 - a, 0.0, 1.0)
     return lo, hi
 
 
