@@ -522,6 +522,22 @@ def test_episodes_table_counts_terminations_and_leaves_out_the_budgets_cut():
     assert _episodes({"hc": [trial([1000] * 20)]}) == []
 
 
+def test_single_episode_ceiling_ranks_the_pool_by_its_fresh_seed_mean():
+    # The ceiling row: the round seed's episode used as the prediction of the fresh-seed mean.
+    # Its Spearman and top-x% come from (single, mean), never from the surrogate's prediction.
+    from tfms3.experiments.report import _single_vs_mean
+
+    mean = np.arange(10.0)
+    pred = -mean  # a surrogate that ranks the pool backwards must not move the ceiling
+    rows = [(0, 100000, pred, mean * 2.0 + 1.0, mean),    # the episode orders the pool exactly
+            (0, 150000, pred, -mean, mean),               # the episode orders it backwards
+            (1, 100000, pred, mean, None)]                # no fresh seeds: no ceiling
+    got = _single_vs_mean(rows)
+    assert [(s, st) for s, st, _r, _t in got] == [(0, 100000), (0, 150000)]
+    assert got[0][2] == pytest.approx(1.0) and got[0][3] == 0.0
+    assert got[1][2] == pytest.approx(-1.0) and got[1][3] == 90.0
+
+
 def test_steps_to_90_percent_is_an_evaluation_step():
     # Table I reads "steps to 90% of final" off the seeds' mean at the evaluation steps they
     # share: an interpolation grid between them would report a step no evaluation was taken at

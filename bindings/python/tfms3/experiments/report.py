@@ -513,6 +513,15 @@ def _diag_rows(rs):
     return out
 
 
+def _single_vs_mean(rows):
+    """(seed, env_step, Spearman, top-x%) of the round seed's single episode against the fresh-seed
+    mean, per diagnostic that has both: how well a surrogate that predicted every single episode
+    exactly would rank the pool by the fresh-seed mean. A surrogate can beat it only by pooling
+    neighbouring candidates, which pays only where J is smooth in z at the round's radius."""
+    return [(s, st, S.spearman(single, mean), _top1(single, mean))
+            for (s, st, _p, single, mean) in rows if mean is not None]
+
+
 def _screening(env: str, groups, out: Path) -> Tuple[Optional[str], List[str]]:
     plt = _plt()
     data = [(label, _diag_rows(rs)) for label, rs in groups.items() if _kind(rs) in ("tfms3", "oneshot")]
@@ -543,6 +552,19 @@ def _screening(env: str, groups, out: Path) -> Tuple[Optional[str], List[str]]:
                 ls = "-" if idx == 3 else "--"
                 axes[0].errorbar(steps, ms, yerr=sd, color=c, ls=ls, marker="o", ms=3, capsize=2,
                                  label=f"{label} ({'single' if idx == 3 else 'mean'})")
+        ceil = _single_vs_mean(rows)
+        if ceil:
+            # The landscape's own limit on a surrogate fed single episodes: how well the round
+            # seed's episode ranks the pool by its fresh-seed mean, and where its argmax lands.
+            m, h = S.mean_ci([v[2] for v in ceil])
+            top = np.array([v[3] for v in ceil])
+            table.append(f"| {label} | ceiling: single episode ranks the fresh-seed mean | {len(ceil)} | "
+                         f"{_fmt(m, 3)} ± {_fmt(h, 3)} | {_fmt(np.mean(top < 20) * 100)} | "
+                         f"{_fmt(np.mean((top >= 20) & (top < 40)) * 100)} | {_fmt(np.mean(top >= 40) * 100)} |")
+            steps = sorted({v[1] for v in ceil})
+            axes[0].errorbar(steps, [np.mean([v[2] for v in ceil if v[1] == s]) for s in steps],
+                             yerr=[np.std([v[2] for v in ceil if v[1] == s]) for s in steps], color=c, ls=":",
+                             marker="s", ms=3, capsize=2, alpha=0.7, label=f"{label} (ceiling: single vs mean)")
     table.append("| random pick | | | 0 | 20.0 | 20.0 | 60.0 |")
     axes[0].axhline(0, color="gray", lw=0.8)
     axes[0].set_xlabel("training step")
@@ -927,7 +949,12 @@ def write_report(root: Path, out: Optional[Path] = None, title: Optional[str] = 
                    "At every diagnostic round the first guided iteration's N screened candidates (the pool, "
                    "`diag_pool` of them) are all rolled out: on the round's seed and, with `diag_episodes`, "
                    "as a mean over fresh seeds. Spearman: prediction vs true return over the pool. Top-x%: "
-                   "where the candidate the surrogate would pick (the argmax) ranks by its true return.", ""]
+                   "where the candidate the surrogate would pick (the argmax) ranks by its true return. Ceiling: "
+                   "the round seed's single episode used as the prediction of the fresh-seed mean (dotted in "
+                   "the figure). The surrogate's context holds such single episodes, so a ceiling near 0 says "
+                   "one episode tells next to nothing about a candidate's mean at this radius; a surrogate can "
+                   "beat it only by pooling neighbouring candidates. The few fresh seeds in the mean hold it "
+                   "down too.", ""]
         else:
             md += ["(no pool diagnostics in these trials: set `diag_every`)", ""]
         # Grids with measurement-only data (probe rounds, the signal floor, round designs).
