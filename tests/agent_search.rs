@@ -394,6 +394,10 @@ fn pool_diagnostic_changes_nothing_it_measures() {
             }
             let count = |k: &str| d[d.find(k).unwrap() + k.len()..].split(']').next().unwrap().split(',').count();
             assert_eq!((count("\"true_single\":["), count("\"pred_mean\":[")), (16, 16));
+            // Each round-seed episode's length beside its return (one-step episodes here).
+            let key = "\"single_steps\":[";
+            let steps = d[d.find(key).unwrap() + key.len()..].split(']').next().unwrap();
+            assert_eq!(steps.split(',').collect::<Vec<_>>(), vec!["1.0"; 16], "{d}");
             assert_eq!(count("\"candidates\":["), 16 * 4, "16 candidates of rank 4");
         }
     }

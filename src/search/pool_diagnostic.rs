@@ -21,7 +21,8 @@ const FLOOR_STREAM: u64 = 0x666c_6f6f_7273_6564; // "floorsed"
 pub(crate) const FLOOR_NORMS: [f64; 2] = [1e-6, 1e-4];
 
 /// Roll out the first `diag_pool` screened candidates of `sc`: one episode on the round's
-/// reset seed (the first of its common seeds) and, with `diag_episodes` = E > 0, E episodes on
+/// reset seed (the first of its common seeds; its length is kept as `single_steps`, since on
+/// a task that terminates, whether that one episode ended early can decide its return) and, with `diag_episodes` = E > 0, E episodes on
 /// fresh seeds shared by every candidate (and by theta_base, for reference), each kept
 /// (`true_fresh`, n x E row-major: two halves of it are two independent ground truths). With
 /// `diag_floor` = P > 0 also the signal floor (module docs). Returns the JSON object for the
@@ -43,22 +44,22 @@ pub(crate) fn diagnostic(
     let n = (cfg.diag_pool as usize).min(sc.mean.len());
     let e = cfg.diag_episodes as u64;
     let t0 = Instant::now();
-    let (mut single, mut means, mut fresh_all) =
-        (Vec::with_capacity(n), Vec::with_capacity(n), Vec::with_capacity(n * e as usize));
+    let (mut single, mut single_steps, mut means, mut fresh_all) =
+        (Vec::with_capacity(n), Vec::with_capacity(n), Vec::with_capacity(n), Vec::with_capacity(n * e as usize));
     let mut steps_total = 0u64;
     let per_batch = 2 * envs.len();
     // Every episode counts as a diagnostic step once it has finished, also when a later
     // one fails (as one at a time).
-    let mut run = |agent: &mut Agent, thetas: &[&[f32]], jobs: &[(usize, u64)]| -> Result<Vec<f64>> {
+    let mut run = |agent: &mut Agent, thetas: &[&[f32]], jobs: &[(usize, u64)]| -> Result<Vec<(f64, u64)>> {
         let batch = rollout::collect(envs.run(&agent.td3, thetas, jobs, false));
         agent.stats.diagnostic_env_steps += batch.steps;
         steps_total += batch.steps;
-        Ok(batch.episodes?.iter().map(|ep| ep.ret).collect())
+        Ok(batch.episodes?.iter().map(|ep| (ep.ret, ep.steps)).collect())
     };
     let mut base_mean = None;
     if e > 0 {
         let jobs: Vec<(usize, u64)> = (0..e).map(|k| (0, fresh.wrapping_add(k))).collect();
-        base_mean = Some(run(agent, &[theta_base], &jobs)?.iter().sum::<f64>() / e as f64);
+        base_mean = Some(returns(&run(agent, &[theta_base], &jobs)?).iter().sum::<f64>() / e as f64);
     }
     // The candidates a few per env at a time (their parameters are D floats each); per
     // candidate the round's seed, then the E fresh seeds.
@@ -73,7 +74,9 @@ pub(crate) fn diagnostic(
             .flat_map(|k| std::iter::once((k, round_seed)).chain((0..e).map(move |j| (k, fresh.wrapping_add(j)))))
             .collect();
         let views: Vec<&[f32]> = thetas[..m].iter().map(|t| t.as_slice()).collect();
-        let rets = run(agent, &views, &jobs)?;
+        let eps = run(agent, &views, &jobs)?;
+        single_steps.extend(eps.iter().step_by(1 + e as usize).map(|ep| ep.1 as f64));
+        let rets = returns(&eps);
         for k in 0..m {
             let per = &rets[k * (1 + e as usize)..(k + 1) * (1 + e as usize)];
             single.push(per[0]);
@@ -87,7 +90,7 @@ pub(crate) fn diagnostic(
         if cfg.diag_floor > 0 { floor(&mut run, agent, cfg, basis, theta_base, round_seed, round_index)? } else { "null".into() };
     Ok(format!(
         "{{\"iteration\":{},\"context_rows\":{},\"pool\":{n},\"episodes\":{e},\"fresh_seed\":{fresh},\
-         \"candidates\":{},\"pred_mean\":{},\"pred_std\":{},\"true_single\":{},\"true_mean\":{},\"true_fresh\":{},\
+         \"candidates\":{},\"pred_mean\":{},\"pred_std\":{},\"true_single\":{},\"single_steps\":{},\"true_mean\":{},\"true_fresh\":{},\
          \"base_mean\":{},\"floor\":{floor},\"env_steps\":{steps_total},\"wall_s\":{:?}}}",
         sc.iteration,
         sc.context_rows,
@@ -95,6 +98,7 @@ pub(crate) fn diagnostic(
         arr(&sc.mean[..n]),
         sc.std.as_ref().map_or_else(|| "null".to_string(), |s| arr(&s[..n])),
         arr(&single),
+        arr(&single_steps),
         if e > 0 { arr(&means) } else { "null".into() },
         if e > 0 { arr(&fresh_all) } else { "null".into() },
         opt(base_mean),
@@ -102,9 +106,13 @@ pub(crate) fn diagnostic(
     ))
 }
 
-/// Runs a list of jobs (`(index into thetas, reset seed)`) and returns their returns, counting
-/// their steps as diagnostic steps.
-type RunJobs<'a> = dyn FnMut(&mut Agent, &[&[f32]], &[(usize, u64)]) -> Result<Vec<f64>> + 'a;
+/// Runs a list of jobs (`(index into thetas, reset seed)`) and returns their episodes'
+/// (return, steps), counting their steps as diagnostic steps.
+type RunJobs<'a> = dyn FnMut(&mut Agent, &[&[f32]], &[(usize, u64)]) -> Result<Vec<(f64, u64)>> + 'a;
+
+fn returns(episodes: &[(f64, u64)]) -> Vec<f64> {
+    episodes.iter().map(|ep| ep.0).collect()
+}
 
 /// The signal floor (module docs) as a JSON object: `episodes` P, `base_single` (theta_base on
 /// the round's seed), `base_fresh` (on P fresh seeds), `norms`, and per norm the P perturbed
@@ -121,9 +129,9 @@ fn floor(
     let p = cfg.diag_floor as u64;
     let mut rng = Rng::stream(cfg.seed ^ FLOOR_STREAM, round_index);
     let fresh = rng.next_u64() >> 1;
-    let base_single = run(agent, &[theta_base], &[(0, round_seed)])?[0];
+    let base_single = run(agent, &[theta_base], &[(0, round_seed)])?[0].0;
     let jobs: Vec<(usize, u64)> = (0..p).map(|k| (0, fresh.wrapping_add(k))).collect();
-    let base_fresh = run(agent, &[theta_base], &jobs)?;
+    let base_fresh = returns(&run(agent, &[theta_base], &jobs)?);
     let r = basis.rank();
     let mut perturbed = Vec::new();
     let mut realized = Vec::new();
@@ -142,7 +150,7 @@ fn floor(
         }
         let views: Vec<&[f32]> = thetas.iter().map(|t| t.as_slice()).collect();
         let jobs: Vec<(usize, u64)> = (0..p as usize).map(|k| (k, round_seed)).collect();
-        perturbed.push(arr(&run(agent, &views, &jobs)?));
+        perturbed.push(arr(&returns(&run(agent, &views, &jobs)?)));
         realized.push(arr(&norms));
     }
     Ok(format!(

@@ -522,6 +522,26 @@ def test_episodes_table_counts_terminations_and_leaves_out_the_budgets_cut():
     assert _episodes({"hc": [trial([1000] * 20)]}) == []
 
 
+def test_pool_episodes_say_how_falling_orders_the_diagnosed_pool():
+    # From the diagnostic's single_steps: the share that fell, Spearman(length, return), and the
+    # ceiling among the candidates that ran to the limit (there the episode ranks the mean exactly,
+    # while the fallen ones are ranked backwards, so the full pool's ceiling would be lower).
+    from tfms3.experiments.report import _pool_episodes
+
+    steps = [1000.0] * 10 + [300.0] * 10
+    single = [1000.0 + k for k in range(10)] + [300.0 + k for k in range(10)]
+    mean = [float(k) for k in range(10)] + [float(-k) for k in range(10)]
+    diag = {"single_steps": steps, "true_single": single, "true_mean": mean}
+    row = _pool_episodes({"ant": [{"rounds": [{"diagnostic": diag}, {"diagnostic": None}]}]})[2]
+    cells = [c.strip() for c in row.split("|")[1:-1]]
+    assert cells[:4] == ["ant", "1", "20", "50%"]
+    assert cells[4].startswith("0.8")  # length orders the pool: the 10 full ahead of the 10 fallen
+    assert cells[5] == "1.000 ± 0.000 (1)"
+    # No lengths logged (the Ant and HalfCheetah grids' builds): nothing, so their reports keep their text.
+    old = {"true_single": single, "true_mean": mean}
+    assert _pool_episodes({"ant": [{"rounds": [{"diagnostic": old}]}]}) == []
+
+
 def test_single_episode_ceiling_ranks_the_pool_by_its_fresh_seed_mean():
     # The ceiling row: the round seed's episode used as the prediction of the fresh-seed mean.
     # Its Spearman and top-x% come from (single, mean), never from the surrogate's prediction.

@@ -736,7 +736,47 @@ def _episodes(groups) -> List[str]:
             "is worth, which a task that never terminates (HalfCheetah) does not know; short rollouts also make "
             "a round cheaper in interactions. Search rollouts: the round's K + T "
             "candidates (steps / rollouts over all rounds); held-out episodes: theta_base and theta* on the fresh "
-            "seeds. The episode the budget cut short is left out.", ""]
+            "seeds. The episode the budget cut short is left out.", "", *_pool_episodes(groups)]
+
+
+def _pool_episodes(groups) -> List[str]:
+    """How termination shapes the pool diagnostic's single episodes (their `single_steps`, logged
+    since the Humanoid grid): the share that fell, how much the length alone orders the returns,
+    and the single-episode ceiling among the candidates whose episode ran to the TimeLimit (so
+    that falling is out of it). Empty where no diagnostic logged its lengths."""
+    rows = []
+    for label, rs in groups.items():
+        n_diag, n_ep, n_fell = 0, 0, 0
+        rho_len, rho_full = [], []
+        for r in rs:
+            for rd in r["rounds"]:
+                d = rd.get("diagnostic") or {}
+                if not d.get("single_steps") or not d.get("true_single"):
+                    continue
+                steps, single = np.array(d["single_steps"], float), np.array(d["true_single"], float)
+                n_diag += 1
+                n_ep += len(steps)
+                n_fell += int((steps < TIME_LIMIT).sum())
+                if np.ptp(steps) > 0:
+                    rho_len.append(S.spearman(steps, single))
+                full = steps >= TIME_LIMIT
+                if d.get("true_mean") and full.sum() >= 10:
+                    rho_full.append(S.spearman(single[full], np.array(d["true_mean"], float)[full]))
+        if not n_diag:
+            continue
+        ci = lambda v: (lambda m, h: f"{_fmt(m, 3)} ± {_fmt(h, 3)} ({len(v)})")(*S.mean_ci(v)) if v else "n/a"  # noqa: E731
+        rows.append(f"| {label} | {n_diag} | {n_ep:,} | {100 * n_fell / n_ep:.0f}% | {ci(rho_len)} | {ci(rho_full)} |")
+    if not rows:
+        return []
+    return ["| group | diagnostics | pool episodes (round seed) | terminated | Spearman(length, return) | "
+            "ceiling among those that ran to the limit |", "|---|---|---|---|---|---|", *rows, "",
+            "Pool episodes: each diagnosed candidate's one episode on the round's seed (the screening "
+            "table's single-episode target). Spearman(length, return): how much whether and when the episode "
+            "ended orders the pool by itself (mean ± 95% CI over the diagnostics whose lengths differ, their "
+            "number in brackets). The last column is the screening table's ceiling (single episode against "
+            "the fresh-seed mean) over the candidates whose episode ran to the TimeLimit, in diagnostics with "
+            "at least 10 of them: where it is well above the full pool's ceiling, falling is what hides the "
+            "candidates' differences.", ""]
 
 
 def _round_shape(variant: str, cfg: Dict[str, Any]) -> Optional[str]:
