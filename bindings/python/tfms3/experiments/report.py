@@ -534,37 +534,37 @@ def _screening(env: str, groups, out: Path) -> Tuple[Optional[str], List[str]]:
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     table = ["| group | target | diagnostics | Spearman (mean ± 95% CI) | top 0-20% | top 20-40% | top 40-100% |",
              "|---|---|---|---|---|---|---|"]
+    def add_row(label, target, vals):
+        # vals: (seed, step, Spearman, top-x% of the pick) per diagnostic.
+        m, h = S.mean_ci([v[2] for v in vals])
+        top = np.array([v[3] for v in vals])
+        bins = [np.mean(top < 20) * 100, np.mean((top >= 20) & (top < 40)) * 100, np.mean(top >= 40) * 100]
+        table.append(f"| {label} | {target} | {len(vals)} | {_fmt(m, 3)} ± {_fmt(h, 3)} | "
+                     f"{_fmt(bins[0])} | {_fmt(bins[1])} | {_fmt(bins[2])} |")
+
+    def add_curve(vals, **style):
+        # Mean ± sd over seeds per diagnosed step.
+        steps = sorted({v[1] for v in vals})
+        axes[0].errorbar(steps, [np.nanmean([v[2] for v in vals if v[1] == s]) for s in steps],
+                         yerr=[np.nanstd([v[2] for v in vals if v[1] == s]) for s in steps], ms=3, capsize=2, **style)
+
     for gi, (label, rows) in enumerate(data):
         c = colors[gi % len(colors)]
         for target, idx in (("single episode, round seed", 3), ("mean of fresh seeds", 4)):
-            vals = [(s, st, S.spearman(p, row[idx])) for row in rows for (s, st, p) in [row[:3]] if row[idx] is not None]
+            vals = [(s, st, S.spearman(p, row[idx]), _top1(p, row[idx]))
+                    for row in rows for (s, st, p) in [row[:3]] if row[idx] is not None]
             if not vals:
                 continue
-            top = np.array([_top1(row[2], row[idx]) for row in rows if row[idx] is not None])
-            m, h = S.mean_ci([v[2] for v in vals])
-            bins = [np.mean(top < 20) * 100, np.mean((top >= 20) & (top < 40)) * 100, np.mean(top >= 40) * 100]
-            table.append(f"| {label} | {target} | {len(vals)} | {_fmt(m, 3)} ± {_fmt(h, 3)} | "
-                         f"{_fmt(bins[0])} | {_fmt(bins[1])} | {_fmt(bins[2])} |")
+            add_row(label, target, vals)
             if idx == 3 or all(row[4] is not None for row in rows):
-                steps = sorted({v[1] for v in vals})
-                ms = [np.nanmean([v[2] for v in vals if v[1] == s]) for s in steps]
-                sd = [np.nanstd([v[2] for v in vals if v[1] == s]) for s in steps]
-                ls = "-" if idx == 3 else "--"
-                axes[0].errorbar(steps, ms, yerr=sd, color=c, ls=ls, marker="o", ms=3, capsize=2,
-                                 label=f"{label} ({'single' if idx == 3 else 'mean'})")
+                add_curve(vals, color=c, ls="-" if idx == 3 else "--", marker="o",
+                          label=f"{label} ({'single' if idx == 3 else 'mean'})")
         ceil = _single_vs_mean(rows)
         if ceil:
             # The landscape's own limit on a surrogate fed single episodes: how well the round
             # seed's episode ranks the pool by its fresh-seed mean, and where its argmax lands.
-            m, h = S.mean_ci([v[2] for v in ceil])
-            top = np.array([v[3] for v in ceil])
-            table.append(f"| {label} | ceiling: single episode ranks the fresh-seed mean | {len(ceil)} | "
-                         f"{_fmt(m, 3)} ± {_fmt(h, 3)} | {_fmt(np.mean(top < 20) * 100)} | "
-                         f"{_fmt(np.mean((top >= 20) & (top < 40)) * 100)} | {_fmt(np.mean(top >= 40) * 100)} |")
-            steps = sorted({v[1] for v in ceil})
-            axes[0].errorbar(steps, [np.mean([v[2] for v in ceil if v[1] == s]) for s in steps],
-                             yerr=[np.std([v[2] for v in ceil if v[1] == s]) for s in steps], color=c, ls=":",
-                             marker="s", ms=3, capsize=2, alpha=0.7, label=f"{label} (ceiling: single vs mean)")
+            add_row(label, "ceiling: single episode ranks the fresh-seed mean", ceil)
+            add_curve(ceil, color=c, ls=":", marker="s", alpha=0.7, label=f"{label} (ceiling: single vs mean)")
     table.append("| random pick | | | 0 | 20.0 | 20.0 | 60.0 |")
     axes[0].axhline(0, color="gray", lw=0.8)
     axes[0].set_xlabel("training step")
