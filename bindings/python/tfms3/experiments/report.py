@@ -739,6 +739,14 @@ def _episodes(groups) -> List[str]:
             "seeds. The episode the budget cut short is left out.", "", *_pool_episodes(groups)]
 
 
+def _mean_ci_n(v: Sequence[float]) -> str:
+    """'mean ± half-width (n)', or n/a for no values."""
+    if not v:
+        return "n/a"
+    m, h = S.mean_ci(v)
+    return f"{_fmt(m, 3)} ± {_fmt(h, 3)} ({len(v)})"
+
+
 def _pool_episodes(groups) -> List[str]:
     """How termination shapes the pool diagnostic's single episodes (their `single_steps`, logged
     since the Humanoid grid): the share that fell, how much the length alone orders the returns,
@@ -764,8 +772,7 @@ def _pool_episodes(groups) -> List[str]:
                     rho_full.append(S.spearman(single[full], np.array(d["true_mean"], float)[full]))
         if not n_diag:
             continue
-        ci = lambda v: (lambda m, h: f"{_fmt(m, 3)} ± {_fmt(h, 3)} ({len(v)})")(*S.mean_ci(v)) if v else "n/a"  # noqa: E731
-        rows.append(f"| {label} | {n_diag} | {n_ep:,} | {100 * n_fell / n_ep:.0f}% | {ci(rho_len)} | {ci(rho_full)} |")
+        rows.append(f"| {label} | {n_diag} | {n_ep:,} | {100 * n_fell / n_ep:.0f}% | {_mean_ci_n(rho_len)} | {_mean_ci_n(rho_full)} |")
     if not rows:
         return []
     return ["| group | diagnostics | pool episodes (round seed) | terminated | Spearman(length, return) | "
