@@ -156,3 +156,41 @@ def test_two_trials_on_a_two_node_cluster_with_address(tmp_path):
     finally:
         _stop_cluster(temp_dir)
         assert not _own_processes(temp_dir), "the cluster's processes are gone"
+
+
+def test_ray_head_script_starts_a_private_head_and_stops_only_it():
+    """scripts/ray_head.sh, the head two grids' drivers share: it starts with the CPUs asked
+    for, refuses a second head on the same temp dir and a CPU count that is not one, and
+    `stop` ends its own processes (a decoy naming another temp dir lives on)."""
+    script = ROOT / "scripts" / "ray_head.sh"
+    temp_dir = tempfile.mkdtemp(prefix="tfms3head", dir="/tmp")
+    port = _free_port()
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "RAY_HEAD_DIR": temp_dir, "RAY_HEAD_PORT": str(port)}
+    decoy = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(300)",
+                              tempfile.mkdtemp(prefix="tfms3other", dir="/tmp")])
+    try:
+        bad = subprocess.run(["bash", str(script), "start", "0"], env=env, capture_output=True, text=True,
+                             timeout=60)
+        assert bad.returncode == 2 and "positive integer" in bad.stderr, bad.stderr
+        assert not _own_processes(temp_dir), "a refused start leaves nothing running"
+        r = subprocess.run(["bash", str(script), "start", "1"], env=env, capture_output=True, text=True,
+                           timeout=180)
+        assert r.returncode == 0, r.stdout + r.stderr
+        address = r.stdout.strip().splitlines()[-1]
+        assert address == f"127.0.0.1:{port}"
+        probe = ("import json, ray, sys; ray.init(address=sys.argv[1], log_to_driver=False); "
+                 "print(json.dumps(ray.cluster_resources().get('CPU')))")
+        out = subprocess.run([sys.executable, "-c", probe, address], env=env, capture_output=True, text=True,
+                             timeout=120)
+        assert out.returncode == 0 and out.stdout.strip().splitlines()[-1] == "1.0", out.stdout + out.stderr
+        again = subprocess.run(["bash", str(script), "start", "1"], env=env, capture_output=True, text=True,
+                               timeout=60)
+        assert again.returncode == 1 and "already running" in again.stderr, again.stderr
+        stop = subprocess.run(["bash", str(script), "stop"], env=env, capture_output=True, text=True, timeout=60)
+        assert stop.returncode == 0, stop.stderr
+        assert not _own_processes(temp_dir), "stop ends the head's processes"
+        assert decoy.poll() is None, "stop ends only its own head's processes"
+    finally:
+        decoy.kill()
+        decoy.wait()
+        _stop_cluster(temp_dir)
