@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import io
 import json
+import shutil
 import lzma
 import tarfile
 import textwrap
@@ -200,7 +201,12 @@ def test_table1_across_grids_from_the_committed_archives(tmp_path):
     from tfms3.experiments.table1 import write_table1
 
     repo = Path(__file__).resolve().parents[3]
-    specs = [load_spec(repo / "docs/experiments/halfcheetah/spec.toml"), load_spec(repo / "docs/experiments/humanoid/spec.toml")]
+    # The Humanoid spec copied away from its trials/ folder: a grid with nothing archived, whatever
+    # the committed Humanoid grid holds by now.
+    empty = tmp_path / "humanoid"
+    empty.mkdir()
+    shutil.copy(repo / "docs/experiments/humanoid/spec.toml", empty / "spec.toml")
+    specs = [load_spec(repo / "docs/experiments/halfcheetah/spec.toml"), load_spec(empty / "spec.toml")]
     md = write_table1(specs, tmp_path / "t1.md").read_text()
     assert "(halfcheetah: 30, humanoid: 0 trials)" in md
     rows = [l for l in md.splitlines() if l.startswith("| HalfCheetah-v5 | td3 |")]

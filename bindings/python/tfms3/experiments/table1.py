@@ -55,12 +55,13 @@ def _row(env: str, label: str, rs: List[Dict[str, Any]], shown: str) -> Tuple[st
         return (f"| {shown} | {label} | 0 of {len(rs)} | (no finished seed) | | {paper} | {gain} |",
                 {"kind": kind, "use": use})
     finals = np.array([r["eval"]["eval_mean"][-1] for r in use])
-    sd = finals.std(ddof=1) if finals.size > 1 else 0.0
+    # One seed has no spread to show: "± 0.0" would read as a measured zero.
+    spread = f" ± {_fmt(finals.std(ddof=1))}" if finals.size > 1 else " (one seed, no std)"
     gx, gm = _mean_at_evaluations(use)
     hit = np.nonzero(gm >= 0.9 * gm[-1])[0]
     to90 = _steps(gx[hit[0]]) if hit.size and gm[-1] > 0 else "n/a"
     budget = "/".join(_steps(s) for s in steps)
-    return (f"| {shown} | {label} | {len(use)} of {len(rs)} | {_fmt(finals.mean())} ± {_fmt(sd)} ({budget}) | {to90} | "
+    return (f"| {shown} | {label} | {len(use)} of {len(rs)} | {_fmt(finals.mean())}{spread} ({budget}) | {to90} | "
             f"{paper} | {gain} |", {"kind": kind, "use": use})
 
 
