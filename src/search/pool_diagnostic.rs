@@ -24,10 +24,9 @@ pub(crate) const FLOOR_NORMS: [f64; 2] = [1e-6, 1e-4];
 /// reset seed (the first of its common seeds; its length is kept as `single_steps`, since on
 /// a task that terminates, whether that one episode ended early can decide its return) and,
 /// with `diag_episodes` = E > 0, E episodes on fresh seeds shared by every candidate (and by
-/// theta_base, for reference), each kept
-/// (`true_fresh`, n x E row-major: two halves of it are two independent ground truths). With
-/// `diag_floor` = P > 0 also the signal floor (module docs). Returns the JSON object for the
-/// round log.
+/// theta_base, for reference), each kept (`true_fresh`, n x E row-major: two halves of it are
+/// two independent ground truths). With `diag_floor` = P > 0 also the signal floor (module
+/// docs). Returns the JSON object for the round log.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn diagnostic(
     agent: &mut Agent,
