@@ -434,6 +434,12 @@ def test_a_measured_grid_runs_and_its_report_has_the_signal_sections(tmp_path):
                     "### Round designs at fixed checkpoints", "| paper: TFM-S3 |", "td3 (probe rounds)",
                     "What limits the ranking:", "Most honest gain per interaction"):
         assert section in md, section
+    # The verdicts at the top answer the paper's ranking claims in plain words, per group.
+    top = md[:md.index("## Setup")]
+    assert "The paper's ranking claims" in top
+    picks = [l for l in top.splitlines() if "the top-1 pick lands in the pool's top 20% as often as the paper's 63.5%: " in l]
+    assert len(picks) == 2 and picks[0].startswith("- HalfCheetah-v5, td3 (probe rounds): "), picks
+    assert picks[1].startswith("- HalfCheetah-v5, tfms3 / pfn: "), picks
     for png in ("ranking_halfcheetah.png", "signal_halfcheetah.png"):
         assert (tmp_path / "report" / png).stat().st_size > 10_000, png
     # 2k-step trials get no paper Table I row (the paper's budget is 1M).

@@ -937,6 +937,7 @@ def write_report(root: Path, out: Optional[Path] = None, title: Optional[str] = 
         else:
             ref_trials = load_trials(ref_root)
     all_verdicts, override_verdicts, holdout_verdicts, has_ordering = [], [], [], False
+    ranking_verdicts: List[str] = []
     for env in sorted({t["trial"]["env"] for t in trials}):
         groups = OrderedDict((lab, rs) for (e, lab), rs in _groups(trials).items() if e == env)
         md += ["", f"## {env}", "", "### Learning curves", ""]
@@ -1005,7 +1006,9 @@ def write_report(root: Path, out: Optional[Path] = None, title: Optional[str] = 
         else:
             md += ["(no pool diagnostics in these trials: set `diag_every`)", ""]
         # Grids with measurement-only data (probe rounds, the signal floor, round designs).
-        md += SIGNAL.ranking_section(env, groups, out)
+        rank_md, rank_verdicts = SIGNAL.ranking_section(env, groups, out)
+        md += rank_md
+        ranking_verdicts += rank_verdicts
         md += SIGNAL.signal_section(env, groups, out)
         md += SIGNAL.designs_section(env, groups)
         md += ["### In-round gain against held-out gain", ""]
@@ -1037,6 +1040,9 @@ def write_report(root: Path, out: Optional[Path] = None, title: Optional[str] = 
                     *[f"- {v}" for v in holdout_verdicts]]
     if override_verdicts:
         summary += ["", "Overrides against their base:", "", *[f"- {v}" for v in override_verdicts]]
+    if ranking_verdicts:
+        summary += ["", "The paper's ranking claims (Spearman at its two panels against the mean of fresh seeds; "
+                    "its top-1 table):", "", *[f"- {v}" for v in ranking_verdicts]]
     i = md.index("## Setup")
     md[i:i] = summary + [""]
     path = out / "report.md"

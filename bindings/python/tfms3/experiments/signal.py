@@ -87,31 +87,36 @@ def _p(p: float) -> str:
     return "p = n/a" if not math.isfinite(p) else f"p = {p:.2g}" if p >= 1e-4 else "p < 1e-4"
 
 
-def _spearman_verdict(vals: Sequence[float], want: float) -> str:
+def _spearman_verdict(vals: Sequence[float], want: float) -> Tuple[str, str]:
     """The seeds' Spearman at one of the paper's steps against the paper's value: the mean, its
-    95% t-interval and a one-sample t-test where there are two seeds or more."""
+    95% t-interval and a one-sample t-test where there are two seeds or more. Returns the
+    section's sentence and the summary's short answer."""
     v = np.asarray(vals, float)
     v = v[np.isfinite(v)]
     if v.size == 0:
-        return "Spearman undefined (a constant prediction or return)."
+        return "Spearman undefined (a constant prediction or return).", "undefined"
     m, h = S.mean_ci(v)
     if v.size == 1:
-        return (f"Spearman {_fmt(m, 3)} (1 seed: no interval, no test) against the paper's {want:.3f}: "
-                + ("at or above it." if m >= want else "below it."))
+        word = "at or above it" if m >= want else "below it"
+        return (f"Spearman {_fmt(m, 3)} (1 seed: no interval, no test) against the paper's {want:.3f}: {word}.",
+                f"{word} ({_fmt(m, 3)}, 1 seed, no test)")
     _, p = S.one_sample_t(v - want)
+    word = ("does not reach it" if m + h < want else "reaches it" if m >= want
+            else "below it, but the seeds cannot rule it out (the interval holds it)")
     return (f"Spearman {_fmt(m, 3)} ± {_fmt(h, 3)} (95% CI over {v.size} seeds) against the paper's {want:.3f}: "
-            + ("does not reach it" if m + h < want else "reaches it" if m >= want
-               else "below it, but the seeds cannot rule it out (the interval holds it)")
-            + f" (one-sample t-test against {want:.3f}, two-sided: {_p(p)}).")
+            + word + f" (one-sample t-test against {want:.3f}, two-sided: {_p(p)}).",
+            f"{'no' if m + h < want else 'yes' if m >= want else 'not ruled out'} "
+            f"({_fmt(m, 3)} over {v.size} seeds, {_p(p)})")
 
 
-def ranking_section(env: str, groups, out: Path) -> List[str]:
+def ranking_section(env: str, groups, out: Path) -> Tuple[List[str], List[str]]:
     """The paper's ranking figure (Spearman over training, mean ± sd over seeds, the paper's
     two points drawn on it; scatter panels at 190k and 490k) and its top-1 table with the
-    paper's column. Only for grids whose diagnostics carry the signal floor (the paper-schedule
-    grids)."""
+    paper's column, and the short answers for the report's verdicts (does the Spearman reach
+    the paper's values, does the top-1 table match). Only for grids whose diagnostics carry the
+    signal floor (the paper-schedule grids)."""
     if not _has_floor(groups):
-        return []
+        return [], []
     plt = _plt()
     from matplotlib.ticker import FuncFormatter
 
@@ -119,7 +124,8 @@ def ranking_section(env: str, groups, out: Path) -> List[str]:
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.4))
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     table = ["| group | ground truth | diagnostics | top 0-20% | top 20-40% | top 40-100% |", "|---|---|---|---|---|---|"]
-    verdict = []
+    verdict: List[str] = []
+    short: List[str] = []
     for gi, (label, rows) in enumerate(data):
         c = colors[gi % len(colors)]
         for target, key, ls in (("mean of fresh seeds", "mean", "-"), ("single episode, round seed", "single", ":")):
@@ -140,15 +146,27 @@ def ranking_section(env: str, groups, out: Path) -> List[str]:
                     near = [d for d in use if abs(d["step"] - s) <= 10_000]
                     vals = [S.spearman(d["pred"], d["mean"]) for d in near]
                     if vals:
-                        verdict.append(f"- {label} at {_steps(s)}: " + _spearman_verdict(vals, want))
+                        long, answer = _spearman_verdict(vals, want)
+                        verdict.append(f"- {label} at {_steps(s)}: " + long)
+                        short.append(f"{env}, {label}: Spearman reaches the paper's {want:.3f} at {_steps(s)}: {answer}")
                 n20 = int(np.sum(top < 20))
                 k = top.size
                 # Each diagnostic is one pick; the exact interval and tests hold at these small counts.
                 lo, hi = S.clopper_pearson(n20, k)
+                p_paper = S.binom_test(n20, k, P.TOP1[0] / 100)
+                p_rand = S.binom_test(n20, k, P.TOP1_RANDOM[0] / 100)
+                share = n20 / k
+                short.append(f"{env}, {label}: the top-1 pick lands in the pool's top 20% as often as the paper's "
+                             f"{P.TOP1[0]}%: " + ("no" if p_paper < 0.05 else "not ruled out")
+                             + f" ({100 * share:.1f}% of {k}, {_p(p_paper)}); more often than a random pick's "
+                             f"{P.TOP1_RANDOM[0]:.0f}%: "
+                             + ("yes" if p_rand < 0.05 and share > P.TOP1_RANDOM[0] / 100 else
+                                "no, less often" if p_rand < 0.05 else "not significant")
+                             + f" ({_p(p_rand)})")
                 verdict.append(f"- {label}: the pick lands in the pool's top 20% in {100 * n20 / k:.1f}% of {k} diagnostics "
                                f"(95% CI {100 * lo:.0f}-{100 * hi:.0f}%, exact); against the paper's {P.TOP1[0]}%: "
-                               f"{_p(S.binom_test(n20, k, P.TOP1[0] / 100))}, against a random pick's "
-                               f"{P.TOP1_RANDOM[0]:.0f}%: {_p(S.binom_test(n20, k, P.TOP1_RANDOM[0] / 100))} "
+                               f"{_p(p_paper)}, against a random pick's "
+                               f"{P.TOP1_RANDOM[0]:.0f}%: {_p(p_rand)} "
                                "(exact binomial tests, two-sided, each diagnostic one pick).")
     table.append(f"| paper: TFM-S3 | rollouts (3 seeds, all steps) | | {P.TOP1[0]} | {P.TOP1[1]} | {P.TOP1[2]} |")
     table.append(f"| random pick | | | {P.TOP1_RANDOM[0]} | {P.TOP1_RANDOM[1]} | {P.TOP1_RANDOM[2]} |")
@@ -185,13 +203,13 @@ def ranking_section(env: str, groups, out: Path) -> List[str]:
     name = f"ranking_{env.split('-')[0].lower()}.png"
     fig.savefig(out / name, dpi=110)
     plt.close(fig)
-    return ["### The paper's ranking figure and top-1 table", "", f"![ranking]({name})", "", *table, "",
+    return (["### The paper's ranking figure and top-1 table", "", f"![ranking]({name})", "", *table, "",
             "Left: Spearman between the surrogate's predictions and the true returns of the N screened candidates "
             "over training (solid: against the mean of the fresh seeds; dotted: against the single episode on the "
             "round's seed), mean ± sd over seeds, with the paper's two values (black stars). Middle and right: the "
             "paper's two panels, 190k and 490k. Table: where the surrogate's top-1 pick ranks in the pool by true "
             "return, over every diagnostic of every seed. A td3 run's rows come from its probe rounds (a tfms3 round "
-            "on TD3's actor, never applied).", "", *verdict, ""]
+            "on TD3's actor, never applied).", "", *verdict, ""], short)
 
 
 def _floor_row(d: Dict[str, Any]) -> Dict[str, float]:
