@@ -120,13 +120,18 @@ def test_binomial_test_and_exact_interval_match_reference_values():
 def test_spearman_verdict_tests_against_the_papers_value_only_with_two_seeds():
     from tfms3.experiments.signal import _spearman_verdict
 
-    one = _spearman_verdict([0.1], 0.726)
+    # The section's sentence and the verdicts' short answer, which must say the same.
+    one, short = _spearman_verdict([0.1], 0.726)
     assert "1 seed: no interval, no test" in one and one.endswith("below it.")
-    three = _spearman_verdict([0.05, 0.10, 0.20], 0.726)
+    assert short == "below it (0.100, 1 seed, no test)"
+    three, short = _spearman_verdict([0.05, 0.10, 0.20], 0.726)
     assert "over 3 seeds" in three and "does not reach it" in three and "p = " in three
-    assert ": reaches it" in _spearman_verdict([0.70, 0.75, 0.80], 0.726)
+    assert short.startswith("no (0.117 over 3 seeds, p = ")
+    long, short = _spearman_verdict([0.70, 0.75, 0.80], 0.726)
+    assert ": reaches it" in long and short.startswith("yes (0.750 over 3 seeds")
     # Two seeds far apart: a mean below the paper's value that the interval cannot tell from it.
-    assert "cannot rule it out" in _spearman_verdict([-0.04, 0.19], 0.726)
+    long, short = _spearman_verdict([-0.04, 0.19], 0.726)
+    assert "cannot rule it out" in long and short.startswith("not ruled out (0.075 over 2 seeds")
 
 
 SMOKE = """
