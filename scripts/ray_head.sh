@@ -38,7 +38,16 @@ stop)
     [ -n "$pids" ] || { echo "ray_head.sh: no head with temp dir $DIR"; exit 0; }
     kill -TERM $pids 2>/dev/null || true
     for _ in $(seq 30); do [ -z "$(own)" ] && exit 0; sleep 1; done
-    kill -KILL $(own) 2>/dev/null || true
+    # What outlived TERM gets KILL, until nothing names the dir: a loaded machine can take a
+    # moment to reap them, and the raylet may have started a worker while the rest went down.
+    for _ in $(seq 20); do
+        pids="$(own)"
+        [ -z "$pids" ] && exit 0
+        kill -KILL $pids 2>/dev/null || true
+        sleep 0.5
+    done
+    echo "ray_head.sh: processes naming $DIR outlived KILL: $(own | tr '\n' ' ')" >&2
+    exit 1
     ;;
 *)
     echo "usage: scripts/ray_head.sh start [CPUS] | stop" >&2; exit 2 ;;
