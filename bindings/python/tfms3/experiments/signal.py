@@ -101,12 +101,12 @@ def _spearman_verdict(vals: Sequence[float], want: float) -> Tuple[str, str]:
         return (f"Spearman {_fmt(m, 3)} (1 seed: no interval, no test) against the paper's {want:.3f}: {word}.",
                 f"{word} ({_fmt(m, 3)}, 1 seed, no test)")
     _, p = S.one_sample_t(v - want)
-    word = ("does not reach it" if m + h < want else "reaches it" if m >= want
-            else "below it, but the seeds cannot rule it out (the interval holds it)")
+    # One triage for both texts, so that the sentence and the short answer cannot disagree.
+    answer, word = (("no", "does not reach it") if m + h < want else ("yes", "reaches it") if m >= want
+                    else ("not ruled out", "below it, but the seeds cannot rule it out (the interval holds it)"))
     return (f"Spearman {_fmt(m, 3)} ± {_fmt(h, 3)} (95% CI over {v.size} seeds) against the paper's {want:.3f}: "
             + word + f" (one-sample t-test against {want:.3f}, two-sided: {_p(p)}).",
-            f"{'no' if m + h < want else 'yes' if m >= want else 'not ruled out'} "
-            f"({_fmt(m, 3)} over {v.size} seeds, {_p(p)})")
+            f"{answer} ({_fmt(m, 3)} over {v.size} seeds, {_p(p)})")
 
 
 def ranking_section(env: str, groups, out: Path) -> Tuple[List[str], List[str]]:
